@@ -1,0 +1,181 @@
+"""The project's one triangle rasterizer: a pure-torch z-buffer.
+
+It serves the sample generator (RGB, mask, depth), vertex visibility for feature projection and
+the pose stage's differentiable render-and-compare. Faces are binned into square screen tiles
+(every face is only tested against the pixels of the tiles its bounding box touches), the
+nearest face per pixel wins a ``scatter_reduce`` on depth without gradient, and the barycentric
+coordinates of the winning face are then recomputed *with* gradient, so ``bary`` and ``depth``
+are differentiable with respect to the screen-space vertices.
+
+Pixel convention: pixel ``(i, j)`` is sampled at ``(u, v) = (j + 0.5, i + 0.5)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+_EPS = 1e-12
+
+
+@dataclass(frozen=True)
+class Fragments:
+    """Per-pixel rasterization result.
+
+    Attributes:
+        face_index: (H, W) long, index of the visible face, -1 for background.
+        bary: (H, W, 3) perspective-correct barycentric coordinates of the visible face (0 on background).
+        depth: (H, W) camera-z depth of the visible surface, ``inf`` on background.
+    """
+
+    face_index: torch.Tensor
+    bary: torch.Tensor
+    depth: torch.Tensor
+
+    @property
+    def mask(self) -> torch.Tensor:
+        """(H, W) bool, True where a face is visible."""
+        return self.face_index >= 0
+
+
+def _edge(a: torch.Tensor, b: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+    """Signed doubled area of triangle (a, b, p); ``a, b, p``: (..., 2)."""
+    return (b[..., 0] - a[..., 0]) * (p[..., 1] - a[..., 1]) - (b[..., 1] - a[..., 1]) * (p[..., 0] - a[..., 0])
+
+
+def _barycentrics(tri: torch.Tensor, z: torch.Tensor, pix: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Screen-space and perspective-correct barycentrics.
+
+    Args:
+        tri: (..., 3, 2) screen-space vertices; z: (..., 3) their depths; pix: (..., 2) sample points.
+    Returns:
+        screen (..., 3), perspective-correct (..., 3), depth (...).
+    """
+    area = _edge(tri[..., 0, :], tri[..., 1, :], tri[..., 2, :])
+    area = torch.where(area.abs() < _EPS, torch.full_like(area, _EPS), area)
+    w0 = _edge(tri[..., 1, :], tri[..., 2, :], pix) / area
+    w1 = _edge(tri[..., 2, :], tri[..., 0, :], pix) / area
+    w2 = 1.0 - w0 - w1
+    screen = torch.stack([w0, w1, w2], dim=-1)
+    inv = screen / z
+    inv_depth = inv.sum(-1)
+    return screen, inv / inv_depth[..., None], 1.0 / inv_depth
+
+
+def rasterize(
+    vertices_screen: torch.Tensor,
+    faces: torch.Tensor,
+    image_size: tuple[int, int],
+    *,
+    near: float = 1e-4,
+    tile: int = 16,
+) -> Fragments:
+    """Rasterize a triangle mesh that is already in screen space.
+
+    Args:
+        vertices_screen: (V, 3) per vertex ``(u, v, z)``: pixel coordinates and camera depth (> 0).
+            Gradients flow into ``Fragments.bary`` and ``Fragments.depth``.
+        faces: (F, 3) long vertex indices.
+        image_size: (H, W) in pixels.
+        near: faces with any vertex at depth <= near are skipped (no clipping).
+        tile: side of the square tiles used for binning, pixels.
+    Returns:
+        :class:`Fragments` of shape (H, W).
+    """
+    if vertices_screen.ndim != 2 or vertices_screen.shape[-1] != 3:
+        raise ValueError(f"vertices_screen: expected shape (V, 3), got {tuple(vertices_screen.shape)}")
+    if faces.ndim != 2 or faces.shape[-1] != 3:
+        raise ValueError(f"faces: expected shape (F, 3), got {tuple(faces.shape)}")
+    height, width = int(image_size[0]), int(image_size[1])
+    device, dtype = vertices_screen.device, vertices_screen.dtype
+    faces = faces.to(device=device, dtype=torch.long)
+    n_pix = height * width
+
+    with torch.no_grad():
+        verts = vertices_screen.detach()
+        tri = verts[faces]  # (F, 3, 3)
+        xy, z = tri[..., :2], tri[..., 2]
+        area = _edge(xy[:, 0], xy[:, 1], xy[:, 2])
+        lo = xy.amin(1)
+        hi = xy.amax(1)
+        keep = (
+            (z > near).all(1)
+            & (area.abs() > _EPS)
+            & (hi[:, 0] >= 0) & (hi[:, 1] >= 0) & (lo[:, 0] <= width) & (lo[:, 1] <= height)
+            & torch.isfinite(xy).all(2).all(1)
+        )
+        face_ids = torch.nonzero(keep).squeeze(1)
+        best_depth = torch.full((n_pix,), float("inf"), device=device, dtype=dtype)
+        best_face = torch.full((n_pix,), -1, device=device, dtype=torch.long)
+        if face_ids.numel() > 0:
+            tiles_x = (width + tile - 1) // tile
+            tiles_y = (height + tile - 1) // tile
+            # Tile range per face; pixel centres sit at +0.5.
+            tx0 = ((lo[face_ids, 0] - 0.5) / tile).floor().clamp(0, tiles_x - 1).long()
+            tx1 = ((hi[face_ids, 0] - 0.5) / tile).floor().clamp(0, tiles_x - 1).long()
+            ty0 = ((lo[face_ids, 1] - 0.5) / tile).floor().clamp(0, tiles_y - 1).long()
+            ty1 = ((hi[face_ids, 1] - 0.5) / tile).floor().clamp(0, tiles_y - 1).long()
+            nx, ny = tx1 - tx0 + 1, ty1 - ty0 + 1
+            counts = nx * ny
+            pair_face = torch.repeat_interleave(face_ids, counts)
+            offsets = torch.arange(int(counts.sum()), device=device) - torch.repeat_interleave(
+                torch.cumsum(counts, 0) - counts, counts
+            )
+            nx_rep = torch.repeat_interleave(nx, counts)
+            pair_tx = torch.repeat_interleave(tx0, counts) + offsets % nx_rep
+            pair_ty = torch.repeat_interleave(ty0, counts) + offsets // nx_rep
+            local = torch.arange(tile * tile, device=device)
+            lx, ly = local % tile, local // tile
+            # Process pairs in chunks to bound memory (pairs x tile^2 samples); only the samples
+            # inside a face are kept, then one scatter picks the nearest per pixel.
+            chunk = max(1, 2_000_000 // (tile * tile))
+            hits_pix, hits_depth, hits_face = [], [], []
+            for start in range(0, pair_face.numel(), chunk):
+                f = pair_face[start : start + chunk]
+                px = pair_tx[start : start + chunk, None] * tile + lx[None]
+                py = pair_ty[start : start + chunk, None] * tile + ly[None]
+                valid = (px < width) & (py < height)
+                pix = torch.stack([px.to(dtype) + 0.5, py.to(dtype) + 0.5], dim=-1)
+                screen, _, depth = _barycentrics(xy[f][:, None], z[f][:, None], pix)
+                inside = valid & (screen >= -1e-7).all(-1) & (depth > near)
+                hits_pix.append((py * width + px)[inside])
+                hits_depth.append(depth[inside])
+                hits_face.append(f[:, None].expand_as(px)[inside])
+            pix_index, depth, face_of = torch.cat(hits_pix), torch.cat(hits_depth), torch.cat(hits_face)
+            best_depth.scatter_reduce_(0, pix_index, depth, reduce="amin")
+            winners = depth <= best_depth[pix_index]
+            # Ties (shared edges) resolve to the largest face id, deterministically.
+            best_face.scatter_reduce_(0, pix_index[winners], face_of[winners], reduce="amax")
+
+    # Differentiable barycentrics for the winning face only.
+    bary = torch.zeros(n_pix, 3, device=device, dtype=dtype)
+    depth_out = torch.full((n_pix,), float("inf"), device=device, dtype=dtype)
+    hit_index = torch.nonzero(best_face >= 0).squeeze(1)
+    if hit_index.numel() > 0:
+        tri_g = vertices_screen[faces[best_face[hit_index]]]  # (P, 3, 3)
+        pix = torch.stack([(hit_index % width).to(dtype) + 0.5, (hit_index // width).to(dtype) + 0.5], -1)
+        _, b, d = _barycentrics(tri_g[..., :2], tri_g[..., 2], pix)
+        bary = bary.index_put((hit_index,), b)
+        depth_out = depth_out.index_put((hit_index,), d)
+    return Fragments(
+        face_index=best_face.view(height, width),
+        bary=bary.view(height, width, 3),
+        depth=depth_out.view(height, width),
+    )
+
+
+def interpolate(fragments: Fragments, faces: torch.Tensor, vertex_attributes: torch.Tensor) -> torch.Tensor:
+    """Interpolate per-vertex attributes with the fragments' barycentrics.
+
+    Args:
+        fragments: result of :func:`rasterize`, (H, W).
+        faces: (F, 3) the faces that were rasterized.
+        vertex_attributes: (V, C) values per vertex.
+    Returns:
+        (H, W, C), zero on background.
+    """
+    face_index = fragments.face_index.clamp(min=0)
+    corner = vertex_attributes[faces.long()[face_index]]  # (H, W, 3, C)
+    out = (fragments.bary[..., None] * corner).sum(-2)
+    return out * fragments.mask[..., None].to(out.dtype)
