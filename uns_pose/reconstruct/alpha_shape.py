@@ -65,11 +65,12 @@ def boundary_faces(points: np.ndarray, tets: np.ndarray, keep: np.ndarray, neigh
     return np.concatenate(out) if out else np.zeros((0, 3), dtype=np.int64)
 
 
-def largest_component(points: np.ndarray, tets: np.ndarray, keep: np.ndarray, neighbors: np.ndarray) -> np.ndarray:
-    """The kept tetrahedra restricted to their face-connected component of largest volume."""
+def largest_component(points: np.ndarray, tets: np.ndarray, keep: np.ndarray, neighbors: np.ndarray) -> tuple[np.ndarray, int]:
+    """The kept tetrahedra restricted to the face-connected component that touches the most points
+    (volume would favour a small solid blob over a large, thin-walled object), and that number."""
     kept = np.flatnonzero(keep)
     if kept.size == 0:
-        return keep
+        return keep, 0
     index = np.full(len(tets), -1)
     index[kept] = np.arange(kept.size)
     nb = neighbors[kept]
@@ -78,10 +79,14 @@ def largest_component(points: np.ndarray, tets: np.ndarray, keep: np.ndarray, ne
     link = (nb.ravel() >= 0) & (cols >= 0)
     graph = coo_matrix((np.ones(link.sum()), (rows[link], cols[link])), shape=(kept.size, kept.size))
     _, labels = connected_components(graph, directed=False)
+    corner_labels = np.repeat(labels, 4)
+    pairs = np.unique(np.stack([corner_labels, tets[kept].ravel()], 1), axis=0)
+    n_points = np.bincount(pairs[:, 0], minlength=labels.max() + 1)
     volume = np.bincount(labels, weights=_tet_volumes(points, tets[kept]))
+    best = np.lexsort((volume, n_points))[-1]
     out = np.zeros_like(keep)
-    out[kept[labels == np.argmax(volume)]] = True
-    return out
+    out[kept[labels == best]] = True
+    return out, int(n_points[best])
 
 
 def is_closed_manifold(faces: np.ndarray) -> bool:
@@ -113,12 +118,13 @@ def is_closed_manifold(faces: np.ndarray) -> bool:
     return n_comp == len(np.unique(faces))
 
 
-def alpha_shape(points: np.ndarray, alpha: float, tetrahedra=None) -> np.ndarray:
+def alpha_shape(points: np.ndarray, alpha: float, tetrahedra=None) -> tuple[np.ndarray, int]:
     """Boundary faces (M, 3) of the largest face-connected union of Delaunay tetrahedra whose
-    circumradius is below ``alpha``. ``tetrahedra``: the output of :func:`tetrahedralize`, to reuse."""
+    circumradius is below ``alpha``, and how many of the points that union touches.
+    ``tetrahedra``: the output of :func:`tetrahedralize`, to reuse."""
     tets, radius, neighbors = tetrahedra if tetrahedra is not None else tetrahedralize(points)
-    keep = largest_component(points, tets, radius < alpha, neighbors)
-    return boundary_faces(points, tets, keep, neighbors)
+    keep, n_points = largest_component(points, tets, radius < alpha, neighbors)
+    return boundary_faces(points, tets, keep, neighbors), n_points
 
 
 def compact(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -19,6 +19,9 @@ class ReconstructConfig:
     """k of the particle size."""
     alpha_growth: float = 1.25
     """Alpha is multiplied by this until the shape is a single watertight, manifold component."""
+    min_component_fraction: float = 0.5
+    """The alpha shape's component must touch at least this share of the cleaned points (else a
+    surviving cluster of outliers could be meshed instead of the object); alpha grows until it does."""
     max_alpha_steps: int = 40
     """Give up growing after this many steps (the convex hull is the limit)."""
     max_faces: int = 500

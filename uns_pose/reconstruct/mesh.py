@@ -23,6 +23,7 @@ class CoarseMesh:
     Attributes:
         vertices: (V, 3) world coordinates.
         faces: (F, 3) outward-oriented triangles, F <= max_faces.
+        points_clean: (M, 3) the cleaned points the alpha shape was built from.
         points_in / points_sampled / points_kept: cloud size before downsampling, after it, after cleaning.
         alpha: the alpha (world units) that gave a closed manifold; alpha_steps: growth steps taken.
         watertight: closed, consistently oriented, manifold (checked, not assumed).
@@ -31,6 +32,7 @@ class CoarseMesh:
 
     vertices: np.ndarray
     faces: np.ndarray
+    points_clean: np.ndarray
     points_in: int
     points_sampled: int
     points_kept: int
@@ -104,12 +106,12 @@ def reconstruct_mesh(points_world: np.ndarray, camera_from_world: np.ndarray, K:
     tetrahedra = tetrahedralize(clean)
     steps = 0
     while True:
-        faces = alpha_shape(clean, alpha, tetrahedra)
-        if len(faces) and is_closed_manifold(faces):
+        faces, n_points = alpha_shape(clean, alpha, tetrahedra)
+        if len(faces) and n_points >= config.min_component_fraction * len(clean) and is_closed_manifold(faces):
             break
         steps += 1
         if steps > config.max_alpha_steps:
-            raise UnsPoseError(f"sequence {name}: no closed manifold alpha shape up to alpha={alpha:.4g}")
+            raise UnsPoseError(f"sequence {name}: no closed manifold alpha shape holding {config.min_component_fraction:.0%} of the points up to alpha={alpha:.4g}")
         alpha *= config.alpha_growth
     vertices, faces = compact(clean, faces)
     timings["alpha_shape"] = time.perf_counter() - t0
@@ -119,6 +121,7 @@ def reconstruct_mesh(points_world: np.ndarray, camera_from_world: np.ndarray, K:
     return CoarseMesh(
         vertices=vertices,
         faces=faces,
+        points_clean=clean,
         points_in=len(points_world),
         points_sampled=len(sampled),
         points_kept=int(keep.sum()),

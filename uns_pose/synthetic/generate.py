@@ -10,6 +10,7 @@ Ground truth written (read only by evaluation code):
 
 from __future__ import annotations
 
+import os
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -203,39 +204,44 @@ def make_video(root: Path, category: str, sequence: str, kind: str, rng: np.rand
     return video, world_from_canonical
 
 
-def make_wild_image(root: Path, category: str, stem: str, rng: np.random.Generator, config: SampleConfig) -> dict:
-    """One test image: object anywhere in the frame, clutter, often an occluder. Returns its label."""
-    parts, background, diameter, lo, hi = _instance_scene(category, rng, distractors=int(rng.integers(5, 10)), keep_clear=1.3)
-    h, w = [(256, 256), (240, 320), (320, 240)][int(rng.integers(3))]
-    az, el = rng.uniform(0, 2 * np.pi), np.deg2rad(rng.uniform(2, 45))
-    dist = diameter * rng.uniform(1.4, 2.6)
-    eye = dist * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
-    focal = rng.uniform(0.5, 0.75) * w * dist / diameter
-    forward = -eye / dist
-    right = np.cross(forward, [0, 0, 1.0])
-    right /= np.linalg.norm(right)
-    down = np.cross(forward, right)
-    shift = rng.uniform(-0.22, 0.22, 2) * np.array([w, h]) / focal * dist  # move the object off-centre
-    target = -shift[0] * right - shift[1] * down
-    occluders = []
-    if rng.uniform() < 0.6:
-        along = rng.uniform(0.35, 0.6)
-        spot = eye * (1 - along) + rng.normal(0, 0.25 * diameter, 3)
-        size = diameter * rng.uniform(0.15, 0.35)
-        top = spot[2] + rng.uniform(-0.1, 0.25) * diameter
-        height = max(top - lo[2], 0.1 * diameter)
-        occluders.append((_box([size, size, height], [spot[0], spot[1], lo[2] + height / 2]),
-                          Material(rng.uniform(0.1, 0.9, 3), "noise", 20 / diameter, 0.3), False))
-    renderer = _renderer(parts + background + occluders, rng)
-    cam = look_at(eye, target, roll=float(rng.normal(0, np.deg2rad(8))))
-    K = np.array([[focal, 0, w / 2], [0, focal, h / 2], [0, 0, 1]])
-    view = renderer.render(cam, K, (h, w), rng)
+def make_wild_image(root: Path, category: str, stem: str, rng: np.random.Generator, config: SampleConfig,
+                    min_visible: float = 0.4, attempts: int = 30) -> dict:
+    """One test image: object anywhere in the frame, clutter, often an occluder. Returns its label.
+
+    Draws are repeated (from the same generator, so still deterministic) until at least
+    ``min_visible`` of the object's silhouette is visible and it covers >= 1 % of the image."""
+    for _ in range(attempts):
+        parts, background, diameter, lo, hi = _instance_scene(category, rng, distractors=int(rng.integers(5, 10)), keep_clear=1.3)
+        h, w = [(256, 256), (240, 320), (320, 240)][int(rng.integers(3))]
+        az, el = rng.uniform(0, 2 * np.pi), np.deg2rad(rng.uniform(2, 45))
+        dist = diameter * rng.uniform(1.4, 2.6)
+        eye = dist * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+        focal = rng.uniform(0.5, 0.75) * w * dist / diameter
+        forward = -eye / dist
+        right = np.cross(forward, [0, 0, 1.0])
+        right /= np.linalg.norm(right)
+        down = np.cross(forward, right)
+        shift = rng.uniform(-0.22, 0.22, 2) * np.array([w, h]) / focal * dist  # move the object off-centre
+        target = -shift[0] * right - shift[1] * down
+        occluders = []
+        if rng.uniform() < 0.6:
+            along = rng.uniform(0.35, 0.6)
+            spot = eye * (1 - along) + rng.normal(0, 0.25 * diameter, 3)
+            size = diameter * rng.uniform(0.15, 0.35)
+            top = spot[2] + rng.uniform(-0.1, 0.25) * diameter
+            height = max(top - lo[2], 0.1 * diameter)
+            occluders.append((_box([size, size, height], [spot[0], spot[1], lo[2] + height / 2]),
+                              Material(rng.uniform(0.1, 0.9, 3), "noise", 20 / diameter, 0.3), False))
+        cam = look_at(eye, target, roll=float(rng.normal(0, np.deg2rad(8))))
+        K = np.array([[focal, 0, w / 2], [0, focal, h / 2], [0, 0, 1]])
+        silhouette = _renderer(parts, np.random.default_rng(0)).render(cam, K, (h, w), np.random.default_rng(0)).mask
+        view = _renderer(parts + background + occluders, rng).render(cam, K, (h, w), rng)
+        if silhouette.mean() >= 0.01 and view.mask.sum() >= min_visible * silhouette.sum():
+            break
     image_path = root / "wild" / category / f"{stem}.jpg"
     write_jpeg(image_path, view.rgb, config.jpeg_quality)
     label_dir = root / "labels" / category / "wild"
     write_png(label_dir / f"{stem}_mask.png", view.mask.astype(np.uint8) * 255)
-    import os
-
     return {
         "R": cam[:3, :3].tolist(),
         "t": cam[:3, 3].tolist(),
@@ -243,7 +249,8 @@ def make_wild_image(root: Path, category: str, stem: str, rng: np.random.Generat
         "image": os.path.relpath(image_path, label_dir),
         "mask": f"{stem}_mask.png",
         "category": category,
-        "visible_fraction": float(view.mask.mean()),
+        "visible_fraction": float(view.mask.sum() / max(silhouette.sum(), 1)),
+        "image_fraction": float(view.mask.mean()),
     }
 
 

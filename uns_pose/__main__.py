@@ -1,0 +1,5 @@
+import sys
+
+from uns_pose.cli import main
+
+sys.exit(main())

@@ -1,0 +1,28 @@
+"""``python -m uns_pose <stage>``: one subcommand per pipeline stage, options from its config."""
+
+from __future__ import annotations
+
+import sys
+from typing import Annotated, Union
+
+import tyro
+
+from uns_pose.cli.commands import MakeSample, Prepare, Sfm
+from uns_pose.errors import UnsPoseError
+
+Command = Union[
+    Annotated[MakeSample, tyro.conf.subcommand("make-sample", description=MakeSample.__doc__)],
+    Annotated[Sfm, tyro.conf.subcommand("sfm", description=Sfm.__doc__)],
+    Annotated[Prepare, tyro.conf.subcommand("prepare", description=Prepare.__doc__)],
+]
+
+
+def main(argv: list[str] | None = None) -> int:
+    command = tyro.cli(Command, args=argv, prog="python -m uns_pose",
+                       description="uns-pose: category-level 3D pose from object-centric videos, without pose labels.")
+    try:
+        command.main()
+    except UnsPoseError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0

@@ -1,0 +1,72 @@
+"""The subcommands: thin wrappers that resolve a config, call the stage and print its summary."""
+
+from __future__ import annotations
+
+import json
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import tyro
+
+from uns_pose.errors import UnsPoseError
+from uns_pose.io import atomic_write_json
+from uns_pose.reconstruct.prepare import PrepareConfig, format_table, prepare_category
+from uns_pose.reconstruct.sfm import SfmConfig, extract_video_frames, run_sfm, write_sfm_video
+from uns_pose.synthetic.generate import SampleConfig, make_sample
+
+
+@dataclass(frozen=True)
+class MakeSample(SampleConfig):
+    """Regenerate the synthetic sample data (CO3D layout + ground truth kept apart)."""
+
+    def main(self) -> None:
+        make_sample(self)
+        print(f"wrote {', '.join(self.categories)} to {self.out}")
+
+
+@dataclass(frozen=True)
+class Prepare(PrepareConfig):
+    """Filter videos, clean point clouds and build coarse meshes (cached, resumable)."""
+
+    def main(self) -> None:
+        report = prepare_category(self)
+        atomic_write_json(Path(self.out) / self.category / "prepare_config.json", self)
+        print(format_table(report))
+
+
+@dataclass(frozen=True)
+class Sfm:
+    """Structure from motion on a folder of frames (or a video) into a CO3D-layout sequence."""
+
+    frames_dir: tyro.conf.Positional[Path]
+    """Folder of frames (read, or written when --video is given)."""
+    out: Path = Path("captures")
+    """CO3D-layout root to write into (``OUT/<category>/<sequence>``)."""
+    category: str = "object"
+    """Category name of the capture."""
+    sequence: str | None = None
+    """Sequence name (default: the frames folder's name)."""
+    masks: Path | None = None
+    """Folder of foreground masks named like the frames (``<stem>.png``); without it masks come
+    from the convex hull of the sparse points near the orbit centre."""
+    video: Path | None = None
+    """A video file to extract frames from into FRAMES_DIR first."""
+    max_frames: int = 100
+    """Frames extracted from --video (evenly spaced)."""
+    sfm: SfmConfig = field(default_factory=SfmConfig)
+
+    def main(self) -> None:
+        if self.video is not None:
+            n = len(extract_video_frames(self.video, self.frames_dir, self.max_frames))
+            print(f"extracted {n} frames from {self.video} into {self.frames_dir}")
+        sequence = self.sequence or Path(self.frames_dir).resolve().name
+        if not sequence.replace("_", "").replace("-", "").isalnum():
+            raise UnsPoseError(f"sequence name {sequence!r}: expected letters, digits, '_' or '-'")
+        with tempfile.TemporaryDirectory(prefix="uns_pose_sfm_") as work:
+            result = run_sfm(self.frames_dir, self.sfm, masks_dir=self.masks, work_dir=Path(work))
+        write_sfm_video(result, self.frames_dir, self.out, self.category, sequence, self.masks)
+        total = len(result.image_names) + len(result.unregistered)
+        print(f"registered {len(result.image_names)} of {total} frames, {len(result.points)} points -> {Path(self.out) / self.category / sequence}")
+        if result.unregistered:
+            print("unregistered (left out of the annotations): " + json.dumps(result.unregistered))

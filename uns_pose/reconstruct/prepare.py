@@ -1,0 +1,188 @@
+"""The ``prepare`` stage: filter -> clean -> mesh for every video of a category, cached per video.
+
+Outputs under ``OUT/<category>/``: ``filter.json`` (every video: kept or rejected, each rule's
+value, the reason, or the error that stopped it) and, per kept video, ``<sequence>/mesh.ply``
+(world frame), ``<sequence>/points_clean.ply`` and ``<sequence>/prepare.json`` (stats and the
+cache key). A video is recomputed only when its inputs or the config change; one that failed
+is retried on the next run.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import trimesh
+from tqdm import tqdm
+
+from uns_pose.data.co3d import read_category
+from uns_pose.data.filters import FilterConfig, filter_video
+from uns_pose.data.images import write_point_cloud
+from uns_pose.data.types import Video
+from uns_pose.errors import UnsPoseError
+from uns_pose.io import atomic_write_bytes, atomic_write_json, config_key
+from uns_pose.reconstruct.config import ReconstructConfig
+from uns_pose.reconstruct.mesh import reconstruct_mesh
+
+CACHE_VERSION = 1
+
+
+@dataclass(frozen=True)
+class PrepareConfig:
+    """Filter and reconstruct every video of one category."""
+
+    category: str = "car"
+    """Category folder under ``data``."""
+    data: Path = Path("sample_data")
+    """CO3D-layout root."""
+    out: Path = Path("outputs")
+    """Where caches and results go (``OUT/<category>/...``)."""
+    filter: FilterConfig = field(default_factory=FilterConfig)
+    reconstruct: ReconstructConfig = field(default_factory=ReconstructConfig)
+    force: bool = False
+    """Recompute even when a cached result matches."""
+
+
+@dataclass(frozen=True)
+class VideoReport:
+    """What ``prepare`` did with one video (one row of the printed table)."""
+
+    sequence: str
+    kept: bool
+    reason: str
+    rules: dict = field(default_factory=dict)
+    error: str | None = None
+    points_in: int | None = None
+    points_kept: int | None = None
+    faces: int | None = None
+    watertight: bool | None = None
+    cached: bool = False
+    seconds: float = 0.0
+    timings: dict = field(default_factory=dict)
+
+    def to_json(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k not in ("sequence", "cached")}
+
+
+@dataclass(frozen=True)
+class PrepareReport:
+    category: str
+    out_dir: Path
+    videos: tuple[VideoReport, ...]
+
+    @property
+    def kept(self) -> list[str]:
+        return [v.sequence for v in self.videos if v.kept]
+
+
+def check_frames(video: Video) -> None:
+    """Every frame and mask exists, decodes, and has the annotated size (else UnsPoseError).
+
+    Images are decoded at 1/8 resolution (JPEG DCT scaling), which is fast and still catches
+    truncated or corrupt files."""
+    for frame in video.frames:
+        h, w = frame.image_size
+        if not frame.image_path.is_file():
+            raise UnsPoseError(f"sequence {video.sequence}: frame file {frame.image_path} is missing")
+        data = np.fromfile(frame.image_path, dtype=np.uint8)
+        small = cv2.imdecode(data, cv2.IMREAD_REDUCED_GRAYSCALE_8) if data.size else None
+        if small is None:
+            raise UnsPoseError(f"sequence {video.sequence}: frame file {frame.image_path} cannot be decoded (corrupt?)")
+        if small.shape != (-(-h // 8), -(-w // 8)):
+            raise UnsPoseError(f"{frame.image_path}: image size does not match the annotated {h}x{w} (HxW)")
+
+
+def _fingerprint(video: Video) -> list:
+    """Inputs that invalidate a cached result: cameras, and the size/mtime of every file."""
+    stat = lambda p: None if p is None or not Path(p).exists() else [Path(p).stat().st_size, Path(p).stat().st_mtime_ns]  # noqa: E731
+    return [
+        np.round(video.camera_from_world, 9).tolist(),
+        np.round(video.K, 6).tolist(),
+        [[stat(f.image_path), stat(f.mask_path)] for f in video.frames],
+        stat(video.point_cloud_path),
+    ]
+
+
+def _write_mesh(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:
+    data = trimesh.Trimesh(vertices, faces, process=False).export(file_type="ply")
+    atomic_write_bytes(path, data)
+
+
+def prepare_video(video: Video, config: PrepareConfig, out_dir: Path) -> VideoReport:
+    """Filter and, if kept, reconstruct one video; reuses ``out_dir/<seq>/`` when its key matches."""
+    seq_dir = out_dir / video.sequence
+    key = config_key({"version": CACHE_VERSION, "filter": config.filter, "reconstruct": config.reconstruct}, _fingerprint(video))
+    meta_path = seq_dir / "prepare.json"
+    if not config.force and meta_path.is_file():
+        try:
+            cached = json.loads(meta_path.read_text())
+            if cached.get("key") == key and (not cached["report"]["kept"] or (seq_dir / "mesh.ply").is_file()):
+                return VideoReport(sequence=video.sequence, cached=True, **cached["report"])
+        except (json.JSONDecodeError, KeyError, TypeError):
+            pass  # a damaged cache entry is recomputed
+    start = time.perf_counter()
+    check_frames(video)
+    masks = [video.mask(i) for i in range(len(video))]
+    verdict = filter_video(video, masks, config.filter)
+    rules = verdict.to_json()["rules"]
+    if not verdict.kept:
+        report = VideoReport(video.sequence, False, verdict.reason, rules, seconds=time.perf_counter() - start)
+    else:
+        points, _ = video.point_cloud()
+        mesh = reconstruct_mesh(points, video.camera_from_world, video.K, masks, config.reconstruct, name=video.sequence)
+        write_point_cloud(seq_dir / "points_clean.ply", mesh.points_clean)
+        _write_mesh(seq_dir / "mesh.ply", mesh.vertices, mesh.faces)
+        report = VideoReport(video.sequence, True, "kept", rules, points_in=mesh.points_in, points_kept=mesh.points_kept,
+                             faces=int(len(mesh.faces)), watertight=mesh.watertight, seconds=time.perf_counter() - start,
+                             timings={k: round(v, 4) for k, v in mesh.timings.items()})
+    atomic_write_json(meta_path, {"key": key, "report": report.to_json()})
+    return report
+
+
+def prepare_category(config: PrepareConfig, *, progress: bool = True) -> PrepareReport:
+    """Run ``prepare`` on every video of ``config.category``; a video that fails is reported with
+    its error and the others go on. Writes ``filter.json`` after every video, so nothing computed
+    is lost if the run stops."""
+    out_dir = Path(config.out) / config.category
+    category = read_category(Path(config.data), config.category)
+    reports: dict[str, VideoReport] = {
+        name: VideoReport(name, False, f"error: {msg}", error=msg) for name, msg in category.errors.items()
+    }
+
+    def save() -> None:
+        atomic_write_json(out_dir / "filter.json", {
+            "category": config.category,
+            "data": str(config.data),
+            "config": {"filter": config.filter, "reconstruct": config.reconstruct},
+            "videos": {name: reports[name].to_json() for name in sorted(reports)},
+        })
+
+    bar = tqdm(category.videos, desc=f"prepare {config.category}", unit="video", disable=not progress)
+    for video in bar:
+        bar.set_postfix_str(video.sequence)
+        try:
+            reports[video.sequence] = prepare_video(video, config, out_dir)
+        except UnsPoseError as exc:
+            reports[video.sequence] = VideoReport(video.sequence, False, f"error: {exc}", error=str(exc))
+        save()
+    save()
+    return PrepareReport(config.category, out_dir, tuple(reports[n] for n in sorted(reports)))
+
+
+def format_table(report: PrepareReport) -> str:
+    """The table ``prepare`` prints: verdict and reason, points before/after cleaning, faces, watertight."""
+    head = f"{'sequence':<24} {'verdict':<8} {'points in':>9} {'kept':>6} {'faces':>5} {'watertight':>10} {'time':>6}  reason"
+    lines = [head, "-" * len(head)]
+    for v in report.videos:
+        verdict = "kept" if v.kept else ("error" if v.error else "rejected")
+        fmt = lambda x: "-" if x is None else str(x)  # noqa: E731
+        seconds = "cached" if v.cached else f"{v.seconds:.1f}s"
+        lines.append(f"{v.sequence:<24} {verdict:<8} {fmt(v.points_in):>9} {fmt(v.points_kept):>6} {fmt(v.faces):>5} "
+                     f"{fmt(v.watertight):>10} {seconds:>6}  {'' if v.kept else v.reason}")
+    kept = len(report.kept)
+    lines.append(f"{kept} of {len(report.videos)} videos kept; results in {report.out_dir}")
+    return "\n".join(lines)
