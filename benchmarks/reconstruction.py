@@ -16,6 +16,7 @@ import torch
 
 from uns_pose.data.co3d import read_category
 from uns_pose.data.filters import FilterConfig, filter_video
+from uns_pose.errors import UnsPoseError
 from uns_pose.geometry.cameras import ndc_to_opencv
 from uns_pose.geometry.rasterizer import rasterize
 from uns_pose.reconstruct.config import ReconstructConfig
@@ -110,17 +111,18 @@ def bench_sfm() -> None:
         seconds = time.perf_counter() - t0
         errors = relative_rotation_errors(result.camera_from_world, gt[[names.index(n) for n in result.image_names]])
         print(f"| {label} | {len(result.image_names)}/20 | {np.median(errors):.2f} | {errors.max():.2f} | {len(result.points)} | {seconds:.1f} |")
-    print("\n## Structure from motion, real CO3D frames (10 per sequence, no GT cameras), uns_pose SfmConfig()\n")
-    print("| sequence | registered | points | time (s) |")
-    print("|---|---|---|---|")
+    print("\n## Structure from motion, real CO3D frames (10 per sequence, no GT cameras)\n")
+    print("| sequence | config | registered | points | time (s) |")
+    print("|---|---|---|---|---|")
     for seq in sorted((SHARED / "co3d_frames").glob("*/*")):
-        t0 = time.perf_counter()
-        try:
-            result = run_sfm(seq / "images", SfmConfig())
-            registered, points = len(result.image_names), len(result.points)
-        except Exception as exc:  # report, do not stop the table
-            registered, points = f"0 ({exc})", 0
-        print(f"| {seq.parent.name}/{seq.name} | {registered}/10 | {points} | {time.perf_counter() - t0:.1f} |")
+        for label, config in (("SfmConfig()", SfmConfig()), ("SfmConfig(max_ratio=0.9)", SfmConfig(max_ratio=0.9))):
+            t0 = time.perf_counter()
+            try:
+                result = run_sfm(seq / "images", config)
+                registered, points = len(result.image_names), len(result.points)
+            except UnsPoseError:  # no model at all: report, do not stop the table
+                registered, points = 0, 0
+            print(f"| {seq.parent.name}/{seq.name} | {label} | {registered}/10 | {points} | {time.perf_counter() - t0:.1f} |", flush=True)
 
 
 def main() -> None:

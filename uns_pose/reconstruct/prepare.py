@@ -92,7 +92,8 @@ def check_frames(video: Video) -> None:
         small = cv2.imdecode(data, cv2.IMREAD_REDUCED_GRAYSCALE_8) if data.size else None
         if small is None:
             raise UnsPoseError(f"sequence {video.sequence}: frame file {frame.image_path} cannot be decoded (corrupt?)")
-        if small.shape != (-(-h // 8), -(-w // 8)):
+        # JPEG rounds the 1/8 size up, other formats down.
+        if small.shape[0] not in (h // 8, -(-h // 8)) or small.shape[1] not in (w // 8, -(-w // 8)):
             raise UnsPoseError(f"{frame.image_path}: image size does not match the annotated {h}x{w} (HxW)")
 
 

@@ -32,11 +32,15 @@ class SfmConfig:
     """pycolmap options that matter for short object-centric videos."""
 
     single_camera: bool = True
-    """All frames share one camera (one lens, fixed zoom)."""
+    """All frames share one camera (one lens, fixed zoom); ignored when frame sizes differ."""
     max_image_size: int = 1000
     """Longest image side used for feature extraction, pixels (-1: full size)."""
     max_num_features: int = 8192
     """SIFT features per image."""
+    affine_features: bool = False
+    """SIFT with affine shape estimation and domain-size pooling (slower, more wide-baseline matches)."""
+    max_ratio: float = 0.8
+    """Lowe's ratio test of the SIFT matcher."""
     guided_matching: bool = True
     """Re-match with the estimated two-view geometry (more inliers on wide baselines)."""
     matcher: str = "exhaustive"
@@ -153,8 +157,11 @@ def run_sfm(frames_dir: Path, config: SfmConfig = SfmConfig(), *, masks_dir: Pat
         extraction = pycolmap.FeatureExtractionOptions()
         extraction.max_image_size = config.max_image_size
         extraction.sift.max_num_features = config.max_num_features
+        extraction.sift.estimate_affine_shape = config.affine_features
+        extraction.sift.domain_size_pooling = config.affine_features
         matching = pycolmap.FeatureMatchingOptions()
         matching.guided_matching = config.guided_matching
+        matching.sift.max_ratio = config.max_ratio
         pipeline = pycolmap.IncrementalPipelineOptions()
         pipeline.random_seed = config.seed
         pipeline.min_model_size = 3
@@ -162,9 +169,28 @@ def run_sfm(frames_dir: Path, config: SfmConfig = SfmConfig(), *, masks_dir: Pat
         pipeline.mapper.abs_pose_min_num_inliers = config.abs_pose_min_num_inliers
         pipeline.mapper.abs_pose_min_inlier_ratio = config.abs_pose_min_inlier_ratio
         pipeline.mapper.init_min_tri_angle = config.init_min_tri_angle
-        mode = pycolmap.CameraMode.SINGLE if config.single_camera else pycolmap.CameraMode.AUTO
+        # A video has one lens, but CO3D frames are often cropped by a pixel or two. When sizes
+        # differ by <= 2 %, SfM runs on copies cropped at the bottom/right to the common size (the
+        # origin, hence K, is unchanged); otherwise pycolmap groups frames by size itself.
+        from PIL import Image
+
+        sizes = []
+        for name in names:
+            with Image.open(frames_dir / name) as im:
+                sizes.append(im.size)
+        sizes = np.array(sizes)
+        common = sizes.min(0)
+        single = config.single_camera and bool(((sizes.max(0) - common) <= 0.02 * common).all())
+        image_dir = frames_dir
+        if single and len(np.unique(sizes, axis=0)) > 1:
+            image_dir = work / "cropped"
+            image_dir.mkdir(exist_ok=True)
+            for name in names:
+                image = cv2.imread(str(frames_dir / name), cv2.IMREAD_COLOR)
+                cv2.imwrite(str(image_dir / name), image[: common[1], : common[0]], [cv2.IMWRITE_JPEG_QUALITY, 98])
+        mode = pycolmap.CameraMode.SINGLE if single else pycolmap.CameraMode.AUTO
         with _quiet_stderr(quiet):
-            pycolmap.extract_features(database, frames_dir, image_names=names, camera_mode=mode,
+            pycolmap.extract_features(database, image_dir, image_names=names, camera_mode=mode,
                                       reader_options=reader, extraction_options=extraction)
             if config.matcher == "sequential":
                 pycolmap.match_sequential(database, matching_options=matching)
@@ -172,7 +198,7 @@ def run_sfm(frames_dir: Path, config: SfmConfig = SfmConfig(), *, masks_dir: Pat
                 pycolmap.match_exhaustive(database, matching_options=matching)
             else:
                 raise UnsPoseError(f"matcher {config.matcher!r}: expected 'exhaustive' or 'sequential'")
-            models = pycolmap.incremental_mapping(database, frames_dir, work / "sparse", options=pipeline)
+            models = pycolmap.incremental_mapping(database, image_dir, work / "sparse", options=pipeline)
         if not models:
             raise UnsPoseError(f"{frames_dir}: structure from motion registered no frames (too little overlap or texture?)")
         model = max(models.values(), key=lambda r: r.num_reg_images())
