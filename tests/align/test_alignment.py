@@ -1,0 +1,91 @@
+import math
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+from scipy.spatial.transform import Rotation
+
+from uns_pose.align import AlignConfig, PairSolver, align_pair
+from uns_pose.align.distances import pair_terms, validity, vertex_feature_distances
+from uns_pose.errors import UnsPoseError
+from uns_pose.features.neural_mesh import NeuralMesh
+
+
+def _mesh(name="a", seed=0, views=3, dim=8):
+    rng = np.random.default_rng(seed)
+    m = trimesh.creation.box(extents=[2.0, 1.0, 0.6]).subdivide().subdivide()
+    V = len(m.vertices)
+    base = rng.normal(size=(V, 1, dim))
+    feats = base + 0.01 * rng.normal(size=(V, views, dim))
+    return NeuralMesh(name, np.asarray(m.vertices, float), np.asarray(m.faces), feats.astype(np.float16),
+                      np.ones((V, views), bool), np.tile(np.arange(views, dtype=np.int32), (V, 1)), "test")
+
+
+def _transformed_copy(mesh, seed=1):
+    rng = np.random.default_rng(seed)
+    S = np.eye(4)
+    S[:3, :3] = 1.7 * Rotation.random(random_state=seed).as_matrix()
+    S[:3, 3] = rng.normal(size=3) * 3
+    perm = rng.permutation(len(mesh.vertices))
+    inv = np.argsort(perm)
+    verts = (mesh.vertices @ S[:3, :3].T + S[:3, 3])[perm]
+    return NeuralMesh("b", verts, inv[mesh.faces], mesh.features[perm], mesh.valid[perm], mesh.view_ids[perm], "test"), S
+
+
+def test_identical_meshes_have_zero_cyclic_distance():
+    mesh = _mesh()
+    terms = pair_terms(mesh, mesh)
+    assert torch.equal(terms.psi_source, torch.arange(len(mesh.vertices)))
+    assert torch.all(terms.cyclic_source == 0) and torch.all(terms.cyclic_reference == 0)
+
+
+@pytest.mark.parametrize("refine", [False, True])
+def test_rotated_scaled_permuted_copy_is_recovered(refine):
+    mesh = _mesh()
+    copy, reference_from_source = _transformed_copy(mesh)
+    result = align_pair(mesh, copy, AlignConfig(num_hypotheses=50, refine=refine))
+    np.testing.assert_allclose(result.reference_from_source, reference_from_source, atol=1e-4)
+    assert result.loss < 1e-4
+    assert result.correspondences.shape[1] == 2 and len(result.correspondence_weights) == len(result.correspondences)
+
+
+def test_mean_min_and_min_min_by_hand():
+    a = torch.tensor([[[0.0], [10.0]]])  # one vertex, two views: features 0 and 10
+    b = torch.tensor([[[1.0], [2.0]]])
+    valid = torch.ones(1, 2, dtype=torch.bool)
+    assert vertex_feature_distances(a, valid, b, valid, "min_min").item() == pytest.approx(1.0)
+    # a->b: mean(min(1, 2), min(9, 8)) = 4.5; b->a: mean(1, 2) = 1.5; mean-min = 3.
+    assert vertex_feature_distances(a, valid, b, valid, "mean_min").item() == pytest.approx(3.0)
+    unseen = torch.zeros(1, 2, dtype=torch.bool)
+    assert math.isinf(vertex_feature_distances(a, unseen, b, valid).item())
+
+
+def test_validity_and_uniform_limit():
+    rho = validity(torch.tensor([0.1]), torch.tensor([0.3]), 0.5)
+    assert rho.item() == pytest.approx(-(0.4) / (2 * 0.5 * 2))
+    assert validity(torch.tensor([0.1]), torch.tensor([0.3]), float("inf")).item() == 0.0
+
+
+def test_rescoring_for_alpha_and_tau_reuses_the_hypotheses():
+    mesh = _mesh()
+    copy, _ = _transformed_copy(mesh)
+    solver = PairSolver(mesh, copy, AlignConfig(num_hypotheses=100))
+    hyps = solver.hypotheses
+    a, b = solver.solve(alpha=0.0), solver.solve(alpha=1.0, tau=float("inf"))
+    assert solver.hypotheses is hyps and len(a.losses) == len(b.losses) == len(hyps.rotation)
+    assert not np.allclose(a.losses, b.losses)
+
+
+def test_bad_pairs():
+    mesh = _mesh()
+    tiny = NeuralMesh("tiny", mesh.vertices[:3], np.zeros((0, 3), int), mesh.features[:3], mesh.valid[:3], mesh.view_ids[:3], "test")
+    with pytest.raises(UnsPoseError, match="at least 4"):
+        pair_terms(tiny, mesh)
+    unseen = NeuralMesh("unseen", mesh.vertices, mesh.faces, mesh.features, np.zeros_like(mesh.valid), mesh.view_ids, "test")
+    with pytest.raises(UnsPoseError, match="no vertex was seen"):
+        pair_terms(unseen, mesh)
+    bad = mesh.features.copy()
+    bad[0, 0, 0] = np.nan
+    with pytest.raises(UnsPoseError, match="NaN"):
+        pair_terms(NeuralMesh("nan", mesh.vertices, mesh.faces, bad, mesh.valid, mesh.view_ids, "test"), mesh)

@@ -1,0 +1,146 @@
+"""Category alignment: every video into one canonical frame with an automatic reference choice and
+an unsupervised failure score per video.
+
+All pairs are aligned once (i < j; j -> i is the inverse). A reference r is scored by the *cycle
+inconsistency* of its alignments: for a source s, the median over the other videos k of the
+angle between the direct rotation r <- s and the composition r <- k <- s. The reference with the
+lowest mean inconsistency is chosen (no hand-picked reference), and each video's inconsistency
+under it is its failure score (degrees; high = suspicious). The same criterion picks the loss
+variant (alpha, tau) among a few candidates, because which one works depends on the features.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from itertools import combinations
+
+import numpy as np
+from tqdm import tqdm
+
+from uns_pose.align.config import AlignConfig
+from uns_pose.align.ransac import PairSolver
+from uns_pose.errors import UnsPoseError
+from uns_pose.features.neural_mesh import NeuralMesh
+
+DEFAULT_VARIANTS = ((0.2, 0.01), (0.2, 0.1), (0.2, math.inf))
+"""(alpha, tau) candidates for the automatic choice: the paper's weighting, a softer one, uniform weights.
+Geometry alone (alpha = 0) is not a candidate: it cannot break a shape's symmetries, so its
+alignments can be wrong yet cycle-consistent (all flipped alike), which fools the criterion."""
+
+
+def rotation_of(T: np.ndarray) -> np.ndarray:
+    """Rotation part of a similarity (..., 4, 4) or (..., 3, 3), scale removed."""
+    M = T[..., :3, :3]
+    return M / np.cbrt(np.linalg.det(M))[..., None, None]
+
+
+def rotation_angle_deg(R_a: np.ndarray, R_b: np.ndarray) -> np.ndarray:
+    """Angle (degrees) of R_a^T R_b: arccos(clip((tr(R_a^T R_b) - 1) / 2, -1, 1))."""
+    cos = (np.einsum("...ij,...ij->...", R_a, R_b) - 1) / 2
+    return np.degrees(np.arccos(np.clip(cos, -1, 1)))
+
+
+@dataclass(frozen=True)
+class CategoryAlignment:
+    """Every video's transform into the reference's world (= the canonical frame).
+
+    Attributes:
+        reference: the chosen reference sequence.
+        reference_from_source: {sequence: (4, 4)}; the reference maps to the identity.
+        failure_score: {sequence: degrees of cycle inconsistency under the reference}.
+        loss: {sequence: weighted loss of its alignment to the reference}.
+        reference_scores: {candidate: mean cycle inconsistency (degrees)}.
+        alpha, tau: the loss variant used; variant_scores: {(alpha, tau): best mean inconsistency}.
+        pairwise: {(target, source): (4, 4) target_from_source} for every ordered pair.
+    """
+
+    reference: str
+    reference_from_source: dict
+    failure_score: dict
+    loss: dict
+    reference_scores: dict
+    alpha: float
+    tau: float
+    variant_scores: dict = field(default_factory=dict)
+    pairwise: dict = field(default_factory=dict)
+
+
+def cycle_inconsistency(pairwise: dict, names: list[str], reference: str) -> dict[str, float]:
+    """{source: median_k angle(R_{r<-s}, R_{r<-k} R_{k<-s})} for every source != reference."""
+    out = {}
+    for s in names:
+        if s == reference:
+            continue
+        direct = rotation_of(pairwise[(reference, s)])
+        via = [rotation_of(pairwise[(reference, k)] @ pairwise[(k, s)]) for k in names if k not in (reference, s)]
+        out[s] = float(np.median(rotation_angle_deg(direct[None], np.stack(via)))) if via else 0.0
+    return out
+
+
+def pairwise_transforms(solvers: dict, alpha: float, tau: float, refine: bool) -> tuple[dict, dict]:
+    """All ordered-pair transforms and losses from the cached solvers of pairs (i, j), i < j."""
+    transforms, losses = {}, {}
+    for (src, ref), solver in solvers.items():
+        result = solver.solve(alpha=alpha, tau=tau, refine_best=refine)
+        transforms[(ref, src)] = result.reference_from_source
+        transforms[(src, ref)] = np.linalg.inv(result.reference_from_source)
+        losses[(ref, src)] = losses[(src, ref)] = result.loss
+    return transforms, losses
+
+
+def choose_reference(pairwise: dict, names: list[str]) -> tuple[str, dict[str, float]]:
+    scores = {r: float(np.mean(list(cycle_inconsistency(pairwise, names, r).values()))) for r in names}
+    return min(scores, key=lambda r: (scores[r], r)), scores
+
+
+def align_category(meshes: list[NeuralMesh], config: AlignConfig = AlignConfig(), *, variants=DEFAULT_VARIANTS,
+                   reference: str | None = None, progress: bool = True, solvers: dict | None = None) -> CategoryAlignment:
+    """Align all ``meshes`` (>= 2) into one frame.
+
+    Args:
+        config: pairwise settings; its (alpha, tau) is one of the candidates.
+        variants: (alpha, tau) candidates chosen among by cycle consistency; ``()`` uses config's only.
+        reference: force this reference instead of the automatic choice.
+        solvers: precomputed {(source, reference): PairSolver} to reuse (the viewer, the benchmark).
+    """
+    names = [m.sequence for m in meshes]
+    if len(names) < 2:
+        raise UnsPoseError(f"{len(names)} video(s) to align; expected at least 2")
+    if reference is not None and reference not in names:
+        raise UnsPoseError(f"reference {reference!r} is not among the aligned videos: {', '.join(names)}")
+    if solvers is None:
+        solvers = build_solvers(meshes, config, progress=progress)
+    candidates = [(config.alpha, config.tau)] + [v for v in variants if v != (config.alpha, config.tau)]
+    best = None
+    variant_scores = {}
+    for alpha, tau in candidates:
+        pairwise, losses = pairwise_transforms(solvers, alpha, tau, config.refine)
+        ref, scores = (reference, {reference: float(np.mean(list(cycle_inconsistency(pairwise, names, reference).values())))}) \
+            if reference is not None else choose_reference(pairwise, names)
+        variant_scores[(alpha, tau)] = scores[ref]
+        if best is None or scores[ref] < best[0]:
+            best = (scores[ref], alpha, tau, ref, scores, pairwise, losses)
+    _, alpha, tau, ref, scores, pairwise, losses = best
+    failure = cycle_inconsistency(pairwise, names, ref)
+    return CategoryAlignment(
+        reference=ref,
+        reference_from_source={s: (np.eye(4) if s == ref else pairwise[(ref, s)]) for s in names},
+        failure_score={s: failure.get(s, 0.0) for s in names},
+        loss={s: (0.0 if s == ref else losses[(ref, s)]) for s in names},
+        reference_scores=scores,
+        alpha=alpha,
+        tau=tau,
+        variant_scores=variant_scores,
+        pairwise=pairwise,
+    )
+
+
+def build_solvers(meshes: list[NeuralMesh], config: AlignConfig, *, progress: bool = True) -> dict:
+    """{(source, reference): PairSolver} for every pair i < j (the expensive, alpha/tau-free part).
+    A pair that cannot be aligned (no overlap) raises UnsPoseError naming both videos."""
+    pairs = list(combinations(range(len(meshes)), 2))
+    solvers = {}
+    for i, j in tqdm(pairs, desc="align pairs", unit="pair", disable=not progress):
+        solvers[(meshes[i].sequence, meshes[j].sequence)] = PairSolver(meshes[i], meshes[j], config)
+    return solvers

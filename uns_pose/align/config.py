@@ -1,0 +1,37 @@
+"""Configuration of the pairwise and category alignment (paper §3.2)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class AlignConfig:
+    """Pairwise alignment source -> reference."""
+
+    alpha: float = 0.2
+    """Weight of the appearance term: L = (1 - alpha) D*geo + alpha D*app."""
+    tau: float = 0.01
+    """Temperature of the cyclic weights in the paper's formula rho = -(d_i + d_j) / (2 tau (D_s + D_r)),
+    w = softmax(rho). Small = few, cycle-consistent correspondences; inf = uniform weights. (We read
+    the official tau = 100 as the sharpness 1 / tau.)"""
+    vertex_distance: str = "mean_min"
+    """Distance between two vertices' view-feature sets: ``mean_min`` (symmetric mean of nearest
+    view distances, the official default) or ``min_min`` (the ablation)."""
+    num_hypotheses: int = 1000
+    """RANSAC hypotheses of ``sample_size`` appearance correspondences each."""
+    sample_size: int = 4
+    """Correspondences per hypothesis (Umeyama with scale)."""
+    geometric_hypotheses: bool = True
+    """Add principal-axes seeds (4 proper sign flips, ICP-polished) to the RANSAC pool."""
+    refine: bool = False
+    """Polish the best hypothesis by gradient steps on the similarity through the weighted loss."""
+    refine_steps: int = 20
+    refine_lr: float = 2e-2
+    seed: int = 0
+    """Seed of the RANSAC samples."""
+
+    @property
+    def uniform(self) -> bool:
+        return math.isinf(self.tau)

@@ -1,0 +1,123 @@
+"""Transform-independent parts of the alignment loss (paper §3.2): vertex feature distances,
+appearance nearest neighbours psi, 3D cyclic distances, and the cyclic weights.
+
+All 3D quantities are in *normalised* coordinates (each mesh centred and divided by its
+diameter), so distances are fractions of a diameter.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from uns_pose.errors import UnsPoseError
+from uns_pose.features.neural_mesh import NeuralMesh
+
+
+def vertex_feature_distances(features_a: torch.Tensor, valid_a: torch.Tensor, features_b: torch.Tensor, valid_b: torch.Tensor,
+                             mode: str = "mean_min") -> torch.Tensor:
+    """Distance between the view-feature sets of every vertex pair.
+
+    Args:
+        features_a: (Va, M, D) view features; valid_a: (Va, M) bool. Same for b.
+        mode: ``mean_min`` — 0.5 (mean_k min_l |f_ak - f_bl| + mean_l min_k |f_ak - f_bl|);
+            ``min_min`` — min_{k,l} |f_ak - f_bl|.
+    Returns:
+        (Va, Vb) distances; ``inf`` where either vertex has no view.
+    """
+    Va, M, D = features_a.shape
+    Vb, N, _ = features_b.shape
+    fa = features_a.reshape(Va * M, D).float()
+    fb = features_b.reshape(Vb * N, D).float()
+    d = torch.cdist(fa, fb).reshape(Va, M, Vb, N)
+    inf = torch.tensor(float("inf"))
+    d = torch.where(valid_a[:, :, None, None] & valid_b[None, None, :, :], d, inf)
+    if mode == "min_min":
+        return d.amin(dim=(1, 3))
+    if mode != "mean_min":
+        raise UnsPoseError(f"vertex_distance {mode!r}: expected 'mean_min' or 'min_min'")
+    a_to_b = d.amin(3)  # (Va, M, Vb): nearest b-view for each a-view
+    b_to_a = d.amin(1)  # (Va, Vb, N)
+    count_a = valid_a.sum(1).clamp(min=1).float()[:, None]
+    count_b = valid_b.sum(1).clamp(min=1).float()[None, :]
+    mean_a = torch.where(valid_a[:, :, None], a_to_b, 0.0).sum(1) / count_a
+    mean_b = torch.where(valid_b[None, :, :], b_to_a, 0.0).sum(2) / count_b
+    out = 0.5 * (mean_a + mean_b)
+    seen = valid_a.any(1)[:, None] & valid_b.any(1)[None, :]
+    return torch.where(seen, out, inf)
+
+
+@dataclass(frozen=True)
+class PairTerms:
+    """What a pair needs that does not depend on the transform.
+
+    Attributes:
+        source, reference: (Vs, 3), (Vr, 3) normalised vertices (centred, divided by the diameter).
+        psi_source: (Vs,) appearance nearest neighbour in the reference of each source vertex (-1: unseen).
+        psi_reference: (Vr,) the same for reference vertices.
+        cyclic_source, cyclic_reference: (Vs,), (Vr,) 3D cyclic distances (normalised units; inf: unseen).
+        feature_distance: (Vs, Vr) vertex feature distances.
+        normalise_source, normalise_reference: (4, 4) maps world -> normalised coordinates.
+    """
+
+    source: torch.Tensor
+    reference: torch.Tensor
+    psi_source: torch.Tensor
+    psi_reference: torch.Tensor
+    cyclic_source: torch.Tensor
+    cyclic_reference: torch.Tensor
+    feature_distance: torch.Tensor
+    normalise_source: np.ndarray
+    normalise_reference: np.ndarray
+
+
+def normaliser(vertices: np.ndarray) -> np.ndarray:
+    """(4, 4) similarity that centres ``vertices`` (V, 3) on their mean and divides by the diameter."""
+    from scipy.spatial.distance import pdist
+
+    diameter = float(pdist(vertices).max()) if len(vertices) > 1 else 0.0
+    if not np.isfinite(diameter) or diameter <= 0:
+        raise UnsPoseError("mesh has zero extent; expected at least 4 distinct vertices")
+    N = np.eye(4) / diameter
+    N[3, 3] = 1.0
+    N[:3, 3] = -vertices.mean(0) / diameter
+    return N
+
+
+def pair_terms(source: NeuralMesh, reference: NeuralMesh, mode: str = "mean_min") -> PairTerms:
+    """Compute the transform-independent terms of aligning ``source`` onto ``reference``."""
+    for mesh in (source, reference):
+        if len(mesh.vertices) < 4:
+            raise UnsPoseError(f"sequence {mesh.sequence}: mesh has {len(mesh.vertices)} vertices, expected at least 4")
+        if not mesh.seen.any():
+            raise UnsPoseError(f"sequence {mesh.sequence}: no vertex was seen in any frame")
+        if not np.isfinite(mesh.features[mesh.valid].astype(np.float32)).all():
+            raise UnsPoseError(f"sequence {mesh.sequence}: NaN or inf in the vertex features")
+    Ns, Nr = normaliser(source.vertices), normaliser(reference.vertices)
+    vs = torch.tensor(source.vertices @ Ns[:3, :3].T + Ns[:3, 3], dtype=torch.float32)
+    vr = torch.tensor(reference.vertices @ Nr[:3, :3].T + Nr[:3, 3], dtype=torch.float32)
+    dist = vertex_feature_distances(torch.from_numpy(source.features.astype(np.float32)), torch.from_numpy(source.valid),
+                                    torch.from_numpy(reference.features.astype(np.float32)), torch.from_numpy(reference.valid), mode)
+    finite = torch.isfinite(dist)
+    if not finite.any():
+        raise UnsPoseError(f"pair {source.sequence} -> {reference.sequence}: no overlap (no vertex pair has features on both sides)")
+    psi_s = torch.where(finite.any(1), dist.argmin(1), torch.tensor(-1))
+    psi_r = torch.where(finite.any(0), dist.argmin(0), torch.tensor(-1))
+    # Cyclic distance: i -> psi(i) = j -> psi(j) = i'; |v_i - v_i'| measured in i's own mesh.
+    inf = torch.tensor(float("inf"))
+    back_s = psi_r[psi_s.clamp(min=0)]
+    cyc_s = torch.where((psi_s >= 0) & (back_s >= 0), (vs - vs[back_s.clamp(min=0)]).norm(dim=1), inf)
+    back_r = psi_s[psi_r.clamp(min=0)]
+    cyc_r = torch.where((psi_r >= 0) & (back_r >= 0), (vr - vr[back_r.clamp(min=0)]).norm(dim=1), inf)
+    return PairTerms(vs, vr, psi_s, psi_r, cyc_s, cyc_r, dist, Ns, Nr)
+
+
+def validity(cyclic_i: torch.Tensor, cyclic_j: torch.Tensor, tau: float) -> torch.Tensor:
+    """rho(i, j) = -(d_cyc(i) + d_cyc(j)) / (2 tau (D_s + D_r)); with normalised meshes D_s = D_r = 1.
+    ``inf`` tau gives zeros (uniform weights); unseen vertices give -inf."""
+    total = cyclic_i + cyclic_j
+    if np.isinf(tau):
+        return torch.where(torch.isfinite(total), torch.zeros_like(total), torch.full_like(total, -float("inf")))
+    return -total / (2.0 * tau * 2.0)

@@ -1,0 +1,263 @@
+"""RANSAC over appearance correspondences + Umeyama (similarity), all hypotheses scored in one
+batch, optional gradient refinement (paper §3.2; kornia-style sample -> estimate -> verify -> polish).
+
+The split mirrors what depends on what: :func:`pair_terms` (features, psi, cyclic distances) and
+:func:`make_hypotheses` (transforms and their Euclidean nearest neighbours) do not depend on
+alpha or tau, so :func:`score_hypotheses` — a few gathers and weighted sums — is all a change of
+alpha/tau costs (the viewer's live rerun).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import roma
+import torch
+
+from uns_pose.align.config import AlignConfig
+from uns_pose.align.distances import PairTerms, pair_terms, validity
+from uns_pose.features.neural_mesh import NeuralMesh
+
+ORIGINS = ("appearance", "geometric", "refined")
+
+
+@dataclass(frozen=True)
+class Hypotheses:
+    """H similarity hypotheses (normalised frames) and their transform-dependent distances.
+
+    Attributes:
+        rotation (H, 3, 3), translation (H, 3), scale (H,): ``x_ref = s R x_src + t``.
+        origin: (H,) index into ORIGINS.
+        nn_source (H, Vs) / dist_source (H, Vs): Euclidean nearest reference vertex of each transformed source vertex.
+        nn_reference (H, Vr) / dist_reference (H, Vr): nearest transformed source vertex of each reference vertex.
+        app_source (H, Vs): |T v_i - v_psi(i)|; app_reference (H, Vr): |T v_psi(j) - v_j|.
+    """
+
+    rotation: torch.Tensor
+    translation: torch.Tensor
+    scale: torch.Tensor
+    origin: torch.Tensor
+    nn_source: torch.Tensor
+    dist_source: torch.Tensor
+    nn_reference: torch.Tensor
+    dist_reference: torch.Tensor
+    app_source: torch.Tensor
+    app_reference: torch.Tensor
+
+
+@dataclass(frozen=True)
+class PairAlignment:
+    """Result of aligning a source neural mesh onto a reference.
+
+    Attributes:
+        reference_from_source: (4, 4) similarity in world units (x_ref_world = T x_src_world).
+        loss: weighted loss L of the chosen transform (normalised units).
+        origin: ``appearance``, ``geometric`` or ``refined``.
+        losses: (H,) loss of every hypothesis.
+        correspondences: (K, 2) appearance pairs (source vertex, reference vertex), both directions.
+        correspondence_weights: (K,) their weights (softmax, summing to the appearance share).
+        weights_source (Vs,), weights_reference (Vr,): each vertex's appearance-correspondence weight x its count (1 = average).
+    """
+
+    source: str
+    reference: str
+    reference_from_source: np.ndarray
+    loss: float
+    origin: str
+    losses: np.ndarray
+    correspondences: np.ndarray
+    correspondence_weights: np.ndarray
+    weights_source: np.ndarray
+    weights_reference: np.ndarray
+
+
+def _nearest(points: torch.Tensor, targets: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """points (H, P, 3), targets (H, Q, 3) or (Q, 3) -> nearest index (H, P) and distance (H, P)."""
+    d = torch.cdist(points, targets.expand(points.shape[0], -1, -1) if targets.ndim == 2 else targets)
+    dist, idx = d.min(-1)
+    return idx, dist
+
+
+def _transform(R: torch.Tensor, t: torch.Tensor, s: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """s R x + t for hypotheses (H, ...) and points (P, 3) -> (H, P, 3)."""
+    return s[:, None, None] * torch.einsum("hij,pj->hpi", R, x) + t[:, None, :]
+
+
+def _inverse(R, t, s):
+    Ri = R.transpose(-1, -2)
+    return Ri, -torch.einsum("hij,hj->hi", Ri, t) / s[:, None], 1.0 / s
+
+
+def principal_axes_seeds(source: torch.Tensor, reference: torch.Tensor, icp_steps: int = 15) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Principal-axes alignment with the 4 proper sign flips, each polished by similarity ICP.
+
+    source (Vs, 3), reference (Vr, 3) -> rotation (4, 3, 3), translation (4, 3), scale (4,)."""
+    def axes(x):
+        c = x.mean(0)
+        _, _, Vt = torch.linalg.svd(x - c, full_matrices=False)
+        return c, Vt.T, (x - c).norm(dim=1).pow(2).mean().sqrt()
+
+    cs, Es, rs = axes(source)
+    cr, Er, rr = axes(reference)
+    flips = torch.tensor([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], dtype=source.dtype)
+    R = torch.stack([Er @ torch.diag(f) @ Es.T for f in flips])
+    R = R * torch.linalg.det(R)[:, None, None].sign()  # keep proper rotations if the bases differ in handedness
+    s = (rr / rs).expand(4).clone()
+    t = cr - s[:, None] * torch.einsum("hij,j->hi", R, cs)
+    for _ in range(icp_steps):
+        moved = _transform(R, t, s, source)
+        idx, _ = _nearest(moved, reference)
+        R, t, s = roma.rigid_points_registration(source.expand(4, -1, -1), reference[idx], compute_scaling=True)
+    return R, t, s
+
+
+def make_hypotheses(terms: PairTerms, config: AlignConfig) -> Hypotheses:
+    """Sample, estimate (Umeyama with scale) and precompute the nearest neighbours of every hypothesis."""
+    gen = torch.Generator().manual_seed(config.seed)
+    usable = torch.nonzero(terms.psi_source >= 0).squeeze(1)
+    H = config.num_hypotheses
+    picks = torch.stack([usable[torch.randperm(len(usable), generator=gen)[: config.sample_size]] for _ in range(H)]) \
+        if len(usable) >= config.sample_size else torch.zeros(0, config.sample_size, dtype=torch.long)
+    x = terms.source[picks]
+    y = terms.reference[terms.psi_source[picks]]
+    R, t, s = roma.rigid_points_registration(x, y, compute_scaling=True) if len(picks) else (torch.zeros(0, 3, 3), torch.zeros(0, 3), torch.zeros(0))
+    origin = torch.zeros(len(R), dtype=torch.long)
+    if config.geometric_hypotheses:
+        Rg, tg, sg = principal_axes_seeds(terms.source, terms.reference)
+        R, t, s = torch.cat([R, Rg]), torch.cat([t, tg]), torch.cat([s, sg])
+        origin = torch.cat([origin, torch.ones(4, dtype=torch.long)])
+    ok = torch.isfinite(R).all(-1).all(-1) & torch.isfinite(t).all(-1) & (s > 1e-3) & (s < 1e3)
+    R, t, s, origin = R[ok], t[ok], s[ok], origin[ok]
+    return _neighbours(terms, R, t, s, origin)
+
+
+def _neighbours(terms: PairTerms, R, t, s, origin, chunk: int = 256) -> Hypotheses:
+    out = {k: [] for k in ("nn_s", "d_s", "nn_r", "d_r", "a_s", "a_r")}
+    Ri, ti, si = _inverse(R, t, s)
+    psi_s, psi_r = terms.psi_source.clamp(min=0), terms.psi_reference.clamp(min=0)
+    for k in range(0, len(R), chunk):
+        sl = slice(k, k + chunk)
+        moved = _transform(R[sl], t[sl], s[sl], terms.source)  # (h, Vs, 3) in the reference frame
+        d = torch.cdist(moved, terms.reference.expand(moved.shape[0], -1, -1))  # (h, Vs, Vr), both directions at once
+        d_s, nn_s = d.min(2)
+        d_r, nn_r = d.min(1)
+        out["nn_s"].append(nn_s), out["d_s"].append(d_s), out["nn_r"].append(nn_r), out["d_r"].append(d_r)
+        out["a_s"].append((moved - terms.reference[psi_s][None]).norm(dim=-1))
+        out["a_r"].append((moved[:, psi_r] - terms.reference[None]).norm(dim=-1))
+    cat = {k: torch.cat(v) if v else torch.zeros(0) for k, v in out.items()}
+    return Hypotheses(R, t, s, origin, cat["nn_s"], cat["d_s"], cat["nn_r"], cat["d_r"], cat["a_s"], cat["a_r"])
+
+
+def correspondence_logits(terms: PairTerms, nn_source: torch.Tensor, nn_reference: torch.Tensor, tau: float) -> torch.Tensor:
+    """(H, 2 Vs + 2 Vr) validities rho of [geo source, geo reference, app source, app reference]."""
+    cs, cr = terms.cyclic_source, terms.cyclic_reference
+    geo_s = validity(cs[None], cr[nn_source], tau)
+    geo_r = validity(cr[None], cs[nn_reference], tau)
+    app_s = validity(cs, cr[terms.psi_source.clamp(min=0)], tau).expand(len(nn_source), -1)
+    app_r = validity(cr, cs[terms.psi_reference.clamp(min=0)], tau).expand(len(nn_source), -1)
+    return torch.cat([geo_s, geo_r, app_s, app_r], 1)
+
+
+def weighted_loss(terms: PairTerms, logits: torch.Tensor, geo: torch.Tensor, app: torch.Tensor, alpha: float) -> torch.Tensor:
+    """L = (1 - alpha) sum w d_geo + alpha sum w d_app with w = softmax(rho) over all correspondences.
+
+    logits (H, C), geo (H, Vs + Vr), app (H, Vs + Vr) -> (H,)."""
+    w = torch.softmax(logits, dim=1)
+    n_geo = geo.shape[1]
+    w = torch.nan_to_num(w, nan=0.0)
+    return (1 - alpha) * (w[:, :n_geo] * geo).sum(1) + alpha * (w[:, n_geo:] * app).sum(1)
+
+
+def score_hypotheses(terms: PairTerms, hyps: Hypotheses, alpha: float, tau: float) -> torch.Tensor:
+    """(H,) weighted losses; cheap: no transform is applied."""
+    logits = correspondence_logits(terms, hyps.nn_source, hyps.nn_reference, tau)
+    geo = torch.cat([hyps.dist_source, hyps.dist_reference], 1)
+    app = torch.cat([hyps.app_source, hyps.app_reference], 1)
+    return weighted_loss(terms, logits, geo, app, alpha)
+
+
+def refine(terms: PairTerms, R: torch.Tensor, t: torch.Tensor, s: torch.Tensor, config: AlignConfig) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, float]:
+    """Adam on (rotation vector, translation, log scale) through the weighted loss, nearest
+    neighbours re-found at every step. R (3, 3), t (3,), s () -> refined R, t, s and loss."""
+    omega = torch.zeros(3, requires_grad=True)
+    dt = torch.zeros(3, requires_grad=True)
+    log_s = torch.zeros((), requires_grad=True)
+    opt = torch.optim.Adam([omega, dt, log_s], lr=config.refine_lr)
+    psi_s, psi_r = terms.psi_source.clamp(min=0), terms.psi_reference.clamp(min=0)
+
+    def loss_at():
+        Rn = roma.rotvec_to_rotmat(omega) @ R
+        sn = s * log_s.exp()
+        moved = sn * terms.source @ Rn.T + t + dt
+        with torch.no_grad():
+            nn_s = torch.cdist(moved, terms.reference).argmin(1)
+            nn_r = torch.cdist(terms.reference, moved).argmin(1)
+        geo = torch.cat([(moved - terms.reference[nn_s]).norm(dim=1), (terms.reference - moved[nn_r]).norm(dim=1)])[None]
+        app = torch.cat([(moved - terms.reference[psi_s]).norm(dim=1), (moved[psi_r] - terms.reference).norm(dim=1)])[None]
+        logits = correspondence_logits(terms, nn_s[None], nn_r[None], config.tau)
+        return weighted_loss(terms, logits, geo, app, config.alpha)[0], Rn, sn
+
+    for _ in range(config.refine_steps):
+        opt.zero_grad()
+        loss, _, _ = loss_at()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        loss, Rn, sn = loss_at()
+    return Rn.detach(), (t + dt).detach(), sn.detach(), float(loss)
+
+
+def to_world(terms: PairTerms, R: torch.Tensor, t: torch.Tensor, s: torch.Tensor) -> np.ndarray:
+    """(4, 4) world reference_from_source from a normalised-frame similarity."""
+    T = np.eye(4)
+    T[:3, :3] = float(s) * R.double().numpy()
+    T[:3, 3] = t.double().numpy()
+    return np.linalg.inv(terms.normalise_reference) @ T @ terms.normalise_source
+
+
+class PairSolver:
+    """Cached terms and hypotheses of one pair; :meth:`solve` re-scores for any alpha/tau."""
+
+    def __init__(self, source: NeuralMesh, reference: NeuralMesh, config: AlignConfig = AlignConfig()):
+        self.source, self.reference, self.config = source.sequence, reference.sequence, config
+        self.terms = pair_terms(source, reference, config.vertex_distance)
+        self.hypotheses = make_hypotheses(self.terms, config)
+
+    def solve(self, alpha: float | None = None, tau: float | None = None, refine_best: bool | None = None) -> PairAlignment:
+        config = AlignConfig(**{**self.config.__dict__, **{k: v for k, v in (("alpha", alpha), ("tau", tau), ("refine", refine_best)) if v is not None}})
+        terms, hyps = self.terms, self.hypotheses
+        losses = score_hypotheses(terms, hyps, config.alpha, config.tau)
+        best = int(torch.argmin(losses))
+        R, t, s = hyps.rotation[best], hyps.translation[best], hyps.scale[best]
+        loss, origin = float(losses[best]), ORIGINS[int(hyps.origin[best])]
+        if config.refine:
+            R2, t2, s2, loss2 = refine(terms, R, t, s, config)
+            if loss2 < loss:
+                R, t, s, loss, origin = R2, t2, s2, loss2, "refined"
+        logits = correspondence_logits(terms, hyps.nn_source[best : best + 1], hyps.nn_reference[best : best + 1], config.tau)[0]
+        w = torch.nan_to_num(torch.softmax(logits, 0), nan=0.0)
+        Vs, Vr = len(terms.source), len(terms.reference)
+        w_app_s, w_app_r = w[Vs + Vr : 2 * Vs + Vr], w[2 * Vs + Vr :]
+        pairs_s = torch.stack([torch.arange(Vs), terms.psi_source], 1)
+        pairs_r = torch.stack([terms.psi_reference, torch.arange(Vr)], 1)
+        pairs = torch.cat([pairs_s, pairs_r])
+        pair_w = torch.cat([w_app_s, w_app_r])
+        keep = (pairs >= 0).all(1)
+        return PairAlignment(
+            source=self.source,
+            reference=self.reference,
+            reference_from_source=to_world(terms, R, t, s),
+            loss=loss,
+            origin=origin,
+            losses=losses.numpy(),
+            correspondences=pairs[keep].numpy(),
+            correspondence_weights=pair_w[keep].numpy(),
+            weights_source=(w_app_s * (Vs + Vr) * 2).numpy(),
+            weights_reference=(w_app_r * (Vs + Vr) * 2).numpy(),
+        )
+
+
+def align_pair(source: NeuralMesh, reference: NeuralMesh, config: AlignConfig = AlignConfig()) -> PairAlignment:
+    """Align ``source`` onto ``reference``: the transform, its loss, weights and correspondences."""
+    return PairSolver(source, reference, config).solve()

@@ -1,0 +1,1 @@
+"""Evaluation (the only code that reads labels)."""

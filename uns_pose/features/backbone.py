@@ -1,0 +1,80 @@
+"""Choosing and running a dense feature backbone: DINOv2 (official weights) or the offline one."""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from uns_pose.errors import UnsPoseError
+from uns_pose.features.dinov2 import DinoV2, find_weights, load_dinov2
+from uns_pose.features.offline import DIM as OFFLINE_DIM
+from uns_pose.features.offline import offline_descriptors
+
+BACKBONES = ("auto", "dinov2_s", "dinov2_b", "offline")
+
+
+@dataclass(frozen=True)
+class FeatureConfig:
+    """Dense features for neural meshes."""
+
+    features: str = "auto"
+    """``dinov2_s``, ``dinov2_b``, ``offline``, or ``auto`` (DINOv2-S if its weights can be had, else offline)."""
+    weights: Path | None = None
+    """An official DINOv2 checkpoint (``dinov2_vits14_pretrain.pth``); else the torch hub cache or the official URL."""
+    image_size: int = 448
+    """Side of the square crop around the object fed to the backbone (a multiple of 14)."""
+    crop_margin: float = 1.2
+    """Crop side = this x the larger side of the mask's bounding box."""
+    batch_size: int = 8
+    """Frames per backbone batch."""
+    bf16: bool = False
+    """bfloat16 autocast on CPU (faster on recent CPUs, slightly different numbers)."""
+    device: str = "auto"
+    """``cpu``, ``cuda`` or ``auto`` (CUDA when present)."""
+
+
+class FeatureExtractor:
+    """Callable dense extractor: ``(B, 3, S, S)`` crops in [0, 1] (+ masks) -> ``(B, D, S/14, S/14)``."""
+
+    def __init__(self, name: str, model: DinoV2 | None, config: FeatureConfig):
+        self.name = name
+        self.model = model
+        self.config = config
+        self.device = torch.device("cuda" if config.device == "auto" and torch.cuda.is_available() else
+                                   ("cpu" if config.device == "auto" else config.device))
+        if model is not None:
+            self.model = model.to(self.device)
+        self.dim = model.embed_dim if model is not None else OFFLINE_DIM
+
+    @torch.no_grad()
+    def __call__(self, images: np.ndarray, masks: np.ndarray | None) -> torch.Tensor:
+        """images: (B, S, S, 3) uint8; masks: (B, S, S) float or None. Returns (B, D, g, g) float32 on CPU."""
+        if self.model is None:
+            return torch.stack([offline_descriptors(im, None if masks is None else m) for im, m in
+                                zip(images, masks if masks is not None else [None] * len(images))])
+        x = torch.from_numpy(np.ascontiguousarray(images)).to(self.device).permute(0, 3, 1, 2).float() / 255.0
+        use_bf16 = self.config.bf16 and self.device.type == "cpu"
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=use_bf16 or self.device.type == "cuda"):
+            out = self.model.patch_features(x)
+        return out.float().cpu()
+
+
+def make_extractor(config: FeatureConfig = FeatureConfig(), *, notify=lambda msg: print(msg, file=sys.stderr)) -> FeatureExtractor:
+    """Build the configured extractor; ``auto`` falls back to the offline backend with a notice."""
+    if config.features not in BACKBONES:
+        raise UnsPoseError(f"features {config.features!r}: expected one of {', '.join(BACKBONES)}")
+    if config.features == "offline":
+        return FeatureExtractor("offline", None, config)
+    arch = "dinov2_s" if config.features == "auto" else config.features
+    source = find_weights(arch, config.weights)
+    if source is None:
+        if config.features != "auto":
+            raise UnsPoseError(f"no {arch} weights: pass --features.weights PATH or put the official checkpoint in {torch.hub.get_dir()}/checkpoints")
+        notify(f"notice: no DINOv2 weights found (torch hub cache {torch.hub.get_dir()}/checkpoints, no network); "
+               "using the offline dense descriptors, whose accuracy is well below DINOv2's")
+        return FeatureExtractor("offline", None, config)
+    return FeatureExtractor(arch, load_dinov2(arch, source), config)

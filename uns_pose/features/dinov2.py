@@ -1,0 +1,182 @@
+"""DINOv2 ViT-S/14 and ViT-B/14 with the official state-dict key names and semantics.
+
+The module mirrors the official ``DinoVisionTransformer`` (no registers): patch embedding,
+class token, learned position embedding for the 518 px pre-training grid (37 x 37) resized
+bicubically with the official ``(n + 0.1) / 37`` scale factor, pre-norm blocks with LayerScale,
+and a final LayerNorm. :meth:`DinoV2.patch_features` returns the normalised patch tokens
+(``x_norm_patchtokens``) as a (B, D, H/14, W/14) map.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from uns_pose.errors import UnsPoseError
+
+ARCHS = {
+    "dinov2_s": {"embed_dim": 384, "depth": 12, "num_heads": 6, "file": "dinov2_vits14_pretrain.pth", "url_dir": "dinov2_vits14"},
+    "dinov2_b": {"embed_dim": 768, "depth": 12, "num_heads": 12, "file": "dinov2_vitb14_pretrain.pth", "url_dir": "dinov2_vitb14"},
+}
+OFFICIAL_URL = "https://dl.fbaipublicfiles.com/dinov2/{url_dir}/{file}"
+PATCH = 14
+PRETRAIN_GRID = 37
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+
+class PatchEmbed(nn.Module):
+    def __init__(self, dim: int):
+        super().__init__()
+        self.proj = nn.Conv2d(3, dim, kernel_size=PATCH, stride=PATCH)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.proj(x).flatten(2).transpose(1, 2)
+
+
+class LayerScale(nn.Module):
+    def __init__(self, dim: int):
+        super().__init__()
+        self.gamma = nn.Parameter(torch.full((dim,), 1e-5))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x * self.gamma
+
+
+class Attention(nn.Module):
+    def __init__(self, dim: int, num_heads: int):
+        super().__init__()
+        self.num_heads = num_heads
+        self.qkv = nn.Linear(dim, dim * 3)
+        self.proj = nn.Linear(dim, dim)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        B, N, C = x.shape
+        q, k, v = self.qkv(x).reshape(B, N, 3, self.num_heads, C // self.num_heads).permute(2, 0, 3, 1, 4)
+        x = F.scaled_dot_product_attention(q, k, v)
+        return self.proj(x.transpose(1, 2).reshape(B, N, C))
+
+
+class Mlp(nn.Module):
+    def __init__(self, dim: int):
+        super().__init__()
+        self.fc1 = nn.Linear(dim, 4 * dim)
+        self.fc2 = nn.Linear(4 * dim, dim)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.fc2(F.gelu(self.fc1(x)))
+
+
+class Block(nn.Module):
+    def __init__(self, dim: int, num_heads: int):
+        super().__init__()
+        self.norm1 = nn.LayerNorm(dim, eps=1e-6)
+        self.attn = Attention(dim, num_heads)
+        self.ls1 = LayerScale(dim)
+        self.norm2 = nn.LayerNorm(dim, eps=1e-6)
+        self.mlp = Mlp(dim)
+        self.ls2 = LayerScale(dim)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = x + self.ls1(self.attn(self.norm1(x)))
+        return x + self.ls2(self.mlp(self.norm2(x)))
+
+
+class DinoV2(nn.Module):
+    """A DINOv2 ViT/14 backbone (``arch``: ``dinov2_s`` or ``dinov2_b``) with official key names."""
+
+    def __init__(self, arch: str = "dinov2_s"):
+        super().__init__()
+        if arch not in ARCHS:
+            raise UnsPoseError(f"backbone {arch!r}: expected one of {', '.join(ARCHS)}")
+        spec = ARCHS[arch]
+        dim = spec["embed_dim"]
+        self.arch = arch
+        self.embed_dim = dim
+        self.patch_embed = PatchEmbed(dim)
+        self.cls_token = nn.Parameter(torch.zeros(1, 1, dim))
+        self.pos_embed = nn.Parameter(torch.zeros(1, 1 + PRETRAIN_GRID**2, dim))
+        self.mask_token = nn.Parameter(torch.zeros(1, dim))
+        self.blocks = nn.ModuleList(Block(dim, spec["num_heads"]) for _ in range(spec["depth"]))
+        self.norm = nn.LayerNorm(dim, eps=1e-6)
+
+    def interpolate_pos_encoding(self, h_patches: int, w_patches: int) -> torch.Tensor:
+        """(1, 1 + h*w, D) position embedding for a grid of h x w patches (official resize)."""
+        if h_patches == w_patches == PRETRAIN_GRID:
+            return self.pos_embed
+        cls_pos, patch_pos = self.pos_embed[:, :1], self.pos_embed[:, 1:]
+        grid = patch_pos.reshape(1, PRETRAIN_GRID, PRETRAIN_GRID, -1).permute(0, 3, 1, 2)
+        grid = F.interpolate(grid.float(), mode="bicubic", antialias=False,
+                             scale_factor=((h_patches + 0.1) / PRETRAIN_GRID, (w_patches + 0.1) / PRETRAIN_GRID))
+        assert grid.shape[-2:] == (h_patches, w_patches)
+        return torch.cat([cls_pos, grid.permute(0, 2, 3, 1).reshape(1, h_patches * w_patches, -1).to(cls_pos.dtype)], 1)
+
+    def forward_tokens(self, images: torch.Tensor) -> torch.Tensor:
+        """Normalised tokens (B, 1 + N, D) of ImageNet-normalised images (B, 3, H, W), H, W multiples of 14."""
+        B, _, H, W = images.shape
+        if H % PATCH or W % PATCH:
+            raise UnsPoseError(f"image size {H}x{W}: expected multiples of {PATCH}")
+        x = self.patch_embed(images)
+        x = torch.cat([self.cls_token.expand(B, -1, -1), x], 1) + self.interpolate_pos_encoding(H // PATCH, W // PATCH)
+        for block in self.blocks:
+            x = block(x)
+        return self.norm(x)
+
+    def patch_features(self, images: torch.Tensor) -> torch.Tensor:
+        """(B, D, H/14, W/14) normalised patch tokens of images (B, 3, H, W) in [0, 1]."""
+        B, _, H, W = images.shape
+        mean = images.new_tensor(IMAGENET_MEAN)[:, None, None]
+        std = images.new_tensor(IMAGENET_STD)[:, None, None]
+        tokens = self.forward_tokens((images - mean) / std)[:, 1:]
+        return tokens.transpose(1, 2).reshape(B, self.embed_dim, H // PATCH, W // PATCH)
+
+
+def find_weights(arch: str, weights: Path | None = None, *, allow_download: bool = True) -> Path | dict | None:
+    """Where the official checkpoint is: ``weights`` if given (must exist), else the torch hub
+    cache, else — on a connected machine — the official URL (downloaded into the hub cache).
+    Returns a path, a loaded state dict, or None if none can be had."""
+    spec = ARCHS[arch]
+    if weights is not None:
+        if not Path(weights).is_file():
+            raise UnsPoseError(f"{weights}: DINOv2 weights file is missing (expected {spec['file']})")
+        return Path(weights)
+    cached = Path(torch.hub.get_dir()) / "checkpoints" / spec["file"]
+    if cached.is_file():
+        return cached
+    if not allow_download or os.environ.get("UNS_POSE_OFFLINE"):
+        return None
+    previous = socket.getdefaulttimeout()
+    socket.setdefaulttimeout(10)
+    try:
+        return torch.hub.load_state_dict_from_url(OFFICIAL_URL.format(**spec), map_location="cpu", progress=True, weights_only=True)
+    except Exception:  # no network, DNS failure, HTTP error: fall back to the offline backend
+        return None
+    finally:
+        socket.setdefaulttimeout(previous)
+
+
+def load_dinov2(arch: str, source: Path | dict) -> DinoV2:
+    """A DinoV2 with the official weights loaded strictly (``weights_only``)."""
+    model = DinoV2(arch)
+    state = source if isinstance(source, dict) else torch.load(source, map_location="cpu", weights_only=True)
+    try:
+        model.load_state_dict(state, strict=True)
+    except RuntimeError as exc:
+        first = str(exc).splitlines()[0]
+        raise UnsPoseError(f"{source if not isinstance(source, dict) else 'state dict'}: not an official {arch} checkpoint ({first})") from None
+    return model.eval()
+
+
+def grid_size(image_size: int) -> int:
+    """Patches per side for a square input of ``image_size`` px (448 -> 32)."""
+    if image_size % PATCH:
+        raise UnsPoseError(f"image_size {image_size}: expected a multiple of {PATCH}")
+    return image_size // PATCH
+
+
+__all__ = ["DinoV2", "find_weights", "grid_size", "load_dinov2"]
