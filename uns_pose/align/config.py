@@ -23,8 +23,10 @@ class AlignConfig:
     """RANSAC hypotheses of ``sample_size`` appearance correspondences each."""
     sample_size: int = 4
     """Correspondences per hypothesis (Umeyama with scale)."""
-    geometric_hypotheses: bool = True
-    """Add principal-axes seeds (4 proper sign flips, ICP-polished) to the RANSAC pool."""
+    geometric_hypotheses: str = "octahedral"
+    """Principal-axes seeds added to the RANSAC pool, ICP-polished: ``octahedral`` (all 24 axis
+    permutations and flips: robust to axis-order changes and near-symmetric shapes), ``flips``
+    (the 4 sign flips of matched axes) or ``none``."""
     refine: bool = False
     """Polish the best hypothesis by gradient steps on the similarity through the weighted loss."""
     refine_steps: int = 20

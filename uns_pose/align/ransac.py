@@ -17,6 +17,7 @@ import torch
 
 from uns_pose.align.config import AlignConfig
 from uns_pose.align.distances import PairTerms, pair_terms, validity
+from uns_pose.errors import UnsPoseError
 from uns_pose.features.neural_mesh import NeuralMesh
 
 ORIGINS = ("appearance", "geometric", "refined")
@@ -89,31 +90,55 @@ def _inverse(R, t, s):
     return Ri, -torch.einsum("hij,hj->hi", Ri, t) / s[:, None], 1.0 / s
 
 
-def principal_axes_seeds(source: torch.Tensor, reference: torch.Tensor, icp_steps: int = 15) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Principal-axes alignment with the 4 proper sign flips, each polished by similarity ICP.
+def _octahedral_rotations() -> torch.Tensor:
+    """(24, 3, 3) the proper rotations that permute and flip the coordinate axes."""
+    from itertools import permutations, product
 
-    source (Vs, 3), reference (Vr, 3) -> rotation (4, 3, 3), translation (4, 3), scale (4,)."""
+    out = []
+    for perm in permutations(range(3)):
+        for signs in product((1, -1), repeat=3):
+            M = torch.zeros(3, 3)
+            for row, (col, sign) in enumerate(zip(perm, signs)):
+                M[row, col] = sign
+            if torch.linalg.det(M) > 0:
+                out.append(M)
+    return torch.stack(out)
+
+
+def principal_axes_seeds(source: torch.Tensor, reference: torch.Tensor, icp_steps: int = 15, mode: str = "flips") -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Principal-axes alignments, each polished by similarity ICP.
+
+    ``mode``: ``flips`` — the 4 proper sign flips of matched axes; ``octahedral`` — all 24 axis
+    permutations and flips, for shapes whose axis order differs between instances or is
+    degenerate (near-symmetric objects). source (Vs, 3), reference (Vr, 3) ->
+    rotation (S, 3, 3), translation (S, 3), scale (S,)."""
     def axes(x):
         c = x.mean(0)
         _, _, Vt = torch.linalg.svd(x - c, full_matrices=False)
-        return c, Vt.T, (x - c).norm(dim=1).pow(2).mean().sqrt()
+        E = Vt.T
+        return c, E * torch.linalg.det(E).sign(), (x - c).norm(dim=1).pow(2).mean().sqrt()
 
     cs, Es, rs = axes(source)
     cr, Er, rr = axes(reference)
-    flips = torch.tensor([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], dtype=source.dtype)
-    R = torch.stack([Er @ torch.diag(f) @ Es.T for f in flips])
-    R = R * torch.linalg.det(R)[:, None, None].sign()  # keep proper rotations if the bases differ in handedness
-    s = (rr / rs).expand(4).clone()
+    if mode == "octahedral":
+        middle = _octahedral_rotations().to(source.dtype)
+    else:
+        middle = torch.stack([torch.diag(torch.tensor(f, dtype=source.dtype)) for f in ([1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1])])
+    R = Er[None] @ middle @ Es.T[None]
+    n = len(R)
+    s = (rr / rs).expand(n).clone()
     t = cr - s[:, None] * torch.einsum("hij,j->hi", R, cs)
     for _ in range(icp_steps):
         moved = _transform(R, t, s, source)
         idx, _ = _nearest(moved, reference)
-        R, t, s = roma.rigid_points_registration(source.expand(4, -1, -1), reference[idx], compute_scaling=True)
+        R, t, s = roma.rigid_points_registration(source.expand(n, -1, -1), reference[idx], compute_scaling=True)
     return R, t, s
 
 
 def make_hypotheses(terms: PairTerms, config: AlignConfig) -> Hypotheses:
     """Sample, estimate (Umeyama with scale) and precompute the nearest neighbours of every hypothesis."""
+    if config.geometric_hypotheses not in ("none", "flips", "octahedral"):
+        raise UnsPoseError(f"geometric_hypotheses {config.geometric_hypotheses!r}: expected 'none', 'flips' or 'octahedral'")
     gen = torch.Generator().manual_seed(config.seed)
     usable = torch.nonzero(terms.psi_source >= 0).squeeze(1)
     H = config.num_hypotheses
@@ -123,10 +148,10 @@ def make_hypotheses(terms: PairTerms, config: AlignConfig) -> Hypotheses:
     y = terms.reference[terms.psi_source[picks]]
     R, t, s = roma.rigid_points_registration(x, y, compute_scaling=True) if len(picks) else (torch.zeros(0, 3, 3), torch.zeros(0, 3), torch.zeros(0))
     origin = torch.zeros(len(R), dtype=torch.long)
-    if config.geometric_hypotheses:
-        Rg, tg, sg = principal_axes_seeds(terms.source, terms.reference)
+    if config.geometric_hypotheses != "none":
+        Rg, tg, sg = principal_axes_seeds(terms.source, terms.reference, mode=config.geometric_hypotheses)
         R, t, s = torch.cat([R, Rg]), torch.cat([t, tg]), torch.cat([s, sg])
-        origin = torch.cat([origin, torch.ones(4, dtype=torch.long)])
+        origin = torch.cat([origin, torch.ones(len(Rg), dtype=torch.long)])
     ok = torch.isfinite(R).all(-1).all(-1) & torch.isfinite(t).all(-1) & (s > 1e-3) & (s < 1e3)
     R, t, s, origin = R[ok], t[ok], s[ok], origin[ok]
     return _neighbours(terms, R, t, s, origin)

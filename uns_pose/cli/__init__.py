@@ -7,13 +7,15 @@ from typing import Annotated, Union
 
 import tyro
 
-from uns_pose.cli.commands import MakeSample, Prepare, Sfm
+from uns_pose.cli.commands import Align, Evaluate, MakeSample, Prepare, Sfm
 from uns_pose.errors import UnsPoseError
 
 Command = Union[
     Annotated[MakeSample, tyro.conf.subcommand("make-sample", description=MakeSample.__doc__)],
     Annotated[Sfm, tyro.conf.subcommand("sfm", description=Sfm.__doc__)],
     Annotated[Prepare, tyro.conf.subcommand("prepare", description=Prepare.__doc__)],
+    Annotated[Align, tyro.conf.subcommand("align", description=Align.__doc__)],
+    Annotated[Evaluate, tyro.conf.subcommand("evaluate", description=Evaluate.__doc__)],
 ]
 
 

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import tyro
 
+from uns_pose.align.stage import AlignStageConfig, alignment_from_summary, format_alignment_table, run_align
 from uns_pose.errors import UnsPoseError
 from uns_pose.io import atomic_write_json
 from uns_pose.reconstruct.prepare import PrepareConfig, format_table, prepare_category
@@ -70,3 +71,47 @@ class Sfm:
         print(f"registered {len(result.image_names)} of {total} frames, {len(result.points)} points -> {Path(self.out) / self.category / sequence}")
         if result.unregistered:
             print("unregistered (left out of the annotations): " + json.dumps(result.unregistered))
+
+
+@dataclass(frozen=True)
+class Align(AlignStageConfig):
+    """Align a category's videos into one canonical frame (runs prepare if needed)."""
+
+    def main(self) -> None:
+        result = run_align(self)
+        atomic_write_json(Path(self.out) / self.category / "alignment" / "align_config.json", self)
+        print(format_alignment_table(result))
+
+
+@dataclass(frozen=True)
+class Evaluate:
+    """Evaluate alignments against labels (ZSP protocol): the automatic reference and random ones."""
+
+    category: tuple[str, ...] = ("car",)
+    """Categories to evaluate (each must have been aligned)."""
+    data: Path = Path("sample_data")
+    """The data root the alignment was computed from."""
+    out: Path = Path("outputs")
+    """Where ``align`` wrote its results."""
+    labels: Path | None = None
+    """ZSP-format label folder (``<category>/<sequence>.json``); default ``DATA/labels`` (the sample's)."""
+    references: int = 5
+    """Random references reported as mean ± std beside the automatic one."""
+    seed: int = 0
+
+    def main(self) -> None:
+        from uns_pose.data.labels import read_zsp_labels
+        from uns_pose.eval.alignment import evaluate_category_alignment, format_evaluation
+
+        labels = read_zsp_labels(self.labels or Path(self.data) / "labels")
+        results = []
+        for category in self.category:
+            summary_path = Path(self.out) / category / "alignment" / "summary.json"
+            if not summary_path.is_file():
+                raise UnsPoseError(f"{summary_path}: no alignment; run python -m uns_pose align --category {category} first")
+            if category not in labels:
+                raise UnsPoseError(f"no labels for category {category!r} in {self.labels or Path(self.data) / 'labels'}")
+            alignment = alignment_from_summary(json.loads(summary_path.read_text()))
+            results.append(evaluate_category_alignment(category, alignment.reference, alignment.pairwise, labels[category],
+                                                       self.references, self.seed))
+        print(format_evaluation(results))

@@ -49,3 +49,49 @@ def alignment_errors(reference_from_source: dict[str, np.ndarray], reference: st
 def errors_for_reference(pairwise: dict, names: list[str], reference: str, labels: dict[str, SequenceLabel]) -> dict[str, float]:
     """Errors when ``reference`` is used, from the cached pairwise transforms."""
     return alignment_errors({s: pairwise[(reference, s)] for s in names if s != reference}, reference, labels)
+
+
+@dataclass(frozen=True)
+class CategoryEvaluation:
+    """Alignment accuracy of one category: the automatic reference and random references."""
+
+    category: str
+    reference: str
+    automatic: AccuracyReport
+    random_references: tuple[str, ...]
+    random: tuple[AccuracyReport, ...]
+    errors: dict
+
+    def random_mean_std(self, metric: str) -> tuple[float, float]:
+        values = np.array([getattr(r, metric) for r in self.random])
+        return float(values.mean()), float(values.std())
+
+
+def evaluate_category_alignment(category: str, reference: str, pairwise: dict, labels: dict[str, SequenceLabel],
+                                n_random: int = 5, seed: int = 0) -> CategoryEvaluation:
+    """Accuracy with the chosen ``reference`` and with ``n_random`` other random references (from
+    the cached pairwise transforms, so no re-alignment is needed)."""
+    names = sorted({s for _, s in pairwise} | {t for t, _ in pairwise})
+    errors = errors_for_reference(pairwise, names, reference, labels)
+    rng = np.random.default_rng(seed)
+    labelled = [n for n in names if n in labels]
+    others = list(rng.choice(labelled, size=min(n_random, len(labelled)), replace=False)) if labelled else []
+    random = tuple(AccuracyReport.from_errors(errors_for_reference(pairwise, names, r, labels).values()) for r in others)
+    return CategoryEvaluation(category, reference, AccuracyReport.from_errors(errors.values()), tuple(others), random, errors)
+
+
+def format_evaluation(results: list[CategoryEvaluation]) -> str:
+    """A table: per category, the automatic reference and random references (mean ± std), then the mean."""
+    head = "| category | reference | n | Acc30 | Acc15 | Acc10 | median (deg) | random refs Acc30 | Acc15 | Acc10 | median |"
+    lines = [head, "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in results:
+        a = r.automatic
+        rnd = [r.random_mean_std(m) for m in ("acc30", "acc15", "acc10", "median")]
+        lines.append(f"| {r.category} | {r.reference} (auto) | {a.n} | {a.acc30:.1f} | {a.acc15:.1f} | {a.acc10:.1f} | {a.median:.1f} | "
+                     + " | ".join(f"{m:.1f} ± {s:.1f}" for m, s in rnd) + " |")
+    if len(results) > 1:
+        mean = lambda attr: float(np.mean([getattr(r.automatic, attr) for r in results]))  # noqa: E731
+        rmean = lambda attr: float(np.mean([r.random_mean_std(attr)[0] for r in results]))  # noqa: E731
+        lines.append(f"| mean | | | {mean('acc30'):.1f} | {mean('acc15'):.1f} | {mean('acc10'):.1f} | {mean('median'):.1f} | "
+                     f"{rmean('acc30'):.1f} | {rmean('acc15'):.1f} | {rmean('acc10'):.1f} | {rmean('median'):.1f} |")
+    return "\n".join(lines)

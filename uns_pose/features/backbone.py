@@ -73,7 +73,7 @@ def make_extractor(config: FeatureConfig = FeatureConfig(), *, notify=lambda msg
     source = find_weights(arch, config.weights)
     if source is None:
         if config.features != "auto":
-            raise UnsPoseError(f"no {arch} weights: pass --features.weights PATH or put the official checkpoint in {torch.hub.get_dir()}/checkpoints")
+            raise UnsPoseError(f"no {arch} weights: pass --weights PATH or put the official checkpoint in {torch.hub.get_dir()}/checkpoints")
         notify(f"notice: no DINOv2 weights found (torch hub cache {torch.hub.get_dir()}/checkpoints, no network); "
                "using the offline dense descriptors, whose accuracy is well below DINOv2's")
         return FeatureExtractor("offline", None, config)

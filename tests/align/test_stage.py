@@ -1,0 +1,64 @@
+import json
+
+import numpy as np
+import pytest
+
+from uns_pose.align.stage import AlignStageConfig, alignment_from_summary, run_align, write_overrides
+from uns_pose.cli import main as cli_main
+from uns_pose.data.labels import read_zsp_labels
+from uns_pose.errors import UnsPoseError
+from uns_pose.eval.alignment import evaluate_category_alignment
+
+
+def test_align_stage_on_the_tiny_sample(tiny_sample, tmp_path, capsys):
+    config = AlignStageConfig(category="car", data=tiny_sample, out=tmp_path, features=_offline())
+    result = run_align(config, progress=False)
+    names = set(result.alignment.reference_from_source)
+    assert names == {"car_000", "car_001"}
+    align_dir = tmp_path / "car" / "alignment"
+    for name in names:
+        data = json.loads((align_dir / f"{name}.json").read_text())
+        T = np.asarray(data["reference_from_source"])
+        np.testing.assert_allclose(np.asarray(data["trans"]) @ T, np.eye(4), atol=1e-8)
+        assert data["reference_seq"] == result.alignment.reference and data["failure_score"] >= 0
+        assert (align_dir / f"{name}.ply").is_file()
+        assert (tmp_path / "car" / name / "neural_mesh.npz").stat().st_size < 10e6
+    again = run_align(config, progress=False)
+    assert again.cached
+    summary = alignment_from_summary(json.loads((align_dir / "summary.json").read_text()))
+    assert summary.reference == result.alignment.reference
+    # A forced reference and a video marked failed come from overrides.json.
+    other = next(n for n in names if n != result.alignment.reference)
+    write_overrides(tmp_path / "car", other, [])
+    forced = run_align(config, progress=False)
+    assert forced.alignment.reference == other and not forced.cached
+    write_overrides(tmp_path / "car", None, [other])
+    with pytest.raises(UnsPoseError, match="at least 2 are needed"):
+        run_align(config, progress=False)
+
+
+def test_evaluate_cli(tiny_sample, tmp_path, capsys):
+    assert cli_main(["align", "--category", "car", "--data", str(tiny_sample), "--out", str(tmp_path), "--features", "offline"]) == 0
+    assert cli_main(["evaluate", "--category", "car", "--data", str(tiny_sample), "--out", str(tmp_path), "--references", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "| car |" in out and "(auto)" in out and "Acc30" in out
+    assert cli_main(["evaluate", "--category", "chair", "--data", str(tiny_sample), "--out", str(tmp_path)]) == 2
+
+
+@pytest.mark.slow
+def test_automatic_reference_is_at_least_the_random_mean_on_sample_car(sample_root, tmp_path):
+    result = run_align(AlignStageConfig(category="car", data=sample_root, out=tmp_path, features=_offline()), progress=False)
+    labels = read_zsp_labels(sample_root / "labels")["car"]
+    ev = evaluate_category_alignment("car", result.alignment.reference, result.alignment.pairwise, labels, n_random=5)
+    assert ev.automatic.acc30 >= ev.random_mean_std("acc30")[0]
+    # The failure score ranks the wrong alignments first: the worst-scored video is among the failures, if any.
+    wrong = {s for s, e in ev.errors.items() if e > 30}
+    if wrong:
+        worst = max(ev.errors, key=lambda s: result.alignment.failure_score[s])
+        assert worst in wrong
+
+
+def _offline():
+    from uns_pose.features.backbone import FeatureConfig
+
+    return FeatureConfig(features="offline")

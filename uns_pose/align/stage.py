@@ -1,0 +1,206 @@
+"""The ``align`` stage at the disk edge: prepare (cached) -> neural meshes (cached per video) ->
+category alignment (cached) -> ``OUT/<category>/alignment/``.
+
+Outputs: ``<sequence>.json`` per video — ``trans`` (4x4, maps the reference's world into this
+sequence's world, as in the ZSP labels; scale allowed), ``seq``, ``reference_seq``,
+``failure_score`` (degrees of cycle inconsistency), ``loss``, ``status`` — ``<sequence>.ply`` (the
+mesh in the canonical frame = the reference's world), and ``summary.json`` (reference and variant
+scores, every pairwise transform, the cache key). ``overrides.json`` (written by the viewer or by
+hand: ``{"reference": seq | null, "failed": [seq, ...]}``) forces a reference or drops videos.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import trimesh
+import tyro
+from tqdm import tqdm
+
+from uns_pose.align.category import DEFAULT_VARIANTS, CategoryAlignment, align_category
+from uns_pose.align.config import AlignConfig
+from uns_pose.data.co3d import read_category
+from uns_pose.errors import UnsPoseError
+from uns_pose.features.backbone import FeatureConfig, make_extractor
+from uns_pose.features.neural_mesh import NeuralMesh, NeuralMeshConfig, build_neural_mesh
+from uns_pose.io import atomic_write_bytes, atomic_write_json, config_key
+from uns_pose.reconstruct.prepare import PrepareConfig, prepare_category
+
+
+@dataclass(frozen=True)
+class AlignStageConfig(PrepareConfig):
+    """Align every kept video of a category into one canonical frame."""
+
+    features: tyro.conf.OmitArgPrefixes[FeatureConfig] = field(default_factory=FeatureConfig)
+    neural: NeuralMeshConfig = field(default_factory=NeuralMeshConfig)
+    align: AlignConfig = field(default_factory=AlignConfig)
+    auto_variant: bool = True
+    """Choose (alpha, tau) among a few candidates by cycle consistency (else use --align.alpha/tau)."""
+    reference: str | None = None
+    """Force this reference (default: automatic, or overrides.json)."""
+
+    def prepare_config(self) -> PrepareConfig:
+        return PrepareConfig(**{k: getattr(self, k) for k in PrepareConfig.__dataclass_fields__})
+
+
+@dataclass(frozen=True)
+class AlignStageResult:
+    category: str
+    out_dir: Path
+    alignment: CategoryAlignment
+    failed: dict
+    backbone: str
+    cached: bool
+
+
+def _stat(path: Path) -> list:
+    st = Path(path).stat()
+    return [st.st_size, st.st_mtime_ns]
+
+
+def read_overrides(out_dir: Path) -> dict:
+    path = out_dir / "alignment" / "overrides.json"
+    if not path.is_file():
+        return {"reference": None, "failed": []}
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise UnsPoseError(f"{path}: malformed JSON ({exc.msg}); expected {{\"reference\": ..., \"failed\": [...]}}") from None
+    return {"reference": data.get("reference"), "failed": list(data.get("failed", []))}
+
+
+def write_overrides(out_dir: Path, reference: str | None, failed: list[str]) -> None:
+    atomic_write_json(out_dir / "alignment" / "overrides.json", {"reference": reference, "failed": sorted(set(failed))})
+
+
+def load_neural_meshes(config: AlignStageConfig, sequences: list[str], *, progress: bool = True) -> tuple[list[NeuralMesh], dict, str]:
+    """Neural meshes of ``sequences`` (cached in ``OUT/<category>/<seq>/neural_mesh.npz``).
+
+    Returns the meshes, {sequence: error} for the videos that failed, and the backbone name."""
+    out_dir = Path(config.out) / config.category
+    videos = {v.sequence: v for v in read_category(Path(config.data), config.category, sequences=sequences).videos}
+    extractor = None
+    meshes, failed = [], {}
+    features_key = {k: v for k, v in config.features.__dict__.items() if k not in ("batch_size", "device")}
+    for seq in tqdm(sequences, desc=f"neural meshes {config.category}", unit="video", disable=not progress):
+        mesh_path = out_dir / seq / "mesh.ply"
+        cache = out_dir / seq / "neural_mesh.npz"
+        key_path = out_dir / seq / "neural_mesh.key"
+        try:
+            if seq not in videos:
+                raise UnsPoseError(f"sequence {seq}: no longer readable in {config.data}")
+            if extractor is None:
+                extractor = make_extractor(config.features)
+            key = config_key(features_key, config.neural, extractor.name, _stat(mesh_path))
+            if not config.force and cache.is_file() and key_path.is_file() and key_path.read_text() == key:
+                meshes.append(NeuralMesh.load(cache))
+                continue
+            mesh = trimesh.load(mesh_path, process=False)
+            neural = build_neural_mesh(videos[seq], np.asarray(mesh.vertices), np.asarray(mesh.faces), extractor, config.neural)
+            neural.save(cache)
+            atomic_write_bytes(key_path, key.encode())
+            meshes.append(neural)
+        except UnsPoseError as exc:
+            failed[seq] = str(exc)
+    backbone = meshes[0].backbone if meshes else (extractor.name if extractor else config.features.features)
+    return meshes, failed, backbone
+
+
+def run_align(config: AlignStageConfig, *, progress: bool = True) -> AlignStageResult:
+    """Prepare if needed, build neural meshes, align, write ``OUT/<category>/alignment/``."""
+    report = prepare_category(config.prepare_config(), progress=progress)
+    out_dir = Path(config.out) / config.category
+    overrides = read_overrides(out_dir)
+    reference = config.reference or overrides["reference"]
+    sequences = [s for s in report.kept if s not in overrides["failed"]]
+    failed = {s: "marked failed by the user" for s in overrides["failed"] if s in report.kept}
+    meshes, mesh_failed, backbone = load_neural_meshes(config, sequences, progress=progress)
+    failed.update(mesh_failed)
+    if len(meshes) < 2:
+        raise UnsPoseError(f"category {config.category}: {len(meshes)} video(s) survived filtering and meshing; at least 2 are needed to align")
+    if reference is not None and reference not in [m.sequence for m in meshes]:
+        raise UnsPoseError(f"reference {reference!r}: not among the aligned videos of {config.category} ({', '.join(m.sequence for m in meshes)})")
+    align_dir = out_dir / "alignment"
+    key = config_key(config.align, config.auto_variant, reference, sorted(failed), backbone,
+                     [_stat(out_dir / m.sequence / "neural_mesh.npz") for m in meshes])
+    summary_path = align_dir / "summary.json"
+    if not config.force and summary_path.is_file():
+        summary = json.loads(summary_path.read_text())
+        if summary.get("key") == key:
+            return AlignStageResult(config.category, out_dir, alignment_from_summary(summary), failed, backbone, True)
+    variants = DEFAULT_VARIANTS if config.auto_variant else ()
+    result = align_category(meshes, config.align, variants=variants, reference=reference, progress=progress)
+    for mesh in meshes:
+        T = result.reference_from_source[mesh.sequence]
+        atomic_write_json(align_dir / f"{mesh.sequence}.json", {
+            "trans": np.linalg.inv(T),
+            "seq": mesh.sequence,
+            "reference_seq": result.reference,
+            "reference_from_source": T,
+            "failure_score": result.failure_score[mesh.sequence],
+            "loss": result.loss[mesh.sequence],
+            "status": "reference" if mesh.sequence == result.reference else "aligned",
+            "alpha": result.alpha,
+            "tau": result.tau,
+            "features": backbone,
+        })
+        canonical = mesh.vertices @ T[:3, :3].T + T[:3, 3]
+        atomic_write_bytes(align_dir / f"{mesh.sequence}.ply", trimesh.Trimesh(canonical, mesh.faces, process=False).export(file_type="ply"))
+    for seq, reason in failed.items():
+        atomic_write_json(align_dir / f"{seq}.json", {"trans": None, "seq": seq, "reference_seq": result.reference,
+                                                      "failure_score": None, "status": "failed", "reason": reason})
+    atomic_write_json(summary_path, summary_payload(result, key, backbone, failed))
+    return AlignStageResult(config.category, out_dir, result, failed, backbone, False)
+
+
+def summary_payload(result: CategoryAlignment, key: str, backbone: str, failed: dict) -> dict:
+    return {
+        "key": key,
+        "reference": result.reference,
+        "alpha": result.alpha,
+        "tau": result.tau if math.isfinite(result.tau) else "inf",
+        "features": backbone,
+        "reference_scores": result.reference_scores,
+        "variant_scores": [[a, t if math.isfinite(t) else "inf", s] for (a, t), s in result.variant_scores.items()],
+        "failure_score": result.failure_score,
+        "loss": result.loss,
+        "failed": failed,
+        "reference_from_source": result.reference_from_source,
+        "pairwise": [[target, source, T] for (target, source), T in result.pairwise.items()],
+    }
+
+
+def alignment_from_summary(summary: dict) -> CategoryAlignment:
+    """Rebuild a CategoryAlignment from ``summary.json``."""
+    as_float = lambda x: math.inf if x == "inf" else float(x)  # noqa: E731
+    return CategoryAlignment(
+        reference=summary["reference"],
+        reference_from_source={k: np.asarray(v) for k, v in summary["reference_from_source"].items()},
+        failure_score=summary["failure_score"],
+        loss=summary["loss"],
+        reference_scores=summary["reference_scores"],
+        alpha=float(summary["alpha"]),
+        tau=as_float(summary["tau"]),
+        variant_scores={(float(a), as_float(t)): s for a, t, s in summary["variant_scores"]},
+        pairwise={(t, s): np.asarray(T) for t, s, T in summary["pairwise"]},
+    )
+
+
+def format_alignment_table(result: AlignStageResult) -> str:
+    a = result.alignment
+    tau = "inf" if math.isinf(a.tau) else f"{a.tau:g}"
+    lines = [f"category {result.category}: reference {a.reference} (chosen by cycle consistency), features {result.backbone}, "
+             f"alpha={a.alpha:g} tau={tau}" + (" [cached]" if result.cached else ""),
+             f"{'sequence':<24} {'failure score (deg)':>19} {'loss':>8}  status"]
+    rows = sorted(a.failure_score, key=lambda s: -a.failure_score[s])
+    for s in rows:
+        status = "reference" if s == a.reference else "aligned"
+        lines.append(f"{s:<24} {a.failure_score[s]:19.1f} {a.loss[s]:8.4f}  {status}")
+    for s, reason in result.failed.items():
+        lines.append(f"{s:<24} {'-':>19} {'-':>8}  failed: {reason}")
+    lines.append(f"results in {result.out_dir / 'alignment'}")
+    return "\n".join(lines)
