@@ -14,16 +14,17 @@ import argparse
 import math
 import resource
 import time
+from dataclasses import replace
 from itertools import combinations
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from uns_pose.align.category import align_category, build_solvers, choose_reference, pairwise_transforms
+from uns_pose.align.category import DEFAULT_VARIANTS, align_category, build_solvers, choose_reference, pairwise_transforms
 from uns_pose.align.config import AlignConfig
 from uns_pose.align.peers import open3d_fpfh_ransac_icp, principal_axes_icp
-from uns_pose.align.stage import AlignStageConfig, load_neural_meshes
+from uns_pose.align.stage import AlignStageConfig, load_neural_meshes, variant_rule
 from uns_pose.data.labels import read_zsp_labels
 from uns_pose.eval.alignment import AccuracyReport, errors_for_reference
 from uns_pose.features.backbone import FeatureConfig
@@ -66,10 +67,17 @@ def bench_category(category, args):
     solvers = build_solvers(meshes, AlignConfig(), progress=False)
     build = (time.perf_counter() - t0) / len(solvers)
     t0 = time.perf_counter()
-    ours = align_category(meshes, AlignConfig(), solvers=solvers, progress=False)
+    align_config, candidates = variant_rule(AlignConfig(), backbone, True)
+    ours = align_category(meshes, align_config, variants=candidates, solvers=solvers, progress=False)
     auto, every = accuracy(ours.pairwise, names, labels, ours.reference)
     tau = "inf" if math.isinf(ours.tau) else f"{ours.tau:g}"
-    print(row(f"**ours** (auto: alpha={ours.alpha:g}, tau={tau})", auto, every, build + (time.perf_counter() - t0) / len(solvers), ours.reference))
+    print(row(f"**ours** (alpha={ours.alpha:g}, tau={tau}; auto reference)", auto, every, build + (time.perf_counter() - t0) / len(solvers), ours.reference))
+    t0 = time.perf_counter()
+    picked = align_category(meshes, AlignConfig(), variants=DEFAULT_VARIANTS, solvers=solvers, progress=False)
+    auto, every = accuracy(picked.pairwise, names, labels, picked.reference)
+    tau_p = "inf" if math.isinf(picked.tau) else f"{picked.tau:g}"
+    print(row(f"variant picked by cycle consistency (alpha={picked.alpha:g}, tau={tau_p})", auto, every,
+              build + (time.perf_counter() - t0) / len(solvers), picked.reference))
     variants = [("paper weights (alpha=0.2, tau=0.01)", 0.2, 0.01, False), ("alpha=0.2, tau=0.1", 0.2, 0.1, False),
                 ("uniform weights (alpha=0.2, tau=inf)", 0.2, math.inf, False), ("alpha=0 (geometry only), tau=inf", 0.0, math.inf, False),
                 ("alpha=1 (appearance only), tau=inf", 1.0, math.inf, False), ("alpha=0 (geometry only), tau=0.01", 0.0, 0.01, False),
@@ -81,11 +89,11 @@ def bench_category(category, args):
         ref, _ = choose_reference(pairwise, names)
         auto, every = accuracy(pairwise, names, labels, ref)
         print(row(label, auto, every, build + (time.perf_counter() - t0) / len(solvers), ref))
-    for label, cfg in (("min-min vertex distance (auto variant)", AlignConfig(vertex_distance="min_min")),
-                       ("geometric hypotheses: 4 flips only (auto variant)", AlignConfig(geometric_hypotheses="flips")),
-                       ("no geometric hypotheses (auto variant)", AlignConfig(geometric_hypotheses="none"))):
+    for label, cfg in (("ours with min-min vertex distance", replace(align_config, vertex_distance="min_min")),
+                       ("ours with 4 principal-axes flips only", replace(align_config, geometric_hypotheses="flips")),
+                       ("ours without geometric hypotheses", replace(align_config, geometric_hypotheses="none"))):
         t0 = time.perf_counter()
-        result = align_category(meshes, cfg, progress=False)
+        result = align_category(meshes, cfg, variants=candidates, progress=False)
         auto, every = accuracy(result.pairwise, names, labels, result.reference)
         print(row(label, auto, every, (time.perf_counter() - t0) / len(solvers), result.reference))
     for label, fn in (("peer: principal axes + ICP", principal_axes_icp), ("peer: Open3D FPFH + RANSAC + ICP", open3d_fpfh_ransac_icp)):

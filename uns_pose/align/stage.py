@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -39,7 +39,10 @@ class AlignStageConfig(PrepareConfig):
     neural: NeuralMeshConfig = field(default_factory=NeuralMeshConfig)
     align: AlignConfig = field(default_factory=AlignConfig)
     auto_variant: bool = True
-    """Choose (alpha, tau) among a few candidates by cycle consistency (else use --align.alpha/tau)."""
+    """Choose the loss variant automatically: with DINOv2 features, (alpha, tau) among a few
+    candidates by cycle consistency; with the offline descriptors, uniform weights (tau = inf),
+    since their appearance matches are too weak for the cyclic weighting (see README). Off: use
+    --align.alpha/tau as given."""
     reference: str | None = None
     """Force this reference (default: automatic, or overrides.json)."""
 
@@ -132,8 +135,8 @@ def run_align(config: AlignStageConfig, *, progress: bool = True) -> AlignStageR
         summary = json.loads(summary_path.read_text())
         if summary.get("key") == key:
             return AlignStageResult(config.category, out_dir, alignment_from_summary(summary), failed, backbone, True)
-    variants = DEFAULT_VARIANTS if config.auto_variant else ()
-    result = align_category(meshes, config.align, variants=variants, reference=reference, progress=progress)
+    align_config, variants = variant_rule(config.align, backbone, config.auto_variant)
+    result = align_category(meshes, align_config, variants=variants, reference=reference, progress=progress)
     for mesh in meshes:
         T = result.reference_from_source[mesh.sequence]
         atomic_write_json(align_dir / f"{mesh.sequence}.json", {
@@ -155,6 +158,15 @@ def run_align(config: AlignStageConfig, *, progress: bool = True) -> AlignStageR
                                                       "failure_score": None, "status": "failed", "reason": reason})
     atomic_write_json(summary_path, summary_payload(result, key, backbone, failed))
     return AlignStageResult(config.category, out_dir, result, failed, backbone, False)
+
+
+def variant_rule(align: AlignConfig, backbone: str, auto: bool) -> tuple[AlignConfig, tuple]:
+    """(config, candidate variants) of the automatic choice for a backbone."""
+    if not auto:
+        return align, ()
+    if backbone == "offline":
+        return replace(align, tau=math.inf), ()
+    return align, DEFAULT_VARIANTS
 
 
 def summary_payload(result: CategoryAlignment, key: str, backbone: str, failed: dict) -> dict:

@@ -7,7 +7,7 @@ from typing import Annotated, Union
 
 import tyro
 
-from uns_pose.cli.commands import Align, Evaluate, MakeSample, Prepare, Sfm
+from uns_pose.cli.commands import Align, Evaluate, MakeSample, Predict, Prepare, Sfm, Train
 from uns_pose.errors import UnsPoseError
 
 Command = Union[
@@ -15,6 +15,8 @@ Command = Union[
     Annotated[Sfm, tyro.conf.subcommand("sfm", description=Sfm.__doc__)],
     Annotated[Prepare, tyro.conf.subcommand("prepare", description=Prepare.__doc__)],
     Annotated[Align, tyro.conf.subcommand("align", description=Align.__doc__)],
+    Annotated[Train, tyro.conf.subcommand("train", description=Train.__doc__)],
+    Annotated[Predict, tyro.conf.subcommand("predict", description=Predict.__doc__)],
     Annotated[Evaluate, tyro.conf.subcommand("evaluate", description=Evaluate.__doc__)],
 ]
 

@@ -10,6 +10,7 @@ from pathlib import Path
 import tyro
 
 from uns_pose.align.stage import AlignStageConfig, alignment_from_summary, format_alignment_table, run_align
+from uns_pose.pose.stage import TrainStageConfig, run_train
 from uns_pose.errors import UnsPoseError
 from uns_pose.io import atomic_write_json
 from uns_pose.reconstruct.prepare import PrepareConfig, format_table, prepare_category
@@ -115,3 +116,75 @@ class Evaluate:
             results.append(evaluate_category_alignment(category, alignment.reference, alignment.pairwise, labels[category],
                                                        self.references, self.seed))
         print(format_evaluation(results))
+
+
+@dataclass(frozen=True)
+class Train(TrainStageConfig):
+    """Train the single-image pose model of a category from its aligned videos (runs align if needed)."""
+
+    def main(self) -> None:
+        from uns_pose.cli.rerun_log import RerunTrainLogger
+        from uns_pose.pose.template import load_template
+
+        out_dir = Path(self.out) / self.category
+        rrd = self.rerun_out or out_dir / "pose" / "train.rrd"
+        run_align(self)  # the template needs the alignment first
+        template = load_template(Path(self.data), Path(self.out), self.category)
+        logger = RerunTrainLogger(rrd, template.vertices)
+        on_epoch = _sample_epoch_metrics(self) if (Path(self.data) / "labels" / self.category / "wild").is_dir() else None
+        ckpt, path = run_train(self, logger=logger, on_epoch=on_epoch)
+        logger.close()
+        print(f"trained {self.category} pose model ({ckpt.backbone} features, {ckpt.image_size} px, {self.train.epochs} epochs) -> {path}")
+        print(f"rerun recording: {rrd}")
+
+
+def _sample_epoch_metrics(config):
+    """Per-epoch accuracy on the sample's labelled test images (evaluation code, logged only)."""
+    from uns_pose.data.labels import read_sample_labels
+    from uns_pose.eval.pose import evaluate_wild
+    from uns_pose.pose.stage import make_estimator
+
+    sequences, wild = read_sample_labels(Path(config.data) / "labels", config.category)
+
+    def on_epoch(epoch, ckpt):
+        if ckpt.template.reference not in sequences:
+            return {}
+        estimator = make_estimator(ckpt, config.features)
+        report, _, _ = evaluate_wild(lambda im, K, **kw: _as_pair(estimator.estimate(im, K, **kw)), wild[:8],
+                                     sequences[ckpt.template.reference], ckpt.template.center)
+        return {"acc30": report.acc30, "median_deg": report.median}
+
+    return on_epoch
+
+
+def _as_pair(prediction):
+    return prediction.camera_from_object, prediction.score
+
+
+@dataclass(frozen=True)
+class Predict:
+    """Estimate the pose of the category's object in images: OUT/<stem>.json and OUT/<stem>_overlay.png."""
+
+    images: tyro.conf.Positional[tuple[Path, ...]]
+    """Image files."""
+    category: str = "car"
+    out: Path = Path("predictions")
+    """Where the json files and overlays go."""
+    outputs: Path = Path("outputs")
+    """Where ``train`` wrote the model (OUT/<category>/pose/model.pt)."""
+    checkpoint: Path | None = None
+    """A model file (default: OUTPUTS/<category>/pose/model.pt)."""
+    K: tuple[float, float, float, float] | None = None
+    """Intrinsics fx fy cx cy (default: principal point at the centre, 55 degree horizontal FOV)."""
+
+    def main(self) -> None:
+        import numpy as np
+
+        from uns_pose.pose.stage import predict_images
+
+        if not self.images:
+            raise UnsPoseError("no images given; expected one or more image files")
+        K = None if self.K is None else np.array([[self.K[0], 0, self.K[2]], [0, self.K[1], self.K[3]], [0, 0, 1.0]])
+        checkpoint = self.checkpoint or Path(self.outputs) / self.category / "pose" / "model.pt"
+        for r, path in zip(predict_images(list(self.images), checkpoint, self.out, K), self.images):
+            print(f"{path}: score {r['score']:.3f} -> {Path(self.out) / (Path(path).stem + '.json')}")

@@ -54,12 +54,14 @@ class ImagePoseLabel:
         camera_from_object: (4, 4) OpenCV ``x_cam = R x_obj + t`` from the canonical object frame.
         K: (3, 3) pixel intrinsics.
         category: the object category.
+        mask_path: the visible-object mask, if the label has one.
     """
 
     image_path: Path
     camera_from_object: np.ndarray
     K: np.ndarray
     category: str
+    mask_path: Path | None = None
 
 
 def _matrix(value, shape, where: str) -> np.ndarray:
@@ -165,6 +167,7 @@ def read_image_pose_label(path: Path, category: str | None = None) -> ImagePoseL
         camera_from_object=camera_from_object,
         K=_matrix(data["K"], (3, 3), f"{path}: K"),
         category=category or data.get("category") or path.parent.parent.name,
+        mask_path=(path.parent / data["mask"]) if data.get("mask") else None,
     )
 
 

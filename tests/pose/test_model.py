@@ -1,0 +1,76 @@
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+import trimesh
+
+from uns_pose.pose.config import PoseInferenceConfig
+from uns_pose.pose.inference import distinct_best, grid_rotations, pose_scores, render_features
+from uns_pose.pose.model import NeuralMeshPoseModel, vmf_loss
+
+
+def test_head_shapes_and_unit_features():
+    model = NeuralMeshPoseModel(25, 40, use_stem=True).eval()
+    with torch.no_grad():
+        out = model(torch.randn(2, 25, 8, 8), torch.rand(2, 3, 112, 112))
+    assert out.shape == (2, 128, 16, 16)
+    assert torch.allclose(out.norm(dim=1), torch.ones(2, 16, 16), atol=1e-5)
+    plain = NeuralMeshPoseModel(384, 40, use_stem=False).eval()
+    with torch.no_grad():
+        assert plain(torch.randn(1, 384, 32, 32)).shape == (1, 128, 64, 64)
+
+
+def test_vmf_loss_prefers_the_true_vertex_and_masks_neighbours():
+    V, C = 10, 16
+    verts = F.normalize(torch.randn(V, C, generator=torch.Generator().manual_seed(0)), dim=1)
+    bg = F.normalize(torch.randn(4, C, generator=torch.Generator().manual_seed(1)), dim=1)
+    no_mask = torch.zeros(V, V, dtype=torch.bool)
+    targets = torch.arange(V)
+    good = vmf_loss(verts, targets, verts, bg, no_mask)
+    bad = vmf_loss(verts.roll(1, 0), targets, verts, bg, no_mask)
+    assert good < 0.5 < bad
+    # A neighbour identical to the target costs nothing once it is masked out of the denominator.
+    twins = verts.clone()
+    twins[1] = twins[0]
+    mask = no_mask.clone()
+    mask[0, 1] = mask[1, 0] = True
+    assert vmf_loss(twins[:1], targets[:1], twins, bg, mask) < vmf_loss(twins[:1], targets[:1], twins, bg, no_mask)
+    # Background pixels matching a background feature are cheap, matching a vertex expensive.
+    assert vmf_loss(verts, targets, verts, bg, no_mask, background_pixels=bg) < vmf_loss(verts, targets, verts, bg, no_mask, background_pixels=verts)
+
+
+def test_momentum_memory_moves_towards_observed_features():
+    model = NeuralMeshPoseModel(8, 3, use_stem=False, num_background=2)
+    target = F.normalize(torch.ones(1, 128), dim=1)
+    before = float(model.vertex_features[1] @ target[0])
+    for _ in range(30):
+        model.update_memory(target, torch.tensor([1]), target)
+    assert float(model.normalized_memory()[0][1] @ target[0]) > max(before, 0.99)
+    assert float(model.normalized_memory()[1].matmul(target[0]).max()) > 0.99
+
+
+def test_pose_grid_has_144_distinct_rotations():
+    R = grid_rotations(np.array([0.0, 0.0, 1.0]), PoseInferenceConfig())
+    assert R.shape == (144, 3, 3)
+    assert torch.allclose(R @ R.transpose(1, 2), torch.eye(3).expand(144, 3, 3), atol=1e-5)
+    assert len(distinct_best(torch.arange(144.0), R, 3)) == 3
+
+
+def test_render_features_is_differentiable_and_scores_the_true_pose_best():
+    m = trimesh.creation.box(extents=[1.0, 0.6, 0.4]).subdivide()
+    verts = torch.tensor(m.vertices, dtype=torch.float32)
+    faces = torch.tensor(m.faces)
+    feats = F.normalize(torch.tensor(m.vertices, dtype=torch.float32) + 0.1, dim=1).repeat(1, 3)
+    K = torch.tensor([[20.0, 0, 16], [0, 20.0, 16], [0, 0, 1]])
+    R = torch.eye(3, requires_grad=True)
+    t = torch.tensor([0.0, 0.0, 3.0], requires_grad=True)
+    rendered, cover = render_features(verts, faces, feats, R, t, K, 32)
+    assert rendered.shape == (9, 32, 32) and cover.any()
+    rendered.sum().backward()
+    assert t.grad is not None and torch.isfinite(t.grad).all() and t.grad.abs().sum() > 0
+    with torch.no_grad():
+        target, cov = render_features(verts, faces, feats, torch.eye(3), torch.tensor([0.0, 0.0, 3.0]), K, 32)
+        flipped, cov2 = render_features(verts, faces, feats, torch.diag(torch.tensor([-1.0, -1.0, 1.0])), torch.tensor([0.0, 0.0, 3.0]), K, 32)
+        bg = F.normalize(-torch.ones(1, 9), dim=1)
+        scores = pose_scores(target, torch.stack([target, flipped]), torch.stack([cov, cov2]), bg)
+    assert scores[0] > scores[1]

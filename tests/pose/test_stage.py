@@ -1,0 +1,86 @@
+import json
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from uns_pose.cli import main as cli_main
+from uns_pose.errors import UnsPoseError
+from uns_pose.pose.checkpoint import load_checkpoint
+
+
+@pytest.fixture(scope="module")
+def trained(tiny_sample, tmp_path_factory):
+    out = tmp_path_factory.mktemp("pose_out")
+    rrd = out / "run.rrd"
+    code = cli_main(["train", "--category", "car", "--data", str(tiny_sample), "--out", str(out), "--features", "offline",
+                     "--pose-image-size", "112", "--train.epochs", "2", "--train.frames-per-video", "4", "--rerun-out", str(rrd)])
+    assert code == 0
+    return tiny_sample, out, rrd
+
+
+def test_training_writes_a_checkpoint_that_loads_with_weights_only(trained):
+    _, out, _ = trained
+    path = out / "car" / "pose" / "model.pt"
+    torch.load(path, weights_only=True)
+    ckpt = load_checkpoint(path)
+    assert ckpt.backbone == "offline" and ckpt.image_size == 112 and ckpt.use_stem
+    assert ckpt.model.vertex_features.shape == (len(ckpt.template.vertices), 128)
+
+
+def test_rerun_recording_reads_back(trained):
+    import rerun.chunk as rc
+
+    _, _, rrd = trained
+    summary = rc.RrdReader(rrd).store().summary()
+    rows, counts = {}, {}
+    for line in summary.splitlines():  # one line per chunk; an entity may span several
+        entity = line.split()[0]
+        rows[entity] = rows.get(entity, "") + line
+        counts[entity] = counts.get(entity, 0) + int(line.split("rows=")[1].split()[0])
+    assert "/train/loss" in rows and "/train/lr" in rows and "/template/mesh" in rows
+    assert "/samples/image" in rows and "/samples/image/correspondences" in rows
+    n_loss = counts["/train/loss"]
+    assert n_loss >= 2  # 2 epochs x 1 batch at least
+    assert "Mesh3D:vertex_colors" in rows["/template/mesh"]
+    assert "/eval/acc30" in rows  # per-epoch metrics on the sample's labelled test images
+
+
+def test_predict_writes_pose_and_overlay(trained, tmp_path):
+    data, out, _ = trained
+    images = sorted((data / "wild" / "car").glob("*.jpg"))
+    assert cli_main(["predict", *map(str, images), "--category", "car", "--outputs", str(out), "--out", str(tmp_path)]) == 0
+    record = json.loads((tmp_path / f"{images[0].stem}.json").read_text())
+    R = np.asarray(record["R"])
+    assert np.allclose(R @ R.T, np.eye(3), atol=1e-5) and len(record["t"]) == 3 and np.asarray(record["K"]).shape == (3, 3)
+    assert -1.0 <= record["score"] <= 1.0
+    overlay = cv2.imread(str(tmp_path / f"{images[0].stem}_overlay.png"))
+    assert overlay is not None and overlay.shape[:2] == cv2.imread(str(images[0])).shape[:2]
+
+
+def test_odd_images_and_bad_checkpoints(trained, tmp_path):
+    data, out, _ = trained
+    base = cv2.imread(str(sorted((data / "wild" / "car").glob("*.jpg"))[0]))
+    cv2.imwrite(str(tmp_path / "gray.png"), cv2.cvtColor(base, cv2.COLOR_BGR2GRAY))
+    cv2.imwrite(str(tmp_path / "rgba.png"), cv2.cvtColor(base, cv2.COLOR_BGR2BGRA))
+    cv2.imwrite(str(tmp_path / "deep.png"), base.astype(np.uint16) * 257)
+    cv2.imwrite(str(tmp_path / "blank.png"), np.full((120, 160, 3), 127, np.uint8))
+    cv2.imwrite(str(tmp_path / "tiny.png"), base[:8, :8])
+    args = ["--category", "car", "--outputs", str(out), "--out", str(tmp_path / "pred")]
+    assert cli_main(["predict", *(str(tmp_path / n) for n in ("gray.png", "rgba.png", "deep.png", "blank.png")), *args]) == 0
+    blank = json.loads((tmp_path / "pred" / "blank.json").read_text())
+    gray = json.loads((tmp_path / "pred" / "gray.json").read_text())
+    assert blank["score"] < 0.5 and blank["score"] <= gray["score"]  # no object: an honest low score
+    assert cli_main(["predict", str(tmp_path / "tiny.png"), *args]) == 2
+    torch.save({"format": "something else"}, tmp_path / "bad.pt")
+    with pytest.raises(UnsPoseError, match="not a uns_pose pose checkpoint"):
+        load_checkpoint(tmp_path / "bad.pt")
+    (tmp_path / "corrupt.pt").write_bytes(b"garbage")
+    with pytest.raises(UnsPoseError, match="cannot load checkpoint"):
+        load_checkpoint(tmp_path / "corrupt.pt")
+    payload = torch.load(out / "car" / "pose" / "model.pt", weights_only=True)
+    payload["backbone_dim"] = 99
+    torch.save(payload, tmp_path / "mismatch.pt")
+    with pytest.raises(UnsPoseError, match="does not match the model"):
+        load_checkpoint(tmp_path / "mismatch.pt")

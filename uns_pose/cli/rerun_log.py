@@ -1,0 +1,50 @@
+"""rerun recordings of training runs (the CLI's implementation of the core's TrainLogger)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def pca_colors(features: np.ndarray) -> np.ndarray:
+    """(V, 3) uint8 colours from the first three principal components of (V, C) features."""
+    x = features - features.mean(0)
+    _, _, Vt = np.linalg.svd(x, full_matrices=False)
+    p = x @ Vt[:3].T
+    p = (p - p.min(0)) / np.maximum(p.max(0) - p.min(0), 1e-9)
+    return (p * 255).astype(np.uint8)
+
+
+class RerunTrainLogger:
+    """Scalars per step, sample images with projected vertices coloured by their predicted
+    correspondence, the template coloured by a PCA of its vertex features, metrics per epoch."""
+
+    def __init__(self, path: Path, template_vertices: np.ndarray, application: str = "uns_pose_train"):
+        import rerun as rr
+
+        self.rr = rr
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.rec = rr.RecordingStream(application)
+        self.rec.save(str(self.path))
+        self.vertex_colors = pca_colors(template_vertices)  # until features exist: position colours
+
+    def scalar(self, name: str, step: int, value: float) -> None:
+        self.rec.set_time("step" if name.startswith("train/") else "epoch", sequence=int(step))
+        self.rec.log(name, self.rr.Scalars(float(value)))
+
+    def sample(self, step: int, image: np.ndarray, uv: np.ndarray, vertex_ids: np.ndarray) -> None:
+        self.rec.set_time("step", sequence=int(step))
+        self.rec.log("samples/image", self.rr.Image(image))
+        self.rec.log("samples/image/correspondences", self.rr.Points2D(uv, colors=self.vertex_colors[vertex_ids], radii=1.5))
+
+    def template(self, step: int, vertices: np.ndarray, faces: np.ndarray, vertex_features: np.ndarray) -> None:
+        self.vertex_colors = pca_colors(vertex_features)
+        self.rec.set_time("step", sequence=int(step))
+        self.rec.log("template/mesh", self.rr.Mesh3D(vertex_positions=vertices.astype(np.float32), triangle_indices=faces.astype(np.uint32),
+                                                     vertex_colors=self.vertex_colors))
+
+    def close(self) -> None:
+        self.rec.flush()
+        self.rec.disconnect()

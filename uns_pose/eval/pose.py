@@ -1,0 +1,60 @@
+"""Single-image pose evaluation: rotation error against ground truth, the learned canonical frame
+mapped to the ground-truth frame only through the reference video's label (as the paper does).
+
+Protocols: ``ours`` — nothing but the image and its intrinsics; ``paper`` — the ground-truth box
+(from the visible-object mask) and translation, as the official code uses them."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from uns_pose.align.category import rotation_angle_deg, rotation_of
+from uns_pose.data.images import read_rgb
+from uns_pose.data.labels import ImagePoseLabel, SequenceLabel
+from uns_pose.errors import UnsPoseError
+from uns_pose.eval.alignment import AccuracyReport
+
+
+def learned_to_true(reference_label: SequenceLabel) -> np.ndarray:
+    """(4, 4) world_from_canonical of the reference video: true object frame -> learned canonical frame."""
+    return reference_label.world_from_canonical
+
+
+def rotation_error(camera_from_learned: np.ndarray, label: ImagePoseLabel, learned_from_object: np.ndarray) -> float:
+    """Degrees between predicted and true camera_from_object rotations."""
+    predicted = rotation_of(camera_from_learned) @ rotation_of(learned_from_object)
+    return float(rotation_angle_deg(predicted, rotation_of(label.camera_from_object)))
+
+
+def paper_protocol_inputs(label: ImagePoseLabel, learned_from_object: np.ndarray, template_center: np.ndarray):
+    """Ground-truth box (x0, y0, x1, y1) from the label's visible mask and the template centre's
+    position in (rigidly rescaled) camera coordinates."""
+    if label.mask_path is None:
+        raise UnsPoseError(f"label of {label.image_path}: no mask; the paper protocol needs the ground-truth box")
+    mask = cv2.imread(str(label.mask_path), cv2.IMREAD_GRAYSCALE)
+    ys, xs = np.nonzero(mask > 127)
+    box = (xs.min(), ys.min(), xs.max() + 1, ys.max() + 1)
+    M = label.camera_from_object @ np.linalg.inv(learned_from_object)  # similarity: camera <- learned, scale 1/s
+    scale = np.cbrt(np.linalg.det(learned_from_object[:3, :3]))
+    translation = scale * (M[:3, :3] @ template_center + M[:3, 3])
+    return box, translation
+
+
+def evaluate_wild(predict, labels: list[ImagePoseLabel], reference_label: SequenceLabel, template_center: np.ndarray,
+                  protocol: str = "ours") -> tuple[AccuracyReport, list[float], list[float]]:
+    """``predict(image, K, box=None, translation=None) -> (camera_from_learned (4, 4), score)``.
+
+    Returns the accuracy, the errors and the scores, in the order of ``labels``."""
+    learned_from_object = learned_to_true(reference_label)
+    errors, scores = [], []
+    for label in labels:
+        image = read_rgb(label.image_path)
+        if protocol == "paper":
+            box, translation = paper_protocol_inputs(label, learned_from_object, template_center)
+            T, score = predict(image, label.K, box=box, translation=translation)
+        else:
+            T, score = predict(image, label.K)
+        errors.append(rotation_error(T, label, learned_from_object))
+        scores.append(score)
+    return AccuracyReport.from_errors(errors), errors, scores

@@ -1,0 +1,66 @@
+"""Pose-model checkpoints: tensors, numbers and strings only, so they load with ``weights_only``."""
+
+from __future__ import annotations
+
+import io
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from uns_pose.errors import UnsPoseError
+from uns_pose.io import atomic_write_bytes
+from uns_pose.pose.model import NeuralMeshPoseModel
+from uns_pose.pose.template import Template
+
+FORMAT = "uns_pose.pose/1"
+
+
+@dataclass(frozen=True)
+class PoseCheckpoint:
+    model: NeuralMeshPoseModel
+    template: Template
+    backbone: str
+    backbone_dim: int
+    use_stem: bool
+    image_size: int
+    category: str
+    train_config: dict
+
+
+def save_checkpoint(path: Path, ckpt: PoseCheckpoint) -> None:
+    t = ckpt.template
+    payload = {
+        "format": FORMAT,
+        "state_dict": ckpt.model.state_dict(),
+        "template": {"vertices": torch.tensor(t.vertices), "faces": torch.tensor(t.faces), "up": torch.tensor(t.up),
+                     "center": torch.tensor(t.center), "diameter": float(t.diameter), "reference": t.reference},
+        "backbone": ckpt.backbone, "backbone_dim": int(ckpt.backbone_dim), "use_stem": bool(ckpt.use_stem),
+        "image_size": int(ckpt.image_size), "category": ckpt.category, "train_config": ckpt.train_config,
+    }
+    buf = io.BytesIO()
+    torch.save(payload, buf)
+    atomic_write_bytes(Path(path), buf.getvalue())
+
+
+def load_checkpoint(path: Path) -> PoseCheckpoint:
+    path = Path(path)
+    if not path.is_file():
+        raise UnsPoseError(f"{path}: checkpoint is missing; train first (python -m uns_pose train --category ...)")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise UnsPoseError(f"{path}: cannot load checkpoint ({type(exc).__name__}); expected a uns_pose pose checkpoint") from None
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        raise UnsPoseError(f"{path}: not a uns_pose pose checkpoint (expected format {FORMAT!r})")
+    tp = payload["template"]
+    template = Template(tp["vertices"].numpy().astype(np.float64), tp["faces"].numpy().astype(np.int64), tp["up"].numpy().astype(np.float64),
+                        tp["center"].numpy().astype(np.float64), float(tp["diameter"]), str(tp["reference"]))
+    model = NeuralMeshPoseModel(payload["backbone_dim"], len(template.vertices), use_stem=payload["use_stem"])
+    try:
+        model.load_state_dict(payload["state_dict"], strict=True)
+    except RuntimeError as exc:
+        raise UnsPoseError(f"{path}: checkpoint does not match the model ({str(exc).splitlines()[0]})") from None
+    return PoseCheckpoint(model.eval(), template, payload["backbone"], payload["backbone_dim"], payload["use_stem"],
+                          payload["image_size"], payload["category"], payload["train_config"])

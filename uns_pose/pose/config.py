@@ -1,0 +1,52 @@
+"""Configuration of the pose stage (paper §3.3)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class PoseTrainConfig:
+    """Training the neural-mesh pose model from aligned videos."""
+
+    epochs: int = 10
+    batch_size: int = 8
+    lr: float = 1e-4
+    weight_decay: float = 1e-4
+    temperature: float = 0.07
+    """vMF temperature."""
+    frames_per_video: int = 30
+    """Frames used per aligned video (evenly spaced)."""
+    zoom: tuple[float, float] = (0.8, 1.2)
+    """Random zoom range (applied to the cached features and the image alike)."""
+    augment_variants: int = 3
+    """Cached appearance variants per frame: original, colour-jittered, grayscale."""
+    background_queue: int = 2560
+    """Clutter features kept from earlier batches as extra negatives."""
+    background_pixels: int = 64
+    """Background pixels sampled per image for the background term."""
+    neighbour_radius: float = 0.06
+    """Vertices closer than this fraction of the template diameter are not negatives of each other."""
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class PoseInferenceConfig:
+    """Render-and-compare inference."""
+
+    azimuths: int = 12
+    elevations: tuple[float, ...] = (-30.0, 0.0, 30.0, 60.0)
+    """Degrees above the canonical frame's horizon (its up is estimated from the reference video's cameras)."""
+    in_plane: tuple[float, ...] = (-30.0, 0.0, 30.0)
+    """Degrees of camera roll."""
+    refine_candidates: int = 3
+    """Refine this many best grid poses (at least 45 degrees apart) and keep the best: a single
+    start often sits in the mirror basin of a near-symmetric object."""
+    refine_steps: int = 30
+    refine_lr: float = 2e-2
+    crop_margin: float = 1.2
+    """Crop side = this x the detected object's bounding box."""
+    temperature: float = 0.07
+    """vMF temperature of the foreground likelihood (as in training)."""
+    min_foreground: float = 0.002
+    """Below this foreground share of the image the object counts as absent (score -1)."""

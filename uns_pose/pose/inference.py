@@ -1,0 +1,218 @@
+"""Render-and-compare pose inference without ground-truth translation, crop or mask.
+
+1. The model runs on the whole image (letterboxed); pixels whose best vertex similarity beats the
+   best background similarity form the foreground, whose bounding box locates the object.
+2. The model runs on a crop around that box; the template's vertex features, rendered with the
+   shared rasterizer for a 144-pose grid (azimuth x elevation about the canonical up x roll,
+   rendered once and reused), are compared with the crop's features: score = mean over pixels of
+   max(<F, rendered>, <F, background>), background alone where the template is absent.
+3. The best grid pose is refined by Adam on rotation, image-plane position and depth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import roma
+import torch
+import torch.nn.functional as F
+
+from uns_pose.features.backbone import FeatureExtractor
+from uns_pose.features.neural_mesh import crop_around_mask
+from uns_pose.geometry.rasterizer import interpolate, rasterize
+from uns_pose.pose.config import PoseInferenceConfig
+from uns_pose.pose.model import NeuralMeshPoseModel
+from uns_pose.pose.template import Template
+
+
+@dataclass(frozen=True)
+class PosePrediction:
+    """camera_from_object (4, 4) rigid, canonical frame -> camera (OpenCV); K (3, 3) of the input
+    image; score in [-1, 1] (-1: no object found); foreground (H, W) float map; box (x0, y0, x1, y1)."""
+
+    camera_from_object: np.ndarray
+    K: np.ndarray
+    score: float
+    foreground: np.ndarray
+    box: tuple | None
+    timings: dict
+
+
+def grid_rotations(up: np.ndarray, config: PoseInferenceConfig) -> torch.Tensor:
+    """(N, 3, 3) camera_from_canonical rotations of the pose grid (camera looking at the origin)."""
+    from uns_pose.synthetic.generate import look_at
+
+    up = up / np.linalg.norm(up)
+    x = np.cross(up, [1.0, 0, 0]) if abs(up[0]) < 0.9 else np.cross(up, [0, 1.0, 0])
+    x /= np.linalg.norm(x)
+    y = np.cross(up, x)
+    out = []
+    for e in np.deg2rad(config.elevations):
+        for a in np.linspace(0, 2 * np.pi, config.azimuths, endpoint=False):
+            eye = np.cos(e) * (np.cos(a) * x + np.sin(a) * y) + np.sin(e) * up
+            for roll in np.deg2rad(config.in_plane):
+                out.append(look_at(eye, np.zeros(3), up=up, roll=roll)[:3, :3])
+    return torch.tensor(np.stack(out), dtype=torch.float32)
+
+
+def render_features(template_vertices: torch.Tensor, faces: torch.Tensor, vertex_features: torch.Tensor, R: torch.Tensor,
+                    t: torch.Tensor, K: torch.Tensor, grid: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Template features rendered at one pose: (C, G, G) unit features and (G, G) coverage.
+
+    template_vertices (V, 3) canonical (centred); R (3, 3), t (3,): camera_from_canonical; K at grid px.
+    Differentiable in R, t and the vertex features (through the winning face's barycentrics)."""
+    cam = template_vertices @ R.T + t
+    z = cam[:, 2:3]
+    uv = (cam @ K.T)[:, :2] / z.clamp(min=1e-6)
+    frags = rasterize(torch.cat([uv, z], 1), faces, (grid, grid))
+    feats = F.normalize(interpolate(frags, faces, vertex_features), dim=-1)
+    return feats.permute(2, 0, 1), frags.mask
+
+
+def pose_scores(F_map: torch.Tensor, rendered: torch.Tensor, coverage: torch.Tensor, background: torch.Tensor) -> torch.Tensor:
+    """(N,) scores: F_map (C, G, G); rendered (N, C, G, G); coverage (N, G, G); background (Nb, C)."""
+    bg = torch.einsum("cij,bc->bij", F_map, background).amax(0)  # (G, G)
+    fg = torch.einsum("cij,ncij->nij", F_map, rendered)
+    return torch.where(coverage, torch.maximum(fg, bg), bg).flatten(1).mean(1)
+
+
+class PoseEstimator:
+    """A trained model + template + backbone, with the pose grid rendered once."""
+
+    def __init__(self, model: NeuralMeshPoseModel, template: Template, extractor: FeatureExtractor, use_stem: bool,
+                 config: PoseInferenceConfig = PoseInferenceConfig()):
+        self.model, self.template, self.extractor, self.use_stem, self.config = model.eval(), template, extractor, use_stem, config
+        self.size = extractor.config.image_size
+        self.verts = torch.tensor(template.vertices - template.center, dtype=torch.float32)
+        self.faces = torch.tensor(template.faces, dtype=torch.long)
+        with torch.no_grad():
+            self.vertex_f, self.background_f = model.normalized_memory()
+        self.grid = 2 * self.size // 14
+        self.rotations = grid_rotations(template.up, config)
+        # Nominal crop camera: the template's bounding sphere fills 1 / margin of the crop.
+        self.K_nominal = torch.tensor([[self.grid, 0, self.grid / 2], [0, self.grid, self.grid / 2], [0, 0, 1.0]])
+        self.depth_nominal = config.crop_margin * template.diameter
+        with torch.no_grad():
+            renders = [render_features(self.verts, self.faces, self.vertex_f, R, torch.tensor([0, 0, self.depth_nominal]), self.K_nominal, self.grid)
+                       for R in self.rotations]
+        self.rendered = torch.stack([r[0] for r in renders])
+        self.coverage = torch.stack([r[1] for r in renders])
+
+    def features(self, crop: np.ndarray, crop_mask: np.ndarray | None) -> torch.Tensor:
+        """(C, G, G) unit features of an (S, S, 3) crop."""
+        with torch.no_grad():
+            backbone = self.extractor(crop[None], None if crop_mask is None else crop_mask[None])
+            images = torch.from_numpy(crop[None]).permute(0, 3, 1, 2).float() / 255.0 if self.use_stem else None
+            return self.model(backbone, images)[0]
+
+    def foreground(self, F_map: torch.Tensor) -> torch.Tensor:
+        """(G, G) log-odds of object vs clutter under the model's vMF mixture (the quantity the
+        background term of the training loss maximises): logsumexp_v - logsumexp_b of sim / T."""
+        T = self.config.temperature
+        fg = torch.logsumexp(torch.einsum("cij,vc->vij", F_map, self.vertex_f) / T, 0)
+        bg = torch.logsumexp(torch.einsum("cij,bc->bij", F_map, self.background_f) / T, 0)
+        return fg - bg
+
+    def estimate(self, image: np.ndarray, K: np.ndarray, *, box: tuple | None = None, translation: np.ndarray | None = None) -> PosePrediction:
+        """Pose of the object in ``image`` (H, W, 3) uint8 with intrinsics ``K`` (3, 3).
+
+        ``box`` (x0, y0, x1, y1) and ``translation`` (camera coordinates of the template centre) are
+        only for the paper's protocol (ground-truth crop and translation); leave them None otherwise."""
+        import time
+
+        timings = {}
+        h, w = image.shape[:2]
+        t0 = time.perf_counter()
+        foreground_full = np.zeros((h, w), np.float32)
+        if box is None:
+            full = np.ones((h, w), np.float32)
+            crop, _, K_crop = crop_around_mask(image, full, K, self.size, 1.0)
+            margin_map = self.foreground(self.features(crop, None)).numpy()
+            # Back to image pixels: the crop maps image -> crop by K_crop @ inv(K).
+            A = (K_crop @ np.linalg.inv(K))[:2]
+            scale = self.grid / self.size
+            A_grid = np.diag([scale, scale]) @ A
+            foreground_full = cv2.warpAffine(margin_map.astype(np.float32), cv2.invertAffineTransform(A_grid), (w, h), flags=cv2.INTER_LINEAR,
+                                             borderValue=-1.0)
+            mask = (foreground_full > 0).astype(np.uint8)
+            n, labels, stats, _ = cv2.connectedComponentsWithStats(mask)
+            if n <= 1 or stats[1:, cv2.CC_STAT_AREA].max() < self.config.min_foreground * h * w:
+                timings["detect"] = time.perf_counter() - t0
+                return PosePrediction(np.eye(4), K, -1.0, foreground_full, None, timings)
+            k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+            x, y, bw, bh = stats[k, :4]
+            box = (x, y, x + bw, y + bh)
+        timings["detect"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        box_mask = np.zeros((h, w), np.float32)
+        x0, y0, x1, y1 = (int(round(v)) for v in box)
+        box_mask[max(y0, 0) : max(y1, y0 + 1), max(x0, 0) : max(x1, x0 + 1)] = 1
+        crop, crop_mask, K_crop = crop_around_mask(image, box_mask, K, self.size, self.config.crop_margin)
+        F_map = self.features(crop, None)
+        timings["features"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        with torch.no_grad():
+            scores = pose_scores(F_map, self.rendered, self.coverage, self.background_f)
+        candidates = distinct_best(scores, self.rotations, self.config.refine_candidates)
+        timings["template_matching"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        K_grid = torch.tensor(np.diag([self.grid / self.size, self.grid / self.size, 1.0]) @ K_crop, dtype=torch.float32)
+        if translation is None:
+            # The box centre at the nominal depth, rescaled to this crop's focal length.
+            depth = self.depth_nominal * float(K_grid[0, 0]) / float(self.K_nominal[0, 0])
+            center = torch.linalg.solve(K_grid, torch.tensor([self.grid / 2, self.grid / 2, 1.0])) * depth
+        else:
+            center = torch.tensor(translation, dtype=torch.float32)
+        bg = torch.einsum("cij,bc->bij", F_map, self.background_f).amax(0).detach()
+        results = [self._refine(F_map, bg, self.rotations[k], center, K_grid, translation is None) for k in candidates]
+        score, R, t = max(results, key=lambda r: r[0])
+        timings["refine"] = time.perf_counter() - t0
+        camera_from_object = np.eye(4)
+        camera_from_object[:3, :3] = R.double().numpy()
+        # The template was centred: x_cam = R (x - c) + t.
+        camera_from_object[:3, 3] = t.double().numpy() - R.double().numpy() @ self.template.center
+        return PosePrediction(camera_from_object, K, score, foreground_full, tuple(float(v) for v in box), timings)
+
+    def _refine(self, F_map, bg, R0, center, K_grid, free_translation: bool):
+        """Adam on (rotation vector, image-plane shift, log depth) from one grid pose -> (score, R, t)."""
+        omega = torch.zeros(3, requires_grad=True)
+        shift = torch.zeros(3, requires_grad=free_translation)
+        opt = torch.optim.Adam([omega] + ([shift] if free_translation else []), lr=self.config.refine_lr)
+
+        def pose():
+            R = roma.rotvec_to_rotmat(omega) @ R0
+            # x, y move in units of the depth, z as log-depth.
+            t = torch.stack([center[0] + shift[0] * center[2], center[1] + shift[1] * center[2], center[2] * shift[2].exp()])
+            return R, t
+
+        def score_at(R, t):
+            rendered, cover = render_features(self.verts, self.faces, self.vertex_f, R, t, K_grid, self.grid)
+            return torch.where(cover, torch.maximum((F_map * rendered).sum(0), bg), bg).mean()
+
+        for _ in range(self.config.refine_steps):
+            score = score_at(*pose())
+            if not score.requires_grad:  # the template left the crop: nothing to follow
+                break
+            opt.zero_grad()
+            (-score).backward()
+            opt.step()
+        with torch.no_grad():
+            R, t = pose()
+            return float(score_at(R, t)), R, t
+
+
+def distinct_best(scores: torch.Tensor, rotations: torch.Tensor, k: int, min_angle: float = 45.0) -> list[int]:
+    """Indices of the ``k`` best-scoring grid poses at least ``min_angle`` degrees apart."""
+    picked: list[int] = []
+    for i in torch.argsort(scores, descending=True).tolist():
+        if all(_angle(rotations[i], rotations[j]) >= min_angle for j in picked):
+            picked.append(i)
+        if len(picked) == k:
+            break
+    return picked
+
+
+def _angle(A: torch.Tensor, B: torch.Tensor) -> float:
+    return float(torch.rad2deg(torch.arccos(((A * B).sum() - 1).div(2).clamp(-1, 1))))

@@ -1,0 +1,57 @@
+"""Regression baseline: the same frozen backbone (and stem) with a 6D rotation head (Zhou et al.
+2019), trained on the same frames and canonical cameras."""
+
+from __future__ import annotations
+
+import numpy as np
+import roma
+import torch
+import torch.nn.functional as F
+from torch import nn
+from tqdm import tqdm
+
+from uns_pose.pose.config import PoseTrainConfig
+from uns_pose.pose.data import TrainingFrames
+from uns_pose.pose.model import Bottleneck, ImageStem
+from uns_pose.pose.train import make_batch
+
+
+class RotationRegressor(nn.Module):
+    """Backbone features (B, D, g, g) [+ image] -> camera_from_canonical rotations (B, 3, 3)."""
+
+    def __init__(self, backbone_dim: int, *, use_stem: bool):
+        super().__init__()
+        self.stem = ImageStem() if use_stem else None
+        self.block = Bottleneck(backbone_dim + (64 if use_stem else 0), 512)
+        self.fc = nn.Sequential(nn.Linear(512, 256), nn.ReLU(), nn.Linear(256, 6))
+
+    def forward(self, features: torch.Tensor, images: torch.Tensor | None = None) -> torch.Tensor:
+        x = features
+        if self.stem is not None:
+            x = torch.cat([x, self.stem(images, features.shape[-1])], 1)
+        x = self.block(x).mean((2, 3))
+        six = self.fc(x).reshape(-1, 3, 2)
+        return roma.special_gramschmidt(six)
+
+
+def train_regressor(frames: TrainingFrames, backbone_dim: int, use_stem: bool, config: PoseTrainConfig = PoseTrainConfig(),
+                    *, progress: bool = True) -> RotationRegressor:
+    torch.manual_seed(config.seed)
+    rng = np.random.default_rng(config.seed)
+    model = RotationRegressor(backbone_dim, use_stem=use_stem)
+    opt = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    M = frames.camera_from_canonical[:, :3, :3]
+    targets = torch.tensor(M / np.cbrt(np.linalg.det(M))[:, None, None], dtype=torch.float32)
+    n = len(frames.K)
+    for epoch in tqdm(range(config.epochs), desc="regression baseline", unit="epoch", disable=not progress):
+        model.train()
+        order = rng.permutation(n)
+        for i in range(0, n, config.batch_size):
+            index = order[i : i + config.batch_size]
+            batch = make_batch(frames, index, rng, config)
+            R = model(batch.features, batch.images if use_stem else None)
+            loss = F.mse_loss(R, targets[index])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+    return model.eval()

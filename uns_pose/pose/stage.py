@@ -1,0 +1,127 @@
+"""The ``train`` and ``predict`` stages at the disk edge."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from uns_pose.align.stage import AlignStageConfig, run_align
+from uns_pose.data.co3d import read_category
+from uns_pose.data.images import read_rgb, write_png
+from uns_pose.errors import UnsPoseError
+from uns_pose.features.backbone import FeatureConfig, make_extractor
+from uns_pose.io import atomic_write_json, to_jsonable
+from uns_pose.pose.checkpoint import PoseCheckpoint, load_checkpoint, save_checkpoint
+from uns_pose.pose.config import PoseInferenceConfig, PoseTrainConfig
+from uns_pose.pose.data import build_training_frames
+from uns_pose.pose.inference import PoseEstimator, PosePrediction
+from uns_pose.pose.template import load_template
+from uns_pose.pose.train import TrainLogger, train_pose_model
+
+
+def pose_image_size(backbone: str, requested: int | None) -> int:
+    """448 for DINOv2 (the paper's 64 x 64 output); 224 for the offline descriptors on CPU."""
+    if requested is not None:
+        return requested
+    return 224 if backbone == "offline" else 448
+
+
+@dataclass(frozen=True)
+class TrainStageConfig(AlignStageConfig):
+    """Train the single-image pose model of a category from its aligned videos (runs align if needed)."""
+
+    train: PoseTrainConfig = field(default_factory=PoseTrainConfig)
+    pose_image_size: int | None = None
+    """Crop side fed to the backbone for the pose model (default: 448 with DINOv2, 224 offline)."""
+    rerun_out: Path | None = None
+    """Where the training recording goes (default: OUT/<category>/pose/train.rrd)."""
+
+
+def prepare_training(config: TrainStageConfig, *, progress: bool = True):
+    """Align (cached), then the template, the backbone and the cached training frames.
+
+    Returns (frames, template, extractor)."""
+    aligned = run_align(config, progress=progress)
+    alignment = aligned.alignment
+    videos = [v for v in read_category(Path(config.data), config.category).videos if v.sequence in alignment.reference_from_source]
+    size = pose_image_size(aligned.backbone, config.pose_image_size)
+    extractor = make_extractor(replace(config.features, features=aligned.backbone, image_size=size))
+    template = load_template(Path(config.data), Path(config.out), config.category)
+    frames = build_training_frames(videos, alignment.reference_from_source, extractor, config.train.frames_per_video,
+                                   config.train.augment_variants, config.train.seed, progress=progress)
+    return frames, template, extractor
+
+
+def run_train(config: TrainStageConfig, *, logger: TrainLogger | None = None, on_epoch=None, progress: bool = True) -> tuple[PoseCheckpoint, Path]:
+    """Train and save ``OUT/<category>/pose/model.pt``; ``on_epoch(epoch, checkpoint)`` may return metrics to log."""
+    frames, template, extractor = prepare_training(config, progress=progress)
+    use_stem = extractor.name == "offline"
+    size = extractor.config.image_size
+
+    def wrap(epoch, model):
+        return on_epoch(epoch, PoseCheckpoint(model, template, extractor.name, extractor.dim, use_stem, size, config.category, {}))
+
+    model = train_pose_model(frames, template, extractor.dim, use_stem, config.train, logger=logger,
+                             on_epoch=None if on_epoch is None else wrap, progress=progress)
+    ckpt = PoseCheckpoint(model, template, extractor.name, extractor.dim, use_stem, size, config.category, to_jsonable(config.train))
+    path = Path(config.out) / config.category / "pose" / "model.pt"
+    save_checkpoint(path, ckpt)
+    atomic_write_json(path.parent / "train_config.json", config)
+    return ckpt, path
+
+
+def make_estimator(ckpt: PoseCheckpoint, features: FeatureConfig = FeatureConfig(), config: PoseInferenceConfig = PoseInferenceConfig()) -> PoseEstimator:
+    """The checkpoint's model with the backbone it was trained on."""
+    extractor = make_extractor(replace(features, features=ckpt.backbone, image_size=ckpt.image_size), notify=lambda m: None)
+    if extractor.name != ckpt.backbone:
+        raise UnsPoseError(f"checkpoint was trained on {ckpt.backbone} features, but {extractor.name} is what loads here")
+    return PoseEstimator(ckpt.model, ckpt.template, extractor, ckpt.use_stem, config)
+
+
+def default_intrinsics(height: int, width: int, fov_degrees: float = 55.0) -> np.ndarray:
+    """K for an image without calibration: principal point at the centre, the given horizontal FOV."""
+    f = width / 2 / np.tan(np.deg2rad(fov_degrees) / 2)
+    return np.array([[f, 0, width / 2], [0, f, height / 2], [0, 0, 1.0]])
+
+
+def draw_overlay(image: np.ndarray, prediction: PosePrediction, template_vertices: np.ndarray, faces: np.ndarray,
+                 color=(0, 255, 0)) -> np.ndarray:
+    """The template's wireframe in the predicted pose over the image (RGB uint8)."""
+    out = image.copy()
+    T, K = prediction.camera_from_object, prediction.K
+    cam = template_vertices @ T[:3, :3].T + T[:3, 3]
+    if prediction.score <= -1 or (cam[:, 2] <= 0).any():
+        return out
+    uv = (cam @ K.T)[:, :2] / cam[:, 2:]
+    edges = np.unique(np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1), axis=0)
+    for a, b in edges:
+        cv2.line(out, tuple(int(x) for x in uv[a]), tuple(int(x) for x in uv[b]), color, 1, cv2.LINE_AA)
+    return out
+
+
+def predict_images(images: list[Path], checkpoint: Path, out: Path, K: np.ndarray | None = None,
+                   features: FeatureConfig = FeatureConfig(), config: PoseInferenceConfig = PoseInferenceConfig()) -> list[dict]:
+    """Write ``OUT/<stem>.json`` (R, t object->camera, K, score) and ``OUT/<stem>_overlay.png`` per image."""
+    ckpt = load_checkpoint(checkpoint)
+    estimator = make_estimator(ckpt, features, config)
+    results = []
+    for path in images:
+        image = read_rgb(Path(path))
+        h, w = image.shape[:2]
+        if min(h, w) < 16:
+            raise UnsPoseError(f"{path}: image is {h}x{w}; expected at least 16 px per side")
+        K_used = default_intrinsics(h, w) if K is None else K
+        prediction = estimator.estimate(image, K_used)
+        record = {"R": prediction.camera_from_object[:3, :3], "t": prediction.camera_from_object[:3, 3], "K": K_used,
+                  "score": prediction.score, "box": prediction.box, "category": ckpt.category,
+                  "object_frame": f"canonical frame of {ckpt.category} (reference video {ckpt.template.reference})",
+                  "timings": prediction.timings}
+        stem = Path(path).stem
+        atomic_write_json(Path(out) / f"{stem}.json", record)
+        write_png(Path(out) / f"{stem}_overlay.png", draw_overlay(image, prediction, ckpt.template.vertices, ckpt.template.faces))
+        results.append(json.loads(json.dumps(to_jsonable(record))))
+    return results

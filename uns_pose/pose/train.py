@@ -1,0 +1,148 @@
+"""Training loop of the neural-mesh pose model (core: no files, no rerun; logging via a callback)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Protocol
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from uns_pose.features.neural_mesh import visible_vertices
+from uns_pose.pose.config import PoseTrainConfig
+from uns_pose.pose.data import TrainingFrames, warp, zoom_matrix
+from uns_pose.pose.model import NeuralMeshPoseModel, vmf_loss
+from uns_pose.pose.template import Template
+
+
+class TrainLogger(Protocol):
+    """What the loop reports; the CLI implements it with rerun (core code never imports rerun)."""
+
+    def scalar(self, name: str, step: int, value: float) -> None: ...
+
+    def sample(self, step: int, image: np.ndarray, uv: np.ndarray, vertex_ids: np.ndarray) -> None: ...
+
+    def template(self, step: int, vertices: np.ndarray, faces: np.ndarray, vertex_features: np.ndarray) -> None: ...
+
+
+class NullLogger:
+    def scalar(self, name, step, value):
+        pass
+
+    def sample(self, step, image, uv, vertex_ids):
+        pass
+
+    def template(self, step, vertices, faces, vertex_features):
+        pass
+
+
+@dataclass
+class Batch:
+    features: torch.Tensor  # (B, D, g, g)
+    images: torch.Tensor  # (B, 3, S, S) in [0, 1]
+    masks: torch.Tensor  # (B, 1, S, S) in [0, 1]
+    camera_from_canonical: torch.Tensor  # (B, 4, 4)
+    K: torch.Tensor  # (B, 3, 3) at S px, zoom included
+
+
+def make_batch(frames: TrainingFrames, index: np.ndarray, rng: np.random.Generator, config: PoseTrainConfig) -> Batch:
+    size = frames.images.shape[2]
+    variant = rng.integers(0, frames.features.shape[1], len(index))
+    zoom = rng.uniform(*config.zoom, len(index))
+    z = torch.tensor(zoom, dtype=torch.float32)
+    feats = warp(torch.from_numpy(frames.features[index, variant].astype(np.float32)), z)
+    images = warp(torch.from_numpy(frames.images[index, variant]).permute(0, 3, 1, 2).float() / 255.0, z)
+    masks = warp(torch.from_numpy(frames.masks[index]).float()[:, None] / 255.0, z)
+    K = np.stack([zoom_matrix(zz, size) @ k for zz, k in zip(zoom, frames.K[index])])
+    return Batch(feats, images, masks, torch.tensor(frames.camera_from_canonical[index], dtype=torch.float32),
+                 torch.tensor(K, dtype=torch.float32))
+
+
+def correspondences(template_vertices: torch.Tensor, faces: torch.Tensor, camera_from_canonical: torch.Tensor, K: torch.Tensor,
+                    image_size: int, grid: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Visible template vertices and their (continuous) coordinates on the output grid.
+
+    template_vertices (V, 3) canonical; camera_from_canonical (4, 4); K (3, 3) at ``image_size`` px."""
+    cam = template_vertices @ camera_from_canonical[:3, :3].T + camera_from_canonical[:3, 3]
+    K_grid = torch.diag(torch.tensor([grid / image_size, grid / image_size, 1.0])) @ K
+    return visible_vertices(cam, faces, K_grid, grid)
+
+
+def sample_at(feature_map: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
+    """Bilinear features (P, C) of a (C, G, G) map at continuous grid coordinates uv (P, 2)."""
+    G = feature_map.shape[-1]
+    norm = (uv / G) * 2 - 1
+    return F.grid_sample(feature_map[None], norm[None, None], mode="bilinear", align_corners=False)[0, :, 0].T
+
+
+def train_pose_model(frames: TrainingFrames, template: Template, backbone_dim: int, use_stem: bool,
+                     config: PoseTrainConfig = PoseTrainConfig(), *, logger: TrainLogger | None = None,
+                     on_epoch: Callable[[int, NeuralMeshPoseModel], dict] | None = None, progress: bool = True) -> NeuralMeshPoseModel:
+    """Train the head, vertex and background features with the vMF loss."""
+    logger = logger or NullLogger()
+    torch.manual_seed(config.seed)
+    rng = np.random.default_rng(config.seed)
+    model = NeuralMeshPoseModel(backbone_dim, len(template.vertices), use_stem=use_stem)
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    verts = torch.tensor(template.vertices, dtype=torch.float32)
+    faces = torch.tensor(template.faces, dtype=torch.long)
+    neighbours = torch.from_numpy(template.neighbour_mask(config.neighbour_radius))
+    queue = torch.zeros(0, model.head.out_dim)
+    size = frames.images.shape[2]
+    n = len(frames.K)
+    step = 0
+    for epoch in range(config.epochs):
+        model.train()
+        order = rng.permutation(n)
+        batches = [order[i : i + config.batch_size] for i in range(0, n, config.batch_size)]
+        bar = tqdm(batches, desc=f"epoch {epoch + 1}/{config.epochs}", unit="batch", disable=not progress, leave=False)
+        for index in bar:
+            batch = make_batch(frames, index, rng, config)
+            out = model(batch.features, batch.images if use_stem else None)  # (B, C, G, G)
+            grid = out.shape[-1]
+            vertex_f, background_f = model.normalized_memory()
+            pix, targets, bg = [], [], []
+            for b in range(len(index)):
+                visible, uv = correspondences(verts, faces, batch.camera_from_canonical[b], batch.K[b], size, grid)
+                ids = torch.nonzero(visible).squeeze(1)
+                if ids.numel():
+                    pix.append(sample_at(out[b], uv[ids]))
+                    targets.append(ids)
+                mask_small = F.adaptive_avg_pool2d(batch.masks[b], grid)[0]
+                free = torch.nonzero(mask_small.reshape(-1) < 0.05).squeeze(1)
+                if free.numel():
+                    pick = free[torch.randperm(free.numel())[: config.background_pixels]]
+                    bg.append(out[b].reshape(out.shape[1], -1)[:, pick].T)
+                if b == 0 and step % 25 == 0:
+                    logger.sample(step, (batch.images[0].permute(1, 2, 0).numpy() * 255).astype(np.uint8),
+                                  (uv[ids] * size / grid).detach().numpy(),
+                                  _predicted_ids(out[0], uv[ids], vertex_f).numpy())
+            if not pix:
+                continue
+            bg_pixels = torch.cat(bg) if bg else None
+            loss = vmf_loss(torch.cat(pix), torch.cat(targets), vertex_f, background_f, neighbours, queue, bg_pixels, config.temperature)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            model.update_memory(torch.cat(pix), torch.cat(targets), bg_pixels)
+            if bg_pixels is not None:
+                queue = torch.cat([bg_pixels.detach(), queue])[: config.background_queue]
+            value = float(loss.detach())
+            logger.scalar("train/loss", step, value)
+            logger.scalar("train/lr", step, optimizer.param_groups[0]["lr"])
+            bar.set_postfix(loss=f"{value:.3f}")
+            step += 1
+        model.eval()
+        logger.template(step, template.vertices, template.faces, model.normalized_memory()[0].detach().numpy())
+        if on_epoch is not None:
+            for name, value in (on_epoch(epoch, model) or {}).items():
+                logger.scalar(f"eval/{name}", epoch, value)
+    return model.eval()
+
+
+def _predicted_ids(feature_map: torch.Tensor, uv: torch.Tensor, vertex_features: torch.Tensor) -> torch.Tensor:
+    """Vertex whose feature best matches the prediction at each uv (for the rerun sample view)."""
+    with torch.no_grad():
+        return (sample_at(feature_map, uv) @ vertex_features.T).argmax(1)
