@@ -5,7 +5,9 @@ peers on the same meshes, per sample category, plus the re-run latency and peak 
 
 Accuracy follows the ZSP protocol (rotation error, scale removed) against sample_data/labels,
 with the reference each method picks by cycle consistency ("auto") and averaged over all
-references ("all refs"). Labels are read here only to score.
+references ("all refs"); every method, peers included, gets the same category-level step (the
+consensus of paths through the other videos) unless a row says otherwise. Labels are read here
+only to score.
 """
 
 from __future__ import annotations
@@ -33,9 +35,10 @@ from uns_pose.reconstruct.prepare import prepare_category
 REPO = Path(__file__).resolve().parents[1]
 
 
-def accuracy(pairwise, names, labels, reference):
-    auto = AccuracyReport.from_errors(errors_for_reference(pairwise, names, reference, labels).values())
-    every = [AccuracyReport.from_errors(errors_for_reference(pairwise, names, r, labels).values()).acc30 for r in names]
+def accuracy(pairwise, names, labels, reference, consensus=True):
+    """Every method gets the same category-level procedure (consensus of paths unless switched off)."""
+    auto = AccuracyReport.from_errors(errors_for_reference(pairwise, names, reference, labels, consensus).values())
+    every = [AccuracyReport.from_errors(errors_for_reference(pairwise, names, r, labels, consensus).values()).acc30 for r in names]
     return auto, float(np.mean(every))
 
 
@@ -72,6 +75,8 @@ def bench_category(category, args):
     auto, every = accuracy(ours.pairwise, names, labels, ours.reference)
     tau = "inf" if math.isinf(ours.tau) else f"{ours.tau:g}"
     print(row(f"**ours** (alpha={ours.alpha:g}, tau={tau}; auto reference)", auto, every, build + (time.perf_counter() - t0) / len(solvers), ours.reference))
+    auto, every = accuracy(ours.pairwise, names, labels, ours.reference, consensus=False)
+    print(row("ours without the consensus of paths (direct pairs)", auto, every, build, ours.reference))
     t0 = time.perf_counter()
     picked = align_category(meshes, AlignConfig(), variants=DEFAULT_VARIANTS, solvers=solvers, progress=False)
     auto, every = accuracy(picked.pairwise, names, labels, picked.reference)

@@ -49,7 +49,8 @@ def test_evaluate_cli(tiny_sample, tmp_path, capsys):
 def test_automatic_reference_is_at_least_the_random_mean_on_sample_car(sample_root, tmp_path):
     result = run_align(AlignStageConfig(category="car", data=sample_root, out=tmp_path, features=_offline()), progress=False)
     labels = read_zsp_labels(sample_root / "labels")["car"]
-    ev = evaluate_category_alignment("car", result.alignment.reference, result.alignment.pairwise, labels, n_random=5)
+    ev = evaluate_category_alignment("car", result.alignment.reference, result.alignment.pairwise, labels, n_random=5,
+                                     consensus=result.alignment.consensus)
     assert ev.automatic.acc30 >= ev.random_mean_std("acc30")[0]
     # The failure score ranks the wrong alignments first: the worst-scored video is among the failures, if any.
     wrong = {s for s, e in ev.errors.items() if e > 30}

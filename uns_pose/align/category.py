@@ -5,7 +5,8 @@ All pairs are aligned once (i < j; j -> i is the inverse). A reference r is scor
 inconsistency* of its alignments: for a source s, the median over the other videos k of the
 angle between the direct rotation r <- s and the composition r <- k <- s. The reference with the
 lowest mean inconsistency is chosen (no hand-picked reference), and each video's inconsistency
-under it is its failure score (degrees; high = suspicious). The same criterion picks the loss
+under it is its failure score (degrees; high = suspicious). Each video's final transform is the
+consensus of the direct alignment and the two-step paths through the other videos. The same criterion picks the loss
 variant (alpha, tau) among a few candidates, because which one works depends on the features.
 """
 
@@ -64,6 +65,7 @@ class CategoryAlignment:
     tau: float
     variant_scores: dict = field(default_factory=dict)
     pairwise: dict = field(default_factory=dict)
+    consensus: bool = True
 
 
 def cycle_inconsistency(pairwise: dict, names: list[str], reference: str) -> dict[str, float]:
@@ -75,6 +77,42 @@ def cycle_inconsistency(pairwise: dict, names: list[str], reference: str) -> dic
         direct = rotation_of(pairwise[(reference, s)])
         via = [rotation_of(pairwise[(reference, k)] @ pairwise[(k, s)]) for k in names if k not in (reference, s)]
         out[s] = float(np.median(rotation_angle_deg(direct[None], np.stack(via)))) if via else 0.0
+    return out
+
+
+def consensus_transforms(pairwise: dict, names: list[str], reference: str, cap_deg: float = 60.0) -> dict[str, np.ndarray]:
+    """{source: reference_from_source} by a robust consensus of paths: among the direct transform
+    and every two-step path r <- k <- s, the one whose rotation is closest to the others (sum of
+    angles capped at ``cap_deg``, so a few wrong paths cannot drag it) — a light-weight rotation
+    synchronisation that repairs a flipped pairwise alignment when most paths agree."""
+    out = {reference: np.eye(4)}
+    for s in names:
+        if s == reference:
+            continue
+        paths = [pairwise[(reference, s)]] + [pairwise[(reference, k)] @ pairwise[(k, s)] for k in names if k not in (reference, s)]
+        R = rotation_of(np.stack(paths))
+        angles = rotation_angle_deg(R[:, None], R[None, :])
+        cost = np.minimum(angles, cap_deg).sum(1)
+        out[s] = paths[int(np.argmin(cost))]  # ties go to the direct transform (index 0)
+    return out
+
+
+def transforms_for_reference(pairwise: dict, names: list[str], reference: str, consensus: bool = True) -> dict[str, np.ndarray]:
+    """{source: reference_from_source} for any reference: the consensus of paths, or the direct pairs."""
+    if consensus:
+        return consensus_transforms(pairwise, names, reference)
+    return {s: (np.eye(4) if s == reference else pairwise[(reference, s)]) for s in names}
+
+
+def disagreement(pairwise: dict, names: list[str], reference: str, chosen: dict[str, np.ndarray]) -> dict[str, float]:
+    """{source: median angle (degrees) between its chosen transform and all paths r <- (k <-) s}."""
+    out = {}
+    for s in names:
+        if s == reference:
+            out[s] = 0.0
+            continue
+        paths = [pairwise[(reference, s)]] + [pairwise[(reference, k)] @ pairwise[(k, s)] for k in names if k not in (reference, s)]
+        out[s] = float(np.median(rotation_angle_deg(rotation_of(chosen[s])[None], rotation_of(np.stack(paths)))))
     return out
 
 
@@ -95,13 +133,15 @@ def choose_reference(pairwise: dict, names: list[str]) -> tuple[str, dict[str, f
 
 
 def align_category(meshes: list[NeuralMesh], config: AlignConfig = AlignConfig(), *, variants=DEFAULT_VARIANTS,
-                   reference: str | None = None, progress: bool = True, solvers: dict | None = None) -> CategoryAlignment:
+                   reference: str | None = None, consensus: bool = True, progress: bool = True, solvers: dict | None = None) -> CategoryAlignment:
     """Align all ``meshes`` (>= 2) into one frame.
 
     Args:
         config: pairwise settings; its (alpha, tau) is one of the candidates.
         variants: (alpha, tau) candidates chosen among by cycle consistency; ``()`` uses config's only.
         reference: force this reference instead of the automatic choice.
+        consensus: each video's transform is the consensus of the paths through the other videos
+            (:func:`consensus_transforms`) instead of its direct alignment to the reference.
         solvers: precomputed {(source, reference): PairSolver} to reuse (the viewer, the benchmark).
     """
     names = [m.sequence for m in meshes]
@@ -122,17 +162,19 @@ def align_category(meshes: list[NeuralMesh], config: AlignConfig = AlignConfig()
         if best is None or scores[ref] < best[0]:
             best = (scores[ref], alpha, tau, ref, scores, pairwise, losses)
     _, alpha, tau, ref, scores, pairwise, losses = best
-    failure = cycle_inconsistency(pairwise, names, ref)
+    chosen = transforms_for_reference(pairwise, names, ref, consensus)
+    failure = disagreement(pairwise, names, ref, chosen)
     return CategoryAlignment(
         reference=ref,
-        reference_from_source={s: (np.eye(4) if s == ref else pairwise[(ref, s)]) for s in names},
-        failure_score={s: failure.get(s, 0.0) for s in names},
+        reference_from_source=chosen,
+        failure_score=failure,
         loss={s: (0.0 if s == ref else losses[(ref, s)]) for s in names},
         reference_scores=scores,
         alpha=alpha,
         tau=tau,
         variant_scores=variant_scores,
         pairwise=pairwise,
+        consensus=consensus,
     )
 
 

@@ -45,6 +45,9 @@ class AlignStageConfig(PrepareConfig):
     --align.alpha/tau as given."""
     reference: str | None = None
     """Force this reference (default: automatic, or overrides.json)."""
+    consensus: bool = True
+    """Each video's transform is the consensus of its direct alignment and the paths through the
+    other videos (robust to a flipped pairwise alignment); off: the direct alignment only."""
 
     def prepare_config(self) -> PrepareConfig:
         return PrepareConfig(**{k: getattr(self, k) for k in PrepareConfig.__dataclass_fields__})
@@ -128,7 +131,7 @@ def run_align(config: AlignStageConfig, *, progress: bool = True) -> AlignStageR
     if reference is not None and reference not in [m.sequence for m in meshes]:
         raise UnsPoseError(f"reference {reference!r}: not among the aligned videos of {config.category} ({', '.join(m.sequence for m in meshes)})")
     align_dir = out_dir / "alignment"
-    key = config_key(config.align, config.auto_variant, reference, sorted(failed), backbone,
+    key = config_key(config.align, config.auto_variant, config.consensus, reference, sorted(failed), backbone,
                      [_stat(out_dir / m.sequence / "neural_mesh.npz") for m in meshes])
     summary_path = align_dir / "summary.json"
     if not config.force and summary_path.is_file():
@@ -136,7 +139,7 @@ def run_align(config: AlignStageConfig, *, progress: bool = True) -> AlignStageR
         if summary.get("key") == key:
             return AlignStageResult(config.category, out_dir, alignment_from_summary(summary), failed, backbone, True)
     align_config, variants = variant_rule(config.align, backbone, config.auto_variant)
-    result = align_category(meshes, align_config, variants=variants, reference=reference, progress=progress)
+    result = align_category(meshes, align_config, variants=variants, reference=reference, consensus=config.consensus, progress=progress)
     for mesh in meshes:
         T = result.reference_from_source[mesh.sequence]
         atomic_write_json(align_dir / f"{mesh.sequence}.json", {
@@ -176,6 +179,7 @@ def summary_payload(result: CategoryAlignment, key: str, backbone: str, failed: 
         "alpha": result.alpha,
         "tau": result.tau if math.isfinite(result.tau) else "inf",
         "features": backbone,
+        "consensus": result.consensus,
         "reference_scores": result.reference_scores,
         "variant_scores": [[a, t if math.isfinite(t) else "inf", s] for (a, t), s in result.variant_scores.items()],
         "failure_score": result.failure_score,
@@ -199,6 +203,7 @@ def alignment_from_summary(summary: dict) -> CategoryAlignment:
         tau=as_float(summary["tau"]),
         variant_scores={(float(a), as_float(t)): s for a, t, s in summary["variant_scores"]},
         pairwise={(t, s): np.asarray(T) for t, s, T in summary["pairwise"]},
+        consensus=bool(summary.get("consensus", True)),
     )
 
 
@@ -207,7 +212,7 @@ def format_alignment_table(result: AlignStageResult) -> str:
     tau = "inf" if math.isinf(a.tau) else f"{a.tau:g}"
     lines = [f"category {result.category}: reference {a.reference} (chosen by cycle consistency), features {result.backbone}, "
              f"alpha={a.alpha:g} tau={tau}" + (" [cached]" if result.cached else ""),
-             f"{'sequence':<24} {'failure score (deg)':>19} {'loss':>8}  status"]
+             f"{'sequence':<24} {'failure score (deg)':>19} {'loss':>8}  status  (failure score: median disagreement with the paths through other videos)"]
     rows = sorted(a.failure_score, key=lambda s: -a.failure_score[s])
     for s in rows:
         status = "reference" if s == a.reference else "aligned"

@@ -86,21 +86,38 @@ class Align(AlignStageConfig):
 
 @dataclass(frozen=True)
 class Evaluate:
-    """Evaluate alignments against labels (ZSP protocol): the automatic reference and random ones."""
+    """Evaluate against labels: alignments (ZSP protocol) or single-image poses (sample, PASCAL3D+, ObjectNet3D)."""
 
     category: tuple[str, ...] = ("car",)
-    """Categories to evaluate (each must have been aligned)."""
+    """Categories to evaluate (each must have been aligned / trained)."""
+    task: str = "alignment"
+    """``alignment`` or ``pose``."""
+    dataset: str = "sample"
+    """For ``pose``: ``sample`` (DATA's in-the-wild images), ``pascal3d`` or ``objectnet3d`` (needs --root)."""
     data: Path = Path("sample_data")
     """The data root the alignment was computed from."""
     out: Path = Path("outputs")
-    """Where ``align`` wrote its results."""
+    """Where ``align`` / ``train`` wrote their results."""
     labels: Path | None = None
     """ZSP-format label folder (``<category>/<sequence>.json``); default ``DATA/labels`` (the sample's)."""
+    root: Path | None = None
+    """PASCAL3D+ / ObjectNet3D root (``Annotations/``, ``Images/``)."""
+    reference_label: Path | None = None
+    """For PASCAL3D+ / ObjectNet3D: the reference video's hand label (``tform_obj.pt``) or a sample-style
+    json with ``world_from_canonical``, which maps the learned canonical frame to the dataset's."""
     references: int = 5
-    """Random references reported as mean ± std beside the automatic one."""
+    """Random references reported as mean ± std beside the automatic one (alignment)."""
     seed: int = 0
 
     def main(self) -> None:
+        if self.task == "alignment":
+            self._alignment()
+        elif self.task == "pose":
+            self._pose()
+        else:
+            raise UnsPoseError(f"task {self.task!r}: expected 'alignment' or 'pose'")
+
+    def _alignment(self) -> None:
         from uns_pose.data.labels import read_zsp_labels
         from uns_pose.eval.alignment import evaluate_category_alignment, format_evaluation
 
@@ -114,8 +131,55 @@ class Evaluate:
                 raise UnsPoseError(f"no labels for category {category!r} in {self.labels or Path(self.data) / 'labels'}")
             alignment = alignment_from_summary(json.loads(summary_path.read_text()))
             results.append(evaluate_category_alignment(category, alignment.reference, alignment.pairwise, labels[category],
-                                                       self.references, self.seed))
+                                                       self.references, self.seed, alignment.consensus))
         print(format_evaluation(results))
+
+    def _pose(self) -> None:
+        from uns_pose.data.labels import read_sample_labels
+        from uns_pose.eval.pose import evaluate_wild
+        from uns_pose.pose.checkpoint import load_checkpoint
+        from uns_pose.pose.stage import default_intrinsics, make_estimator
+
+        print("| category | dataset | protocol | n | Acc30 | Acc15 | median (deg) |")
+        print("|---|---|---|---|---|---|---|")
+        for category in self.category:
+            ckpt = load_checkpoint(Path(self.out) / category / "pose" / "model.pt")
+            estimator = make_estimator(ckpt)
+
+            def predict(image, K, **kw):
+                p = estimator.estimate(image, K, **kw)
+                return p.camera_from_object, p.score
+
+            if self.dataset == "sample":
+                sequences, wild = read_sample_labels(Path(self.data) / "labels", category)
+                for protocol in ("ours", "paper"):
+                    r, _, _ = evaluate_wild(predict, wild, sequences[ckpt.template.reference], ckpt.template.center, protocol)
+                    print(f"| {category} | sample | {protocol} | {r.n} | {r.acc30:.1f} | {r.acc15:.1f} | {r.median:.1f} |")
+                continue
+            if self.dataset not in ("pascal3d", "objectnet3d"):
+                raise UnsPoseError(f"dataset {self.dataset!r}: expected 'sample', 'pascal3d' or 'objectnet3d'")
+            if self.root is None or self.reference_label is None:
+                raise UnsPoseError(f"--dataset {self.dataset} needs --root DIR and --reference-label PATH (the reference video's label)")
+            from uns_pose.align.category import rotation_angle_deg, rotation_of
+            from uns_pose.data.images import read_rgb
+            from uns_pose.data.labels import read_uns_obj_pose3d_label, read_zsp_label
+            from uns_pose.data.pascal3d import read_annotations
+            from uns_pose.eval.alignment import AccuracyReport
+
+            if Path(self.reference_label).suffix == ".pt":
+                label = read_uns_obj_pose3d_label(Path(self.reference_label))
+            else:
+                label = read_zsp_label(self.reference_label)
+            if label.world_from_canonical is None:
+                raise UnsPoseError(f"{self.reference_label}: no world_from_canonical; cannot map the learned frame to the dataset's")
+            W = rotation_of(label.world_from_canonical)
+            errors = []
+            for obj in read_annotations(self.root, [category]):
+                image = read_rgb(obj.image_path)
+                p = estimator.estimate(image, default_intrinsics(*image.shape[:2]), box=obj.bbox)
+                errors.append(float(rotation_angle_deg(rotation_of(p.camera_from_object) @ W, obj.rotation)))
+            r = AccuracyReport.from_errors(errors)
+            print(f"| {category} | {self.dataset} | GT box | {r.n} | {r.acc30:.1f} | {r.acc15:.1f} | {r.median:.1f} |")
 
 
 @dataclass(frozen=True)

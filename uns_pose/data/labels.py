@@ -124,31 +124,37 @@ def read_uns_obj_pose3d_labels(directory: Path) -> dict[str, dict[str, SequenceL
 
     ``tform_obj`` maps raw CO3D world -> canonical, so ``world_from_canonical`` is its inverse.
     """
-    import torch
-
     directory = Path(directory)
     if not directory.is_dir():
         raise UnsPoseError(f"{directory}: label folder is missing")
     out: dict[str, dict[str, SequenceLabel]] = {}
     for tform_path in sorted(directory.glob("*/*/tform_obj.pt")):
-        seq_dir = tform_path.parent
-        category = seq_dir.parent.name
-        try:
-            tform = torch.load(tform_path, map_location="cpu", weights_only=True)
-        except Exception as exc:
-            raise UnsPoseError(f"{tform_path}: cannot load ({type(exc).__name__}); expected a 4x4 tensor") from None
-        canonical_from_world = _matrix(np.asarray(tform, dtype=np.float64), (4, 4), str(tform_path))
-        axis = None
-        if (seq_dir / "axis.pt").is_file():
-            axis = np.asarray(torch.load(seq_dir / "axis.pt", map_location="cpu", weights_only=True), dtype=np.float64)
-        out.setdefault(category, {})[seq_dir.name] = SequenceLabel(
-            category=category,
-            sequence=seq_dir.name,
-            source="uns_obj_pose3d",
-            world_from_canonical=np.linalg.inv(canonical_from_world),
-            axis_points=axis,
-        )
+        label = read_uns_obj_pose3d_label(tform_path)
+        out.setdefault(label.category, {})[label.sequence] = label
     return out
+
+
+def read_uns_obj_pose3d_label(tform_path: Path) -> SequenceLabel:
+    """One hand label, ``<category>/<sequence>/tform_obj.pt`` (+ ``axis.pt`` beside it)."""
+    import torch
+
+    tform_path = Path(tform_path)
+    seq_dir = tform_path.parent
+    try:
+        tform = torch.load(tform_path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise UnsPoseError(f"{tform_path}: cannot load ({type(exc).__name__}); expected a 4x4 tensor") from None
+    canonical_from_world = _matrix(np.asarray(tform, dtype=np.float64), (4, 4), str(tform_path))
+    axis = None
+    if (seq_dir / "axis.pt").is_file():
+        axis = np.asarray(torch.load(seq_dir / "axis.pt", map_location="cpu", weights_only=True), dtype=np.float64)
+    return SequenceLabel(
+        category=seq_dir.parent.name,
+        sequence=seq_dir.name,
+        source="uns_obj_pose3d",
+        world_from_canonical=np.linalg.inv(canonical_from_world),
+        axis_points=axis,
+    )
 
 
 def read_image_pose_label(path: Path, category: str | None = None) -> ImagePoseLabel:

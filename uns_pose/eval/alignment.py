@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from uns_pose.align.category import rotation_angle_deg, rotation_of
+from uns_pose.align.category import rotation_angle_deg, rotation_of, transforms_for_reference
 from uns_pose.data.labels import SequenceLabel
 
 
@@ -46,9 +46,10 @@ def alignment_errors(reference_from_source: dict[str, np.ndarray], reference: st
     return out
 
 
-def errors_for_reference(pairwise: dict, names: list[str], reference: str, labels: dict[str, SequenceLabel]) -> dict[str, float]:
-    """Errors when ``reference`` is used, from the cached pairwise transforms."""
-    return alignment_errors({s: pairwise[(reference, s)] for s in names if s != reference}, reference, labels)
+def errors_for_reference(pairwise: dict, names: list[str], reference: str, labels: dict[str, SequenceLabel],
+                         consensus: bool = True) -> dict[str, float]:
+    """Errors when ``reference`` is used (the same method, direct or consensus), from the cached pairwise transforms."""
+    return alignment_errors(transforms_for_reference(pairwise, names, reference, consensus), reference, labels)
 
 
 @dataclass(frozen=True)
@@ -68,15 +69,15 @@ class CategoryEvaluation:
 
 
 def evaluate_category_alignment(category: str, reference: str, pairwise: dict, labels: dict[str, SequenceLabel],
-                                n_random: int = 5, seed: int = 0) -> CategoryEvaluation:
+                                n_random: int = 5, seed: int = 0, consensus: bool = True) -> CategoryEvaluation:
     """Accuracy with the chosen ``reference`` and with ``n_random`` other random references (from
     the cached pairwise transforms, so no re-alignment is needed)."""
     names = sorted({s for _, s in pairwise} | {t for t, _ in pairwise})
-    errors = errors_for_reference(pairwise, names, reference, labels)
+    errors = errors_for_reference(pairwise, names, reference, labels, consensus)
     rng = np.random.default_rng(seed)
     labelled = [n for n in names if n in labels]
     others = list(rng.choice(labelled, size=min(n_random, len(labelled)), replace=False)) if labelled else []
-    random = tuple(AccuracyReport.from_errors(errors_for_reference(pairwise, names, r, labels).values()) for r in others)
+    random = tuple(AccuracyReport.from_errors(errors_for_reference(pairwise, names, r, labels, consensus).values()) for r in others)
     return CategoryEvaluation(category, reference, AccuracyReport.from_errors(errors.values()), tuple(others), random, errors)
 
 

@@ -73,9 +73,11 @@ def render_features(template_vertices: torch.Tensor, faces: torch.Tensor, vertex
 
 def pose_scores(F_map: torch.Tensor, rendered: torch.Tensor, coverage: torch.Tensor, background: torch.Tensor) -> torch.Tensor:
     """(N,) scores: F_map (C, G, G); rendered (N, C, G, G); coverage (N, G, G); background (Nb, C)."""
-    bg = torch.einsum("cij,bc->bij", F_map, background).amax(0)  # (G, G)
-    fg = torch.einsum("cij,ncij->nij", F_map, rendered)
-    return torch.where(coverage, torch.maximum(fg, bg), bg).flatten(1).mean(1)
+    C = F_map.shape[0]
+    flat = F_map.reshape(C, -1)  # (C, P)
+    bg = (background @ flat).amax(0)  # (P,)
+    fg = torch.bmm(flat.T[:, None, :], rendered.flatten(2).permute(2, 1, 0)).squeeze(1).T  # (N, P): one dot per pixel and pose
+    return torch.where(coverage.flatten(1), torch.maximum(fg, bg), bg).mean(1)
 
 
 class PoseEstimator:
@@ -127,23 +129,16 @@ class PoseEstimator:
         t0 = time.perf_counter()
         foreground_full = np.zeros((h, w), np.float32)
         if box is None:
-            full = np.ones((h, w), np.float32)
-            crop, _, K_crop = crop_around_mask(image, full, K, self.size, 1.0)
-            margin_map = self.foreground(self.features(crop, None)).numpy()
-            # Back to image pixels: the crop maps image -> crop by K_crop @ inv(K).
-            A = (K_crop @ np.linalg.inv(K))[:2]
-            scale = self.grid / self.size
-            A_grid = np.diag([scale, scale]) @ A
-            foreground_full = cv2.warpAffine(margin_map.astype(np.float32), cv2.invertAffineTransform(A_grid), (w, h), flags=cv2.INTER_LINEAR,
-                                             borderValue=-1.0)
-            mask = (foreground_full > 0).astype(np.uint8)
-            n, labels, stats, _ = cv2.connectedComponentsWithStats(mask)
-            if n <= 1 or stats[1:, cv2.CC_STAT_AREA].max() < self.config.min_foreground * h * w:
-                timings["detect"] = time.perf_counter() - t0
-                return PosePrediction(np.eye(4), K, -1.0, foreground_full, None, timings)
-            k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-            x, y, bw, bh = stats[k, :4]
-            box = (x, y, x + bw, y + bh)
+            # Pass 1 on the whole (letterboxed) image, pass 2 on a crop around what pass 1 found:
+            # the object is seen at the scale it was trained at, and the box tightens.
+            region = np.ones((h, w), np.float32)
+            for margin in (1.0, self.config.crop_margin * 1.25):
+                foreground_full, box = self._detect(image, K, region, margin)
+                if box is None:
+                    timings["detect"] = time.perf_counter() - t0
+                    return PosePrediction(np.eye(4), K, -1.0, foreground_full, None, timings)
+                region = np.zeros((h, w), np.float32)
+                region[int(box[1]) : int(box[3]), int(box[0]) : int(box[2])] = 1
         timings["detect"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         box_mask = np.zeros((h, w), np.float32)
@@ -166,8 +161,12 @@ class PoseEstimator:
         else:
             center = torch.tensor(translation, dtype=torch.float32)
         bg = torch.einsum("cij,bc->bij", F_map, self.background_f).amax(0).detach()
-        results = [self._refine(F_map, bg, self.rotations[k], center, K_grid, translation is None) for k in candidates]
-        score, R, t = max(results, key=lambda r: r[0])
+        # Coarse to fine: a few steps from each candidate, the rest from the best of them.
+        short = max(self.config.refine_steps // 4, 1) if len(candidates) > 1 else 0
+        results = [self._refine(F_map, bg, self.rotations[k], center, K_grid, translation is None, short) for k in candidates] \
+            if short else [(0.0, self.rotations[candidates[0]], center)]
+        _, R, t = max(results, key=lambda r: r[0])
+        score, R, t = self._refine(F_map, bg, R, t, K_grid, translation is None, self.config.refine_steps - short)
         timings["refine"] = time.perf_counter() - t0
         camera_from_object = np.eye(4)
         camera_from_object[:3, :3] = R.double().numpy()
@@ -175,8 +174,24 @@ class PoseEstimator:
         camera_from_object[:3, 3] = t.double().numpy() - R.double().numpy() @ self.template.center
         return PosePrediction(camera_from_object, K, score, foreground_full, tuple(float(v) for v in box), timings)
 
-    def _refine(self, F_map, bg, R0, center, K_grid, free_translation: bool):
-        """Adam on (rotation vector, image-plane shift, log depth) from one grid pose -> (score, R, t)."""
+    def _detect(self, image: np.ndarray, K: np.ndarray, region: np.ndarray, margin: float):
+        """Foreground log-odds in image pixels (H, W) and the box of its largest positive component
+        (None if too small), looking at a crop around ``region`` (H, W) with ``margin``."""
+        h, w = image.shape[:2]
+        crop, _, K_crop = crop_around_mask(image, region, K, self.size, margin)
+        margin_map = self.foreground(self.features(crop, None)).numpy().astype(np.float32)
+        scale = self.grid / self.size
+        A_grid = np.diag([scale, scale]) @ (K_crop @ np.linalg.inv(K))[:2]  # image px -> grid cells
+        full = cv2.warpAffine(margin_map, cv2.invertAffineTransform(A_grid), (w, h), flags=cv2.INTER_LINEAR, borderValue=-1.0)
+        n, _, stats, _ = cv2.connectedComponentsWithStats((full > 0).astype(np.uint8))
+        if n <= 1 or stats[1:, cv2.CC_STAT_AREA].max() < self.config.min_foreground * h * w:
+            return full, None
+        k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+        x, y, bw, bh = stats[k, :4]
+        return full, (float(x), float(y), float(x + bw), float(y + bh))
+
+    def _refine(self, F_map, bg, R0, center, K_grid, free_translation: bool, steps: int):
+        """Adam on (rotation vector, image-plane shift, log depth) from a pose (R0, center) -> (score, R, t)."""
         omega = torch.zeros(3, requires_grad=True)
         shift = torch.zeros(3, requires_grad=free_translation)
         opt = torch.optim.Adam([omega] + ([shift] if free_translation else []), lr=self.config.refine_lr)
@@ -191,7 +206,7 @@ class PoseEstimator:
             rendered, cover = render_features(self.verts, self.faces, self.vertex_f, R, t, K_grid, self.grid)
             return torch.where(cover, torch.maximum((F_map * rendered).sum(0), bg), bg).mean()
 
-        for _ in range(self.config.refine_steps):
+        for _ in range(steps):
             score = score_at(*pose())
             if not score.requires_grad:  # the template left the crop: nothing to follow
                 break
