@@ -84,3 +84,27 @@ def test_odd_images_and_bad_checkpoints(trained, tmp_path):
     torch.save(payload, tmp_path / "mismatch.pt")
     with pytest.raises(UnsPoseError, match="does not match the model"):
         load_checkpoint(tmp_path / "mismatch.pt")
+
+
+def test_evaluate_pose_on_the_sample_and_a_pascal3d_fixture(trained, tmp_path, capsys):
+    import shutil
+
+    from scipy.io import savemat
+
+    data, out, _ = trained
+    args = ["--category", "car", "--data", str(data), "--out", str(out)]
+    assert cli_main(["evaluate", "--task", "pose", *args]) == 0
+    table = capsys.readouterr().out
+    assert "| car | sample | ours |" in table and "| car | sample | paper |" in table
+    image = sorted((data / "wild" / "car").glob("*.jpg"))[0]
+    (tmp_path / "Images" / "car_imagenet").mkdir(parents=True)
+    (tmp_path / "Annotations" / "car_imagenet").mkdir(parents=True)
+    shutil.copy(image, tmp_path / "Images" / "car_imagenet" / "x.jpg")
+    savemat(tmp_path / "Annotations" / "car_imagenet" / "x.mat", {"record": {"filename": "x.jpg", "objects": {
+        "class": "car", "bbox": np.array([10.0, 10.0, 120.0, 100.0]), "truncated": 0, "occluded": 0, "difficult": 0,
+        "viewpoint": {"azimuth": 30.0, "elevation": 10.0, "theta": 0.0, "distance": 5.0}}}})
+    reference = load_checkpoint(out / "car" / "pose" / "model.pt").template.reference
+    label = data / "labels" / "car" / f"{reference}.json"
+    assert cli_main(["evaluate", "--task", "pose", "--dataset", "pascal3d", "--root", str(tmp_path), "--reference-label", str(label), *args]) == 0
+    assert "| car | pascal3d | GT box | 1 |" in capsys.readouterr().out
+    assert cli_main(["evaluate", "--task", "pose", "--dataset", "pascal3d", *args]) == 2

@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import cv2
@@ -122,8 +123,6 @@ class PoseEstimator:
 
         ``box`` (x0, y0, x1, y1) and ``translation`` (camera coordinates of the template centre) are
         only for the paper's protocol (ground-truth crop and translation); leave them None otherwise."""
-        import time
-
         timings = {}
         h, w = image.shape[:2]
         t0 = time.perf_counter()
