@@ -70,6 +70,7 @@ def rasterize(
     *,
     near: float = 1e-4,
     tile: int = 16,
+    dense_limit: int = 600_000,
 ) -> Fragments:
     """Rasterize a triangle mesh that is already in screen space.
 
@@ -80,6 +81,7 @@ def rasterize(
         image_size: (H, W) in pixels.
         near: faces with any vertex at depth <= near are skipped (no clipping).
         tile: side of the square tiles used for binning, pixels.
+        dense_limit: below this many pixel-face pairs, skip the binning and test all pairs at once.
     Returns:
         :class:`Fragments` of shape (H, W).
     """
@@ -108,7 +110,16 @@ def rasterize(
         face_ids = torch.nonzero(keep).squeeze(1)
         best_depth = torch.full((n_pix,), float("inf"), device=device, dtype=dtype)
         best_face = torch.full((n_pix,), -1, device=device, dtype=torch.long)
-        if face_ids.numel() > 0:
+        if 0 < face_ids.numel() * n_pix <= dense_limit:
+            # Small images (the pose model's 32-64 px grids): every pixel against every face at once.
+            pix_index = torch.arange(n_pix, device=device)
+            pix = torch.stack([(pix_index % width).to(dtype) + 0.5, (pix_index // width).to(dtype) + 0.5], -1)
+            screen, _, depth = _barycentrics(xy[face_ids][None], z[face_ids][None], pix[:, None])  # (P, F, 3), (P, F)
+            inside = (screen >= -1e-7).all(-1) & (depth > near)
+            depth = torch.where(inside, depth, torch.full_like(depth, float("inf")))
+            best_depth, arg = depth.min(1)
+            best_face = torch.where(torch.isfinite(best_depth), face_ids[arg], torch.full_like(arg, -1))
+        elif face_ids.numel() > 0:
             tiles_x = (width + tile - 1) // tile
             tiles_y = (height + tile - 1) // tile
             # Tile range per face; pixel centres sit at +0.5.

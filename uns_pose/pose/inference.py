@@ -77,7 +77,7 @@ def pose_scores(F_map: torch.Tensor, rendered: torch.Tensor, coverage: torch.Ten
     C = F_map.shape[0]
     flat = F_map.reshape(C, -1)  # (C, P)
     bg = (background @ flat).amax(0)  # (P,)
-    fg = torch.bmm(flat.T[:, None, :], rendered.flatten(2).permute(2, 1, 0)).squeeze(1).T  # (N, P): one dot per pixel and pose
+    fg = (rendered.flatten(2) * flat[None]).sum(1)  # (N, P): one dot per pixel and pose
     return torch.where(coverage.flatten(1), torch.maximum(fg, bg), bg).mean(1)
 
 
