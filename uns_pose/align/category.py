@@ -68,15 +68,19 @@ class CategoryAlignment:
     consensus: bool = True
 
 
+def paths(pairwise: dict, names: list[str], reference: str, source: str) -> list[np.ndarray]:
+    """The direct transform reference <- source, then every two-step path reference <- k <- source."""
+    return [pairwise[(reference, source)]] + [pairwise[(reference, k)] @ pairwise[(k, source)] for k in names if k not in (reference, source)]
+
+
 def cycle_inconsistency(pairwise: dict, names: list[str], reference: str) -> dict[str, float]:
     """{source: median_k angle(R_{r<-s}, R_{r<-k} R_{k<-s})} for every source != reference."""
     out = {}
     for s in names:
         if s == reference:
             continue
-        direct = rotation_of(pairwise[(reference, s)])
-        via = [rotation_of(pairwise[(reference, k)] @ pairwise[(k, s)]) for k in names if k not in (reference, s)]
-        out[s] = float(np.median(rotation_angle_deg(direct[None], np.stack(via)))) if via else 0.0
+        direct, *via = paths(pairwise, names, reference, s)
+        out[s] = float(np.median(rotation_angle_deg(rotation_of(direct)[None], rotation_of(np.stack(via))))) if via else 0.0
     return out
 
 
@@ -89,11 +93,10 @@ def consensus_transforms(pairwise: dict, names: list[str], reference: str, cap_d
     for s in names:
         if s == reference:
             continue
-        paths = [pairwise[(reference, s)]] + [pairwise[(reference, k)] @ pairwise[(k, s)] for k in names if k not in (reference, s)]
-        R = rotation_of(np.stack(paths))
-        angles = rotation_angle_deg(R[:, None], R[None, :])
-        cost = np.minimum(angles, cap_deg).sum(1)
-        out[s] = paths[int(np.argmin(cost))]  # ties go to the direct transform (index 0)
+        candidates = paths(pairwise, names, reference, s)
+        R = rotation_of(np.stack(candidates))
+        cost = np.minimum(rotation_angle_deg(R[:, None], R[None, :]), cap_deg).sum(1)
+        out[s] = candidates[int(np.argmin(cost))]  # ties go to the direct transform (index 0)
     return out
 
 
@@ -111,8 +114,8 @@ def disagreement(pairwise: dict, names: list[str], reference: str, chosen: dict[
         if s == reference:
             out[s] = 0.0
             continue
-        paths = [pairwise[(reference, s)]] + [pairwise[(reference, k)] @ pairwise[(k, s)] for k in names if k not in (reference, s)]
-        out[s] = float(np.median(rotation_angle_deg(rotation_of(chosen[s])[None], rotation_of(np.stack(paths)))))
+        candidates = paths(pairwise, names, reference, s)
+        out[s] = float(np.median(rotation_angle_deg(rotation_of(chosen[s])[None], rotation_of(np.stack(candidates)))))
     return out
 
 
