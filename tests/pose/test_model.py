@@ -73,3 +73,26 @@ def test_render_features_is_differentiable_and_scores_the_true_pose_best():
         bg = F.normalize(-torch.ones(1, 9), dim=1)
         scores = pose_scores(target, torch.stack([target, flipped]), torch.stack([cov, cov2]), bg)
     assert scores[0] > scores[1]
+
+
+@pytest.mark.parametrize("stride", [1, 2])
+def test_estimator_runs_end_to_end_with_a_given_box(stride):
+    from scipy.spatial.distance import pdist
+
+    from uns_pose.features.backbone import FeatureConfig, make_extractor
+    from uns_pose.pose.inference import PoseEstimator
+    from uns_pose.pose.template import Template
+
+    m = trimesh.creation.box(extents=[1.0, 0.6, 0.4]).subdivide()
+    v = np.asarray(m.vertices)
+    template = Template(v, np.asarray(m.faces), np.array([0, 0, 1.0]), v.mean(0), float(pdist(v).max()), "ref")
+    extractor = make_extractor(FeatureConfig(features="offline", image_size=112))
+    torch.manual_seed(0)
+    model = NeuralMeshPoseModel(extractor.dim, len(v), use_stem=True).eval()
+    estimator = PoseEstimator(model, template, extractor, True, PoseInferenceConfig(refine_steps=4, refine_stride=stride))
+    image = (np.random.default_rng(0).random((96, 128, 3)) * 255).astype(np.uint8)
+    K = np.array([[100.0, 0, 64], [0, 100.0, 48], [0, 0, 1]])
+    p = estimator.estimate(image, K, box=(30, 20, 100, 80))
+    R = p.camera_from_object[:3, :3]
+    assert np.allclose(R @ R.T, np.eye(3), atol=1e-5) and np.isfinite(p.camera_from_object).all()
+    assert -1 <= p.score <= 1 and set(p.timings) >= {"features", "template_matching", "refine"}

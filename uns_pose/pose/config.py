@@ -44,6 +44,8 @@ class PoseInferenceConfig:
     start often sits in the mirror basin of a near-symmetric object."""
     refine_steps: int = 30
     refine_lr: float = 2e-2
+    refine_stride: int = 1
+    """Render-and-compare during refinement on every ``stride``-th cell of the feature grid (2 = 4x fewer pixels)."""
     crop_margin: float = 1.2
     """Crop side = this x the detected object's bounding box."""
     temperature: float = 0.07

@@ -201,9 +201,14 @@ class PoseEstimator:
             t = torch.stack([center[0] + shift[0] * center[2], center[1] + shift[1] * center[2], center[2] * shift[2].exp()])
             return R, t
 
+        stride = self.config.refine_stride
+        F_small, bg_small = (F_map, bg) if stride == 1 else (F_map[:, stride // 2 :: stride, stride // 2 :: stride], bg[stride // 2 :: stride, stride // 2 :: stride])
+        K_small = K_grid if stride == 1 else torch.diag(torch.tensor([1 / stride, 1 / stride, 1.0])) @ K_grid
+        grid_small = F_small.shape[-1]
+
         def score_at(R, t):
-            rendered, cover = render_features(self.verts, self.faces, self.vertex_f, R, t, K_grid, self.grid)
-            return torch.where(cover, torch.maximum((F_map * rendered).sum(0), bg), bg).mean()
+            rendered, cover = render_features(self.verts, self.faces, self.vertex_f, R, t, K_small, grid_small)
+            return torch.where(cover, torch.maximum((F_small * rendered).sum(0), bg_small), bg_small).mean()
 
         for _ in range(steps):
             score = score_at(*pose())
