@@ -85,11 +85,6 @@ def _transform(R: torch.Tensor, t: torch.Tensor, s: torch.Tensor, x: torch.Tenso
     return s[:, None, None] * torch.einsum("hij,pj->hpi", R, x) + t[:, None, :]
 
 
-def _inverse(R, t, s):
-    Ri = R.transpose(-1, -2)
-    return Ri, -torch.einsum("hij,hj->hi", Ri, t) / s[:, None], 1.0 / s
-
-
 def _octahedral_rotations() -> torch.Tensor:
     """(24, 3, 3) the proper rotations that permute and flip the coordinate axes."""
     from itertools import permutations, product
@@ -159,7 +154,6 @@ def make_hypotheses(terms: PairTerms, config: AlignConfig) -> Hypotheses:
 
 def _neighbours(terms: PairTerms, R, t, s, origin, chunk: int = 256) -> Hypotheses:
     out = {k: [] for k in ("nn_s", "d_s", "nn_r", "d_r", "a_s", "a_r")}
-    Ri, ti, si = _inverse(R, t, s)
     psi_s, psi_r = terms.psi_source.clamp(min=0), terms.psi_reference.clamp(min=0)
     for k in range(0, len(R), chunk):
         sl = slice(k, k + chunk)

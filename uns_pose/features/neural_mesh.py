@@ -59,12 +59,6 @@ class NeuralMesh:
     backbone: str
 
     @property
-    def diameter(self) -> float:
-        from scipy.spatial.distance import pdist
-
-        return float(pdist(self.vertices).max())
-
-    @property
     def seen(self) -> np.ndarray:
         """(V,) bool, vertices with at least one view."""
         return self.valid.any(1)
