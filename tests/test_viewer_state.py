@@ -1,0 +1,30 @@
+"""The inspector's state logic without a browser."""
+
+import json
+
+import numpy as np
+
+from viewer.state import load_state, mark_failed, rerun, select, use_as_reference, weight_colors
+
+
+def test_state_loads_reruns_and_saves_actions(tiny_sample, tmp_path):
+    state = load_state("car", tiny_sample, tmp_path, "offline", progress=False)
+    assert state.order[-1] == state.reference and state.selected == state.order[0]
+    first = state.result
+    assert first is not None and first.reference_from_source.shape == (4, 4)
+    a = rerun(state, alpha=0.0, tau=1e9)
+    b = rerun(state, alpha=1.0, tau=0.01)
+    assert a.loss != b.loss and state.tau == 0.01
+    again = rerun(state, num_hypotheses=60, seed=3)
+    assert len(again.losses) <= 60 + 24
+    assert select(state, state.reference) is None
+    use_as_reference(state, state.order[0])
+    mark_failed(state, state.order[0])
+    saved = json.loads((tmp_path / "car" / "alignment" / "overrides.json").read_text())
+    assert saved == {"reference": state.order[0], "failed": [state.order[0]]}
+
+
+def test_weight_colors():
+    c = weight_colors(np.array([1e-4, 1.0, 1e4, np.nan]))
+    assert c.shape == (4, 3) and c.dtype == np.uint8
+    assert c[0, 2] > c[0, 0] and c[2, 0] > c[2, 2]
