@@ -28,3 +28,20 @@ def test_weight_colors():
     c = weight_colors(np.array([1e-4, 1.0, 1e4, np.nan]))
     assert c.shape == (4, 3) and c.dtype == np.uint8
     assert c[0, 2] > c[0, 0] and c[2, 0] > c[2, 2]
+
+
+def test_exports_read_back(tiny_sample, tmp_path):
+    import rerun.chunk as rc
+    import trimesh
+
+    from viewer.export import export_alignment_json, export_meshes, export_recording
+
+    state = load_state("car", tiny_sample, tmp_path, "offline", progress=False)
+    rrd = export_recording(state, tmp_path / "x.rrd")
+    summary = rc.RrdReader(rrd).store().summary()
+    assert f"/videos/{state.reference}/mesh" in summary and f"/videos/{state.selected}/mesh" in summary
+    assert "/videos/correspondences" in summary and "reference_from_source" in summary
+    meshes = export_meshes(state, tmp_path / "m", "glb") + export_meshes(state, tmp_path / "m", "ply")
+    assert len(meshes) == 4 and all(len(trimesh.load(p, force="mesh").faces) > 0 for p in meshes)
+    record = json.loads(export_alignment_json(state, tmp_path / "a.json").read_text())
+    np.testing.assert_allclose(np.asarray(record["trans"]) @ np.asarray(record["reference_from_source"]), np.eye(4), atol=1e-8)

@@ -10,6 +10,7 @@ import numpy as np
 import trimesh
 import viser
 
+from viewer.export import export_alignment_json, export_meshes, export_recording
 from viewer.state import AppState, mark_failed, rerun, select, use_as_reference, weight_colors
 
 
@@ -54,6 +55,7 @@ def build_app(server: viser.ViserServer, state: AppState) -> None:
         loss_md = server.gui.add_markdown("")
         as_ref = server.gui.add_button("Use as reference")
         failed = server.gui.add_button("Mark failed")
+        export = server.gui.add_button("Export rerun recording + meshes + JSON")
         notice = server.gui.add_markdown("")
     pending = {"job": None}
     wake = threading.Event()
@@ -67,7 +69,16 @@ def build_app(server: viser.ViserServer, state: AppState) -> None:
             if job is None:
                 continue
             job()
-            draw(server, state, loss_md)
+            @export.on_click
+    def _(_event) -> None:
+        directory = state.out_dir / "exports"
+        with state.lock:
+            rrd = export_recording(state, directory / f"{state.selected}.rrd")
+            meshes = export_meshes(state, directory)
+            record = export_alignment_json(state, directory / f"{state.selected}.json")
+        notice.content = f"wrote `{rrd}`, {len(meshes)} meshes and `{record}`"
+
+    draw(server, state, loss_md)
 
     threading.Thread(target=worker, daemon=True).start()
 
@@ -95,5 +106,14 @@ def build_app(server: viser.ViserServer, state: AppState) -> None:
     def _(_event) -> None:
         mark_failed(state, state.selected)
         notice.content = f"saved: {state.selected} is left out from the next `align` (overrides.json)"
+
+    @export.on_click
+    def _(_event) -> None:
+        directory = state.out_dir / "exports"
+        with state.lock:
+            rrd = export_recording(state, directory / f"{state.selected}.rrd")
+            meshes = export_meshes(state, directory)
+            record = export_alignment_json(state, directory / f"{state.selected}.json")
+        notice.content = f"wrote `{rrd}`, {len(meshes)} meshes and `{record}`"
 
     draw(server, state, loss_md)
