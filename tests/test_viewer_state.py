@@ -45,3 +45,30 @@ def test_exports_read_back(tiny_sample, tmp_path):
     assert len(meshes) == 4 and all(len(trimesh.load(p, force="mesh").faces) > 0 for p in meshes)
     record = json.loads(export_alignment_json(state, tmp_path / "a.json").read_text())
     np.testing.assert_allclose(np.asarray(record["trans"]) @ np.asarray(record["reference_from_source"]), np.eye(4), atol=1e-8)
+
+
+def test_app_builds_and_a_slider_change_reruns(tiny_sample, tmp_path):
+    import socket
+    import time
+
+    import viser
+
+    from viewer.app import build_app
+
+    state = load_state("car", tiny_sample, tmp_path, "offline", progress=False)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
+    try:
+        panel = build_app(server, state)
+        before = state.result.loss
+        panel.alpha.value = 1.0  # setting the value from Python fires the callback, as an edit in the page does
+        for _ in range(100):
+            if state.alpha == 1.0 and state.result.loss != before and "loss" in panel.loss.content:
+                break
+            time.sleep(0.05)
+        assert state.alpha == 1.0 and state.result.loss != before
+        assert f"alpha {1.0:g}" in panel.loss.content
+    finally:
+        server.stop()

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import threading
+from dataclasses import dataclass
 
 import numpy as np
 import trimesh
@@ -44,7 +45,20 @@ def draw(server: viser.ViserServer, state: AppState, loss_md) -> None:
                            f"{len(result.losses)} hypotheses, winner: {result.origin})  \nfailure score {state.failure_score[state.selected]:.1f} deg")
 
 
-def build_app(server: viser.ViserServer, state: AppState) -> None:
+@dataclass
+class AlignmentPanel:
+    """The alignment panel's handles (tests and scripts drive the page through them)."""
+
+    video: viser.GuiDropdownHandle
+    alpha: viser.GuiSliderHandle
+    tau: viser.GuiSliderHandle
+    hypotheses: viser.GuiSliderHandle
+    seed: viser.GuiSliderHandle
+    loss: viser.GuiMarkdownHandle
+    notice: viser.GuiMarkdownHandle
+
+
+def build_app(server: viser.ViserServer, state: AppState) -> AlignmentPanel:
     """Alignment panel: video list (worst first), sliders, actions."""
     with server.gui.add_folder("Alignment"):
         video = server.gui.add_dropdown("Video (worst first)", state.order, initial_value=state.selected)
@@ -69,16 +83,7 @@ def build_app(server: viser.ViserServer, state: AppState) -> None:
             if job is None:
                 continue
             job()
-            @export.on_click
-    def _(_event) -> None:
-        directory = state.out_dir / "exports"
-        with state.lock:
-            rrd = export_recording(state, directory / f"{state.selected}.rrd")
-            meshes = export_meshes(state, directory)
-            record = export_alignment_json(state, directory / f"{state.selected}.json")
-        notice.content = f"wrote `{rrd}`, {len(meshes)} meshes and `{record}`"
-
-    draw(server, state, loss_md)
+            draw(server, state, loss_md)
 
     threading.Thread(target=worker, daemon=True).start()
 
@@ -117,3 +122,4 @@ def build_app(server: viser.ViserServer, state: AppState) -> None:
         notice.content = f"wrote `{rrd}`, {len(meshes)} meshes and `{record}`"
 
     draw(server, state, loss_md)
+    return AlignmentPanel(video, alpha, tau, hyps, seed, loss_md, notice)
