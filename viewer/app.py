@@ -12,7 +12,8 @@ import trimesh
 import viser
 
 from viewer.export import export_alignment_json, export_meshes, export_recording
-from viewer.state import AppState, mark_failed, rerun, select, use_as_reference, weight_colors
+from viewer.state import (AppState, aligned_source, mark_failed, rerun, select, strongest_correspondences, use_as_reference,
+                          weight_colors)
 
 
 def _mesh(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray) -> trimesh.Trimesh:
@@ -33,13 +34,9 @@ def draw(server: viser.ViserServer, state: AppState, loss_md) -> None:
             loss_md.content = f"**{state.selected}** is the reference."
             return
         src = state.meshes[state.selected]
-        T = result.reference_from_source
-        moved = src.vertices @ T[:3, :3].T + T[:3, 3]
-        server.scene.add_mesh_trimesh("/videos/source/mesh", _mesh(moved, src.faces, weight_colors(result.weights_source)))
-        pairs, weights = result.correspondences, result.correspondence_weights
-        top = pairs[np.argsort(-weights)[:40]]
-        segments = np.stack([moved[top[:, 0]], ref.vertices[top[:, 1]]], 1)
-        server.scene.add_line_segments("/videos/correspondences", segments, colors=(255, 80, 80), thickness=2, thickness_units="screen")
+        server.scene.add_mesh_trimesh("/videos/source/mesh", _mesh(aligned_source(state), src.faces, weight_colors(result.weights_source)))
+        server.scene.add_line_segments("/videos/correspondences", strongest_correspondences(state), colors=(255, 80, 80),
+                                       thickness=2, thickness_units="screen")
         tau = "inf" if math.isinf(state.tau) else f"{state.tau:g}"
         loss_md.content = (f"**{state.selected}** -> {state.reference}  \nloss {result.loss:.4f} (alpha {state.alpha:g}, tau {tau}, "
                            f"{len(result.losses)} hypotheses, winner: {result.origin})  \nfailure score {state.failure_score[state.selected]:.1f} deg")

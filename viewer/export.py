@@ -10,7 +10,7 @@ import numpy as np
 import trimesh
 
 from uns_pose.io import atomic_write_bytes, atomic_write_json
-from viewer.state import AppState, weight_colors
+from viewer.state import AppState, aligned_source, strongest_correspondences, weight_colors
 
 
 def export_recording(state: AppState, path: Path) -> Path:
@@ -29,12 +29,10 @@ def export_recording(state: AppState, path: Path) -> Path:
     if result is not None:
         src = state.meshes[state.selected]
         T = result.reference_from_source
-        moved = src.vertices @ T[:3, :3].T + T[:3, 3]
-        rec.log(f"videos/{state.selected}/mesh", rr.Mesh3D(vertex_positions=moved.astype(np.float32),
+        rec.log(f"videos/{state.selected}/mesh", rr.Mesh3D(vertex_positions=aligned_source(state).astype(np.float32),
                                                            triangle_indices=src.faces.astype(np.uint32),
                                                            vertex_colors=weight_colors(result.weights_source)))
-        top = result.correspondences[np.argsort(-result.correspondence_weights)[:40]]
-        rec.log("videos/correspondences", rr.LineStrips3D(np.stack([moved[top[:, 0]], ref.vertices[top[:, 1]]], 1).astype(np.float32)))
+        rec.log("videos/correspondences", rr.LineStrips3D(strongest_correspondences(state).astype(np.float32)))
         rec.log(f"videos/{state.selected}/reference_from_source", rr.AnyValues(matrix=T.ravel().tolist(), loss=float(result.loss),
                                                                                alpha=float(state.alpha),
                                                                                tau=-1.0 if math.isinf(state.tau) else float(state.tau)))
@@ -49,8 +47,7 @@ def export_meshes(state: AppState, directory: Path, file_type: str = "ply") -> l
     names = [state.reference] + ([state.selected] if state.result is not None else [])
     for name in names:
         mesh = state.meshes[name]
-        T = np.eye(4) if name == state.reference else state.result.reference_from_source
-        tm = trimesh.Trimesh(mesh.vertices @ T[:3, :3].T + T[:3, 3], mesh.faces, process=False)
+        tm = trimesh.Trimesh(mesh.vertices if name == state.reference else aligned_source(state), mesh.faces, process=False)
         path = Path(directory) / f"{name}_canonical.{file_type}"
         atomic_write_bytes(path, tm.export(file_type=file_type))
         out.append(path)

@@ -100,3 +100,18 @@ def weight_colors(weights: np.ndarray) -> np.ndarray:
     low, mid, high = np.array([40, 40, 160.0]), np.array([40, 170, 120.0]), np.array([250, 220, 40.0])
     rgb = np.where(t < 0.5, low + (mid - low) * (t / 0.5), mid + (high - mid) * ((t - 0.5) / 0.5))
     return rgb.astype(np.uint8)
+
+
+def aligned_source(state: AppState) -> np.ndarray | None:
+    """(V, 3) the selected source's vertices in the canonical frame, or None for the reference."""
+    if state.result is None:
+        return None
+    T = state.result.reference_from_source
+    return state.meshes[state.selected].vertices @ T[:3, :3].T + T[:3, 3]
+
+
+def strongest_correspondences(state: AppState, k: int = 40) -> np.ndarray:
+    """(k, 2, 3) segments from the aligned source to the reference for the k heaviest correspondences."""
+    result = state.result
+    top = result.correspondences[np.argsort(-result.correspondence_weights)[:k]]
+    return np.stack([aligned_source(state)[top[:, 0]], state.meshes[state.reference].vertices[top[:, 1]]], 1)

@@ -188,13 +188,9 @@ class Train(TrainStageConfig):
 
     def main(self) -> None:
         from uns_pose.cli.rerun_log import RerunTrainLogger
-        from uns_pose.pose.template import load_template
 
-        out_dir = Path(self.out) / self.category
-        rrd = self.rerun_out or out_dir / "pose" / "train.rrd"
-        run_align(self)  # the template needs the alignment first
-        template = load_template(Path(self.data), Path(self.out), self.category)
-        logger = RerunTrainLogger(rrd, template.vertices)
+        rrd = self.rerun_out or Path(self.out) / self.category / "pose" / "train.rrd"
+        logger = RerunTrainLogger(rrd)
         on_epoch = _sample_epoch_metrics(self) if (Path(self.data) / "labels" / self.category / "wild").is_dir() else None
         ckpt, path = run_train(self, logger=logger, on_epoch=on_epoch)
         logger.close()

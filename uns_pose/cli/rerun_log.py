@@ -20,7 +20,7 @@ class RerunTrainLogger:
     """Scalars per step, sample images with projected vertices coloured by their predicted
     correspondence, the template coloured by a PCA of its vertex features, metrics per epoch."""
 
-    def __init__(self, path: Path, template_vertices: np.ndarray, application: str = "uns_pose_train"):
+    def __init__(self, path: Path, application: str = "uns_pose_train"):
         import rerun as rr
 
         self.rr = rr
@@ -28,7 +28,7 @@ class RerunTrainLogger:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.rec = rr.RecordingStream(application)
         self.rec.save(str(self.path))
-        self.vertex_colors = pca_colors(template_vertices)  # until features exist: position colours
+        self.vertex_colors = None  # set by template(), which the training loop logs before its first step
 
     def scalar(self, name: str, step: int, value: float) -> None:
         self.rec.set_time("step" if name.startswith("train/") else "epoch", sequence=int(step))

@@ -74,11 +74,16 @@ def render_features(template_vertices: torch.Tensor, faces: torch.Tensor, vertex
 
 def pose_scores(F_map: torch.Tensor, rendered: torch.Tensor, coverage: torch.Tensor, background: torch.Tensor) -> torch.Tensor:
     """(N,) scores: F_map (C, G, G); rendered (N, C, G, G); coverage (N, G, G); background (Nb, C)."""
-    C = F_map.shape[0]
-    flat = F_map.reshape(C, -1)  # (C, P)
-    bg = (background @ flat).amax(0)  # (P,)
-    fg = (rendered.flatten(2) * flat[None]).sum(1)  # (N, P): one dot per pixel and pose
-    return torch.where(coverage.flatten(1), torch.maximum(fg, bg), bg).mean(1)
+    flat = F_map.reshape(F_map.shape[0], -1)  # (C, P)
+    return score_against(flat, (background @ flat).amax(0), rendered.flatten(2), coverage.flatten(1))
+
+
+def score_against(F_flat: torch.Tensor, bg: torch.Tensor, rendered: torch.Tensor, coverage: torch.Tensor) -> torch.Tensor:
+    """The render-and-compare score: mean over pixels of max(<F, rendered>, <F, background>), the
+    background alone where the template is absent. F_flat (C, P), bg (P,), rendered (..., C, P),
+    coverage (..., P) -> (...)."""
+    fg = (rendered * F_flat).sum(-2)
+    return torch.where(coverage, torch.maximum(fg, bg), bg).mean(-1)
 
 
 class PoseEstimator:
@@ -206,9 +211,11 @@ class PoseEstimator:
         K_small = K_grid if stride == 1 else torch.diag(torch.tensor([1 / stride, 1 / stride, 1.0])) @ K_grid
         grid_small = F_small.shape[-1]
 
+        F_flat, bg_flat = F_small.flatten(1), bg_small.flatten()
+
         def score_at(R, t):
             rendered, cover = render_features(self.verts, self.faces, self.vertex_f, R, t, K_small, grid_small)
-            return torch.where(cover, torch.maximum((F_small * rendered).sum(0), bg_small), bg_small).mean()
+            return score_against(F_flat, bg_flat, rendered.flatten(1), cover.flatten())
 
         for _ in range(steps):
             score = score_at(*pose())

@@ -93,6 +93,7 @@ def train_pose_model(frames: TrainingFrames, template: Template, backbone_dim: i
     size = frames.images.shape[2]
     n = len(frames.K)
     step = 0
+    logger.template(step, template.vertices, template.faces, model.normalized_memory()[0].numpy())
     for epoch in range(config.epochs):
         model.train()
         order = rng.permutation(n)
