@@ -1,30 +1,63 @@
-"""``python -m viewer --category car``: run the missing stages, then serve the inspector."""
+"""``python -m viewer --category car``: run the missing stages (prepare -> align -> train, all
+cached), then serve the inspector and print its URL."""
 
 from __future__ import annotations
 
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import tyro
 
 from uns_pose.errors import UnsPoseError
+from uns_pose.pose.config import PoseTrainConfig
 
 
 @dataclass(frozen=True)
 class ViewerArgs:
-    """Inspect a category's alignment in the browser."""
+    """Inspect a category's alignment and single-image poses in the browser."""
 
     category: str = "car"
     data: Path = Path("sample_data")
+    """A CO3D-layout root."""
     out: Path = Path("outputs")
+    """Where the stages write (and find) their caches."""
     host: str = "127.0.0.1"
     """Interface to bind (127.0.0.1: this machine only)."""
     port: int = 8080
     """Port; if busy, the next free one is used and printed."""
     features: str = "auto"
     """``dinov2_s``, ``dinov2_b``, ``offline`` or ``auto``."""
+    images: Path | None = None
+    """Test images of the pose view (default: DATA/wild/CATEGORY when it exists)."""
+    labels: Path | None = None
+    """Ground-truth labels, shown beside the method's output only (default: DATA/labels when it exists)."""
+    pose: bool = True
+    """Train (first launch) and show the pose model; ``--no-pose`` shows the alignment view alone."""
+    train: PoseTrainConfig = field(default_factory=PoseTrainConfig)
+
+
+def load(args: ViewerArgs, *, progress: bool = True):
+    """The alignment state and (unless ``--no-pose``) the pose state, running what is not cached."""
+    from uns_pose.features.backbone import FeatureConfig
+    from uns_pose.pose.stage import TrainStageConfig, load_or_train, make_estimator
+    from viewer.pose_state import load_pose_state
+    from viewer.state import load_state
+
+    config = TrainStageConfig(category=args.category, data=args.data, out=args.out, features=FeatureConfig(features=args.features),
+                              train=args.train)
+    labels = args.labels or Path(args.data) / "labels"
+    state = load_state(config, labels, progress=progress)
+    if not args.pose:
+        return state, None
+    t0 = time.perf_counter()
+    ckpt, path, cached = load_or_train(config, progress=progress)
+    if not cached:
+        print(f"trained the {args.category} pose model in {time.perf_counter() - t0:.0f} s -> {path}")
+    images = args.images or Path(args.data) / "wild" / args.category
+    pose_state = load_pose_state(ckpt, make_estimator(ckpt, config.features), images, labels, state.labels)
+    return state, pose_state
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -32,23 +65,28 @@ def main(argv: list[str] | None = None) -> int:
     import viser
 
     from viewer.app import build_app
-    from viewer.state import load_state
 
+    t0 = time.perf_counter()
     try:
-        state = load_state(args.category, args.data, args.out, args.features)
+        state, pose_state = load(args)
     except UnsPoseError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
+    try:
+        server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
+    except OSError as exc:
+        print(f"error: cannot serve on {args.host}:{args.port}: {exc}", file=sys.stderr)
+        return 2
     port = server.get_port()
     if port != args.port:
-        print(f"port {args.port} is busy; using {port}")
-    build_app(server, state)
-    print(f"uns-pose inspector for {args.category}: http://{args.host}:{port}")
+        print(f"port {args.port} is busy; using {port} instead")
+    build_app(server, state, pose_state)
+    print(f"uns-pose inspector for {args.category} (ready in {time.perf_counter() - t0:.1f} s): http://{args.host}:{port}", flush=True)
     try:
         while True:
             time.sleep(3600)
     except KeyboardInterrupt:
+        server.stop()
         return 0
 
 

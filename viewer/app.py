@@ -1,122 +1,112 @@
-"""The viser inspector: alignment view (meshes coloured by cyclic weights, correspondences,
-alpha/tau/hypotheses/seed sliders with a live, debounced RANSAC rerun on a worker thread)."""
+"""The viser inspector: an alignment tab and a pose tab over one 3D scene, with every computation
+on one worker thread where, per channel, only the newest request waits (50 slider events a second
+collapse into a few reruns and the page never blocks)."""
 
 from __future__ import annotations
 
-import math
 import threading
+import traceback
 from dataclasses import dataclass
 
-import numpy as np
-import trimesh
 import viser
 
+from uns_pose.errors import UnsPoseError
+from viewer.alignment_view import AlignmentPanel, build_alignment_panel
 from viewer.export import export_alignment_json, export_meshes, export_recording
-from viewer.state import (AppState, aligned_source, mark_failed, rerun, select, strongest_correspondences, use_as_reference,
-                          weight_colors)
+from viewer.pose_state import PoseState
+from viewer.pose_view import PosePanel, build_pose_panel
+from viewer.state import AppState
+
+SCENES = ("alignment", "pose")
 
 
-def _mesh(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray) -> trimesh.Trimesh:
-    mesh = trimesh.Trimesh(vertices, faces, process=False)
-    mesh.visual.vertex_colors = np.c_[colors, np.full(len(colors), 255, np.uint8)]
-    return mesh
+class LatestWins:
+    """One daemon worker; ``submit(channel, job)`` replaces the channel's pending job. Errors go to
+    ``on_error(message)`` and the worker carries on."""
 
+    def __init__(self, on_error):
+        self._pending: dict = {}
+        self._cond = threading.Condition()
+        self._busy = False
+        self._on_error = on_error
+        threading.Thread(target=self._run, daemon=True, name="inspector-worker").start()
 
-def draw(server: viser.ViserServer, state: AppState, loss_md) -> None:
-    """Redraw the scene from the state (draw only: no computation beyond colouring)."""
-    ref = state.meshes[state.reference]
-    result = state.result
-    with server.atomic():
-        w_ref = result.weights_reference if result is not None else np.ones(len(ref.vertices))
-        server.scene.add_mesh_trimesh("/videos/reference/mesh", _mesh(ref.vertices, ref.faces, weight_colors(w_ref)))
-        if result is None:
-            server.scene.add_mesh_trimesh("/videos/source/mesh", _mesh(np.zeros((3, 3)), np.array([[0, 1, 2]]), np.zeros((3, 3), np.uint8)), visible=False)
-            loss_md.content = f"**{state.selected}** is the reference."
-            return
-        src = state.meshes[state.selected]
-        server.scene.add_mesh_trimesh("/videos/source/mesh", _mesh(aligned_source(state), src.faces, weight_colors(result.weights_source)))
-        server.scene.add_line_segments("/videos/correspondences", strongest_correspondences(state), colors=(255, 80, 80),
-                                       thickness=2, thickness_units="screen")
-        tau = "inf" if math.isinf(state.tau) else f"{state.tau:g}"
-        loss_md.content = (f"**{state.selected}** -> {state.reference}  \nloss {result.loss:.4f} (alpha {state.alpha:g}, tau {tau}, "
-                           f"{len(result.losses)} hypotheses, winner: {result.origin})  \nfailure score {state.failure_score[state.selected]:.1f} deg")
+    def submit(self, channel: str, job) -> None:
+        with self._cond:
+            self._pending.pop(channel, None)
+            self._pending[channel] = job
+            self._cond.notify()
+
+    def wait_idle(self, timeout: float = 30.0) -> bool:
+        """Block until nothing is pending or running (tests, measurements); False on timeout."""
+        with self._cond:
+            return self._cond.wait_for(lambda: not self._pending and not self._busy, timeout)
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                self._cond.wait_for(lambda: bool(self._pending))
+                channel = next(iter(self._pending))
+                job = self._pending.pop(channel)
+                self._busy = True
+            try:
+                job()
+            except UnsPoseError as exc:
+                self._on_error(f"error: {exc}")
+            except Exception as exc:  # a bug must not kill the page's only worker
+                traceback.print_exc()
+                self._on_error(f"internal error ({type(exc).__name__}): {exc}")
+            finally:
+                with self._cond:
+                    self._busy = False
+                    self._cond.notify_all()
 
 
 @dataclass
-class AlignmentPanel:
-    """The alignment panel's handles (tests and scripts drive the page through them)."""
+class Inspector:
+    """The page's handles: the scene switch, the error line, both panels, the worker."""
 
-    video: viser.GuiDropdownHandle
-    alpha: viser.GuiSliderHandle
-    tau: viser.GuiSliderHandle
-    hypotheses: viser.GuiSliderHandle
-    seed: viser.GuiSliderHandle
-    loss: viser.GuiMarkdownHandle
-    notice: viser.GuiMarkdownHandle
+    scene: viser.GuiDropdownHandle
+    status: viser.GuiMarkdownHandle
+    alignment: AlignmentPanel
+    pose: PosePanel | None
+    worker: LatestWins
 
 
-def build_app(server: viser.ViserServer, state: AppState) -> AlignmentPanel:
-    """Alignment panel: video list (worst first), sliders, actions."""
-    with server.gui.add_folder("Alignment"):
-        video = server.gui.add_dropdown("Video (worst first)", state.order, initial_value=state.selected)
-        alpha = server.gui.add_slider("alpha", 0.0, 1.0, 0.05, state.alpha)
-        tau = server.gui.add_slider("log10 tau (3 = uniform)", -3.0, 3.0, 0.1, 3.0 if math.isinf(state.tau) else math.log10(state.tau))
-        hyps = server.gui.add_slider("hypotheses", 50, 2000, 50, state.num_hypotheses)
-        seed = server.gui.add_slider("seed", 0, 20, 1, state.seed)
-        loss_md = server.gui.add_markdown("")
-        as_ref = server.gui.add_button("Use as reference")
-        failed = server.gui.add_button("Mark failed")
-        export = server.gui.add_button("Export rerun recording + meshes + JSON")
-        notice = server.gui.add_markdown("")
-    pending = {"job": None}
-    wake = threading.Event()
+def build_app(server: viser.ViserServer, state: AppState, pose_state: PoseState | None = None) -> Inspector:
+    """Build the inspector on ``server``; without ``pose_state`` (no trained model) the pose tab says so."""
+    server.gui.configure_theme(control_width="large")
+    scene = server.gui.add_dropdown("3D scene", SCENES, initial_value="alignment")
+    status = server.gui.add_markdown("")
+    worker = LatestWins(lambda message: setattr(status, "content", message))
+    roots = {name: server.scene.add_frame(f"/{name}", show_axes=False, visible=name == "alignment") for name in SCENES}
 
-    def worker() -> None:
-        # One worker, latest request wins: 50 slider events a second collapse into a few reruns.
-        while True:
-            wake.wait()
-            wake.clear()
-            job, pending["job"] = pending["job"], None
-            if job is None:
-                continue
-            job()
-            draw(server, state, loss_md)
+    def show_scene(name: str) -> None:
+        for key, frame in roots.items():
+            frame.visible = key == name
 
-    threading.Thread(target=worker, daemon=True).start()
-
-    def schedule(job) -> None:
-        pending["job"] = job
-        wake.set()
-
-    @video.on_update
+    @scene.on_update
     def _(_event) -> None:
-        schedule(lambda: select(state, video.value))
+        show_scene(scene.value)
 
-    for handle in (alpha, tau, hyps, seed):
-        @handle.on_update
-        def _(_event) -> None:
-            t = 10 ** tau.value
-            schedule(lambda: rerun(state, alpha=alpha.value, tau=math.inf if tau.value >= 3.0 else t,
-                                   num_hypotheses=int(hyps.value), seed=int(seed.value)))
-
-    @as_ref.on_click
-    def _(_event) -> None:
-        use_as_reference(state, state.selected)
-        notice.content = f"saved: {state.selected} is the reference from the next `align` (overrides.json)"
-
-    @failed.on_click
-    def _(_event) -> None:
-        mark_failed(state, state.selected)
-        notice.content = f"saved: {state.selected} is left out from the next `align` (overrides.json)"
-
-    @export.on_click
-    def _(_event) -> None:
+    def export() -> None:
         directory = state.out_dir / "exports"
         with state.lock:
-            rrd = export_recording(state, directory / f"{state.selected}.rrd")
+            rrd = export_recording(state, directory / f"{state.selected}.rrd", pose_state)
             meshes = export_meshes(state, directory)
             record = export_alignment_json(state, directory / f"{state.selected}.json")
-        notice.content = f"wrote `{rrd}`, {len(meshes)} meshes and `{record}`"
+        alignment.notice.content = f"wrote `{rrd}`, {len(meshes)} meshes and `{record}`"
 
-    draw(server, state, loss_md)
-    return AlignmentPanel(video, alpha, tau, hyps, seed, loss_md, notice)
+    tabs = server.gui.add_tab_group()
+    with tabs.add_tab("Alignment"):
+        alignment = build_alignment_panel(server, state, worker.submit, export)
+    pose = None
+    with tabs.add_tab("Pose"):
+        if pose_state is None:
+            server.gui.add_markdown("No pose model: launch without `--no-pose` to train one.")
+        else:
+            def on_pose_selected() -> None:
+                scene.value = "pose"
+
+            pose = build_pose_panel(server, pose_state, worker.submit, on_pose_selected)
+    return Inspector(scene, status, alignment, pose, worker)

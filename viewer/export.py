@@ -1,5 +1,5 @@
 """Exports of the current inspection: a rerun recording, the aligned meshes, the alignment JSON.
-Entity paths mirror the viser scene paths (``/videos/<seq>/mesh``)."""
+Entity paths mirror the viser scene paths (``/alignment/overlay/reference``, ``/pose/...``)."""
 
 from __future__ import annotations
 
@@ -10,11 +10,14 @@ import numpy as np
 import trimesh
 
 from uns_pose.io import atomic_write_bytes, atomic_write_json
-from viewer.state import AppState, aligned_source, strongest_correspondences, weight_colors
+from viewer.pose_state import PoseState, describe, overlay
+from viewer.state import AppState, aligned_source, strongest_correspondences, vertex_colors
 
 
-def export_recording(state: AppState, path: Path) -> Path:
-    """An ``.rrd`` with the reference and source meshes (weight colours), correspondences and the transform."""
+def export_recording(state: AppState, path: Path, pose_state: PoseState | None = None) -> Path:
+    """An ``.rrd`` of the current inspection: both meshes in their current colours, the strongest
+    correspondences, the transform with its loss and weights' settings, and the selected pose
+    image with its overlays (when the pose view has one)."""
     import rerun as rr
 
     path = Path(path)
@@ -23,19 +26,22 @@ def export_recording(state: AppState, path: Path) -> Path:
     rec.save(str(path))
     ref = state.meshes[state.reference]
     result = state.result
-    w_ref = result.weights_reference if result is not None else np.ones(len(ref.vertices))
-    rec.log(f"videos/{state.reference}/mesh", rr.Mesh3D(vertex_positions=ref.vertices.astype(np.float32),
-                                                        triangle_indices=ref.faces.astype(np.uint32), vertex_colors=weight_colors(w_ref)))
+    ref_colors, src_colors = vertex_colors(state)
+    rec.log("alignment/overlay/reference", rr.Mesh3D(vertex_positions=ref.vertices.astype(np.float32),
+                                                     triangle_indices=ref.faces.astype(np.uint32), vertex_colors=ref_colors))
     if result is not None:
         src = state.meshes[state.selected]
         T = result.reference_from_source
-        rec.log(f"videos/{state.selected}/mesh", rr.Mesh3D(vertex_positions=aligned_source(state).astype(np.float32),
-                                                           triangle_indices=src.faces.astype(np.uint32),
-                                                           vertex_colors=weight_colors(result.weights_source)))
-        rec.log("videos/correspondences", rr.LineStrips3D(strongest_correspondences(state).astype(np.float32)))
-        rec.log(f"videos/{state.selected}/reference_from_source", rr.AnyValues(matrix=T.ravel().tolist(), loss=float(result.loss),
-                                                                               alpha=float(state.alpha),
-                                                                               tau=-1.0 if math.isinf(state.tau) else float(state.tau)))
+        rec.log("alignment/overlay/source", rr.Mesh3D(vertex_positions=aligned_source(state).astype(np.float32),
+                                                      triangle_indices=src.faces.astype(np.uint32), vertex_colors=src_colors))
+        rec.log("alignment/correspondences", rr.LineStrips3D(strongest_correspondences(state).astype(np.float32)))
+        rec.log("alignment/transform", rr.AnyValues(reference=state.reference, source=state.selected, reference_from_source=T.ravel().tolist(),
+                                                    loss=float(result.loss), alpha=float(state.alpha),
+                                                    tau=-1.0 if math.isinf(state.tau) else float(state.tau), colors=state.color_mode))
+    if pose_state is not None and pose_state.selected is not None:
+        item = pose_state.images[pose_state.selected]
+        rec.log("pose/overlay", rr.Image(overlay(pose_state, item)))
+        rec.log("pose/result", rr.AnyValues(image=item.name, description=describe(item)))
     rec.flush()
     rec.disconnect()
     return path

@@ -1,4 +1,7 @@
-"""The inspector's state and actions: a thin client of :mod:`uns_pose` (no algorithm code here)."""
+"""The inspector's alignment state and actions: a thin client of :mod:`uns_pose` (no algorithm code here).
+
+Ground-truth labels, when a label folder exists, are read here for display only (the error column
+beside the failure score); nothing the method computes ever sees them."""
 
 from __future__ import annotations
 
@@ -12,12 +15,21 @@ import numpy as np
 from uns_pose.align.config import AlignConfig
 from uns_pose.align.ransac import PairAlignment, PairSolver
 from uns_pose.align.stage import AlignStageConfig, load_neural_meshes, read_overrides, run_align, write_overrides
-from uns_pose.features.backbone import FeatureConfig
+from uns_pose.data.co3d import read_category
+from uns_pose.data.labels import SequenceLabel, read_zsp_labels
+from uns_pose.data.types import Video
+from uns_pose.errors import UnsPoseError
+from uns_pose.eval.alignment import alignment_errors
+from uns_pose.features.neural_mesh import pca_colors
+
+COLOR_MODES = ("appearance weight", "geometric weight", "feature PCA")
+"""Vertex colourings: the cyclic-distance weight of the appearance or of the Euclidean
+correspondences (1 = average), or a PCA of the vertex features fitted on both meshes together."""
 
 
 @dataclass
 class AppState:
-    """Everything the page shows, and the cached solvers behind the live RANSAC rerun."""
+    """Everything the alignment view shows, and the cached solvers behind the live RANSAC rerun."""
 
     config: AlignStageConfig
     reference: str
@@ -27,8 +39,15 @@ class AppState:
     meshes: dict
     alpha: float
     tau: float
+    videos: dict = field(default_factory=dict)
+    """{sequence: Video}, for the camera frustums."""
+    labels: dict = field(default_factory=dict)
+    """{sequence: SequenceLabel}: evaluation only (the error column), empty without a label folder."""
+    gt_error: dict = field(default_factory=dict)
+    """{sequence: degrees} of the category alignment against the labels."""
     num_hypotheses: int = 1000
     seed: int = 0
+    color_mode: str = COLOR_MODES[0]
     selected: str | None = None
     result: PairAlignment | None = None
     solvers: dict = field(default_factory=dict)
@@ -39,16 +58,35 @@ class AppState:
         return Path(self.config.out) / self.config.category
 
 
-def load_state(category: str, data: Path, out: Path, features: str = "auto", *, progress: bool = True) -> AppState:
-    """Run the missing stages (prepare -> align, cached) and load what the page needs."""
-    config = AlignStageConfig(category=category, data=data, out=out, features=FeatureConfig(features=features))
+def read_labels(labels_dir: Path | None, category: str) -> dict[str, SequenceLabel]:
+    """The category's ZSP-style labels, or {} when there is no label folder."""
+    if labels_dir is None or not Path(labels_dir).is_dir():
+        return {}
+    return read_zsp_labels(Path(labels_dir)).get(category, {})
+
+
+def load_state(config: AlignStageConfig, labels_dir: Path | None = None, *, progress: bool = True) -> AppState:
+    """Run the missing stages (prepare -> align, cached) and load what the alignment view needs."""
     aligned = run_align(config, progress=progress)
     a = aligned.alignment
     meshes, _, _ = load_neural_meshes(config, list(a.reference_from_source), progress=False)
     order = sorted((s for s in a.failure_score if s != a.reference), key=lambda s: -a.failure_score[s]) + [a.reference]
-    state = AppState(config, a.reference, order, dict(a.failure_score), {m.sequence: m for m in meshes}, a.alpha, a.tau)
+    videos = {v.sequence: v for v in read_category(Path(config.data), config.category).videos if v.sequence in a.reference_from_source}
+    labels = read_labels(labels_dir, config.category)
+    state = AppState(config, a.reference, order, dict(a.failure_score), {m.sequence: m for m in meshes}, a.alpha, a.tau,
+                     videos=videos, labels=labels, gt_error=alignment_errors(a.reference_from_source, a.reference, labels))
     select(state, order[0])
     return state
+
+
+def video_label(state: AppState, sequence: str) -> str:
+    """The dropdown entry: name, failure score and (with labels) the true error."""
+    if sequence == state.reference:
+        return f"{sequence} (reference)"
+    text = f"{sequence}  fail {state.failure_score[sequence]:.0f}"
+    if sequence in state.gt_error:
+        text += f" | GT err {state.gt_error[sequence]:.0f}"
+    return text
 
 
 def _solver(state: AppState, source: str) -> PairSolver:
@@ -61,6 +99,8 @@ def _solver(state: AppState, source: str) -> PairSolver:
 
 def select(state: AppState, source: str) -> PairAlignment | None:
     """Show ``source`` against the reference (the reference itself shows alone)."""
+    if source not in state.meshes:
+        raise UnsPoseError(f"video {source!r}: not among the aligned videos ({', '.join(state.order)})")
     with state.lock:
         state.selected = source
         state.result = None if source == state.reference else _solver(state, source).solve(alpha=state.alpha, tau=state.tau)
@@ -81,6 +121,13 @@ def rerun(state: AppState, *, alpha: float | None = None, tau: float | None = No
         return state.result
 
 
+def current_gt_error(state: AppState) -> float | None:
+    """True rotation error (degrees) of the displayed transform, when labels exist."""
+    if state.result is None:
+        return None
+    return alignment_errors({state.selected: state.result.reference_from_source}, state.reference, state.labels).get(state.selected)
+
+
 def use_as_reference(state: AppState, sequence: str) -> None:
     """Save ``sequence`` as the forced reference (applied on the next align / launch)."""
     overrides = read_overrides(state.out_dir)
@@ -90,16 +137,37 @@ def use_as_reference(state: AppState, sequence: str) -> None:
 def mark_failed(state: AppState, sequence: str) -> None:
     """Save ``sequence`` as failed: the next align / train leaves it out."""
     overrides = read_overrides(state.out_dir)
-    write_overrides(state.out_dir, overrides["reference"], overrides["failed"] + [sequence])
+    if sequence not in overrides["failed"]:
+        write_overrides(state.out_dir, overrides["reference"], overrides["failed"] + [sequence])
 
 
 def weight_colors(weights: np.ndarray) -> np.ndarray:
-    """(V,) weights (1 = average) -> (V, 3) uint8 on a blue (low) -> yellow (high) ramp, log scale."""
+    """(V,) weights (1 = average) -> (V, 3) uint8 on a blue (low) -> yellow (high) ramp, log10 from -3 to 3."""
     w = np.log10(np.clip(np.nan_to_num(weights, nan=0.0), 1e-3, 1e3))
     t = np.clip((w + 3) / 6, 0, 1)[:, None]
     low, mid, high = np.array([40, 40, 160.0]), np.array([40, 170, 120.0]), np.array([250, 220, 40.0])
     rgb = np.where(t < 0.5, low + (mid - low) * (t / 0.5), mid + (high - mid) * ((t - 0.5) / 0.5))
     return rgb.astype(np.uint8)
+
+
+def color_legend(height: int = 24, width: int = 256) -> np.ndarray:
+    """(height, width, 3) uint8 colour bar of :func:`weight_colors` (left: weight 1e-3, right: 1e3)."""
+    return np.repeat(weight_colors(10.0 ** np.linspace(-3, 3, width))[None], height, 0)
+
+
+def vertex_colors(state: AppState) -> tuple[np.ndarray, np.ndarray | None]:
+    """(Vr, 3) and (Vs, 3) uint8 colours of the reference and the selected source (None: no source)."""
+    ref = state.meshes[state.reference]
+    result = state.result
+    if state.color_mode == "feature PCA":
+        parts = [ref.mean_features()] + ([state.meshes[state.selected].mean_features()] if result is not None else [])
+        colors = pca_colors(np.concatenate(parts))
+        return colors[: len(ref.vertices)], (colors[len(ref.vertices):] if result is not None else None)
+    if result is None:
+        return weight_colors(np.ones(len(ref.vertices))), None
+    if state.color_mode == "geometric weight":
+        return weight_colors(result.geometric_weights_reference), weight_colors(result.geometric_weights_source)
+    return weight_colors(result.weights_reference), weight_colors(result.weights_source)
 
 
 def aligned_source(state: AppState) -> np.ndarray | None:
@@ -115,3 +183,44 @@ def strongest_correspondences(state: AppState, k: int = 40) -> np.ndarray:
     result = state.result
     top = result.correspondences[np.argsort(-result.correspondence_weights)[:k]]
     return np.stack([aligned_source(state)[top[:, 0]], state.meshes[state.reference].vertices[top[:, 1]]], 1)
+
+
+def rigid_part(similarity: np.ndarray) -> np.ndarray:
+    """(4, 4) the rotation and translation of a (4, 4) similarity (its scale dropped from the rotation,
+    so a camera's pose keeps its position in the scaled frame)."""
+    pose = np.eye(4)
+    pose[:3, :3] = similarity[:3, :3] / np.cbrt(np.linalg.det(similarity[:3, :3]))
+    pose[:3, 3] = similarity[:3, 3]
+    return pose
+
+
+@dataclass(frozen=True)
+class CameraView:
+    """One frame's camera in the canonical frame: ``canonical_from_camera`` (4, 4) rigid (the
+    similarity's scale is moved into the position), vertical field of view (radians), aspect W/H
+    and a small RGB thumbnail (h, w, 3) uint8."""
+
+    canonical_from_camera: np.ndarray
+    fov: float
+    aspect: float
+    thumbnail: np.ndarray
+
+
+def camera_views(state: AppState, sequence: str, count: int = 6, thumbnail_width: int = 96) -> list[CameraView]:
+    """``count`` evenly spaced cameras of ``sequence`` mapped into the canonical frame."""
+    import cv2
+
+    video: Video = state.videos[sequence]
+    T = np.eye(4) if sequence == state.reference else (
+        state.result.reference_from_source if sequence == state.selected and state.result is not None else None)
+    if T is None:
+        raise UnsPoseError(f"video {sequence!r}: cameras are shown for the reference and the selected video only")
+    out = []
+    for i in np.linspace(0, len(video) - 1, min(count, len(video))).round().astype(int):
+        frame = video.frames[i]
+        pose = rigid_part(T @ np.linalg.inv(frame.camera_from_world))
+        h, w = frame.image_size
+        image = video.image(int(i))
+        thumb = cv2.resize(image, (thumbnail_width, max(1, round(thumbnail_width * h / w))), interpolation=cv2.INTER_AREA)
+        out.append(CameraView(pose, 2 * math.atan(h / 2 / frame.K[1, 1]), w / h, thumb))
+    return out

@@ -59,6 +59,7 @@ class PairAlignment:
         correspondences: (K, 2) appearance pairs (source vertex, reference vertex), both directions.
         correspondence_weights: (K,) their weights (softmax, summing to the appearance share).
         weights_source (Vs,), weights_reference (Vr,): each vertex's appearance-correspondence weight x its count (1 = average).
+        geometric_weights_source (Vs,), geometric_weights_reference (Vr,): the same for the Euclidean (Chamfer) correspondences.
     """
 
     source: str
@@ -71,6 +72,8 @@ class PairAlignment:
     correspondence_weights: np.ndarray
     weights_source: np.ndarray
     weights_reference: np.ndarray
+    geometric_weights_source: np.ndarray
+    geometric_weights_reference: np.ndarray
 
 
 def _nearest(points: torch.Tensor, targets: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -257,7 +260,9 @@ class PairSolver:
         logits = correspondence_logits(terms, hyps.nn_source[best : best + 1], hyps.nn_reference[best : best + 1], config.tau)[0]
         w = torch.nan_to_num(torch.softmax(logits, 0), nan=0.0)
         Vs, Vr = len(terms.source), len(terms.reference)
+        w_geo_s, w_geo_r = w[:Vs], w[Vs : Vs + Vr]
         w_app_s, w_app_r = w[Vs + Vr : 2 * Vs + Vr], w[2 * Vs + Vr :]
+        count = (Vs + Vr) * 2
         pairs_s = torch.stack([torch.arange(Vs), terms.psi_source], 1)
         pairs_r = torch.stack([terms.psi_reference, torch.arange(Vr)], 1)
         pairs = torch.cat([pairs_s, pairs_r])
@@ -272,8 +277,10 @@ class PairSolver:
             losses=losses.numpy(),
             correspondences=pairs[keep].numpy(),
             correspondence_weights=pair_w[keep].numpy(),
-            weights_source=(w_app_s * (Vs + Vr) * 2).numpy(),
-            weights_reference=(w_app_r * (Vs + Vr) * 2).numpy(),
+            weights_source=(w_app_s * count).numpy(),
+            weights_reference=(w_app_r * count).numpy(),
+            geometric_weights_source=(w_geo_s * count).numpy(),
+            geometric_weights_reference=(w_geo_r * count).numpy(),
         )
 
 

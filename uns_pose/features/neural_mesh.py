@@ -63,6 +63,11 @@ class NeuralMesh:
         """(V,) bool, vertices with at least one view."""
         return self.valid.any(1)
 
+    def mean_features(self) -> np.ndarray:
+        """(V, D) float32 mean over each vertex's valid views (zeros for unseen vertices)."""
+        f = self.features.astype(np.float32) * self.valid[..., None]
+        return f.sum(1) / np.maximum(self.valid.sum(1, keepdims=True), 1)
+
     def save(self, path: Path) -> None:
         buf = io.BytesIO()
         np.savez_compressed(buf, sequence=self.sequence, vertices=self.vertices, faces=self.faces, features=self.features,
@@ -73,6 +78,18 @@ class NeuralMesh:
     def load(path: Path) -> "NeuralMesh":
         with np.load(path, allow_pickle=False) as z:
             return NeuralMesh(str(z["sequence"]), z["vertices"], z["faces"], z["features"], z["valid"], z["view_ids"], str(z["backbone"]))
+
+
+def pca_colors(features: np.ndarray) -> np.ndarray:
+    """(V, 3) uint8 colours from the first three principal components of (V, C) features.
+
+    Fit on the features of several meshes stacked together, so that similar features get similar
+    colours across meshes (the feature-PCA view of the inspector and the training recording)."""
+    x = features - features.mean(0)
+    _, _, Vt = np.linalg.svd(x, full_matrices=False)
+    p = x @ Vt[:3].T
+    p = (p - p.min(0)) / np.maximum(p.max(0) - p.min(0), 1e-9)
+    return (p * 255).astype(np.uint8)
 
 
 def crop_around_mask(image: np.ndarray, mask: np.ndarray, K: np.ndarray, size: int, margin: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -14,7 +14,7 @@ from uns_pose.data.co3d import read_category
 from uns_pose.data.images import read_rgb, write_png
 from uns_pose.errors import UnsPoseError
 from uns_pose.features.backbone import FeatureConfig, make_extractor
-from uns_pose.io import atomic_write_json, to_jsonable
+from uns_pose.io import atomic_write_json, config_key, to_jsonable
 from uns_pose.pose.checkpoint import PoseCheckpoint, load_checkpoint, save_checkpoint
 from uns_pose.pose.config import PoseInferenceConfig, PoseTrainConfig
 from uns_pose.pose.data import build_training_frames
@@ -56,6 +56,17 @@ def prepare_training(config: TrainStageConfig, *, progress: bool = True):
     return frames, template, extractor
 
 
+def model_path(config: TrainStageConfig) -> Path:
+    return Path(config.out) / config.category / "pose" / "model.pt"
+
+
+def train_key(config: TrainStageConfig) -> str:
+    """Cache key of a trained model: the training config and the alignment it was trained from."""
+    summary = Path(config.out) / config.category / "alignment" / "summary.json"
+    alignment_key = json.loads(summary.read_text()).get("key") if summary.is_file() else None
+    return config_key(replace(config, force=False, rerun_out=None), alignment_key)
+
+
 def run_train(config: TrainStageConfig, *, logger: TrainLogger | None = None, on_epoch=None, progress: bool = True) -> tuple[PoseCheckpoint, Path]:
     """Train and save ``OUT/<category>/pose/model.pt``; ``on_epoch(epoch, checkpoint)`` may return metrics to log."""
     frames, template, extractor = prepare_training(config, progress=progress)
@@ -68,10 +79,28 @@ def run_train(config: TrainStageConfig, *, logger: TrainLogger | None = None, on
     model = train_pose_model(frames, template, extractor.dim, use_stem, config.train, logger=logger,
                              on_epoch=None if on_epoch is None else wrap, progress=progress)
     ckpt = PoseCheckpoint(model, template, extractor.name, extractor.dim, use_stem, size, config.category, to_jsonable(config.train))
-    path = Path(config.out) / config.category / "pose" / "model.pt"
+    path = model_path(config)
     save_checkpoint(path, ckpt)
-    atomic_write_json(path.parent / "train_config.json", config)
+    atomic_write_json(path.parent / "train_config.json", {"key": train_key(config), "config": config})
     return ckpt, path
+
+
+def load_or_train(config: TrainStageConfig, *, progress: bool = True) -> tuple[PoseCheckpoint, Path, bool]:
+    """The cached model when it was trained with this config from the current alignment, else train.
+
+    Returns (checkpoint, path, cached)."""
+    run_align(config, progress=progress)  # cached; the alignment's key is part of the model's
+    path = model_path(config)
+    record = path.parent / "train_config.json"
+    if not config.force and path.is_file() and record.is_file():
+        try:
+            cached = json.loads(record.read_text()).get("key") == train_key(config)
+        except (json.JSONDecodeError, AttributeError):
+            cached = False
+        if cached:
+            return load_checkpoint(path), path, True
+    ckpt, path = run_train(config, progress=progress)
+    return ckpt, path, False
 
 
 def make_estimator(ckpt: PoseCheckpoint, features: FeatureConfig = FeatureConfig(), config: PoseInferenceConfig = PoseInferenceConfig()) -> PoseEstimator:
@@ -88,19 +117,27 @@ def default_intrinsics(height: int, width: int, fov_degrees: float = 55.0) -> np
     return np.array([[f, 0, width / 2], [0, f, height / 2], [0, 0, 1.0]])
 
 
-def draw_overlay(image: np.ndarray, prediction: PosePrediction, template_vertices: np.ndarray, faces: np.ndarray,
-                 color=(0, 255, 0)) -> np.ndarray:
-    """The template's wireframe in the predicted pose over the image (RGB uint8)."""
+def draw_wireframe(image: np.ndarray, camera_from_object: np.ndarray, K: np.ndarray, vertices: np.ndarray, faces: np.ndarray,
+                   color=(0, 255, 0)) -> np.ndarray:
+    """(H, W, 3) uint8 copy of ``image`` with the mesh's edges drawn under ``camera_from_object``
+    (4, 4, rigid or similarity) and ``K`` (3, 3); unchanged if any vertex is behind the camera."""
     out = image.copy()
-    T, K = prediction.camera_from_object, prediction.K
-    cam = template_vertices @ T[:3, :3].T + T[:3, 3]
-    if prediction.score <= -1 or (cam[:, 2] <= 0).any():
+    cam = vertices @ camera_from_object[:3, :3].T + camera_from_object[:3, 3]
+    if (cam[:, 2] <= 0).any():
         return out
     uv = (cam @ K.T)[:, :2] / cam[:, 2:]
     edges = np.unique(np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1), axis=0)
     for a, b in edges:
         cv2.line(out, tuple(int(x) for x in uv[a]), tuple(int(x) for x in uv[b]), color, 1, cv2.LINE_AA)
     return out
+
+
+def draw_overlay(image: np.ndarray, prediction: PosePrediction, template_vertices: np.ndarray, faces: np.ndarray,
+                 color=(0, 255, 0)) -> np.ndarray:
+    """The template's wireframe in the predicted pose over the image (RGB uint8); none if no object was found."""
+    if prediction.score <= -1:
+        return image.copy()
+    return draw_wireframe(image, prediction.camera_from_object, prediction.K, template_vertices, faces, color)
 
 
 def predict_images(images: list[Path], checkpoint: Path, out: Path, K: np.ndarray | None = None,

@@ -1,0 +1,166 @@
+"""The alignment view: the video list, the reference and source meshes side by side and overlaid
+in the canonical frame, correspondences, camera frustums, sliders and actions.
+
+Scene paths: ``/alignment/overlay/{reference,source}``, ``/alignment/side/{reference,source}``,
+``/alignment/correspondences``, ``/alignment/cameras/{reference,source}/<i>``."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+import viser
+
+from viewer.state import (COLOR_MODES, AppState, aligned_source, camera_views, color_legend, current_gt_error, mark_failed,
+                          rerun, select, strongest_correspondences, use_as_reference, vertex_colors)
+
+SIDE_OFFSET = 1.3
+"""Side-by-side copies sit this many reference diameters left and right of the overlay."""
+CAMERAS_PER_VIDEO = 6
+
+
+@dataclass
+class AlignmentPanel:
+    """The alignment panel's handles (tests and scripts drive the page through them)."""
+
+    video: viser.GuiDropdownHandle
+    alpha: viser.GuiSliderHandle
+    tau: viser.GuiSliderHandle
+    hypotheses: viser.GuiSliderHandle
+    seed: viser.GuiSliderHandle
+    colors: viser.GuiDropdownHandle
+    cameras: viser.GuiCheckboxHandle
+    loss: viser.GuiMarkdownHandle
+    use_as_reference: viser.GuiButtonHandle
+    mark_failed: viser.GuiButtonHandle
+    export: viser.GuiButtonHandle
+    notice: viser.GuiMarkdownHandle
+
+
+def video_table(state: AppState) -> str:
+    """Markdown table of the videos, worst failure score first (GT error column when labels exist)."""
+    with_gt = bool(state.gt_error)
+    rows = ["| video | failure score (deg) |" + (" GT error (deg) |" if with_gt else ""),
+            "|---|---|" + ("---|" if with_gt else "")]
+    for s in state.order:
+        score = "reference" if s == state.reference else f"{state.failure_score[s]:.1f}"
+        row = f"| {s} | {score} |"
+        if with_gt:
+            row += f" {state.gt_error[s]:.1f} |" if s in state.gt_error else " - |"
+        rows.append(row)
+    return "\n".join(rows)
+
+
+def _mesh(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray) -> trimesh.Trimesh:
+    mesh = trimesh.Trimesh(vertices, faces, process=False)
+    mesh.visual.vertex_colors = np.c_[colors, np.full(len(colors), 255, np.uint8)]
+    return mesh
+
+
+def _diameter(vertices: np.ndarray) -> float:
+    return float(np.linalg.norm(vertices.max(0) - vertices.min(0)))
+
+
+def _draw_cameras(server: viser.ViserServer, state: AppState, sequence: str, role: str, color, scale: float, visible: bool) -> None:
+    for i, view in enumerate(camera_views(state, sequence, CAMERAS_PER_VIDEO)):
+        wxyz = viser.transforms.SO3.from_matrix(view.canonical_from_camera[:3, :3]).wxyz
+        server.scene.add_camera_frustum(f"/alignment/cameras/{role}/{i}", fov=view.fov, aspect=view.aspect, scale=scale,
+                                        image=view.thumbnail, wxyz=wxyz, position=view.canonical_from_camera[:3, 3], color=color,
+                                        visible=visible)
+
+
+def draw_alignment(server: viser.ViserServer, state: AppState, panel: AlignmentPanel) -> None:
+    """Redraw the alignment scene and the loss text from the state (drawing only)."""
+    ref = state.meshes[state.reference]
+    result = state.result
+    ref_colors, src_colors = vertex_colors(state)
+    d = _diameter(ref.vertices)
+    offset = np.array([SIDE_OFFSET * d, 0.0, 0.0])
+    show_cameras = panel.cameras.value
+    with server.atomic():
+        server.scene.add_mesh_trimesh("/alignment/overlay/reference", _mesh(ref.vertices, ref.faces, ref_colors))
+        server.scene.add_mesh_trimesh("/alignment/side/reference", _mesh(ref.vertices, ref.faces, ref_colors), position=-offset)
+        _draw_cameras(server, state, state.reference, "reference", (60, 60, 200), 0.08 * d, show_cameras)
+        if result is None:
+            for path in ("/alignment/overlay/source", "/alignment/side/source", "/alignment/correspondences",
+                         *(f"/alignment/cameras/source/{i}" for i in range(CAMERAS_PER_VIDEO))):
+                server.scene.remove_by_name(path)
+            panel.loss.content = f"**{state.selected}** is the reference."
+            return
+        src = state.meshes[state.selected]
+        moved = aligned_source(state)
+        server.scene.add_mesh_trimesh("/alignment/overlay/source", _mesh(moved, src.faces, src_colors))
+        server.scene.add_mesh_trimesh("/alignment/side/source", _mesh(moved, src.faces, src_colors), position=offset)
+        server.scene.add_line_segments("/alignment/correspondences", strongest_correspondences(state), colors=(255, 80, 80),
+                                       thickness=2, thickness_units="screen")
+        _draw_cameras(server, state, state.selected, "source", (200, 120, 40), 0.08 * d, show_cameras)
+        tau = "inf" if math.isinf(state.tau) else f"{state.tau:g}"
+        gt = current_gt_error(state)
+        panel.loss.content = (f"**{state.selected}** -> {state.reference}  \nloss {result.loss:.4f} (alpha {state.alpha:g}, tau {tau}, "
+                              f"{len(result.losses)} hypotheses, winner: {result.origin})  \n"
+                              f"failure score {state.failure_score[state.selected]:.1f} deg"
+                              + ("" if gt is None else f" | GT error of this transform {gt:.1f} deg"))
+
+
+def build_alignment_panel(server: viser.ViserServer, state: AppState, submit, on_export) -> AlignmentPanel:
+    """The panel's controls; ``submit(channel, job)`` runs ``job`` on the worker (latest wins per channel)."""
+    server.gui.add_markdown(video_table(state))
+    video = server.gui.add_dropdown("Video (worst first)", state.order, initial_value=state.selected)
+    alpha = server.gui.add_slider("alpha", 0.0, 1.0, 0.05, state.alpha)
+    tau = server.gui.add_slider("log10 tau (3 = uniform)", -3.0, 3.0, 0.1, 3.0 if math.isinf(state.tau) else math.log10(state.tau))
+    hyps = server.gui.add_slider("hypotheses", 50, 2000, 50, state.num_hypotheses)
+    seed = server.gui.add_slider("seed", 0, 20, 1, state.seed)
+    colors = server.gui.add_dropdown("Vertex colours", COLOR_MODES, initial_value=state.color_mode)
+    legend = server.gui.add_image(color_legend(), label="weight: 1e-3 (blue) - 1 (green) - 1e3 (yellow); 1 = average")
+    cameras = server.gui.add_checkbox("Camera frustums", True)
+    loss = server.gui.add_markdown("")
+    as_ref = server.gui.add_button("Use as reference")
+    failed = server.gui.add_button("Mark failed")
+    export = server.gui.add_button("Export rerun recording + meshes + JSON")
+    notice = server.gui.add_markdown("")
+    panel = AlignmentPanel(video, alpha, tau, hyps, seed, colors, cameras, loss, as_ref, failed, export, notice)
+
+    def redraw() -> None:
+        draw_alignment(server, state, panel)
+
+    @video.on_update
+    def _(_event) -> None:
+        name = video.value
+        submit("alignment", lambda: (select(state, name), redraw()))
+
+    for handle in (alpha, tau, hyps, seed):
+        @handle.on_update
+        def _(_event) -> None:
+            # Read the values now: the job may run after later events changed them (it is then dropped anyway).
+            values = dict(alpha=alpha.value, tau=math.inf if tau.value >= 3.0 else 10 ** tau.value,
+                          num_hypotheses=int(hyps.value), seed=int(seed.value))
+            submit("alignment", lambda: (rerun(state, **values), redraw()))
+
+    @colors.on_update
+    def _(_event) -> None:
+        state.color_mode = colors.value
+        legend.visible = colors.value != "feature PCA"
+        submit("alignment", redraw)
+
+    @cameras.on_update
+    def _(_event) -> None:
+        submit("alignment", redraw)
+
+    @as_ref.on_click
+    def _(_event) -> None:
+        use_as_reference(state, state.selected)
+        notice.content = f"saved: {state.selected} is the reference from the next `align` / launch (overrides.json)"
+
+    @failed.on_click
+    def _(_event) -> None:
+        mark_failed(state, state.selected)
+        notice.content = f"saved: {state.selected} is left out from the next `align` / launch (overrides.json)"
+
+    @export.on_click
+    def _(_event) -> None:
+        submit("export", on_export)
+
+    redraw()
+    return panel
