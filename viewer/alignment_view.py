@@ -13,8 +13,21 @@ import numpy as np
 import trimesh
 import viser
 
-from viewer.state import (COLOR_MODES, AppState, aligned_source, camera_views, color_legend, current_gt_error, mark_failed,
-                          rerun, select, strongest_correspondences, use_as_reference, vertex_colors)
+from viewer.state import (
+    COLOR_MODES,
+    AppState,
+    aligned_source,
+    camera_views,
+    color_legend,
+    current_gt_error,
+    initial_view,
+    mark_failed,
+    rerun,
+    select,
+    strongest_correspondences,
+    use_as_reference,
+    vertex_colors,
+)
 
 SIDE_OFFSET = 1.3
 """Side-by-side copies sit this many reference diameters left and right of the overlay."""
@@ -59,10 +72,6 @@ def _mesh(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray) -> trimes
     return mesh
 
 
-def _diameter(vertices: np.ndarray) -> float:
-    return float(np.linalg.norm(vertices.max(0) - vertices.min(0)))
-
-
 def _draw_cameras(server: viser.ViserServer, state: AppState, sequence: str, role: str, color, scale: float, visible: bool) -> None:
     for i, view in enumerate(camera_views(state, sequence, CAMERAS_PER_VIDEO)):
         wxyz = viser.transforms.SO3.from_matrix(view.canonical_from_camera[:3, :3]).wxyz
@@ -76,8 +85,9 @@ def draw_alignment(server: viser.ViserServer, state: AppState, panel: AlignmentP
     ref = state.meshes[state.reference]
     result = state.result
     ref_colors, src_colors = vertex_colors(state)
-    d = _diameter(ref.vertices)
-    offset = np.array([SIDE_OFFSET * d, 0.0, 0.0])
+    view = initial_view(state)
+    d = view.diameter
+    offset = SIDE_OFFSET * d * view.right
     show_cameras = panel.cameras.value
     with server.atomic():
         server.scene.add_mesh_trimesh("/alignment/overlay/reference", _mesh(ref.vertices, ref.faces, ref_colors))

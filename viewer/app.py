@@ -15,7 +15,7 @@ from viewer.alignment_view import AlignmentPanel, build_alignment_panel
 from viewer.export import export_alignment_json, export_meshes, export_recording
 from viewer.pose_state import PoseState
 from viewer.pose_view import PosePanel, build_pose_panel
-from viewer.state import AppState
+from viewer.state import AppState, initial_view
 
 SCENES = ("alignment", "pose")
 
@@ -76,6 +76,11 @@ class Inspector:
 def build_app(server: viser.ViserServer, state: AppState, pose_state: PoseState | None = None) -> Inspector:
     """Build the inspector on ``server``; without ``pose_state`` (no trained model) the pose tab says so."""
     server.gui.configure_theme(control_width="large")
+    view = initial_view(state)
+    server.scene.set_up_direction(view.up)
+    server.initial_camera.look_at = view.look_at
+    server.initial_camera.position = view.position
+    server.initial_camera.up = view.up
     scene = server.gui.add_dropdown("3D scene", SCENES, initial_value="alignment")
     status = server.gui.add_markdown("")
     worker = LatestWins(lambda message: setattr(status, "content", message))

@@ -14,7 +14,13 @@ import numpy as np
 
 from uns_pose.align.config import AlignConfig
 from uns_pose.align.ransac import PairAlignment, PairSolver
-from uns_pose.align.stage import AlignStageConfig, load_neural_meshes, read_overrides, run_align, write_overrides
+from uns_pose.align.stage import (
+    AlignStageConfig,
+    load_neural_meshes,
+    read_overrides,
+    run_align,
+    write_overrides,
+)
 from uns_pose.data.co3d import read_category
 from uns_pose.data.labels import SequenceLabel, read_zsp_labels
 from uns_pose.data.types import Video
@@ -185,6 +191,34 @@ def strongest_correspondences(state: AppState, k: int = 40) -> np.ndarray:
     return np.stack([aligned_source(state)[top[:, 0]], state.meshes[state.reference].vertices[top[:, 1]]], 1)
 
 
+@dataclass(frozen=True)
+class InitialView:
+    """The page's first camera, each (3,) in the canonical frame: the reference video's mean
+    image-up, the reference mesh's centre, a camera position in its first frame's direction, and
+    the screen's right (where the side-by-side copies go)."""
+
+    up: np.ndarray
+    look_at: np.ndarray
+    position: np.ndarray
+    right: np.ndarray
+    diameter: float
+
+
+def initial_view(state: AppState) -> InitialView:
+    video: Video = state.videos[state.reference]
+    R = np.stack([f.camera_from_world[:3, :3] for f in video.frames])
+    up = -R[:, 1, :].mean(0)  # OpenCV y points down the image
+    up /= max(np.linalg.norm(up), 1e-9)
+    vertices = state.meshes[state.reference].vertices
+    center = vertices.mean(0)
+    first = -R[0].T @ video.frames[0].camera_from_world[:3, 3]
+    direction = (first - center) / max(np.linalg.norm(first - center), 1e-9)
+    right = np.cross(direction, up)
+    right = right / np.linalg.norm(right) if np.linalg.norm(right) > 1e-6 else R[0][0]
+    diameter = float(np.linalg.norm(vertices.max(0) - vertices.min(0)))
+    return InitialView(up, center, center + 4.0 * diameter * direction, right, diameter)
+
+
 def rigid_part(similarity: np.ndarray) -> np.ndarray:
     """(4, 4) the rotation and translation of a (4, 4) similarity (its scale dropped from the rotation,
     so a camera's pose keeps its position in the scaled frame)."""
@@ -210,11 +244,11 @@ def camera_views(state: AppState, sequence: str, count: int = 6, thumbnail_width
     """``count`` evenly spaced cameras of ``sequence`` mapped into the canonical frame."""
     import cv2
 
-    video: Video = state.videos[sequence]
     T = np.eye(4) if sequence == state.reference else (
         state.result.reference_from_source if sequence == state.selected and state.result is not None else None)
     if T is None:
         raise UnsPoseError(f"video {sequence!r}: cameras are shown for the reference and the selected video only")
+    video: Video = state.videos[sequence]
     out = []
     for i in np.linspace(0, len(video) - 1, min(count, len(video))).round().astype(int):
         frame = video.frames[i]

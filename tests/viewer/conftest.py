@@ -1,0 +1,48 @@
+"""Fixtures of the inspector's tests: the tiny sample aligned and a one-epoch pose model (cached
+once per session), a fresh state per test, a viser server on a free port."""
+
+from __future__ import annotations
+
+import socket
+
+import pytest
+
+from uns_pose.pose.config import PoseTrainConfig
+from viewer.__main__ import ViewerArgs, load
+
+TINY_TRAIN = PoseTrainConfig(epochs=1, frames_per_video=4, augment_variants=1)
+
+
+@pytest.fixture(scope="session")
+def viewer_args(tiny_sample, tmp_path_factory) -> ViewerArgs:
+    args = ViewerArgs(category="car", data=tiny_sample, out=tmp_path_factory.mktemp("viewer_out"), features="offline", train=TINY_TRAIN)
+    load(args, progress=False)  # runs prepare, align and train once; later loads hit the caches
+    return args
+
+
+@pytest.fixture
+def states(viewer_args):
+    """(AppState, PoseState), freshly loaded from the caches."""
+    return load(viewer_args, progress=False)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def served(states):
+    """(server, inspector, app state, pose state, url) of an app on a free port."""
+    import viser
+
+    from viewer.app import build_app
+
+    state, pose_state = states
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    inspector = build_app(server, state, pose_state)
+    inspector.worker.wait_idle()
+    yield server, inspector, state, pose_state, f"http://127.0.0.1:{server.get_port()}"
+    server.stop()
+
