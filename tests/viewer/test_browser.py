@@ -1,0 +1,163 @@
+"""End to end in headless Chromium (Debian's ``chromium`` + Python playwright): what a user does in
+the page, checked against the page and the app's state. Skips when no Chromium is installed."""
+
+from __future__ import annotations
+
+import io
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.browser
+
+CHROMIUM = Path(os.environ.get("UNS_POSE_CHROMIUM", "/usr/lib/chromium/chromium"))
+FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
+         "--disable-component-update", "--disable-sync", "--enable-unsafe-swiftshader"]
+
+
+@pytest.fixture(scope="module")
+def browser(tmp_path_factory):
+    if not CHROMIUM.is_file():
+        if os.environ.get("CI") == "true":  # CI installs it (.ci/run); a skip there would hide a broken install
+            pytest.fail(f"no Chromium at {CHROMIUM}; .ci/run installs Debian's chromium")
+        pytest.skip(f"no Chromium at {CHROMIUM} (apt-get install chromium, or set UNS_POSE_CHROMIUM)")
+    sync_api = pytest.importorskip("playwright.sync_api")
+    home = tmp_path_factory.mktemp("chromium")
+    os.environ["XDG_CONFIG_HOME"], os.environ["XDG_CACHE_HOME"] = str(home / "config"), str(home / "cache")
+    with sync_api.sync_playwright() as p:
+        context = p.chromium.launch_persistent_context(str(home / "profile"), executable_path=str(CHROMIUM), headless=True, args=FLAGS,
+                                                       viewport={"width": 1280, "height": 800})
+        yield context
+        context.close()
+
+
+def open_page(browser, url):
+    page = browser.new_page()
+    page.goto(url)
+    page.wait_for_selector("canvas", timeout=60_000)
+    page.get_by_text("Use as reference").wait_for(timeout=60_000)
+    return page
+
+
+def slider_box(page, label: str):
+    """The number box beside a slider (typing there + Enter is an edit; arrow keys would orbit the camera)."""
+    return page.locator(f"xpath=//*[normalize-space(text())='{label}']/ancestor::*[.//input[@type='text']][1]//input[@type='text']").first
+
+
+def set_slider(page, label: str, value) -> None:
+    box = slider_box(page, label)
+    box.fill(str(value))
+    box.press("Enter")
+
+
+def choose(page, label: str, option: str) -> None:
+    """Pick ``option`` in the dropdown labelled ``label``."""
+    page.locator(f"xpath=//*[normalize-space(text())='{label}']/ancestor::*[.//input[not(@type='hidden')]][1]"
+                 "//input[not(@type='hidden')]").first.click()
+    page.get_by_role("option", name=option, exact=True).click()
+
+
+def wait_for(condition, timeout=30.0) -> bool:
+    end = time.time() + timeout
+    while time.time() < end:
+        if condition():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def scene_pixels(page) -> np.ndarray:
+    """(H, W, 3) screenshot of the 3D view left of the control panel."""
+    from PIL import Image
+
+    shot = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB"))
+    return shot[100:, 320:860]
+
+
+def test_page_shows_meshes_and_reacts_to_alpha_and_video(served, browser):
+    _, app, state, _, url = served
+    page = open_page(browser, url)
+    time.sleep(2.0)  # the GLBs arrive and render
+    shown = scene_pixels(page)
+    background = np.median(shown.reshape(-1, 3), 0)
+    drawn = (np.abs(shown.astype(int) - background).sum(-1) > 60).mean()
+    choose(page, "3D scene", "pose")  # hides the alignment scene: the difference is the meshes and cameras
+    time.sleep(1.0)
+    hidden = scene_pixels(page)
+    changed = (np.abs(shown.astype(int) - hidden.astype(int)).sum(-1) > 60).mean()
+    assert drawn > 0.01 and changed > 0.005, (drawn, changed)
+    choose(page, "3D scene", "alignment")
+
+    loss_before = state.result.loss
+    set_slider(page, "alpha", 1)
+    assert wait_for(lambda: state.alpha == 1.0 and page.get_by_text("alpha 1,", exact=False).count() > 0)
+    assert state.result.loss != loss_before
+
+    other = state.reference
+    choose(page, "Video (worst first)", other)
+    assert wait_for(lambda: state.selected == other and page.get_by_text("is the reference", exact=False).count() > 0)
+    page.close()
+
+
+def test_pose_overlay_appears_and_export_reads_back(served, browser):
+    import rerun.chunk as rc
+
+    _, app, state, pose_state, url = served
+    page = open_page(browser, url)
+    page.get_by_role("tab", name="Pose").click()
+    name = pose_state.order[1]
+    choose(page, "Test image", name)
+    assert wait_for(lambda: page.get_by_text(f"{name}: score", exact=False).count() > 0
+                    or page.get_by_text(f"{name}: no object", exact=False).count() > 0)
+    h, w = pose_state.images[name].image.shape[:2]
+    sizes = page.locator("img").evaluate_all("els => els.map(e => [e.naturalHeight, e.naturalWidth])")
+    assert [h, w] in sizes, sizes  # the overlay image is in the page at the test image's size
+
+    page.get_by_role("tab", name="Alignment").click()
+    page.get_by_text("Export rerun recording + meshes + JSON").click()
+    assert wait_for(lambda: page.get_by_text("wrote", exact=False).count() > 0)
+    rrd = state.out_dir / "exports" / f"{state.selected}.rrd"
+    summary = rc.RrdReader(rrd).store().summary()
+    assert "/alignment/overlay/reference" in summary and "/pose/overlay" in summary
+    page.close()
+
+
+def test_slider_flood_two_tabs_and_a_disconnect(served, browser):
+    _, app, state, _, url = served
+    first, second = open_page(browser, url), open_page(browser, url)
+    # 50 edits a second for 10 s, typed into the page by a script in it: the page keeps answering
+    # and the last value wins.
+    received = []
+    app.alignment.alpha.on_update(lambda event: received.append(event.target.value))
+    values = [round(0.01 * (i % 100), 2) for i in range(500)]
+    slider_box(first, "alpha").evaluate("""(box, values) => new Promise(done => {
+        const setValue = Object.getOwnPropertyDescriptor(HTMLInputElement.prototype, "value").set;
+        let i = 0;
+        const timer = setInterval(() => {
+            setValue.call(box, String(values[i]));
+            box.dispatchEvent(new Event("input", {bubbles: true}));
+            box.dispatchEvent(new KeyboardEvent("keydown", {key: "Enter", bubbles: true}));
+            if (++i === values.length) { clearInterval(timer); done(); }
+        }, 20);
+    })""", values)
+    assert app.worker.wait_idle(60)
+    assert wait_for(lambda: state.alpha == values[-1])
+    assert len(received) > 50, len(received)  # edits did stream to the server (the client itself throttles some)
+    t0 = time.time()
+    first.get_by_role("tab", name="Pose").click()
+    first.get_by_text("Upload an image").wait_for(timeout=5_000)
+    assert time.time() - t0 < 5.0
+    # The other tab sees the same state.
+    assert wait_for(lambda: second.get_by_text(f"alpha {values[-1]:g},", exact=False).count() > 0)
+    # A browser that leaves in the middle of a re-sample does not stop the app.
+    set_slider(second, "hypotheses", 2000)
+    second.close()
+    assert app.worker.wait_idle(120) and state.num_hypotheses == 2000
+    third = open_page(browser, url)
+    set_slider(third, "seed", 5)
+    assert wait_for(lambda: state.seed == 5 and third.get_by_text("2024 hypotheses", exact=False).count() > 0)
+    first.close()
+    third.close()
