@@ -109,7 +109,7 @@ def draw_alignment(server: viser.ViserServer, state: AppState, panel: AlignmentP
         tau = "inf" if math.isinf(state.tau) else f"{state.tau:g}"
         gt = current_gt_error(state)
         panel.loss.content = (f"**{state.selected}** -> {state.reference}  \nloss {result.loss:.4f} (alpha {state.alpha:g}, tau {tau}, "
-                              f"{len(result.losses)} hypotheses, winner: {result.origin})  \n"
+                              f"{len(result.losses)} hypotheses, seed {state.seed}, winner: {result.origin})  \n"
                               f"failure score {state.failure_score[state.selected]:.1f} deg"
                               + ("" if gt is None else f" | GT error of this transform {gt:.1f} deg"))
 

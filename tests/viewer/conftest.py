@@ -44,5 +44,6 @@ def served(states):
     inspector = build_app(server, state, pose_state)
     inspector.worker.wait_idle()
     yield server, inspector, state, pose_state, f"http://127.0.0.1:{server.get_port()}"
+    inspector.worker.wait_idle()  # no draw may land on a stopped server
     server.stop()
 

@@ -6,58 +6,24 @@ from __future__ import annotations
 import io
 import os
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-pytestmark = pytest.mark.browser
+from viewer.browser import CHROMIUM, choose, chromium, open_page, set_slider, slider_box
 
-CHROMIUM = Path(os.environ.get("UNS_POSE_CHROMIUM", "/usr/lib/chromium/chromium"))
-FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
-         "--disable-component-update", "--disable-sync", "--enable-unsafe-swiftshader"]
+pytestmark = pytest.mark.browser
 
 
 @pytest.fixture(scope="module")
-def browser(tmp_path_factory):
+def browser():
     if not CHROMIUM.is_file():
         if os.environ.get("CI") == "true":  # CI installs it (.ci/run); a skip there would hide a broken install
             pytest.fail(f"no Chromium at {CHROMIUM}; .ci/run installs Debian's chromium")
         pytest.skip(f"no Chromium at {CHROMIUM} (apt-get install chromium, or set UNS_POSE_CHROMIUM)")
-    sync_api = pytest.importorskip("playwright.sync_api")
-    home = tmp_path_factory.mktemp("chromium")
-    os.environ["XDG_CONFIG_HOME"], os.environ["XDG_CACHE_HOME"] = str(home / "config"), str(home / "cache")
-    with sync_api.sync_playwright() as p:
-        context = p.chromium.launch_persistent_context(str(home / "profile"), executable_path=str(CHROMIUM), headless=True, args=FLAGS,
-                                                       viewport={"width": 1280, "height": 800})
+    pytest.importorskip("playwright.sync_api")
+    with chromium() as context:
         yield context
-        context.close()
-
-
-def open_page(browser, url):
-    page = browser.new_page()
-    page.goto(url)
-    page.wait_for_selector("canvas", timeout=60_000)
-    page.get_by_text("Use as reference").wait_for(timeout=60_000)
-    return page
-
-
-def slider_box(page, label: str):
-    """The number box beside a slider (typing there + Enter is an edit; arrow keys would orbit the camera)."""
-    return page.locator(f"xpath=//*[normalize-space(text())='{label}']/ancestor::*[.//input[@type='text']][1]//input[@type='text']").first
-
-
-def set_slider(page, label: str, value) -> None:
-    box = slider_box(page, label)
-    box.fill(str(value))
-    box.press("Enter")
-
-
-def choose(page, label: str, option: str) -> None:
-    """Pick ``option`` in the dropdown labelled ``label``."""
-    page.locator(f"xpath=//*[normalize-space(text())='{label}']/ancestor::*[.//input[not(@type='hidden')]][1]"
-                 "//input[not(@type='hidden')]").first.click()
-    page.get_by_role("option", name=option, exact=True).click()
 
 
 def wait_for(condition, timeout=30.0) -> bool:
