@@ -1,4 +1,4 @@
-"""Drive the inspector's page in headless Chromium (the browser tests and ``benchmarks/viewer.py``).
+"""Drive the inspector's page in headless Chromium (the browser tests and ``benchmarks/inspector.py``).
 
 Needs Debian's ``chromium`` and Python ``playwright`` (installed with
 ``PLAYWRIGHT_SKIP_BROWSER_DOWNLOAD=1``; the system browser is used)."""

@@ -1,7 +1,7 @@
 """Inspector benchmark: launch times (first launch runs prepare -> align -> train; warm launch
 loads the caches) and what a user waits for in the page, measured in headless Chromium.
 
-    python benchmarks/viewer.py [--category car] [--data sample_data] [--out /tmp/uns_pose_viewer_bench] [--repeats 20]
+    python benchmarks/inspector.py [--category car] [--data sample_data] [--out /tmp/uns_pose_viewer_bench] [--repeats 20]
 
 "first launch" uses a fresh OUT (deleted first) unless --keep-out; both launches are timed from
 process start to the printed URL. In the page: from pressing Enter in a slider's number box to
