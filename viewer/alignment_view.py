@@ -7,7 +7,7 @@ Scene paths: ``/alignment/overlay/{reference,source}``, ``/alignment/side/{refer
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import trimesh
@@ -50,6 +50,8 @@ class AlignmentPanel:
     mark_failed: viser.GuiButtonHandle
     export: viser.GuiButtonHandle
     notice: viser.GuiMarkdownHandle
+    frustums: dict = field(default_factory=dict)
+    """{(role, i): (sequence, handle)} of the camera frustums on screen."""
 
 
 def video_table(state: AppState) -> str:
@@ -72,12 +74,20 @@ def _mesh(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray) -> trimes
     return mesh
 
 
-def _draw_cameras(server: viser.ViserServer, state: AppState, sequence: str, role: str, color, scale: float, visible: bool) -> None:
+def _draw_cameras(server: viser.ViserServer, state: AppState, panel: AlignmentPanel, sequence: str, role: str, color, scale: float,
+                  visible: bool) -> None:
+    """Frustums with thumbnails; when the same video's cameras are already shown only their poses
+    move (a re-score must not resend and re-decode a dozen images)."""
     for i, view in enumerate(camera_views(state, sequence, CAMERAS_PER_VIDEO)):
         wxyz = viser.transforms.SO3.from_matrix(view.canonical_from_camera[:3, :3]).wxyz
-        server.scene.add_camera_frustum(f"/alignment/cameras/{role}/{i}", fov=view.fov, aspect=view.aspect, scale=scale,
-                                        image=view.thumbnail, wxyz=wxyz, position=view.canonical_from_camera[:3, 3], color=color,
-                                        visible=visible)
+        position = view.canonical_from_camera[:3, 3]
+        shown = panel.frustums.get((role, i))
+        if shown is not None and shown[0] == sequence:
+            shown[1].wxyz, shown[1].position, shown[1].visible = wxyz, position, visible
+            continue
+        handle = server.scene.add_camera_frustum(f"/alignment/cameras/{role}/{i}", fov=view.fov, aspect=view.aspect, scale=scale,
+                                                 image=view.thumbnail, wxyz=wxyz, position=position, color=color, visible=visible)
+        panel.frustums[(role, i)] = (sequence, handle)
 
 
 def draw_alignment(server: viser.ViserServer, state: AppState, panel: AlignmentPanel) -> None:
@@ -92,11 +102,12 @@ def draw_alignment(server: viser.ViserServer, state: AppState, panel: AlignmentP
     with server.atomic():
         server.scene.add_mesh_trimesh("/alignment/overlay/reference", _mesh(ref.vertices, ref.faces, ref_colors))
         server.scene.add_mesh_trimesh("/alignment/side/reference", _mesh(ref.vertices, ref.faces, ref_colors), position=-offset)
-        _draw_cameras(server, state, state.reference, "reference", (60, 60, 200), 0.08 * d, show_cameras)
+        _draw_cameras(server, state, panel, state.reference, "reference", (60, 60, 200), 0.08 * d, show_cameras)
         if result is None:
             for path in ("/alignment/overlay/source", "/alignment/side/source", "/alignment/correspondences",
                          *(f"/alignment/cameras/source/{i}" for i in range(CAMERAS_PER_VIDEO))):
                 server.scene.remove_by_name(path)
+            panel.frustums = {key: shown for key, shown in panel.frustums.items() if key[0] != "source"}
             panel.loss.content = f"**{state.selected}** is the reference."
             return
         src = state.meshes[state.selected]
@@ -105,7 +116,7 @@ def draw_alignment(server: viser.ViserServer, state: AppState, panel: AlignmentP
         server.scene.add_mesh_trimesh("/alignment/side/source", _mesh(moved, src.faces, src_colors), position=offset)
         server.scene.add_line_segments("/alignment/correspondences", strongest_correspondences(state), colors=(255, 80, 80),
                                        thickness=2, thickness_units="screen")
-        _draw_cameras(server, state, state.selected, "source", (200, 120, 40), 0.08 * d, show_cameras)
+        _draw_cameras(server, state, panel, state.selected, "source", (200, 120, 40), 0.08 * d, show_cameras)
         tau = "inf" if math.isinf(state.tau) else f"{state.tau:g}"
         gt = current_gt_error(state)
         panel.loss.content = (f"**{state.selected}** -> {state.reference}  \nloss {result.loss:.4f} (alpha {state.alpha:g}, tau {tau}, "

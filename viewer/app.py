@@ -98,7 +98,7 @@ def build_app(server: viser.ViserServer, state: AppState, pose_state: PoseState 
         directory = state.out_dir / "exports"
         with state.lock:
             rrd = export_recording(state, directory / f"{state.selected}.rrd", pose_state)
-            meshes = export_meshes(state, directory)
+            meshes = export_meshes(state, directory, "ply") + export_meshes(state, directory, "glb")
             record = export_alignment_json(state, directory / f"{state.selected}.json")
         alignment.notice.content = f"wrote `{rrd}`, {len(meshes)} meshes and `{record}`"
 

@@ -64,7 +64,9 @@ def train_key(config: TrainStageConfig) -> str:
     """Cache key of a trained model: the training config and the alignment it was trained from."""
     summary = Path(config.out) / config.category / "alignment" / "summary.json"
     alignment_key = json.loads(summary.read_text()).get("key") if summary.is_file() else None
-    return config_key(replace(config, force=False, rerun_out=None), alignment_key)
+    # Resolved paths: `sample_data` and `/abs/sample_data` are the same training run.
+    same = replace(config, data=Path(config.data).resolve(), out=Path(config.out).resolve(), force=False, rerun_out=None)
+    return config_key(same, alignment_key)
 
 
 def run_train(config: TrainStageConfig, *, logger: TrainLogger | None = None, on_epoch=None, progress: bool = True) -> tuple[PoseCheckpoint, Path]:
