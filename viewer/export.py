@@ -11,12 +11,7 @@ import trimesh
 
 from uns_pose.io import atomic_write_bytes, atomic_write_json
 from viewer.pose_state import PoseState, describe, overlay
-from viewer.state import (
-    AppState,
-    aligned_source,
-    strongest_correspondences,
-    vertex_colors,
-)
+from viewer.state import AppState, aligned_source, strongest_correspondences, vertex_colors
 
 
 def export_recording(state: AppState, path: Path, pose_state: PoseState | None = None) -> Path:

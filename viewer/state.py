@@ -14,13 +14,7 @@ import numpy as np
 
 from uns_pose.align.config import AlignConfig
 from uns_pose.align.ransac import PairAlignment, PairSolver
-from uns_pose.align.stage import (
-    AlignStageConfig,
-    load_neural_meshes,
-    read_overrides,
-    run_align,
-    write_overrides,
-)
+from uns_pose.align.stage import AlignStageConfig, load_neural_meshes, read_overrides, run_align, write_overrides
 from uns_pose.data.co3d import read_category
 from uns_pose.data.labels import SequenceLabel, read_zsp_labels
 from uns_pose.data.types import Video

@@ -5,13 +5,7 @@ import numpy as np
 import pytest
 
 from uns_pose.errors import UnsPoseError
-from viewer.pose_state import (
-    add_upload,
-    describe,
-    overlay,
-    predict,
-    true_camera_from_learned,
-)
+from viewer.pose_state import add_upload, describe, overlay, predict, true_camera_from_learned
 
 
 def test_test_images_predict_with_error_from_labels(states):

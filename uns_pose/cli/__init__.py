@@ -7,15 +7,7 @@ from typing import Annotated, Union
 
 import tyro
 
-from uns_pose.cli.commands import (
-    Align,
-    Evaluate,
-    MakeSample,
-    Predict,
-    Prepare,
-    Sfm,
-    Train,
-)
+from uns_pose.cli.commands import Align, Evaluate, MakeSample, Predict, Prepare, Sfm, Train
 from uns_pose.errors import UnsPoseError
 
 Command = Union[

@@ -9,22 +9,12 @@ from pathlib import Path
 
 import tyro
 
-from uns_pose.align.stage import (
-    AlignStageConfig,
-    alignment_from_summary,
-    format_alignment_table,
-    run_align,
-)
+from uns_pose.align.stage import AlignStageConfig, alignment_from_summary, format_alignment_table, run_align
+from uns_pose.pose.stage import TrainStageConfig, run_train
 from uns_pose.errors import UnsPoseError
 from uns_pose.io import atomic_write_json
-from uns_pose.pose.stage import TrainStageConfig, run_train
 from uns_pose.reconstruct.prepare import PrepareConfig, format_table, prepare_category
-from uns_pose.reconstruct.sfm import (
-    SfmConfig,
-    extract_video_frames,
-    run_sfm,
-    write_sfm_video,
-)
+from uns_pose.reconstruct.sfm import SfmConfig, extract_video_frames, run_sfm, write_sfm_video
 from uns_pose.synthetic.generate import SampleConfig, make_sample
 
 
@@ -129,10 +119,7 @@ class Evaluate:
 
     def _alignment(self) -> None:
         from uns_pose.data.labels import read_zsp_labels
-        from uns_pose.eval.alignment import (
-            evaluate_category_alignment,
-            format_evaluation,
-        )
+        from uns_pose.eval.alignment import evaluate_category_alignment, format_evaluation
 
         labels = read_zsp_labels(self.labels or Path(self.data) / "labels")
         results = []
