@@ -27,6 +27,8 @@ def test_auto_falls_back_to_offline_with_a_notice(monkeypatch, tmp_path):
     notes = []
     extractor = make_extractor(FeatureConfig(features="auto"), notify=notes.append)
     assert extractor.name == "offline" and len(notes) == 1 and "offline" in notes[0]
+    make_extractor(FeatureConfig(features="auto"), notify=notes.append)
+    assert len(notes) == 1  # once per process, not once per stage
     with pytest.raises(UnsPoseError, match="no dinov2_s weights"):
         make_extractor(FeatureConfig(features="dinov2_s"))
     with pytest.raises(UnsPoseError, match="DINOv2 weights file is missing"):

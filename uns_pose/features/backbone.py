@@ -63,6 +63,9 @@ class FeatureExtractor:
         return out.float().cpu()
 
 
+_NOTIFIED: set[str] = set()
+
+
 def make_extractor(config: FeatureConfig = FeatureConfig(), *, notify=lambda msg: print(msg, file=sys.stderr)) -> FeatureExtractor:
     """Build the configured extractor; ``auto`` falls back to the offline backend with a notice."""
     if config.features not in BACKBONES:
@@ -74,7 +77,10 @@ def make_extractor(config: FeatureConfig = FeatureConfig(), *, notify=lambda msg
     if source is None:
         if config.features != "auto":
             raise UnsPoseError(f"no {arch} weights: pass --weights PATH or put the official checkpoint in {torch.hub.get_dir()}/checkpoints")
-        notify(f"notice: no DINOv2 weights found (torch hub cache {torch.hub.get_dir()}/checkpoints, no network); "
-               "using the offline dense descriptors, whose accuracy is well below DINOv2's")
+        message = (f"notice: no DINOv2 weights found (torch hub cache {torch.hub.get_dir()}/checkpoints, no network); "
+                   "using the offline dense descriptors, whose accuracy is well below DINOv2's")
+        if message not in _NOTIFIED:  # once per process: every stage builds its own extractor
+            _NOTIFIED.add(message)
+            notify(message)
         return FeatureExtractor("offline", None, config)
     return FeatureExtractor(arch, load_dinov2(arch, source), config)
