@@ -4,6 +4,7 @@ once per session), a fresh state per test, a viser server on a free port."""
 from __future__ import annotations
 
 import socket
+import time
 
 import pytest
 
@@ -24,6 +25,16 @@ def viewer_args(tiny_sample, tmp_path_factory) -> ViewerArgs:
 def states(viewer_args):
     """(AppState, PoseState), freshly loaded from the caches."""
     return load(viewer_args, progress=False)
+
+
+def wait_for(condition, timeout: float = 30.0) -> bool:
+    """Poll ``condition()`` until it holds (True) or ``timeout`` seconds pass (False)."""
+    end = time.time() + timeout
+    while time.time() < end:
+        if condition():
+            return True
+        time.sleep(0.02)
+    return False
 
 
 def free_port() -> int:

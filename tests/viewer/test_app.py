@@ -5,18 +5,9 @@ import subprocess
 import sys
 import time
 
-from tests.viewer.conftest import free_port
+from tests.viewer.conftest import free_port, wait_for
 from uns_pose.errors import UnsPoseError
 from viewer.__main__ import main
-
-
-def wait_for(condition, timeout=20.0):
-    end = time.time() + timeout
-    while time.time() < end:
-        if condition():
-            return True
-        time.sleep(0.02)
-    return False
 
 
 def test_slider_change_reruns_and_latest_wins(served):

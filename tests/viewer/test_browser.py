@@ -10,6 +10,7 @@ import time
 import numpy as np
 import pytest
 
+from tests.viewer.conftest import wait_for
 from viewer.browser import CHROMIUM, choose, chromium, open_page, set_slider, slider_box
 
 pytestmark = pytest.mark.browser
@@ -24,15 +25,6 @@ def browser():
     pytest.importorskip("playwright.sync_api")
     with chromium() as context:
         yield context
-
-
-def wait_for(condition, timeout=30.0) -> bool:
-    end = time.time() + timeout
-    while time.time() < end:
-        if condition():
-            return True
-        time.sleep(0.05)
-    return False
 
 
 def scene_pixels(page) -> np.ndarray:
