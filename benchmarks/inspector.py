@@ -17,22 +17,15 @@ import argparse
 import json
 import os
 import shutil
-import socket
 import statistics
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-from viewer.browser import choose, chromium, open_page, set_slider
+from viewer.browser import choose, chromium, free_port, open_page, set_slider
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def launch(args, port: int) -> tuple[subprocess.Popen, float, str]:

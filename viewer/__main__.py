@@ -40,6 +40,7 @@ class ViewerArgs:
 
 def load(args: ViewerArgs, *, progress: bool = True):
     """The alignment state and (unless ``--no-pose``) the pose state, running what is not cached."""
+    from uns_pose.align.stage import run_align
     from uns_pose.features.backbone import FeatureConfig
     from uns_pose.pose.stage import TrainStageConfig, load_or_train, make_estimator
     from viewer.pose_state import load_pose_state
@@ -48,11 +49,12 @@ def load(args: ViewerArgs, *, progress: bool = True):
     config = TrainStageConfig(category=args.category, data=args.data, out=args.out, features=FeatureConfig(features=args.features),
                               train=args.train)
     labels = args.labels or Path(args.data) / "labels"
-    state = load_state(config, labels, progress=progress)
+    aligned = run_align(config, progress=progress)  # once: the alignment view and the pose model both start from it
+    state = load_state(config, labels, aligned=aligned, progress=progress)
     if not args.pose:
         return state, None
     t0 = time.perf_counter()
-    ckpt, path, cached = load_or_train(config, progress=progress)
+    ckpt, path, cached = load_or_train(config, aligned=aligned, progress=progress)
     if not cached:
         print(f"trained the {args.category} pose model in {time.perf_counter() - t0:.0f} s -> {path}")
     images = args.images or Path(args.data) / "wild" / args.category

@@ -16,11 +16,11 @@ import viser
 from viewer.state import (
     COLOR_MODES,
     AppState,
+    InitialView,
     aligned_source,
     camera_views,
     color_legend,
     current_gt_error,
-    initial_view,
     mark_failed,
     rerun,
     select,
@@ -50,6 +50,8 @@ class AlignmentPanel:
     mark_failed: viser.GuiButtonHandle
     export: viser.GuiButtonHandle
     notice: viser.GuiMarkdownHandle
+    view: InitialView
+    """The page's first view (its right is where the side-by-side copies go)."""
     frustums: dict = field(default_factory=dict)
     """{(role, i): (sequence, handle)} of the camera frustums on screen."""
 
@@ -77,8 +79,9 @@ def _mesh(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray) -> trimes
 def _draw_cameras(server: viser.ViserServer, state: AppState, panel: AlignmentPanel, sequence: str, role: str, color, scale: float,
                   visible: bool) -> None:
     """Frustums with thumbnails; when the same video's cameras are already shown only their poses
-    move (a re-score must not resend and re-decode a dozen images)."""
-    for i, view in enumerate(camera_views(state, sequence, CAMERAS_PER_VIDEO)):
+    move (a re-score must not re-read, resend and re-decode a dozen images)."""
+    shown_already = panel.frustums.get((role, 0), (None,))[0] == sequence
+    for i, view in enumerate(camera_views(state, sequence, CAMERAS_PER_VIDEO, thumbnails=not shown_already)):
         wxyz = viser.transforms.SO3.from_matrix(view.canonical_from_camera[:3, :3]).wxyz
         position = view.canonical_from_camera[:3, 3]
         shown = panel.frustums.get((role, i))
@@ -95,9 +98,8 @@ def draw_alignment(server: viser.ViserServer, state: AppState, panel: AlignmentP
     ref = state.meshes[state.reference]
     result = state.result
     ref_colors, src_colors = vertex_colors(state)
-    view = initial_view(state)
-    d = view.diameter
-    offset = SIDE_OFFSET * d * view.right
+    d = panel.view.diameter
+    offset = SIDE_OFFSET * d * panel.view.right
     show_cameras = panel.cameras.value
     with server.atomic():
         server.scene.add_mesh_trimesh("/alignment/overlay/reference", _mesh(ref.vertices, ref.faces, ref_colors))
@@ -125,7 +127,7 @@ def draw_alignment(server: viser.ViserServer, state: AppState, panel: AlignmentP
                               + ("" if gt is None else f" | GT error of this transform {gt:.1f} deg"))
 
 
-def build_alignment_panel(server: viser.ViserServer, state: AppState, submit, on_export) -> AlignmentPanel:
+def build_alignment_panel(server: viser.ViserServer, state: AppState, view: InitialView, submit, on_export) -> AlignmentPanel:
     """The panel's controls; ``submit(channel, job)`` runs ``job`` on the worker (latest wins per channel)."""
     server.gui.add_markdown(video_table(state))
     video = server.gui.add_dropdown("Video (worst first)", state.order, initial_value=state.selected)
@@ -141,7 +143,7 @@ def build_alignment_panel(server: viser.ViserServer, state: AppState, submit, on
     failed = server.gui.add_button("Mark failed")
     export = server.gui.add_button("Export rerun recording + meshes + JSON")
     notice = server.gui.add_markdown("")
-    panel = AlignmentPanel(video, alpha, tau, hyps, seed, colors, cameras, loss, as_ref, failed, export, notice)
+    panel = AlignmentPanel(video, alpha, tau, hyps, seed, colors, cameras, loss, as_ref, failed, export, notice, view)
 
     def redraw() -> None:
         draw_alignment(server, state, panel)

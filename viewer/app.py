@@ -104,7 +104,7 @@ def build_app(server: viser.ViserServer, state: AppState, pose_state: PoseState 
 
     tabs = server.gui.add_tab_group()
     with tabs.add_tab("Alignment"):
-        alignment = build_alignment_panel(server, state, worker.submit, export)
+        alignment = build_alignment_panel(server, state, view, worker.submit, export)
     pose = None
     with tabs.add_tab("Pose"):
         if pose_state is None:

@@ -14,7 +14,7 @@ import numpy as np
 
 from uns_pose.align.config import AlignConfig
 from uns_pose.align.ransac import PairAlignment, PairSolver
-from uns_pose.align.stage import AlignStageConfig, load_neural_meshes, read_overrides, run_align, write_overrides
+from uns_pose.align.stage import AlignStageConfig, AlignStageResult, read_overrides, run_align, write_overrides
 from uns_pose.data.co3d import read_category
 from uns_pose.data.labels import SequenceLabel, read_zsp_labels
 from uns_pose.data.types import Video
@@ -65,11 +65,13 @@ def read_labels(labels_dir: Path | None, category: str) -> dict[str, SequenceLab
     return read_zsp_labels(Path(labels_dir)).get(category, {})
 
 
-def load_state(config: AlignStageConfig, labels_dir: Path | None = None, *, progress: bool = True) -> AppState:
-    """Run the missing stages (prepare -> align, cached) and load what the alignment view needs."""
-    aligned = run_align(config, progress=progress)
+def load_state(config: AlignStageConfig, labels_dir: Path | None = None, *, aligned: AlignStageResult | None = None,
+               progress: bool = True) -> AppState:
+    """What the alignment view needs; runs the missing stages (prepare -> align, cached) unless
+    the caller passes their result as ``aligned``."""
+    aligned = aligned or run_align(config, progress=progress)
     a = aligned.alignment
-    meshes, _, _ = load_neural_meshes(config, list(a.reference_from_source), progress=False)
+    meshes = [m for m in aligned.meshes if m.sequence in a.reference_from_source]
     order = sorted((s for s in a.failure_score if s != a.reference), key=lambda s: -a.failure_score[s]) + [a.reference]
     videos = {v.sequence: v for v in read_category(Path(config.data), config.category).videos if v.sequence in a.reference_from_source}
     labels = read_labels(labels_dir, config.category)
@@ -226,16 +228,18 @@ def rigid_part(similarity: np.ndarray) -> np.ndarray:
 class CameraView:
     """One frame's camera in the canonical frame: ``canonical_from_camera`` (4, 4) rigid (the
     similarity's scale is moved into the position), vertical field of view (radians), aspect W/H
-    and a small RGB thumbnail (h, w, 3) uint8."""
+    and a small RGB thumbnail (h, w, 3) uint8 (None when not asked for)."""
 
     canonical_from_camera: np.ndarray
     fov: float
     aspect: float
-    thumbnail: np.ndarray
+    thumbnail: np.ndarray | None
 
 
-def camera_views(state: AppState, sequence: str, count: int = 6, thumbnail_width: int = 96) -> list[CameraView]:
-    """``count`` evenly spaced cameras of ``sequence`` mapped into the canonical frame."""
+def camera_views(state: AppState, sequence: str, count: int = 6, thumbnail_width: int = 96, *,
+                 thumbnails: bool = True) -> list[CameraView]:
+    """``count`` evenly spaced cameras of ``sequence`` mapped into the canonical frame
+    (``thumbnails=False``: poses only, no frame is read)."""
     import cv2
 
     T = np.eye(4) if sequence == state.reference else (
@@ -248,7 +252,7 @@ def camera_views(state: AppState, sequence: str, count: int = 6, thumbnail_width
         frame = video.frames[i]
         pose = rigid_part(T @ np.linalg.inv(frame.camera_from_world))
         h, w = frame.image_size
-        image = video.image(int(i))
-        thumb = cv2.resize(image, (thumbnail_width, max(1, round(thumbnail_width * h / w))), interpolation=cv2.INTER_AREA)
+        thumb = cv2.resize(video.image(int(i)), (thumbnail_width, max(1, round(thumbnail_width * h / w))),
+                           interpolation=cv2.INTER_AREA) if thumbnails else None
         out.append(CameraView(pose, 2 * math.atan(h / 2 / frame.K[1, 1]), w / h, thumb))
     return out

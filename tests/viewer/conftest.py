@@ -3,13 +3,13 @@ once per session), a fresh state per test, a viser server on a free port."""
 
 from __future__ import annotations
 
-import socket
 import time
 
 import pytest
 
 from uns_pose.pose.config import PoseTrainConfig
 from viewer.__main__ import ViewerArgs, load
+from viewer.browser import free_port
 
 TINY_TRAIN = PoseTrainConfig(epochs=1, frames_per_video=4, augment_variants=1)
 
@@ -35,12 +35,6 @@ def wait_for(condition, timeout: float = 30.0) -> bool:
             return True
         time.sleep(0.02)
     return False
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture

@@ -55,12 +55,17 @@ class AlignStageConfig(PrepareConfig):
 
 @dataclass(frozen=True)
 class AlignStageResult:
+    """The category alignment, the neural meshes it was computed from, and its cache key (what
+    depends on the alignment — the pose model — keys its own cache by it)."""
+
     category: str
     out_dir: Path
     alignment: CategoryAlignment
     failed: dict
     backbone: str
     cached: bool
+    meshes: list
+    key: str
 
 
 def _stat(path: Path) -> list:
@@ -137,7 +142,7 @@ def run_align(config: AlignStageConfig, *, progress: bool = True) -> AlignStageR
     if not config.force and summary_path.is_file():
         summary = json.loads(summary_path.read_text())
         if summary.get("key") == key:
-            return AlignStageResult(config.category, out_dir, alignment_from_summary(summary), failed, backbone, True)
+            return AlignStageResult(config.category, out_dir, alignment_from_summary(summary), failed, backbone, True, meshes, key)
     align_config, variants = variant_rule(config.align, backbone, config.auto_variant)
     result = align_category(meshes, align_config, variants=variants, reference=reference, consensus=config.consensus, progress=progress)
     for mesh in meshes:
@@ -160,7 +165,7 @@ def run_align(config: AlignStageConfig, *, progress: bool = True) -> AlignStageR
         atomic_write_json(align_dir / f"{seq}.json", {"trans": None, "seq": seq, "reference_seq": result.reference,
                                                       "failure_score": None, "status": "failed", "reason": reason})
     atomic_write_json(summary_path, summary_payload(result, key, backbone, failed))
-    return AlignStageResult(config.category, out_dir, result, failed, backbone, False)
+    return AlignStageResult(config.category, out_dir, result, failed, backbone, False, meshes, key)
 
 
 def variant_rule(align: AlignConfig, backbone: str, auto: bool) -> tuple[AlignConfig, tuple]:

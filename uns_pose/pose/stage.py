@@ -9,7 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from uns_pose.align.stage import AlignStageConfig, run_align
+from uns_pose.align.stage import AlignStageConfig, AlignStageResult, run_align
 from uns_pose.data.co3d import read_category
 from uns_pose.data.images import read_rgb, write_png
 from uns_pose.errors import UnsPoseError
@@ -41,11 +41,12 @@ class TrainStageConfig(AlignStageConfig):
     """Where the training recording goes (default: OUT/<category>/pose/train.rrd)."""
 
 
-def prepare_training(config: TrainStageConfig, *, progress: bool = True):
-    """Align (cached), then the template, the backbone and the cached training frames.
+def prepare_training(config: TrainStageConfig, *, aligned: AlignStageResult | None = None, progress: bool = True):
+    """Align (cached; pass ``aligned`` when the caller already did), then the template, the
+    backbone and the cached training frames.
 
     Returns (frames, template, extractor)."""
-    aligned = run_align(config, progress=progress)
+    aligned = aligned or run_align(config, progress=progress)
     alignment = aligned.alignment
     videos = [v for v in read_category(Path(config.data), config.category).videos if v.sequence in alignment.reference_from_source]
     size = pose_image_size(aligned.backbone, config.pose_image_size)
@@ -60,18 +61,18 @@ def model_path(config: TrainStageConfig) -> Path:
     return Path(config.out) / config.category / "pose" / "model.pt"
 
 
-def train_key(config: TrainStageConfig) -> str:
+def train_key(config: TrainStageConfig, alignment_key: str) -> str:
     """Cache key of a trained model: the training config and the alignment it was trained from."""
-    summary = Path(config.out) / config.category / "alignment" / "summary.json"
-    alignment_key = json.loads(summary.read_text()).get("key") if summary.is_file() else None
     # Resolved paths: `sample_data` and `/abs/sample_data` are the same training run.
     same = replace(config, data=Path(config.data).resolve(), out=Path(config.out).resolve(), force=False, rerun_out=None)
     return config_key(same, alignment_key)
 
 
-def run_train(config: TrainStageConfig, *, logger: TrainLogger | None = None, on_epoch=None, progress: bool = True) -> tuple[PoseCheckpoint, Path]:
+def run_train(config: TrainStageConfig, *, logger: TrainLogger | None = None, on_epoch=None, aligned: AlignStageResult | None = None,
+              progress: bool = True) -> tuple[PoseCheckpoint, Path]:
     """Train and save ``OUT/<category>/pose/model.pt``; ``on_epoch(epoch, checkpoint)`` may return metrics to log."""
-    frames, template, extractor = prepare_training(config, progress=progress)
+    aligned = aligned or run_align(config, progress=progress)
+    frames, template, extractor = prepare_training(config, aligned=aligned, progress=progress)
     use_stem = extractor.name == "offline"
     size = extractor.config.image_size
 
@@ -83,25 +84,26 @@ def run_train(config: TrainStageConfig, *, logger: TrainLogger | None = None, on
     ckpt = PoseCheckpoint(model, template, extractor.name, extractor.dim, use_stem, size, config.category, to_jsonable(config.train))
     path = model_path(config)
     save_checkpoint(path, ckpt)
-    atomic_write_json(path.parent / "train_config.json", {"key": train_key(config), "config": config})
+    atomic_write_json(path.parent / "train_config.json", {"key": train_key(config, aligned.key), "config": config})
     return ckpt, path
 
 
-def load_or_train(config: TrainStageConfig, *, progress: bool = True) -> tuple[PoseCheckpoint, Path, bool]:
+def load_or_train(config: TrainStageConfig, *, aligned: AlignStageResult | None = None,
+                  progress: bool = True) -> tuple[PoseCheckpoint, Path, bool]:
     """The cached model when it was trained with this config from the current alignment, else train.
 
     Returns (checkpoint, path, cached)."""
-    run_align(config, progress=progress)  # cached; the alignment's key is part of the model's
+    aligned = aligned or run_align(config, progress=progress)
     path = model_path(config)
     record = path.parent / "train_config.json"
     if not config.force and path.is_file() and record.is_file():
         try:
-            cached = json.loads(record.read_text()).get("key") == train_key(config)
+            cached = json.loads(record.read_text()).get("key") == train_key(config, aligned.key)
         except (json.JSONDecodeError, AttributeError):
             cached = False
         if cached:
             return load_checkpoint(path), path, True
-    ckpt, path = run_train(config, progress=progress)
+    ckpt, path = run_train(config, aligned=aligned, progress=progress)
     return ckpt, path, False
 
 
