@@ -45,9 +45,6 @@ def draw_pose(server: viser.ViserServer, state: PoseState, panel: PosePanel) -> 
     with server.atomic():
         panel.overlay.image = overlay(state, item)
         panel.info.content = describe(item) + "  \ngreen: predicted" + ("; magenta: ground truth" if item.label is not None else "")
-        mesh = trimesh.Trimesh(template.vertices, template.faces, process=False)
-        mesh.visual.vertex_colors = np.tile([180, 180, 190, 255], (len(template.vertices), 1)).astype(np.uint8)
-        server.scene.add_mesh_trimesh("/pose/template", mesh)
         scale = 0.3 * template.diameter
         p = item.prediction
         if p is not None and p.score > -1:
@@ -69,6 +66,10 @@ def build_pose_panel(server: viser.ViserServer, state: PoseState, submit, on_sel
     shown = server.gui.add_image(np.zeros((8, 8, 3), np.uint8), label="pose overlay")
     info = server.gui.add_markdown("Pick a test image or upload one; its pose is estimated on selection.")
     panel = PosePanel(image, upload, shown, info)
+    template = state.checkpoint.template
+    mesh = trimesh.Trimesh(template.vertices, template.faces, process=False)
+    mesh.visual.vertex_colors = np.tile([180, 180, 190, 255], (len(template.vertices), 1)).astype(np.uint8)
+    server.scene.add_mesh_trimesh("/pose/template", mesh)  # once: the cameras move around it
 
     def show(name: str, switch: bool = True) -> None:
         if name == NO_IMAGE:
