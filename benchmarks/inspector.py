@@ -23,9 +23,10 @@ import sys
 import time
 from pathlib import Path
 
-from viewer.browser import choose, chromium, free_port, open_page, set_slider
-
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))  # the browser driver lives with the tests, outside the installed package
+
+from tests.browser import choose, chromium, free_port, open_page, set_slider  # noqa: E402
 
 
 def launch(args, port: int) -> tuple[subprocess.Popen, float, str]:

@@ -18,7 +18,7 @@ from uns_pose.data.images import read_rgb
 from uns_pose.data.labels import read_sample_labels
 from uns_pose.eval.pose import evaluate_wild
 from uns_pose.features.backbone import FeatureConfig
-from uns_pose.features.neural_mesh import crop_around_mask
+from uns_pose.geometry.crop import crop_around_mask
 from uns_pose.pose.config import PoseTrainConfig
 from uns_pose.pose.inference import PoseEstimator, pose_scores
 from uns_pose.pose.regression import train_regressor

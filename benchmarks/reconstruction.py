@@ -17,12 +17,13 @@ import torch
 from uns_pose.data.co3d import read_category
 from uns_pose.data.filters import FilterConfig, filter_video
 from uns_pose.errors import UnsPoseError
+from uns_pose.eval.sfm import relative_rotation_errors
 from uns_pose.geometry.cameras import ndc_to_opencv
 from uns_pose.geometry.rasterizer import rasterize
 from uns_pose.reconstruct.config import ReconstructConfig
 from uns_pose.reconstruct.mesh import reconstruct_mesh
 from uns_pose.reconstruct.prepare import check_frames
-from uns_pose.reconstruct.sfm import SfmConfig, relative_rotation_errors, run_sfm
+from uns_pose.reconstruct.sfm import SfmConfig, run_sfm
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared" / "data" / "real"

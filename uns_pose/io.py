@@ -1,4 +1,7 @@
-"""Atomic file writes and config hashing, shared by every stage's cache."""
+"""Atomic file writes, meshes on disk, JSON encoding and cache keys, shared by every stage.
+
+JSON is strict: non-finite floats are written as the strings ``"inf"``, ``"-inf"`` and ``"nan"``
+(:func:`to_jsonable`) and read back with :func:`json_float` — the one encoding of, say, tau = inf."""
 
 from __future__ import annotations
 
@@ -6,12 +9,15 @@ import dataclasses
 import gzip
 import hashlib
 import json
+import math
 import os
 import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from uns_pose.errors import UnsPoseError
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
@@ -39,12 +45,19 @@ def to_jsonable(value: Any) -> Any:
     if isinstance(value, (list, tuple)):
         return [to_jsonable(v) for v in value]
     if isinstance(value, np.ndarray):
-        return value.tolist()
+        return to_jsonable(value.tolist())
     if isinstance(value, (np.floating, np.integer, np.bool_)):
-        return value.item()
+        return to_jsonable(value.item())
+    if isinstance(value, float) and not math.isfinite(value):
+        return "nan" if math.isnan(value) else ("inf" if value > 0 else "-inf")
     if isinstance(value, Path):
         return str(value)
     return value
+
+
+def json_float(value: Any) -> float:
+    """A float written by :func:`to_jsonable` (a number, ``"inf"``, ``"-inf"`` or ``"nan"``) -> float."""
+    return float(value)
 
 
 def atomic_write_json(path: Path, payload: Any, *, gzipped: bool = False) -> None:
@@ -56,3 +69,41 @@ def config_key(config: Any, *extra: Any) -> str:
     """A short stable hash of a config dataclass (and any extra inputs) that keys a cache entry."""
     blob = json.dumps([to_jsonable(config), *[to_jsonable(e) for e in extra]], sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def file_stamp(path: Path) -> list[int] | None:
+    """``[size, mtime_ns]`` of a file (None if it does not exist): the part of a cache key that
+    says an input file changed."""
+    path = Path(path)
+    if not path.exists():
+        return None
+    st = path.stat()
+    return [st.st_size, st.st_mtime_ns]
+
+
+def write_mesh(path: Path, vertices: np.ndarray, faces: np.ndarray, vertex_colors: np.ndarray | None = None) -> Path:
+    """Write a triangle mesh atomically; the format follows the suffix (``.ply``, ``.glb``, ``.obj``).
+
+    vertices (V, 3), faces (F, 3), vertex_colors (V, 3) or (V, 4) uint8 or None."""
+    import trimesh
+
+    path = Path(path)
+    mesh = trimesh.Trimesh(np.asarray(vertices, np.float64), np.asarray(faces, np.int64), process=False)
+    if vertex_colors is not None:
+        mesh.visual.vertex_colors = np.asarray(vertex_colors, np.uint8)
+    atomic_write_bytes(path, mesh.export(file_type=path.suffix.lstrip(".").lower()))
+    return path
+
+
+def read_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(V, 3) float64 vertices and (F, 3) int64 faces of a mesh file, exactly as stored."""
+    import trimesh
+
+    path = Path(path)
+    if not path.is_file():
+        raise UnsPoseError(f"{path}: mesh file is missing")
+    try:
+        mesh = trimesh.load(path, process=False, force="mesh")
+    except Exception as exc:
+        raise UnsPoseError(f"{path}: not a readable mesh ({type(exc).__name__}: {exc})") from None
+    return np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)

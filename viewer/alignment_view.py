@@ -6,7 +6,6 @@ Scene paths: ``/alignment/overlay/{reference,source}``, ``/alignment/side/{refer
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -15,6 +14,7 @@ import viser
 
 from viewer.state import (
     COLOR_MODES,
+    TAU_SLIDER_UNIFORM,
     AppState,
     InitialView,
     aligned_source,
@@ -24,7 +24,9 @@ from viewer.state import (
     mark_failed,
     rerun,
     select,
+    slider_to_tau,
     strongest_correspondences,
+    tau_to_slider,
     use_as_reference,
     vertex_colors,
 )
@@ -119,9 +121,8 @@ def draw_alignment(server: viser.ViserServer, state: AppState, panel: AlignmentP
         server.scene.add_line_segments("/alignment/correspondences", strongest_correspondences(state), colors=(255, 80, 80),
                                        thickness=2, thickness_units="screen")
         _draw_cameras(server, state, panel, state.selected, "source", (200, 120, 40), 0.08 * d, show_cameras)
-        tau = "inf" if math.isinf(state.tau) else f"{state.tau:g}"
         gt = current_gt_error(state)
-        panel.loss.content = (f"**{state.selected}** -> {state.reference}  \nloss {result.loss:.4f} (alpha {state.alpha:g}, tau {tau}, "
+        panel.loss.content = (f"**{state.selected}** -> {state.reference}  \nloss {result.loss:.4f} (alpha {state.alpha:g}, tau {state.tau:g}, "
                               f"{len(result.losses)} hypotheses, seed {state.seed}, winner: {result.origin})  \n"
                               f"failure score {state.failure_score[state.selected]:.1f} deg"
                               + ("" if gt is None else f" | GT error of this transform {gt:.1f} deg"))
@@ -132,7 +133,7 @@ def build_alignment_panel(server: viser.ViserServer, state: AppState, view: Init
     server.gui.add_markdown(video_table(state))
     video = server.gui.add_dropdown("Video (worst first)", state.order, initial_value=state.selected)
     alpha = server.gui.add_slider("alpha", 0.0, 1.0, 0.05, state.alpha)
-    tau = server.gui.add_slider("log10 tau (3 = uniform)", -3.0, 3.0, 0.1, 3.0 if math.isinf(state.tau) else math.log10(state.tau))
+    tau = server.gui.add_slider(f"log10 tau ({TAU_SLIDER_UNIFORM:g} = uniform)", -3.0, TAU_SLIDER_UNIFORM, 0.1, tau_to_slider(state.tau))
     hyps = server.gui.add_slider("hypotheses", 50, 2000, 50, state.num_hypotheses)
     seed = server.gui.add_slider("seed", 0, 20, 1, state.seed)
     colors = server.gui.add_dropdown("Vertex colours", COLOR_MODES, initial_value=state.color_mode)
@@ -157,8 +158,7 @@ def build_alignment_panel(server: viser.ViserServer, state: AppState, view: Init
         @handle.on_update
         def _(_event) -> None:
             # Read the values now: the job may run after later events changed them (it is then dropped anyway).
-            values = dict(alpha=alpha.value, tau=math.inf if tau.value >= 3.0 else 10 ** tau.value,
-                          num_hypotheses=int(hyps.value), seed=int(seed.value))
+            values = dict(alpha=alpha.value, tau=slider_to_tau(tau.value), num_hypotheses=int(hyps.value), seed=int(seed.value))
             submit("alignment", lambda: (rerun(state, **values), redraw()))
 
     @colors.on_update

@@ -95,7 +95,7 @@ def build_app(server: viser.ViserServer, state: AppState, pose_state: PoseState 
         show_scene(scene.value)
 
     def export() -> None:
-        directory = state.out_dir / "exports"
+        directory = state.layout.exports_dir
         with state.lock:
             rrd = export_recording(state, directory / f"{state.selected}.rrd", pose_state)
             meshes = export_meshes(state, directory, "ply") + export_meshes(state, directory, "glb")

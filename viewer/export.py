@@ -3,13 +3,11 @@ Entity paths mirror the viser scene paths (``/alignment/overlay/reference``, ``/
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
-import trimesh
 
-from uns_pose.io import atomic_write_bytes, atomic_write_json
+from uns_pose.io import atomic_write_json, write_mesh
 from viewer.pose_state import PoseState, describe, overlay
 from viewer.state import AppState, aligned_source, strongest_correspondences, vertex_colors
 
@@ -37,7 +35,7 @@ def export_recording(state: AppState, path: Path, pose_state: PoseState | None =
         rec.log("alignment/correspondences", rr.LineStrips3D(strongest_correspondences(state).astype(np.float32)))
         rec.log("alignment/transform", rr.AnyValues(reference=state.reference, source=state.selected, reference_from_source=T.ravel().tolist(),
                                                     loss=float(result.loss), alpha=float(state.alpha),
-                                                    tau=-1.0 if math.isinf(state.tau) else float(state.tau), colors=state.color_mode))
+                                                    tau=float(state.tau), colors=state.color_mode))
     if pose_state is not None and pose_state.selected is not None:
         item = pose_state.images[pose_state.selected]
         rec.log("pose/overlay", rr.Image(overlay(pose_state, item)))
@@ -52,11 +50,8 @@ def export_meshes(state: AppState, directory: Path, file_type: str = "ply") -> l
     out = []
     names = [state.reference] + ([state.selected] if state.result is not None else [])
     for name in names:
-        mesh = state.meshes[name]
-        tm = trimesh.Trimesh(mesh.vertices if name == state.reference else aligned_source(state), mesh.faces, process=False)
-        path = Path(directory) / f"{name}_canonical.{file_type}"
-        atomic_write_bytes(path, tm.export(file_type=file_type))
-        out.append(path)
+        vertices = state.meshes[name].vertices if name == state.reference else aligned_source(state)
+        out.append(write_mesh(Path(directory) / f"{name}_canonical.{file_type}", vertices, state.meshes[name].faces))
     return out
 
 
@@ -67,7 +62,7 @@ def export_alignment_json(state: AppState, path: Path) -> Path:
     else:
         T = state.result.reference_from_source
         payload = {"seq": state.selected, "reference_seq": state.reference, "trans": np.linalg.inv(T), "reference_from_source": T,
-                   "loss": state.result.loss, "alpha": state.alpha, "tau": None if math.isinf(state.tau) else state.tau,
+                   "loss": state.result.loss, "alpha": state.alpha, "tau": state.tau,
                    "failure_score": state.failure_score.get(state.selected)}
     atomic_write_json(Path(path), payload)
     return Path(path)

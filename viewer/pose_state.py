@@ -19,7 +19,8 @@ from uns_pose.errors import UnsPoseError
 from uns_pose.eval.pose import learned_to_true, rotation_error
 from uns_pose.pose.checkpoint import PoseCheckpoint
 from uns_pose.pose.inference import PoseEstimator, PosePrediction
-from uns_pose.pose.stage import default_intrinsics, draw_wireframe
+from uns_pose.geometry.cameras import default_intrinsics
+from uns_pose.pose.overlay import draw_wireframe
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".webp")
 PREDICTED_COLOR = (40, 230, 40)

@@ -11,8 +11,8 @@ import numpy as np
 import trimesh
 import viser
 
+from uns_pose.geometry.transforms import rigid_part
 from viewer.pose_state import PREDICTED_COLOR, TRUE_COLOR, PoseState, add_upload, describe, overlay, predict, true_camera_from_learned
-from viewer.state import rigid_part
 
 NO_IMAGE = "(no test images: upload one)"
 

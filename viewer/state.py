@@ -7,12 +7,11 @@ from __future__ import annotations
 
 import math
 import threading
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
-from uns_pose.align.config import AlignConfig
 from uns_pose.align.ransac import PairAlignment, PairSolver
 from uns_pose.align.stage import AlignStageConfig, AlignStageResult, read_overrides, run_align, write_overrides
 from uns_pose.data.co3d import read_category
@@ -20,11 +19,28 @@ from uns_pose.data.labels import SequenceLabel, read_zsp_labels
 from uns_pose.data.types import Video
 from uns_pose.errors import UnsPoseError
 from uns_pose.eval.alignment import alignment_errors
-from uns_pose.features.neural_mesh import pca_colors
+from uns_pose.features.pca import pca_colors
+from uns_pose.geometry.cameras import camera_centers
+from uns_pose.geometry.transforms import camera_up, diameter, rigid_part, transform_points
+from uns_pose.layout import CategoryLayout
 
 COLOR_MODES = ("appearance weight", "geometric weight", "feature PCA")
 """Vertex colourings: the cyclic-distance weight of the appearance or of the Euclidean
 correspondences (1 = average), or a PCA of the vertex features fitted on both meshes together."""
+
+
+TAU_SLIDER_UNIFORM = 3.0
+"""The log10-tau slider's top end: it stands for tau = inf (uniform weights)."""
+
+
+def tau_to_slider(tau: float) -> float:
+    """log10(tau) on the slider, its top end for tau = inf (or anything at least 10^3)."""
+    return TAU_SLIDER_UNIFORM if tau >= 10**TAU_SLIDER_UNIFORM else math.log10(tau)
+
+
+def slider_to_tau(value: float) -> float:
+    """The slider's log10(tau) -> tau; the top end is ``math.inf``."""
+    return math.inf if value >= TAU_SLIDER_UNIFORM else 10.0**value
 
 
 @dataclass
@@ -54,8 +70,8 @@ class AppState:
     lock: threading.Lock = field(default_factory=threading.Lock)
 
     @property
-    def out_dir(self) -> Path:
-        return Path(self.config.out) / self.config.category
+    def layout(self) -> CategoryLayout:
+        return self.config.layout
 
 
 def read_labels(labels_dir: Path | None, category: str) -> dict[str, SequenceLabel]:
@@ -94,7 +110,8 @@ def video_label(state: AppState, sequence: str) -> str:
 def _solver(state: AppState, source: str) -> PairSolver:
     key = (source, state.reference, state.num_hypotheses, state.seed)
     if key not in state.solvers:
-        cfg = AlignConfig(num_hypotheses=state.num_hypotheses, seed=state.seed)
+        # The stage's settings (vertex distance, seeds, sample size...) with the page's sampling.
+        cfg = replace(state.config.align, num_hypotheses=state.num_hypotheses, seed=state.seed)
         state.solvers[key] = PairSolver(state.meshes[source], state.meshes[state.reference], cfg)
     return state.solvers[key]
 
@@ -111,10 +128,11 @@ def select(state: AppState, source: str) -> PairAlignment | None:
 
 def rerun(state: AppState, *, alpha: float | None = None, tau: float | None = None, num_hypotheses: int | None = None,
           seed: int | None = None) -> PairAlignment | None:
-    """Re-score (alpha/tau: milliseconds) or re-sample (hypotheses/seed) the selected pair."""
+    """Re-score (alpha/tau: milliseconds) or re-sample (hypotheses/seed) the selected pair;
+    ``tau = math.inf`` is uniform weights."""
     with state.lock:
         state.alpha = state.alpha if alpha is None else float(alpha)
-        state.tau = state.tau if tau is None else (math.inf if tau >= 1e6 else float(tau))
+        state.tau = state.tau if tau is None else float(tau)
         state.num_hypotheses = state.num_hypotheses if num_hypotheses is None else int(num_hypotheses)
         state.seed = state.seed if seed is None else int(seed)
         if state.selected is None or state.selected == state.reference:
@@ -132,15 +150,15 @@ def current_gt_error(state: AppState) -> float | None:
 
 def use_as_reference(state: AppState, sequence: str) -> None:
     """Save ``sequence`` as the forced reference (applied on the next align / launch)."""
-    overrides = read_overrides(state.out_dir)
-    write_overrides(state.out_dir, sequence, overrides["failed"])
+    overrides = read_overrides(state.layout)
+    write_overrides(state.layout, sequence, overrides["failed"])
 
 
 def mark_failed(state: AppState, sequence: str) -> None:
     """Save ``sequence`` as failed: the next align / train leaves it out."""
-    overrides = read_overrides(state.out_dir)
+    overrides = read_overrides(state.layout)
     if sequence not in overrides["failed"]:
-        write_overrides(state.out_dir, overrides["reference"], overrides["failed"] + [sequence])
+        write_overrides(state.layout, overrides["reference"], overrides["failed"] + [sequence])
 
 
 def weight_colors(weights: np.ndarray) -> np.ndarray:
@@ -176,8 +194,7 @@ def aligned_source(state: AppState) -> np.ndarray | None:
     """(V, 3) the selected source's vertices in the canonical frame, or None for the reference."""
     if state.result is None:
         return None
-    T = state.result.reference_from_source
-    return state.meshes[state.selected].vertices @ T[:3, :3].T + T[:3, 3]
+    return transform_points(state.result.reference_from_source, state.meshes[state.selected].vertices)
 
 
 def strongest_correspondences(state: AppState, k: int = 40) -> np.ndarray:
@@ -202,26 +219,15 @@ class InitialView:
 
 def initial_view(state: AppState) -> InitialView:
     video: Video = state.videos[state.reference]
-    R = np.stack([f.camera_from_world[:3, :3] for f in video.frames])
-    up = -R[:, 1, :].mean(0)  # OpenCV y points down the image
-    up /= max(np.linalg.norm(up), 1e-9)
+    up = camera_up(video.camera_from_world)
     vertices = state.meshes[state.reference].vertices
     center = vertices.mean(0)
-    first = -R[0].T @ video.frames[0].camera_from_world[:3, 3]
+    first = camera_centers(video.frames[0].camera_from_world)
     direction = (first - center) / max(np.linalg.norm(first - center), 1e-9)
     right = np.cross(direction, up)
-    right = right / np.linalg.norm(right) if np.linalg.norm(right) > 1e-6 else R[0][0]
-    diameter = float(np.linalg.norm(vertices.max(0) - vertices.min(0)))
-    return InitialView(up, center, center + 4.0 * diameter * direction, right, diameter)
-
-
-def rigid_part(similarity: np.ndarray) -> np.ndarray:
-    """(4, 4) the rotation and translation of a (4, 4) similarity (its scale dropped from the rotation,
-    so a camera's pose keeps its position in the scaled frame)."""
-    pose = np.eye(4)
-    pose[:3, :3] = similarity[:3, :3] / np.cbrt(np.linalg.det(similarity[:3, :3]))
-    pose[:3, 3] = similarity[:3, 3]
-    return pose
+    right = right / np.linalg.norm(right) if np.linalg.norm(right) > 1e-6 else video.frames[0].camera_from_world[0, :3]
+    extent = diameter(vertices)
+    return InitialView(up, center, center + 4.0 * extent * direction, right, extent)
 
 
 @dataclass(frozen=True)
@@ -248,7 +254,7 @@ def camera_views(state: AppState, sequence: str, count: int = 6, thumbnail_width
         raise UnsPoseError(f"video {sequence!r}: cameras are shown for the reference and the selected video only")
     video: Video = state.videos[sequence]
     out = []
-    for i in np.linspace(0, len(video) - 1, min(count, len(video))).round().astype(int):
+    for i in video.evenly_spaced_frames(count):
         frame = video.frames[i]
         pose = rigid_part(T @ np.linalg.inv(frame.camera_from_world))
         h, w = frame.image_size

@@ -29,10 +29,10 @@ def test_align_stage_on_the_tiny_sample(tiny_sample, tmp_path, capsys):
     assert summary.reference == result.alignment.reference
     # A forced reference and a video marked failed come from overrides.json.
     other = next(n for n in names if n != result.alignment.reference)
-    write_overrides(tmp_path / "car", other, [])
+    write_overrides(config.layout, other, [])
     forced = run_align(config, progress=False)
     assert forced.alignment.reference == other and not forced.cached
-    write_overrides(tmp_path / "car", None, [other])
+    write_overrides(config.layout, None, [other])
     with pytest.raises(UnsPoseError, match="at least 2 are needed"):
         run_align(config, progress=False)
 

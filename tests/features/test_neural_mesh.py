@@ -6,8 +6,9 @@ import trimesh
 from uns_pose.data.co3d import read_video
 from uns_pose.errors import UnsPoseError
 from uns_pose.features.backbone import FeatureConfig, make_extractor
-from uns_pose.features.neural_mesh import NeuralMesh, NeuralMeshConfig, build_neural_mesh, crop_around_mask, visible_vertices
+from uns_pose.features.neural_mesh import NeuralMesh, NeuralMeshConfig, build_neural_mesh, visible_vertices
 from uns_pose.features.offline import DIM, offline_descriptors
+from uns_pose.geometry.crop import crop_around_mask
 
 
 def test_offline_descriptors_on_the_patch_grid():

@@ -1,14 +1,8 @@
 import numpy as np
 import pytest
 
-from uns_pose.geometry.cameras import (
-    camera_centers,
-    ndc_to_opencv,
-    opencv_to_ndc,
-    optical_axes,
-    project_points,
-    ray_convergence_point,
-)
+from uns_pose.geometry.cameras import camera_centers, ndc_to_opencv, opencv_to_ndc, optical_axes, project_points, ray_convergence_point
+from uns_pose.geometry.transforms import look_at
 
 
 def test_project_points_hand_computed():
@@ -80,8 +74,6 @@ def test_ray_convergence_point_recovers_the_target():
 
 
 def test_camera_centers_and_axes():
-    from uns_pose.synthetic.generate import look_at
-
     eye = np.array([1.0, 2.0, 3.0])
     T = look_at(eye, np.zeros(3))
     np.testing.assert_allclose(camera_centers(T), eye, atol=1e-12)

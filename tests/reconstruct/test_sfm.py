@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from uns_pose.data.co3d import read_video
+from uns_pose.eval.sfm import relative_rotation_errors
 from uns_pose.geometry.cameras import ndc_to_opencv
-from uns_pose.reconstruct.sfm import SfmConfig, relative_rotation_errors, run_sfm, write_sfm_video
+from uns_pose.reconstruct.sfm import SfmConfig, run_sfm, write_sfm_video
 
 pytestmark = pytest.mark.slow
 

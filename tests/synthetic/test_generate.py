@@ -7,8 +7,9 @@ import pytest
 from uns_pose.data.co3d import list_categories, read_category
 from uns_pose.data.labels import read_sample_labels
 from uns_pose.geometry.cameras import project_points
+from uns_pose.geometry.transforms import look_at
 from uns_pose.reconstruct.clean import visibility_ratio
-from uns_pose.synthetic.generate import SampleConfig, camera_from_world, look_at, make_sample, random_similarity
+from uns_pose.synthetic.generate import SampleConfig, camera_from_world, make_sample, random_similarity
 
 
 def _digest(root):

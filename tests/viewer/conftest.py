@@ -7,9 +7,9 @@ import time
 
 import pytest
 
+from tests.browser import free_port
 from uns_pose.pose.config import PoseTrainConfig
 from viewer.__main__ import ViewerArgs, load
-from viewer.browser import free_port
 
 TINY_TRAIN = PoseTrainConfig(epochs=1, frames_per_video=4, augment_variants=1)
 

@@ -5,10 +5,10 @@ import subprocess
 import sys
 import time
 
+from tests.browser import free_port
 from tests.viewer.conftest import wait_for
 from uns_pose.errors import UnsPoseError
 from viewer.__main__ import main
-from viewer.browser import free_port
 
 
 def test_slider_change_reruns_and_latest_wins(served):

@@ -10,8 +10,8 @@ import time
 import numpy as np
 import pytest
 
+from tests.browser import CHROMIUM, choose, chromium, open_page, set_slider, slider_box
 from tests.viewer.conftest import wait_for
-from viewer.browser import CHROMIUM, choose, chromium, open_page, set_slider, slider_box
 
 pytestmark = pytest.mark.browser
 
@@ -77,7 +77,7 @@ def test_pose_overlay_appears_and_export_reads_back(served, browser):
     page.get_by_role("tab", name="Alignment").click()
     page.get_by_text("Export rerun recording + meshes + JSON").click()
     assert wait_for(lambda: page.get_by_text("wrote", exact=False).count() > 0)
-    rrd = state.out_dir / "exports" / f"{state.selected}.rrd"
+    rrd = state.layout.exports_dir / f"{state.selected}.rrd"
     summary = rc.RrdReader(rrd).store().summary()
     assert "/alignment/overlay/reference" in summary and "/pose/overlay" in summary
     page.close()

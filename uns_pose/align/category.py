@@ -23,23 +23,12 @@ from uns_pose.align.config import AlignConfig
 from uns_pose.align.ransac import PairSolver
 from uns_pose.errors import UnsPoseError
 from uns_pose.features.neural_mesh import NeuralMesh
+from uns_pose.geometry.transforms import rotation_angle_deg, rotation_of
 
 DEFAULT_VARIANTS = ((0.2, 0.01), (0.2, 0.1), (0.2, math.inf))
 """(alpha, tau) candidates for the automatic choice: the paper's weighting, a softer one, uniform weights.
 Geometry alone (alpha = 0) is not a candidate: it cannot break a shape's symmetries, so its
 alignments can be wrong yet cycle-consistent (all flipped alike), which fools the criterion."""
-
-
-def rotation_of(T: np.ndarray) -> np.ndarray:
-    """Rotation part of a similarity (..., 4, 4) or (..., 3, 3), scale removed."""
-    M = T[..., :3, :3]
-    return M / np.cbrt(np.linalg.det(M))[..., None, None]
-
-
-def rotation_angle_deg(R_a: np.ndarray, R_b: np.ndarray) -> np.ndarray:
-    """Angle (degrees) of R_a^T R_b: arccos(clip((tr(R_a^T R_b) - 1) / 2, -1, 1))."""
-    cos = (np.einsum("...ij,...ij->...", R_a, R_b) - 1) / 2
-    return np.degrees(np.arccos(np.clip(cos, -1, 1)))
 
 
 @dataclass(frozen=True)
@@ -131,6 +120,8 @@ def pairwise_transforms(solvers: dict, alpha: float, tau: float, refine: bool) -
 
 
 def choose_reference(pairwise: dict, names: list[str]) -> tuple[str, dict[str, float]]:
+    """The video whose alignments are the most cycle-consistent, and every candidate's mean
+    inconsistency (degrees); ties go to the first name in sorted order."""
     scores = {r: float(np.mean(list(cycle_inconsistency(pairwise, names, r).values()))) for r in names}
     return min(scores, key=lambda r: (scores[r], r)), scores
 

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+from typing import Literal
 
 
 @dataclass(frozen=True)
@@ -14,16 +14,17 @@ class AlignConfig:
     """Weight of the appearance term: L = (1 - alpha) D*geo + alpha D*app."""
     tau: float = 0.01
     """Temperature of the cyclic weights in the paper's formula rho = -(d_i + d_j) / (2 tau (D_s + D_r)),
-    w = softmax(rho). Small = few, cycle-consistent correspondences; inf = uniform weights. (We read
-    the official tau = 100 as the sharpness 1 / tau.)"""
-    vertex_distance: str = "mean_min"
+    w = softmax(rho). Small = few, cycle-consistent correspondences; ``inf`` = uniform weights (the
+    one encoding of that case: ``math.inf`` in code, ``inf`` on the command line, ``"inf"`` in JSON).
+    (We read the official tau = 100 as the sharpness 1 / tau.)"""
+    vertex_distance: Literal["mean_min", "min_min"] = "mean_min"
     """Distance between two vertices' view-feature sets: ``mean_min`` (symmetric mean of nearest
     view distances, the official default) or ``min_min`` (the ablation)."""
     num_hypotheses: int = 1000
     """RANSAC hypotheses of ``sample_size`` appearance correspondences each."""
     sample_size: int = 4
     """Correspondences per hypothesis (Umeyama with scale)."""
-    geometric_hypotheses: str = "octahedral"
+    geometric_hypotheses: Literal["octahedral", "flips", "none"] = "octahedral"
     """Principal-axes seeds added to the RANSAC pool, ICP-polished: ``octahedral`` (all 24 axis
     permutations and flips: robust to axis-order changes and near-symmetric shapes), ``flips``
     (the 4 sign flips of matched axes) or ``none``."""
@@ -33,7 +34,3 @@ class AlignConfig:
     refine_lr: float = 2e-2
     seed: int = 0
     """Seed of the RANSAC samples."""
-
-    @property
-    def uniform(self) -> bool:
-        return math.isinf(self.tau)

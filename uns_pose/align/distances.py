@@ -14,6 +14,7 @@ import torch
 
 from uns_pose.errors import UnsPoseError
 from uns_pose.features.neural_mesh import NeuralMesh
+from uns_pose.geometry.transforms import diameter
 
 
 def vertex_feature_distances(features_a: torch.Tensor, valid_a: torch.Tensor, features_b: torch.Tensor, valid_b: torch.Tensor,
@@ -58,7 +59,6 @@ class PairTerms:
         psi_source: (Vs,) appearance nearest neighbour in the reference of each source vertex (-1: unseen).
         psi_reference: (Vr,) the same for reference vertices.
         cyclic_source, cyclic_reference: (Vs,), (Vr,) 3D cyclic distances (normalised units; inf: unseen).
-        feature_distance: (Vs, Vr) vertex feature distances.
         normalise_source, normalise_reference: (4, 4) maps world -> normalised coordinates.
     """
 
@@ -68,21 +68,18 @@ class PairTerms:
     psi_reference: torch.Tensor
     cyclic_source: torch.Tensor
     cyclic_reference: torch.Tensor
-    feature_distance: torch.Tensor
     normalise_source: np.ndarray
     normalise_reference: np.ndarray
 
 
 def normaliser(vertices: np.ndarray) -> np.ndarray:
     """(4, 4) similarity that centres ``vertices`` (V, 3) on their mean and divides by the diameter."""
-    from scipy.spatial.distance import pdist
-
-    diameter = float(pdist(vertices).max()) if len(vertices) > 1 else 0.0
-    if not np.isfinite(diameter) or diameter <= 0:
+    extent = diameter(vertices)
+    if not np.isfinite(extent) or extent <= 0:
         raise UnsPoseError("mesh has zero extent; expected at least 4 distinct vertices")
-    N = np.eye(4) / diameter
+    N = np.eye(4) / extent
     N[3, 3] = 1.0
-    N[:3, 3] = -vertices.mean(0) / diameter
+    N[:3, 3] = -vertices.mean(0) / extent
     return N
 
 
@@ -111,7 +108,7 @@ def pair_terms(source: NeuralMesh, reference: NeuralMesh, mode: str = "mean_min"
     cyc_s = torch.where((psi_s >= 0) & (back_s >= 0), (vs - vs[back_s.clamp(min=0)]).norm(dim=1), inf)
     back_r = psi_s[psi_r.clamp(min=0)]
     cyc_r = torch.where((psi_r >= 0) & (back_r >= 0), (vr - vr[back_r.clamp(min=0)]).norm(dim=1), inf)
-    return PairTerms(vs, vr, psi_s, psi_r, cyc_s, cyc_r, dist, Ns, Nr)
+    return PairTerms(vs, vr, psi_s, psi_r, cyc_s, cyc_r, Ns, Nr)
 
 
 def validity(cyclic_i: torch.Tensor, cyclic_j: torch.Tensor, tau: float) -> torch.Tensor:

@@ -9,7 +9,7 @@ alpha/tau costs (the viewer's live rerun).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import roma
@@ -19,6 +19,7 @@ from uns_pose.align.config import AlignConfig
 from uns_pose.align.distances import PairTerms, pair_terms, validity
 from uns_pose.errors import UnsPoseError
 from uns_pose.features.neural_mesh import NeuralMesh
+from uns_pose.geometry.transforms import octahedral_rotations
 
 ORIGINS = ("appearance", "geometric", "refined")
 
@@ -76,6 +77,30 @@ class PairAlignment:
     geometric_weights_reference: np.ndarray
 
 
+@dataclass(frozen=True)
+class CorrespondenceWeights:
+    """The softmax weights of one hypothesis, by kind: the layout of
+    :func:`correspondence_logits` ([geo source, geo reference, app source, app reference]) named.
+
+    Attributes:
+        geometric_source (Vs,), geometric_reference (Vr,): Euclidean (Chamfer) correspondences.
+        appearance_source (Vs,), appearance_reference (Vr,): appearance (psi) correspondences.
+    """
+
+    geometric_source: torch.Tensor
+    geometric_reference: torch.Tensor
+    appearance_source: torch.Tensor
+    appearance_reference: torch.Tensor
+
+    @staticmethod
+    def split(weights: torch.Tensor, n_source: int, n_reference: int) -> "CorrespondenceWeights":
+        """(2 Vs + 2 Vr,) weights -> the four groups."""
+        if weights.shape != (2 * (n_source + n_reference),):
+            raise ValueError(f"weights: expected shape ({2 * (n_source + n_reference)},), got {tuple(weights.shape)}")
+        parts = torch.split(weights, [n_source, n_reference, n_source, n_reference])
+        return CorrespondenceWeights(*parts)
+
+
 def _nearest(points: torch.Tensor, targets: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """points (H, P, 3), targets (H, Q, 3) or (Q, 3) -> nearest index (H, P) and distance (H, P)."""
     d = torch.cdist(points, targets.expand(points.shape[0], -1, -1) if targets.ndim == 2 else targets)
@@ -86,21 +111,6 @@ def _nearest(points: torch.Tensor, targets: torch.Tensor) -> tuple[torch.Tensor,
 def _transform(R: torch.Tensor, t: torch.Tensor, s: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
     """s R x + t for hypotheses (H, ...) and points (P, 3) -> (H, P, 3)."""
     return s[:, None, None] * torch.einsum("hij,pj->hpi", R, x) + t[:, None, :]
-
-
-def _octahedral_rotations() -> torch.Tensor:
-    """(24, 3, 3) the proper rotations that permute and flip the coordinate axes."""
-    from itertools import permutations, product
-
-    out = []
-    for perm in permutations(range(3)):
-        for signs in product((1, -1), repeat=3):
-            M = torch.zeros(3, 3)
-            for row, (col, sign) in enumerate(zip(perm, signs)):
-                M[row, col] = sign
-            if torch.linalg.det(M) > 0:
-                out.append(M)
-    return torch.stack(out)
 
 
 def principal_axes_seeds(source: torch.Tensor, reference: torch.Tensor, icp_steps: int = 15, mode: str = "flips") -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -119,7 +129,7 @@ def principal_axes_seeds(source: torch.Tensor, reference: torch.Tensor, icp_step
     cs, Es, rs = axes(source)
     cr, Er, rr = axes(reference)
     if mode == "octahedral":
-        middle = _octahedral_rotations().to(source.dtype)
+        middle = torch.tensor(octahedral_rotations(), dtype=source.dtype)
     else:
         middle = torch.stack([torch.diag(torch.tensor(f, dtype=source.dtype)) for f in ([1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1])])
     R = Er[None] @ middle @ Es.T[None]
@@ -247,7 +257,8 @@ class PairSolver:
         self.hypotheses = make_hypotheses(self.terms, config)
 
     def solve(self, alpha: float | None = None, tau: float | None = None, refine_best: bool | None = None) -> PairAlignment:
-        config = AlignConfig(**{**self.config.__dict__, **{k: v for k, v in (("alpha", alpha), ("tau", tau), ("refine", refine_best)) if v is not None}})
+        changes = {k: v for k, v in (("alpha", alpha), ("tau", tau), ("refine", refine_best)) if v is not None}
+        config = replace(self.config, **changes)
         terms, hyps = self.terms, self.hypotheses
         losses = score_hypotheses(terms, hyps, config.alpha, config.tau)
         best = int(torch.argmin(losses))
@@ -258,15 +269,11 @@ class PairSolver:
             if loss2 < loss:
                 R, t, s, loss, origin = R2, t2, s2, loss2, "refined"
         logits = correspondence_logits(terms, hyps.nn_source[best : best + 1], hyps.nn_reference[best : best + 1], config.tau)[0]
-        w = torch.nan_to_num(torch.softmax(logits, 0), nan=0.0)
         Vs, Vr = len(terms.source), len(terms.reference)
-        w_geo_s, w_geo_r = w[:Vs], w[Vs : Vs + Vr]
-        w_app_s, w_app_r = w[Vs + Vr : 2 * Vs + Vr], w[2 * Vs + Vr :]
-        count = (Vs + Vr) * 2
-        pairs_s = torch.stack([torch.arange(Vs), terms.psi_source], 1)
-        pairs_r = torch.stack([terms.psi_reference, torch.arange(Vr)], 1)
-        pairs = torch.cat([pairs_s, pairs_r])
-        pair_w = torch.cat([w_app_s, w_app_r])
+        w = CorrespondenceWeights.split(torch.nan_to_num(torch.softmax(logits, 0), nan=0.0), Vs, Vr)
+        count = (Vs + Vr) * 2  # correspondences in all: a weight x count is 1 on average
+        pairs = torch.cat([torch.stack([torch.arange(Vs), terms.psi_source], 1), torch.stack([terms.psi_reference, torch.arange(Vr)], 1)])
+        pair_w = torch.cat([w.appearance_source, w.appearance_reference])
         keep = (pairs >= 0).all(1)
         return PairAlignment(
             source=self.source,
@@ -277,10 +284,10 @@ class PairSolver:
             losses=losses.numpy(),
             correspondences=pairs[keep].numpy(),
             correspondence_weights=pair_w[keep].numpy(),
-            weights_source=(w_app_s * count).numpy(),
-            weights_reference=(w_app_r * count).numpy(),
-            geometric_weights_source=(w_geo_s * count).numpy(),
-            geometric_weights_reference=(w_geo_r * count).numpy(),
+            weights_source=(w.appearance_source * count).numpy(),
+            weights_reference=(w.appearance_reference * count).numpy(),
+            geometric_weights_source=(w.geometric_source * count).numpy(),
+            geometric_weights_reference=(w.geometric_reference * count).numpy(),
         )
 
 

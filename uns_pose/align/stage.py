@@ -17,7 +17,6 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
-import trimesh
 import tyro
 from tqdm import tqdm
 
@@ -27,7 +26,9 @@ from uns_pose.data.co3d import read_category
 from uns_pose.errors import UnsPoseError
 from uns_pose.features.backbone import FeatureConfig, make_extractor
 from uns_pose.features.neural_mesh import NeuralMesh, NeuralMeshConfig, build_neural_mesh
-from uns_pose.io import atomic_write_bytes, atomic_write_json, config_key
+from uns_pose.geometry.transforms import transform_points
+from uns_pose.io import atomic_write_bytes, atomic_write_json, config_key, file_stamp, json_float, read_mesh, write_mesh
+from uns_pose.layout import CategoryLayout
 from uns_pose.reconstruct.prepare import PrepareConfig, prepare_category
 
 
@@ -68,13 +69,9 @@ class AlignStageResult:
     key: str
 
 
-def _stat(path: Path) -> list:
-    st = Path(path).stat()
-    return [st.st_size, st.st_mtime_ns]
-
-
-def read_overrides(out_dir: Path) -> dict:
-    path = out_dir / "alignment" / "overrides.json"
+def read_overrides(layout: CategoryLayout) -> dict:
+    """``{"reference": seq | None, "failed": [seq, ...]}`` from ``overrides.json`` (empty when absent)."""
+    path = layout.overrides
     if not path.is_file():
         return {"reference": None, "failed": []}
     try:
@@ -84,34 +81,33 @@ def read_overrides(out_dir: Path) -> dict:
     return {"reference": data.get("reference"), "failed": list(data.get("failed", []))}
 
 
-def write_overrides(out_dir: Path, reference: str | None, failed: list[str]) -> None:
-    atomic_write_json(out_dir / "alignment" / "overrides.json", {"reference": reference, "failed": sorted(set(failed))})
+def write_overrides(layout: CategoryLayout, reference: str | None, failed: list[str]) -> None:
+    """Force ``reference`` (None: automatic) and leave out ``failed`` from the next alignment."""
+    atomic_write_json(layout.overrides, {"reference": reference, "failed": sorted(set(failed))})
 
 
 def load_neural_meshes(config: AlignStageConfig, sequences: list[str], *, progress: bool = True) -> tuple[list[NeuralMesh], dict, str]:
     """Neural meshes of ``sequences`` (cached in ``OUT/<category>/<seq>/neural_mesh.npz``).
 
     Returns the meshes, {sequence: error} for the videos that failed, and the backbone name."""
-    out_dir = Path(config.out) / config.category
+    layout = config.layout
     videos = {v.sequence: v for v in read_category(Path(config.data), config.category, sequences=sequences).videos}
     extractor = None
     meshes, failed = [], {}
     features_key = {k: v for k, v in config.features.__dict__.items() if k not in ("batch_size", "device")}
     for seq in tqdm(sequences, desc=f"neural meshes {config.category}", unit="video", disable=not progress):
-        mesh_path = out_dir / seq / "mesh.ply"
-        cache = out_dir / seq / "neural_mesh.npz"
-        key_path = out_dir / seq / "neural_mesh.key"
+        cache, key_path = layout.neural_mesh(seq), layout.neural_mesh_key(seq)
         try:
             if seq not in videos:
                 raise UnsPoseError(f"sequence {seq}: no longer readable in {config.data}")
             if extractor is None:
                 extractor = make_extractor(config.features)
-            key = config_key(features_key, config.neural, extractor.name, _stat(mesh_path))
+            key = config_key(features_key, config.neural, extractor.name, file_stamp(layout.mesh(seq)))
             if not config.force and cache.is_file() and key_path.is_file() and key_path.read_text() == key:
                 meshes.append(NeuralMesh.load(cache))
                 continue
-            mesh = trimesh.load(mesh_path, process=False)
-            neural = build_neural_mesh(videos[seq], np.asarray(mesh.vertices), np.asarray(mesh.faces), extractor, config.neural)
+            vertices, faces = read_mesh(layout.mesh(seq))
+            neural = build_neural_mesh(videos[seq], vertices, faces, extractor, config.neural)
             neural.save(cache)
             atomic_write_bytes(key_path, key.encode())
             meshes.append(neural)
@@ -124,8 +120,8 @@ def load_neural_meshes(config: AlignStageConfig, sequences: list[str], *, progre
 def run_align(config: AlignStageConfig, *, progress: bool = True) -> AlignStageResult:
     """Prepare if needed, build neural meshes, align, write ``OUT/<category>/alignment/``."""
     report = prepare_category(config.prepare_config(), progress=progress)
-    out_dir = Path(config.out) / config.category
-    overrides = read_overrides(out_dir)
+    layout = config.layout
+    overrides = read_overrides(layout)
     reference = config.reference or overrides["reference"]
     sequences = [s for s in report.kept if s not in overrides["failed"]]
     failed = {s: "marked failed by the user" for s in overrides["failed"] if s in report.kept}
@@ -135,19 +131,18 @@ def run_align(config: AlignStageConfig, *, progress: bool = True) -> AlignStageR
         raise UnsPoseError(f"category {config.category}: {len(meshes)} video(s) survived filtering and meshing; at least 2 are needed to align")
     if reference is not None and reference not in [m.sequence for m in meshes]:
         raise UnsPoseError(f"reference {reference!r}: not among the aligned videos of {config.category} ({', '.join(m.sequence for m in meshes)})")
-    align_dir = out_dir / "alignment"
     key = config_key(config.align, config.auto_variant, config.consensus, reference, sorted(failed), backbone,
-                     [_stat(out_dir / m.sequence / "neural_mesh.npz") for m in meshes])
-    summary_path = align_dir / "summary.json"
+                     [file_stamp(layout.neural_mesh(m.sequence)) for m in meshes])
+    summary_path = layout.alignment_summary
     if not config.force and summary_path.is_file():
         summary = json.loads(summary_path.read_text())
         if summary.get("key") == key:
-            return AlignStageResult(config.category, out_dir, alignment_from_summary(summary), failed, backbone, True, meshes, key)
+            return AlignStageResult(config.category, layout.root, alignment_from_summary(summary), failed, backbone, True, meshes, key)
     align_config, variants = variant_rule(config.align, backbone, config.auto_variant)
     result = align_category(meshes, align_config, variants=variants, reference=reference, consensus=config.consensus, progress=progress)
     for mesh in meshes:
         T = result.reference_from_source[mesh.sequence]
-        atomic_write_json(align_dir / f"{mesh.sequence}.json", {
+        atomic_write_json(layout.alignment_record(mesh.sequence), {
             "trans": np.linalg.inv(T),
             "seq": mesh.sequence,
             "reference_seq": result.reference,
@@ -159,13 +154,12 @@ def run_align(config: AlignStageConfig, *, progress: bool = True) -> AlignStageR
             "tau": result.tau,
             "features": backbone,
         })
-        canonical = mesh.vertices @ T[:3, :3].T + T[:3, 3]
-        atomic_write_bytes(align_dir / f"{mesh.sequence}.ply", trimesh.Trimesh(canonical, mesh.faces, process=False).export(file_type="ply"))
+        write_mesh(layout.canonical_mesh(mesh.sequence), transform_points(T, mesh.vertices), mesh.faces)
     for seq, reason in failed.items():
-        atomic_write_json(align_dir / f"{seq}.json", {"trans": None, "seq": seq, "reference_seq": result.reference,
+        atomic_write_json(layout.alignment_record(seq), {"trans": None, "seq": seq, "reference_seq": result.reference,
                                                       "failure_score": None, "status": "failed", "reason": reason})
     atomic_write_json(summary_path, summary_payload(result, key, backbone, failed))
-    return AlignStageResult(config.category, out_dir, result, failed, backbone, False, meshes, key)
+    return AlignStageResult(config.category, layout.root, result, failed, backbone, False, meshes, key)
 
 
 def variant_rule(align: AlignConfig, backbone: str, auto: bool) -> tuple[AlignConfig, tuple]:
@@ -182,11 +176,11 @@ def summary_payload(result: CategoryAlignment, key: str, backbone: str, failed: 
         "key": key,
         "reference": result.reference,
         "alpha": result.alpha,
-        "tau": result.tau if math.isfinite(result.tau) else "inf",
+        "tau": result.tau,
         "features": backbone,
         "consensus": result.consensus,
         "reference_scores": result.reference_scores,
-        "variant_scores": [[a, t if math.isfinite(t) else "inf", s] for (a, t), s in result.variant_scores.items()],
+        "variant_scores": [[a, t, s] for (a, t), s in result.variant_scores.items()],
         "failure_score": result.failure_score,
         "loss": result.loss,
         "failed": failed,
@@ -197,7 +191,6 @@ def summary_payload(result: CategoryAlignment, key: str, backbone: str, failed: 
 
 def alignment_from_summary(summary: dict) -> CategoryAlignment:
     """Rebuild a CategoryAlignment from ``summary.json``."""
-    as_float = lambda x: math.inf if x == "inf" else float(x)  # noqa: E731
     return CategoryAlignment(
         reference=summary["reference"],
         reference_from_source={k: np.asarray(v) for k, v in summary["reference_from_source"].items()},
@@ -205,8 +198,8 @@ def alignment_from_summary(summary: dict) -> CategoryAlignment:
         loss=summary["loss"],
         reference_scores=summary["reference_scores"],
         alpha=float(summary["alpha"]),
-        tau=as_float(summary["tau"]),
-        variant_scores={(float(a), as_float(t)): s for a, t, s in summary["variant_scores"]},
+        tau=json_float(summary["tau"]),
+        variant_scores={(float(a), json_float(t)): s for a, t, s in summary["variant_scores"]},
         pairwise={(t, s): np.asarray(T) for t, s, T in summary["pairwise"]},
         consensus=bool(summary.get("consensus", True)),
     )
@@ -214,9 +207,8 @@ def alignment_from_summary(summary: dict) -> CategoryAlignment:
 
 def format_alignment_table(result: AlignStageResult) -> str:
     a = result.alignment
-    tau = "inf" if math.isinf(a.tau) else f"{a.tau:g}"
     lines = [f"category {result.category}: reference {a.reference} (chosen by cycle consistency), features {result.backbone}, "
-             f"alpha={a.alpha:g} tau={tau}" + (" [cached]" if result.cached else ""),
+             f"alpha={a.alpha:g} tau={a.tau:g}" + (" [cached]" if result.cached else ""),
              f"{'sequence':<24} {'failure score (deg)':>19} {'loss':>8}  status  (failure score: median disagreement with the paths through other videos)"]
     rows = sorted(a.failure_score, key=lambda s: -a.failure_score[s])
     for s in rows:

@@ -6,13 +6,15 @@ import json
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import tyro
 
 from uns_pose.align.stage import AlignStageConfig, alignment_from_summary, format_alignment_table, run_align
-from uns_pose.pose.stage import TrainStageConfig, run_train
 from uns_pose.errors import UnsPoseError
 from uns_pose.io import atomic_write_json
+from uns_pose.layout import CategoryLayout
+from uns_pose.pose.stage import TrainStageConfig, run_train
 from uns_pose.reconstruct.prepare import PrepareConfig, format_table, prepare_category
 from uns_pose.reconstruct.sfm import SfmConfig, extract_video_frames, run_sfm, write_sfm_video
 from uns_pose.synthetic.generate import SampleConfig, make_sample
@@ -33,7 +35,7 @@ class Prepare(PrepareConfig):
 
     def main(self) -> None:
         report = prepare_category(self)
-        atomic_write_json(Path(self.out) / self.category / "prepare_config.json", self)
+        atomic_write_json(self.layout.prepare_config, self)
         print(format_table(report))
 
 
@@ -80,7 +82,7 @@ class Align(AlignStageConfig):
 
     def main(self) -> None:
         result = run_align(self)
-        atomic_write_json(Path(self.out) / self.category / "alignment" / "align_config.json", self)
+        atomic_write_json(self.layout.align_config, self)
         print(format_alignment_table(result))
 
 
@@ -90,9 +92,9 @@ class Evaluate:
 
     category: tuple[str, ...] = ("car",)
     """Categories to evaluate (each must have been aligned / trained)."""
-    task: str = "alignment"
-    """``alignment`` or ``pose``."""
-    dataset: str = "sample"
+    task: Literal["alignment", "pose"] = "alignment"
+    """``alignment`` (the ZSP protocol) or ``pose`` (single images)."""
+    dataset: Literal["sample", "pascal3d", "objectnet3d"] = "sample"
     """For ``pose``: ``sample`` (DATA's in-the-wild images), ``pascal3d`` or ``objectnet3d`` (needs --root)."""
     data: Path = Path("sample_data")
     """The data root the alignment was computed from."""
@@ -121,14 +123,15 @@ class Evaluate:
         from uns_pose.data.labels import read_zsp_labels
         from uns_pose.eval.alignment import evaluate_category_alignment, format_evaluation
 
-        labels = read_zsp_labels(self.labels or Path(self.data) / "labels")
+        labels_dir = self.labels or Path(self.data) / "labels"
+        labels = read_zsp_labels(labels_dir)
         results = []
         for category in self.category:
-            summary_path = Path(self.out) / category / "alignment" / "summary.json"
+            summary_path = CategoryLayout(self.out, category).alignment_summary
             if not summary_path.is_file():
                 raise UnsPoseError(f"{summary_path}: no alignment; run python -m uns_pose align --category {category} first")
             if category not in labels:
-                raise UnsPoseError(f"no labels for category {category!r} in {self.labels or Path(self.data) / 'labels'}")
+                raise UnsPoseError(f"no labels for category {category!r} in {labels_dir}")
             alignment = alignment_from_summary(json.loads(summary_path.read_text()))
             results.append(evaluate_category_alignment(category, alignment.reference, alignment.pairwise, labels[category],
                                                        self.references, self.seed, alignment.consensus))
@@ -136,50 +139,37 @@ class Evaluate:
 
     def _pose(self) -> None:
         from uns_pose.data.labels import read_sample_labels
-        from uns_pose.eval.pose import evaluate_wild
+        from uns_pose.data.pascal3d import read_annotations
+        from uns_pose.eval.pose import evaluate_annotated, evaluate_wild, reference_from_label_file
         from uns_pose.pose.checkpoint import load_checkpoint
-        from uns_pose.pose.stage import default_intrinsics, make_estimator
+        from uns_pose.pose.stage import make_estimator
 
+        if self.dataset != "sample" and (self.root is None or self.reference_label is None):
+            raise UnsPoseError(f"--dataset {self.dataset} needs --root DIR and --reference-label PATH (the reference video's label)")
         print("| category | dataset | protocol | n | Acc30 | Acc15 | median (deg) |")
         print("|---|---|---|---|---|---|---|")
         for category in self.category:
-            ckpt = load_checkpoint(Path(self.out) / category / "pose" / "model.pt")
-            estimator = make_estimator(ckpt)
-
-            def predict(image, K, **kw):
-                p = estimator.estimate(image, K, **kw)
-                return p.camera_from_object, p.score
-
+            ckpt = load_checkpoint(CategoryLayout(self.out, category).pose_model)
+            predict = as_predict(make_estimator(ckpt))
             if self.dataset == "sample":
                 sequences, wild = read_sample_labels(Path(self.data) / "labels", category)
-                for protocol in ("ours", "paper"):
-                    r, _, _ = evaluate_wild(predict, wild, sequences[ckpt.template.reference], ckpt.template.center, protocol)
-                    print(f"| {category} | sample | {protocol} | {r.n} | {r.acc30:.1f} | {r.acc15:.1f} | {r.median:.1f} |")
-                continue
-            if self.dataset not in ("pascal3d", "objectnet3d"):
-                raise UnsPoseError(f"dataset {self.dataset!r}: expected 'sample', 'pascal3d' or 'objectnet3d'")
-            if self.root is None or self.reference_label is None:
-                raise UnsPoseError(f"--dataset {self.dataset} needs --root DIR and --reference-label PATH (the reference video's label)")
-            from uns_pose.align.category import rotation_angle_deg, rotation_of
-            from uns_pose.data.images import read_rgb
-            from uns_pose.data.labels import read_uns_obj_pose3d_label, read_zsp_label
-            from uns_pose.data.pascal3d import read_annotations
-            from uns_pose.eval.alignment import AccuracyReport
-
-            if Path(self.reference_label).suffix == ".pt":
-                label = read_uns_obj_pose3d_label(Path(self.reference_label))
+                rows = [(protocol, evaluate_wild(predict, wild, sequences[ckpt.template.reference], ckpt.template.center, protocol)[0])
+                        for protocol in ("ours", "paper")]
             else:
-                label = read_zsp_label(self.reference_label)
-            if label.world_from_canonical is None:
-                raise UnsPoseError(f"{self.reference_label}: no world_from_canonical; cannot map the learned frame to the dataset's")
-            W = rotation_of(label.world_from_canonical)
-            errors = []
-            for obj in read_annotations(self.root, [category]):
-                image = read_rgb(obj.image_path)
-                p = estimator.estimate(image, default_intrinsics(*image.shape[:2]), box=obj.bbox)
-                errors.append(float(rotation_angle_deg(rotation_of(p.camera_from_object) @ W, obj.rotation)))
-            r = AccuracyReport.from_errors(errors)
-            print(f"| {category} | {self.dataset} | GT box | {r.n} | {r.acc30:.1f} | {r.acc15:.1f} | {r.median:.1f} |")
+                learned_from_dataset = reference_from_label_file(self.reference_label)
+                rows = [("GT box", evaluate_annotated(predict, read_annotations(self.root, [category]), learned_from_dataset)[0])]
+            for protocol, r in rows:
+                print(f"| {category} | {self.dataset} | {protocol} | {r.n} | {r.acc30:.1f} | {r.acc15:.1f} | {r.median:.1f} |")
+
+
+def as_predict(estimator):
+    """The ``predict(image, K, **kw) -> (camera_from_learned, score)`` of the evaluation loops."""
+
+    def predict(image, K, **kw):
+        p = estimator.estimate(image, K, **kw)
+        return p.camera_from_object, p.score
+
+    return predict
 
 
 @dataclass(frozen=True)
@@ -189,7 +179,7 @@ class Train(TrainStageConfig):
     def main(self) -> None:
         from uns_pose.cli.rerun_log import RerunTrainLogger
 
-        rrd = self.rerun_out or Path(self.out) / self.category / "pose" / "train.rrd"
+        rrd = self.rerun_out or self.layout.train_recording
         logger = RerunTrainLogger(rrd)
         on_epoch = _sample_epoch_metrics(self) if (Path(self.data) / "labels" / self.category / "wild").is_dir() else None
         ckpt, path = run_train(self, logger=logger, on_epoch=on_epoch)
@@ -209,16 +199,11 @@ def _sample_epoch_metrics(config):
     def on_epoch(epoch, ckpt):
         if ckpt.template.reference not in sequences:
             return {}
-        estimator = make_estimator(ckpt, config.features)
-        report, _, _ = evaluate_wild(lambda im, K, **kw: _as_pair(estimator.estimate(im, K, **kw)), wild[:8],
-                                     sequences[ckpt.template.reference], ckpt.template.center)
+        predict = as_predict(make_estimator(ckpt, config.features))
+        report, _, _ = evaluate_wild(predict, wild[:8], sequences[ckpt.template.reference], ckpt.template.center)
         return {"acc30": report.acc30, "median_deg": report.median}
 
     return on_epoch
-
-
-def _as_pair(prediction):
-    return prediction.camera_from_object, prediction.score
 
 
 @dataclass(frozen=True)
@@ -245,6 +230,6 @@ class Predict:
         if not self.images:
             raise UnsPoseError("no images given; expected one or more image files")
         K = None if self.K is None else np.array([[self.K[0], 0, self.K[2]], [0, self.K[1], self.K[3]], [0, 0, 1.0]])
-        checkpoint = self.checkpoint or Path(self.outputs) / self.category / "pose" / "model.pt"
+        checkpoint = self.checkpoint or CategoryLayout(self.outputs, self.category).pose_model
         for r, path in zip(predict_images(list(self.images), checkpoint, self.out, K), self.images):
             print(f"{path}: score {r['score']:.3f} -> {Path(self.out) / (Path(path).stem + '.json')}")

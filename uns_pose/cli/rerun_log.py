@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from uns_pose.features.neural_mesh import pca_colors
+from uns_pose.features.pca import pca_colors
 
 
 class RerunTrainLogger:

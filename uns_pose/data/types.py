@@ -10,6 +10,14 @@ import numpy as np
 from uns_pose.errors import UnsPoseError
 
 
+def evenly_spaced(total: int, count: int) -> np.ndarray:
+    """(min(count, total),) sorted distinct int64 indices spread evenly over ``range(total)``,
+    first and last included (the frames a stage uses of a video, the views kept of a vertex)."""
+    if total <= 0 or count <= 0:
+        return np.zeros(0, np.int64)
+    return np.unique(np.linspace(0, total - 1, min(count, total)).round().astype(np.int64))
+
+
 @dataclass(frozen=True)
 class Frame:
     """One frame of a video; images are read lazily through :class:`Video`.
@@ -66,6 +74,10 @@ class Video:
     def image_sizes(self) -> np.ndarray:
         """(N, 2) (H, W) per frame."""
         return np.array([f.image_size for f in self.frames], dtype=np.int64)
+
+    def evenly_spaced_frames(self, count: int) -> np.ndarray:
+        """Indices of ``count`` frames spread evenly over the video (all of them if it is shorter)."""
+        return evenly_spaced(len(self.frames), count)
 
     def image(self, index: int) -> np.ndarray:
         """(H, W, 3) uint8 RGB of frame ``index``."""

@@ -7,8 +7,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from uns_pose.align.category import rotation_angle_deg, rotation_of, transforms_for_reference
+from uns_pose.align.category import transforms_for_reference
 from uns_pose.data.labels import SequenceLabel
+from uns_pose.geometry.transforms import rotation_angle_deg, rotation_of
 
 
 @dataclass(frozen=True)

@@ -2,18 +2,26 @@
 mapped to the ground-truth frame only through the reference video's label (as the paper does).
 
 Protocols: ``ours`` — nothing but the image and its intrinsics; ``paper`` — the ground-truth box
-(from the visible-object mask) and translation, as the official code uses them."""
+(from the visible-object mask) and translation, as the official code uses them; ``GT box`` (PASCAL3D+
+and ObjectNet3D, which have no intrinsics) — the annotated box and a 55-degree default camera.
+
+``predict(image, K, box=None, translation=None) -> (camera_from_learned (4, 4), score)`` is what every
+loop here calls, so any estimator (ours, a baseline) is evaluated the same way."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import cv2
 import numpy as np
 
-from uns_pose.align.category import rotation_angle_deg, rotation_of
 from uns_pose.data.images import read_rgb
-from uns_pose.data.labels import ImagePoseLabel, SequenceLabel
+from uns_pose.data.labels import ImagePoseLabel, SequenceLabel, read_uns_obj_pose3d_label, read_zsp_label
+from uns_pose.data.pascal3d import AnnotatedObject
 from uns_pose.errors import UnsPoseError
 from uns_pose.eval.alignment import AccuracyReport
+from uns_pose.geometry.cameras import default_intrinsics
+from uns_pose.geometry.transforms import rotation_angle_deg, rotation_of, similarity_scale
 
 
 def learned_to_true(reference_label: SequenceLabel) -> np.ndarray:
@@ -36,8 +44,7 @@ def paper_protocol_inputs(label: ImagePoseLabel, learned_from_object: np.ndarray
     ys, xs = np.nonzero(mask > 127)
     box = (xs.min(), ys.min(), xs.max() + 1, ys.max() + 1)
     M = label.camera_from_object @ np.linalg.inv(learned_from_object)  # similarity: camera <- learned, scale 1/s
-    scale = np.cbrt(np.linalg.det(learned_from_object[:3, :3]))
-    translation = scale * (M[:3, :3] @ template_center + M[:3, 3])
+    translation = similarity_scale(learned_from_object) * (M[:3, :3] @ template_center + M[:3, 3])
     return box, translation
 
 
@@ -58,3 +65,27 @@ def evaluate_wild(predict, labels: list[ImagePoseLabel], reference_label: Sequen
         errors.append(rotation_error(T, label, learned_from_object))
         scores.append(score)
     return AccuracyReport.from_errors(errors), errors, scores
+
+
+def reference_from_label_file(path: Path) -> np.ndarray:
+    """(4, 4) ``world_from_canonical`` of the reference video from its label: the paper's hand
+    label (``tform_obj.pt``) or a sample-style JSON; it maps the learned frame to the dataset's."""
+    path = Path(path)
+    label = read_uns_obj_pose3d_label(path) if path.suffix == ".pt" else read_zsp_label(path)
+    if label.world_from_canonical is None:
+        raise UnsPoseError(f"{path}: no world_from_canonical; cannot map the learned frame to the dataset's")
+    return label.world_from_canonical
+
+
+def evaluate_annotated(predict, objects: list[AnnotatedObject], learned_from_dataset: np.ndarray) -> tuple[AccuracyReport, list[float]]:
+    """PASCAL3D+ / ObjectNet3D: rotation error of every annotated object, given its box.
+
+    ``learned_from_dataset`` (4, 4): the reference video's ``world_from_canonical``. Returns the
+    accuracy and the errors in the order of ``objects``."""
+    W = rotation_of(learned_from_dataset)
+    errors = []
+    for obj in objects:
+        image = read_rgb(obj.image_path)
+        T, _ = predict(image, default_intrinsics(*image.shape[:2]), box=obj.bbox)
+        errors.append(float(rotation_angle_deg(rotation_of(T) @ W, obj.rotation)))
+    return AccuracyReport.from_errors(errors), errors

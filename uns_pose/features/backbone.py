@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal, get_args
 
 import numpy as np
 import torch
@@ -14,14 +15,15 @@ from uns_pose.features.dinov2 import DinoV2, find_weights, load_dinov2
 from uns_pose.features.offline import DIM as OFFLINE_DIM
 from uns_pose.features.offline import offline_descriptors
 
-BACKBONES = ("auto", "dinov2_s", "dinov2_b", "offline")
+Backbone = Literal["auto", "dinov2_s", "dinov2_b", "offline"]
+BACKBONES: tuple[str, ...] = get_args(Backbone)
 
 
 @dataclass(frozen=True)
 class FeatureConfig:
     """Dense features for neural meshes."""
 
-    features: str = "auto"
+    features: Backbone = "auto"
     """``dinov2_s``, ``dinov2_b``, ``offline``, or ``auto`` (DINOv2-S if its weights can be had, else offline)."""
     weights: Path | None = None
     """An official DINOv2 checkpoint (``dinov2_vits14_pretrain.pth``); else the torch hub cache or the official URL."""
@@ -33,7 +35,7 @@ class FeatureConfig:
     """Frames per backbone batch."""
     bf16: bool = False
     """bfloat16 autocast on CPU (faster on recent CPUs, slightly different numbers)."""
-    device: str = "auto"
+    device: Literal["auto", "cpu", "cuda"] = "auto"
     """``cpu``, ``cuda`` or ``auto`` (CUDA when present)."""
 
 

@@ -136,9 +136,10 @@ class DinoV2(nn.Module):
         return tokens.transpose(1, 2).reshape(B, self.embed_dim, H // PATCH, W // PATCH)
 
 
-def find_weights(arch: str, weights: Path | None = None, *, allow_download: bool = True) -> Path | dict | None:
+def find_weights(arch: str, weights: Path | None = None) -> Path | dict | None:
     """Where the official checkpoint is: ``weights`` if given (must exist), else the torch hub
-    cache, else — on a connected machine — the official URL (downloaded into the hub cache).
+    cache, else — on a connected machine, unless ``UNS_POSE_OFFLINE`` is set — the official URL
+    (downloaded into the hub cache).
     Returns a path, a loaded state dict, or None if none can be had."""
     spec = ARCHS[arch]
     if weights is not None:
@@ -148,7 +149,7 @@ def find_weights(arch: str, weights: Path | None = None, *, allow_download: bool
     cached = Path(torch.hub.get_dir()) / "checkpoints" / spec["file"]
     if cached.is_file():
         return cached
-    if not allow_download or os.environ.get("UNS_POSE_OFFLINE"):
+    if os.environ.get("UNS_POSE_OFFLINE"):
         return None
     previous = socket.getdefaulttimeout()
     socket.setdefaulttimeout(10)
@@ -172,11 +173,4 @@ def load_dinov2(arch: str, source: Path | dict) -> DinoV2:
     return model.eval()
 
 
-def grid_size(image_size: int) -> int:
-    """Patches per side for a square input of ``image_size`` px (448 -> 32)."""
-    if image_size % PATCH:
-        raise UnsPoseError(f"image_size {image_size}: expected a multiple of {PATCH}")
-    return image_size // PATCH
-
-
-__all__ = ["DinoV2", "find_weights", "grid_size", "load_dinov2"]
+__all__ = ["DinoV2", "find_weights", "load_dinov2"]

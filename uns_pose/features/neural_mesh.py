@@ -13,16 +13,17 @@ import io
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from uns_pose.data.types import Video
+from uns_pose.data.types import Video, evenly_spaced
 from uns_pose.errors import UnsPoseError
 from uns_pose.features.backbone import FeatureExtractor
+from uns_pose.geometry.crop import crop_around_mask
 from uns_pose.geometry.rasterizer import rasterize
+from uns_pose.geometry.transforms import grid_intrinsics, to_screen
 from uns_pose.io import atomic_write_bytes
 
 
@@ -80,36 +81,6 @@ class NeuralMesh:
             return NeuralMesh(str(z["sequence"]), z["vertices"], z["faces"], z["features"], z["valid"], z["view_ids"], str(z["backbone"]))
 
 
-def pca_colors(features: np.ndarray) -> np.ndarray:
-    """(V, 3) uint8 colours from the first three principal components of (V, C) features.
-
-    Fit on the features of several meshes stacked together, so that similar features get similar
-    colours across meshes (the feature-PCA view of the inspector and the training recording)."""
-    x = features - features.mean(0)
-    _, _, Vt = np.linalg.svd(x, full_matrices=False)
-    p = x @ Vt[:3].T
-    p = (p - p.min(0)) / np.maximum(p.max(0) - p.min(0), 1e-9)
-    return (p * 255).astype(np.uint8)
-
-
-def crop_around_mask(image: np.ndarray, mask: np.ndarray, K: np.ndarray, size: int, margin: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Square crop centred on the mask's bounding box, resized to ``size``.
-
-    Returns the (size, size, 3) crop, its (size, size) mask, and the (3, 3) intrinsics of the crop."""
-    ys, xs = np.nonzero(mask >= 0.5)
-    if len(xs) == 0:
-        h, w = mask.shape
-        cx, cy, side = w / 2, h / 2, max(h, w)
-    else:
-        x0, x1, y0, y1 = xs.min(), xs.max() + 1, ys.min(), ys.max() + 1
-        cx, cy, side = (x0 + x1) / 2, (y0 + y1) / 2, max(x1 - x0, y1 - y0) * margin
-    s = size / side
-    A = np.array([[s, 0, size / 2 - s * cx], [0, s, size / 2 - s * cy]])
-    crop = cv2.warpAffine(image, A, (size, size), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
-    crop_mask = cv2.warpAffine(mask.astype(np.float32), A, (size, size), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
-    return crop, crop_mask, np.vstack([A, [0, 0, 1]]) @ K
-
-
 def visible_vertices(vertices_cam: torch.Tensor, faces: torch.Tensor, K: torch.Tensor, grid: int) -> tuple[torch.Tensor, torch.Tensor]:
     """Vertices visible at a g x g grid and their grid coordinates.
 
@@ -118,14 +89,73 @@ def visible_vertices(vertices_cam: torch.Tensor, faces: torch.Tensor, K: torch.T
     Returns:
         visible (V,) bool and uv (V, 2) continuous grid coordinates.
     """
-    z = vertices_cam[:, 2:3]
-    uv = (vertices_cam @ K.T)[:, :2] / z.clamp(min=1e-6)
-    frags = rasterize(torch.cat([uv, z], 1), faces, (grid, grid))
+    screen = to_screen(vertices_cam, K)
+    uv, z = screen[:, :2], screen[:, 2]
+    frags = rasterize(screen, faces, (grid, grid))
     winners = frags.face_index[frags.mask]
     visible = torch.zeros(len(vertices_cam), dtype=torch.bool)
     visible[faces[winners].reshape(-1)] = True
-    inside = (uv[:, 0] >= 0) & (uv[:, 0] < grid) & (uv[:, 1] >= 0) & (uv[:, 1] < grid) & (z[:, 0] > 0)
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] < grid) & (uv[:, 1] >= 0) & (uv[:, 1] < grid) & (z > 0)
     return visible & inside, uv
+
+
+def sample_grid(feature_map: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
+    """Bilinear features (P, C) of a (C, G, G) map at continuous grid coordinates uv (P, 2), cell
+    centres at (u + 0.5, v + 0.5) (``grid_sample`` with ``align_corners=False``)."""
+    G = feature_map.shape[-1]
+    norm = (uv / G) * 2 - 1
+    return F.grid_sample(feature_map[None], norm[None, None], mode="bilinear", align_corners=False)[0, :, 0].T
+
+
+def gather_views(video: Video, vertices: np.ndarray, faces: np.ndarray, extractor: FeatureExtractor, frames: np.ndarray,
+                 *, progress: bool = False) -> list[list[tuple[int, torch.Tensor]]]:
+    """Per vertex, the (frame index, (D,) feature) of every frame in ``frames`` that sees it.
+
+    Each frame is cropped around its mask, the backbone gives a g x g grid, and a vertex visible
+    at that grid receives the bilinearly sampled feature at its projection."""
+    size = extractor.config.image_size
+    verts = torch.tensor(vertices, dtype=torch.float32)
+    faces_t = torch.tensor(faces, dtype=torch.long)
+    per_vertex: list[list[tuple[int, torch.Tensor]]] = [[] for _ in range(len(vertices))]
+    batches = [frames[i : i + extractor.config.batch_size] for i in range(0, len(frames), extractor.config.batch_size)]
+    for batch in tqdm(batches, desc=f"features {video.sequence}", unit="batch", disable=not progress, leave=False):
+        crops, masks, Ks = zip(*(crop_around_mask(video.image(j), video.mask(j), video.frames[j].K, size, extractor.config.crop_margin)
+                                 for j in batch))
+        feats = extractor(np.stack(crops), np.stack(masks))  # (B, D, g, g)
+        grid = feats.shape[-1]
+        for b, j in enumerate(batch):
+            T = torch.tensor(video.frames[j].camera_from_world, dtype=torch.float32)
+            K_grid = grid_intrinsics(torch.tensor(Ks[b], dtype=torch.float32), size, grid)
+            visible, uv = visible_vertices(verts @ T[:3, :3].T + T[:3, 3], faces_t, K_grid, grid)
+            idx = torch.nonzero(visible).squeeze(1)
+            if idx.numel() == 0:
+                continue
+            sampled = sample_grid(feats[b], uv[idx])
+            for k, v in enumerate(idx.tolist()):
+                per_vertex[v].append((int(j), sampled[k]))
+    return per_vertex
+
+
+def keep_views(per_vertex: list[list[tuple[int, torch.Tensor]]], max_views: int, dim: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """At most ``max_views`` views per vertex, evenly spaced over its visible frames, packed.
+
+    Returns features (V, M, D) float32 (zeros where not valid), valid (V, M) bool, view_ids (V, M) int32 (-1: none)."""
+    features = np.zeros((len(per_vertex), max_views, dim), np.float32)
+    valid = np.zeros((len(per_vertex), max_views), bool)
+    view_ids = np.full((len(per_vertex), max_views), -1, np.int32)
+    for v, views in enumerate(per_vertex):
+        for m, p in enumerate(evenly_spaced(len(views), max_views)):
+            view_ids[v, m], f = views[p]
+            features[v, m] = f.numpy()
+            valid[v, m] = True
+    return features, valid, view_ids
+
+
+def standardize_views(features: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Each channel of the valid views (V, M, D) to zero mean and unit variance over the video."""
+    flat = features[valid]
+    mean, std = flat.mean(0), flat.std(0) + 1e-6
+    return np.where(valid[..., None], (features - mean) / std, 0.0)
 
 
 def build_neural_mesh(video: Video, vertices: np.ndarray, faces: np.ndarray, extractor: FeatureExtractor,
@@ -133,48 +163,12 @@ def build_neural_mesh(video: Video, vertices: np.ndarray, faces: np.ndarray, ext
     """Project ``video``'s frames' features onto its mesh (vertices (V, 3) world, faces (F, 3))."""
     if len(vertices) < 4:
         raise UnsPoseError(f"sequence {video.sequence}: mesh has {len(vertices)} vertices, expected at least 4")
-    size = extractor.config.image_size
-    frames = np.unique(np.linspace(0, len(video) - 1, min(config.max_frames, len(video))).round().astype(int))
-    verts = torch.tensor(vertices, dtype=torch.float32)
-    faces_t = torch.tensor(faces, dtype=torch.long)
-    per_vertex: list[list[tuple[int, torch.Tensor]]] = [[] for _ in range(len(vertices))]
-    batches = [frames[i : i + extractor.config.batch_size] for i in range(0, len(frames), extractor.config.batch_size)]
-    for batch in tqdm(batches, desc=f"features {video.sequence}", unit="batch", disable=not progress, leave=False):
-        crops, masks, Ks = zip(*(crop_around_mask(video.image(j), video.mask(j), video.frames[j].K, size, extractor.config.crop_margin) for j in batch))
-        feats = extractor(np.stack(crops), np.stack(masks))  # (B, D, g, g)
-        grid = feats.shape[-1]
-        for b, j in enumerate(batch):
-            T = torch.tensor(video.frames[j].camera_from_world, dtype=torch.float32)
-            K = torch.tensor(Ks[b], dtype=torch.float32)
-            K_grid = torch.diag(torch.tensor([grid / size, grid / size, 1.0])) @ K
-            cam = verts @ T[:3, :3].T + T[:3, 3]
-            visible, uv = visible_vertices(cam, faces_t, K_grid, grid)
-            idx = torch.nonzero(visible).squeeze(1)
-            if idx.numel() == 0:
-                continue
-            # grid_sample coordinates: cell centres at (u + 0.5) -> normalised [-1, 1] with align_corners=False.
-            norm = (uv[idx] / grid) * 2 - 1
-            sampled = F.grid_sample(feats[b : b + 1], norm[None, None], mode="bilinear", align_corners=False)[0, :, 0].T
-            for k, v in enumerate(idx.tolist()):
-                per_vertex[v].append((int(j), sampled[k]))
-    M, D = config.max_views_per_vertex, extractor.dim
-    features = np.zeros((len(vertices), M, D), np.float32)
-    valid = np.zeros((len(vertices), M), bool)
-    view_ids = np.full((len(vertices), M), -1, np.int32)
-    for v, views in enumerate(per_vertex):
-        if not views:
-            continue
-        pick = np.unique(np.linspace(0, len(views) - 1, min(M, len(views))).round().astype(int))
-        for m, p in enumerate(pick):
-            view_ids[v, m], f = views[p]
-            features[v, m] = f.numpy()
-            valid[v, m] = True
+    per_vertex = gather_views(video, vertices, faces, extractor, video.evenly_spaced_frames(config.max_frames), progress=progress)
+    features, valid, view_ids = keep_views(per_vertex, config.max_views_per_vertex, extractor.dim)
     if not valid.any():
         raise UnsPoseError(f"sequence {video.sequence}: no mesh vertex is visible in any frame (do the cameras match the mesh?)")
     if config.standardize:
-        flat = features[valid]
-        mean, std = flat.mean(0), flat.std(0) + 1e-6
-        features = np.where(valid[..., None], (features - mean) / std, 0.0)
+        features = standardize_views(features, valid)
     if not np.isfinite(features).all():
         raise UnsPoseError(f"sequence {video.sequence}: non-finite (NaN) vertex features")
     return NeuralMesh(video.sequence, np.asarray(vertices, np.float64), np.asarray(faces, np.int64), features.astype(np.float16),

@@ -100,6 +100,13 @@ def project_points(
     return pix[..., :2], depth
 
 
+def default_intrinsics(height: int, width: int, fov_degrees: float = 55.0) -> np.ndarray:
+    """(3, 3) K for an image without calibration: principal point at the centre, square pixels and
+    the given horizontal field of view (55 degrees: a phone camera's main lens, roughly)."""
+    f = width / 2 / np.tan(np.deg2rad(fov_degrees) / 2)
+    return np.array([[f, 0, width / 2], [0, f, height / 2], [0, 0, 1.0]])
+
+
 def camera_centers(camera_from_world: np.ndarray) -> np.ndarray:
     """(..., 4, 4) extrinsics -> (..., 3) camera centres in world coordinates, ``-R^T t``."""
     R = camera_from_world[..., :3, :3]

@@ -18,7 +18,7 @@ from tqdm import tqdm
 
 from uns_pose.data.types import Video
 from uns_pose.features.backbone import FeatureExtractor
-from uns_pose.features.neural_mesh import crop_around_mask
+from uns_pose.geometry.crop import crop_around_mask
 
 
 @dataclass
@@ -66,8 +66,7 @@ def build_training_frames(videos: list[Video], reference_from_source: dict[str, 
     for video in tqdm(videos, desc="backbone features", unit="video", disable=not progress):
         canonical_from_world = reference_from_source[video.sequence]
         world_from_canonical = np.linalg.inv(canonical_from_world)
-        picks = np.unique(np.linspace(0, len(video) - 1, min(frames_per_video, len(video))).round().astype(int))
-        for j in picks:
+        for j in video.evenly_spaced_frames(frames_per_video):
             crop, crop_mask, K = crop_around_mask(video.image(j), video.mask(j), video.frames[j].K, size, extractor.config.crop_margin)
             var = appearance_variants(crop, variants, rng)
             # No mask: a test image has none, so the mask-derived cues of the offline descriptor stay off.

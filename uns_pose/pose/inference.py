@@ -21,8 +21,9 @@ import torch
 import torch.nn.functional as F
 
 from uns_pose.features.backbone import FeatureExtractor
-from uns_pose.features.neural_mesh import crop_around_mask
+from uns_pose.geometry.crop import box_mask, crop_around_mask
 from uns_pose.geometry.rasterizer import interpolate, rasterize
+from uns_pose.geometry.transforms import grid_intrinsics, look_at, rotation_angle_deg, to_screen
 from uns_pose.pose.config import PoseInferenceConfig
 from uns_pose.pose.model import NeuralMeshPoseModel
 from uns_pose.pose.template import Template
@@ -30,21 +31,25 @@ from uns_pose.pose.template import Template
 
 @dataclass(frozen=True)
 class PosePrediction:
-    """camera_from_object (4, 4) rigid, canonical frame -> camera (OpenCV); K (3, 3) of the input
-    image; score in [-1, 1] (-1: no object found); foreground (H, W) float map; box (x0, y0, x1, y1)."""
+    """One image's pose.
+
+    Attributes:
+        camera_from_object: (4, 4) rigid, canonical frame -> camera (OpenCV).
+        K: (3, 3) intrinsics of the input image.
+        score: render-and-compare score in [-1, 1]; -1: no object found (then the pose is the identity).
+        box: (x0, y0, x1, y1) pixels of the object the detector found (or the one given), None if none.
+        timings: seconds per step (detect, features, template_matching, refine).
+    """
 
     camera_from_object: np.ndarray
     K: np.ndarray
     score: float
-    foreground: np.ndarray
     box: tuple | None
     timings: dict
 
 
 def grid_rotations(up: np.ndarray, config: PoseInferenceConfig) -> torch.Tensor:
     """(N, 3, 3) camera_from_canonical rotations of the pose grid (camera looking at the origin)."""
-    from uns_pose.synthetic.generate import look_at
-
     up = up / np.linalg.norm(up)
     x = np.cross(up, [1.0, 0, 0]) if abs(up[0]) < 0.9 else np.cross(up, [0, 1.0, 0])
     x /= np.linalg.norm(x)
@@ -64,10 +69,7 @@ def render_features(template_vertices: torch.Tensor, faces: torch.Tensor, vertex
 
     template_vertices (V, 3) canonical (centred); R (3, 3), t (3,): camera_from_canonical; K at grid px.
     Differentiable in R, t and the vertex features (through the winning face's barycentrics)."""
-    cam = template_vertices @ R.T + t
-    z = cam[:, 2:3]
-    uv = (cam @ K.T)[:, :2] / z.clamp(min=1e-6)
-    frags = rasterize(torch.cat([uv, z], 1), faces, (grid, grid))
+    frags = rasterize(to_screen(template_vertices @ R.T + t, K), faces, (grid, grid))
     feats = F.normalize(interpolate(frags, faces, vertex_features), dim=-1)
     return feats.permute(2, 0, 1), frags.mask
 
@@ -129,26 +131,14 @@ class PoseEstimator:
         ``box`` (x0, y0, x1, y1) and ``translation`` (camera coordinates of the template centre) are
         only for the paper's protocol (ground-truth crop and translation); leave them None otherwise."""
         timings = {}
-        h, w = image.shape[:2]
         t0 = time.perf_counter()
-        foreground_full = np.zeros((h, w), np.float32)
         if box is None:
-            # Pass 1 on the whole (letterboxed) image, pass 2 on a crop around what pass 1 found:
-            # the object is seen at the scale it was trained at, and the box tightens.
-            region = np.ones((h, w), np.float32)
-            for margin in (1.0, self.config.crop_margin * 1.25):
-                foreground_full, box = self._detect(image, K, region, margin)
-                if box is None:
-                    timings["detect"] = time.perf_counter() - t0
-                    return PosePrediction(np.eye(4), K, -1.0, foreground_full, None, timings)
-                region = np.zeros((h, w), np.float32)
-                region[int(box[1]) : int(box[3]), int(box[0]) : int(box[2])] = 1
+            box = self.locate(image, K)
         timings["detect"] = time.perf_counter() - t0
+        if box is None:
+            return PosePrediction(np.eye(4), K, -1.0, None, timings)
         t0 = time.perf_counter()
-        box_mask = np.zeros((h, w), np.float32)
-        x0, y0, x1, y1 = (int(round(v)) for v in box)
-        box_mask[max(y0, 0) : max(y1, y0 + 1), max(x0, 0) : max(x1, x0 + 1)] = 1
-        crop, crop_mask, K_crop = crop_around_mask(image, box_mask, K, self.size, self.config.crop_margin)
+        crop, _, K_crop = crop_around_mask(image, box_mask(box, *image.shape[:2]), K, self.size, self.config.crop_margin)
         F_map = self.features(crop, None)
         timings["features"] = time.perf_counter() - t0
         t0 = time.perf_counter()
@@ -157,42 +147,62 @@ class PoseEstimator:
         candidates = distinct_best(scores, self.rotations, self.config.refine_candidates)
         timings["template_matching"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        K_grid = torch.tensor(np.diag([self.grid / self.size, self.grid / self.size, 1.0]) @ K_crop, dtype=torch.float32)
-        if translation is None:
-            # The box centre at the nominal depth, rescaled to this crop's focal length.
-            depth = self.depth_nominal * float(K_grid[0, 0]) / float(self.K_nominal[0, 0])
-            center = torch.linalg.solve(K_grid, torch.tensor([self.grid / 2, self.grid / 2, 1.0])) * depth
-        else:
-            center = torch.tensor(translation, dtype=torch.float32)
-        bg = torch.einsum("cij,bc->bij", F_map, self.background_f).amax(0).detach()
-        # Coarse to fine: a few steps from each candidate, the rest from the best of them.
-        short = max(self.config.refine_steps // 4, 1) if len(candidates) > 1 else 0
-        results = [self._refine(F_map, bg, self.rotations[k], center, K_grid, translation is None, short) for k in candidates] \
-            if short else [(0.0, self.rotations[candidates[0]], center)]
-        _, R, t = max(results, key=lambda r: r[0])
-        score, R, t = self._refine(F_map, bg, R, t, K_grid, translation is None, self.config.refine_steps - short)
+        K_grid = torch.tensor(grid_intrinsics(K_crop, self.size, self.grid), dtype=torch.float32)
+        score, R, t = self._refine_candidates(F_map, candidates, K_grid, translation)
         timings["refine"] = time.perf_counter() - t0
         camera_from_object = np.eye(4)
         camera_from_object[:3, :3] = R.double().numpy()
         # The template was centred: x_cam = R (x - c) + t.
         camera_from_object[:3, 3] = t.double().numpy() - R.double().numpy() @ self.template.center
-        return PosePrediction(camera_from_object, K, score, foreground_full, tuple(float(v) for v in box), timings)
+        return PosePrediction(camera_from_object, K, score, tuple(float(v) for v in box), timings)
 
-    def _detect(self, image: np.ndarray, K: np.ndarray, region: np.ndarray, margin: float):
-        """Foreground log-odds in image pixels (H, W) and the box of its largest positive component
-        (None if too small), looking at a crop around ``region`` (H, W) with ``margin``."""
+    def locate(self, image: np.ndarray, K: np.ndarray) -> tuple | None:
+        """The object's box (x0, y0, x1, y1) in ``image`` (H, W, 3), or None when there is none.
+
+        Pass 1 looks at the whole (letterboxed) image, pass 2 at a crop around what pass 1 found:
+        the object is then seen at the scale it was trained at, and the box tightens."""
+        h, w = image.shape[:2]
+        region = np.ones((h, w), np.float32)
+        box = None
+        for margin in (1.0, self.config.crop_margin * 1.25):
+            box = self._detect(image, K, region, margin)
+            if box is None:
+                return None
+            region = box_mask(box, h, w)
+        return box
+
+    def _refine_candidates(self, F_map: torch.Tensor, candidates: list[int], K_grid: torch.Tensor,
+                           translation: np.ndarray | None) -> tuple[float, torch.Tensor, torch.Tensor]:
+        """Coarse to fine: a few Adam steps from each candidate grid pose, the rest from the best of
+        them. The start position is the crop centre at the nominal depth (rescaled to this crop's
+        focal length) unless ``translation`` is given. Returns (score, R (3, 3), t (3,))."""
+        if translation is None:
+            depth = self.depth_nominal * float(K_grid[0, 0]) / float(self.K_nominal[0, 0])
+            center = torch.linalg.solve(K_grid, torch.tensor([self.grid / 2, self.grid / 2, 1.0])) * depth
+        else:
+            center = torch.tensor(translation, dtype=torch.float32)
+        free = translation is None
+        bg = torch.einsum("cij,bc->bij", F_map, self.background_f).amax(0).detach()
+        short = max(self.config.refine_steps // 4, 1) if len(candidates) > 1 else 0
+        results = [self._refine(F_map, bg, self.rotations[k], center, K_grid, free, short) for k in candidates] \
+            if short else [(0.0, self.rotations[candidates[0]], center)]
+        _, R, t = max(results, key=lambda r: r[0])
+        return self._refine(F_map, bg, R, t, K_grid, free, self.config.refine_steps - short)
+
+    def _detect(self, image: np.ndarray, K: np.ndarray, region: np.ndarray, margin: float) -> tuple | None:
+        """The box of the largest component where the foreground log-odds, mapped back to image
+        pixels, are positive (None if too small), looking at a crop around ``region`` (H, W)."""
         h, w = image.shape[:2]
         crop, _, K_crop = crop_around_mask(image, region, K, self.size, margin)
         margin_map = self.foreground(self.features(crop, None)).numpy().astype(np.float32)
-        scale = self.grid / self.size
-        A_grid = np.diag([scale, scale]) @ (K_crop @ np.linalg.inv(K))[:2]  # image px -> grid cells
+        A_grid = (grid_intrinsics(K_crop, self.size, self.grid) @ np.linalg.inv(K))[:2]  # image px -> grid cells
         full = cv2.warpAffine(margin_map, cv2.invertAffineTransform(A_grid), (w, h), flags=cv2.INTER_LINEAR, borderValue=-1.0)
         n, _, stats, _ = cv2.connectedComponentsWithStats((full > 0).astype(np.uint8))
         if n <= 1 or stats[1:, cv2.CC_STAT_AREA].max() < self.config.min_foreground * h * w:
-            return full, None
+            return None
         k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
         x, y, bw, bh = stats[k, :4]
-        return full, (float(x), float(y), float(x + bw), float(y + bh))
+        return float(x), float(y), float(x + bw), float(y + bh)
 
     def _refine(self, F_map, bg, R0, center, K_grid, free_translation: bool, steps: int):
         """Adam on (rotation vector, image-plane shift, log depth) from a pose (R0, center) -> (score, R, t)."""
@@ -233,12 +243,8 @@ def distinct_best(scores: torch.Tensor, rotations: torch.Tensor, k: int, min_ang
     """Indices of the ``k`` best-scoring grid poses at least ``min_angle`` degrees apart."""
     picked: list[int] = []
     for i in torch.argsort(scores, descending=True).tolist():
-        if all(_angle(rotations[i], rotations[j]) >= min_angle for j in picked):
+        if all(rotation_angle_deg(rotations[i], rotations[j]) >= min_angle for j in picked):
             picked.append(i)
         if len(picked) == k:
             break
     return picked
-
-
-def _angle(A: torch.Tensor, B: torch.Tensor) -> float:
-    return float(torch.rad2deg(torch.arccos(((A * B).sum() - 1).div(2).clamp(-1, 1))))

@@ -10,6 +10,7 @@ import torch.nn.functional as F
 from torch import nn
 from tqdm import tqdm
 
+from uns_pose.geometry.transforms import rotation_of
 from uns_pose.pose.config import PoseTrainConfig
 from uns_pose.pose.data import TrainingFrames
 from uns_pose.pose.model import Bottleneck, ImageStem
@@ -40,8 +41,7 @@ def train_regressor(frames: TrainingFrames, backbone_dim: int, use_stem: bool, c
     rng = np.random.default_rng(config.seed)
     model = RotationRegressor(backbone_dim, use_stem=use_stem)
     opt = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-    M = frames.camera_from_canonical[:, :3, :3]
-    targets = torch.tensor(M / np.cbrt(np.linalg.det(M))[:, None, None], dtype=torch.float32)
+    targets = torch.tensor(rotation_of(frames.camera_from_canonical), dtype=torch.float32)
     n = len(frames.K)
     for epoch in tqdm(range(config.epochs), desc="regression baseline", unit="epoch", disable=not progress):
         model.train()

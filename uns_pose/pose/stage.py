@@ -6,7 +6,6 @@ import json
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from uns_pose.align.stage import AlignStageConfig, AlignStageResult, run_align
@@ -14,11 +13,13 @@ from uns_pose.data.co3d import read_category
 from uns_pose.data.images import read_rgb, write_png
 from uns_pose.errors import UnsPoseError
 from uns_pose.features.backbone import FeatureConfig, make_extractor
+from uns_pose.geometry.cameras import default_intrinsics
 from uns_pose.io import atomic_write_json, config_key, to_jsonable
 from uns_pose.pose.checkpoint import PoseCheckpoint, load_checkpoint, save_checkpoint
 from uns_pose.pose.config import PoseInferenceConfig, PoseTrainConfig
 from uns_pose.pose.data import build_training_frames
-from uns_pose.pose.inference import PoseEstimator, PosePrediction
+from uns_pose.pose.inference import PoseEstimator
+from uns_pose.pose.overlay import draw_overlay
 from uns_pose.pose.template import load_template
 from uns_pose.pose.train import TrainLogger, train_pose_model
 
@@ -51,14 +52,10 @@ def prepare_training(config: TrainStageConfig, *, aligned: AlignStageResult | No
     videos = [v for v in read_category(Path(config.data), config.category).videos if v.sequence in alignment.reference_from_source]
     size = pose_image_size(aligned.backbone, config.pose_image_size)
     extractor = make_extractor(replace(config.features, features=aligned.backbone, image_size=size))
-    template = load_template(Path(config.data), Path(config.out), config.category)
+    template = load_template(Path(config.data), config.layout)
     frames = build_training_frames(videos, alignment.reference_from_source, extractor, config.train.frames_per_video,
                                    config.train.augment_variants, config.train.seed, progress=progress)
     return frames, template, extractor
-
-
-def model_path(config: TrainStageConfig) -> Path:
-    return Path(config.out) / config.category / "pose" / "model.pt"
 
 
 def train_key(config: TrainStageConfig, alignment_key: str) -> str:
@@ -82,10 +79,10 @@ def run_train(config: TrainStageConfig, *, logger: TrainLogger | None = None, on
     model = train_pose_model(frames, template, extractor.dim, use_stem, config.train, logger=logger,
                              on_epoch=None if on_epoch is None else wrap, progress=progress)
     ckpt = PoseCheckpoint(model, template, extractor.name, extractor.dim, use_stem, size, config.category, to_jsonable(config.train))
-    path = model_path(config)
-    save_checkpoint(path, ckpt)
-    atomic_write_json(path.parent / "train_config.json", {"key": train_key(config, aligned.key), "config": config})
-    return ckpt, path
+    layout = config.layout
+    save_checkpoint(layout.pose_model, ckpt)
+    atomic_write_json(layout.train_record, {"key": train_key(config, aligned.key), "config": config})
+    return ckpt, layout.pose_model
 
 
 def load_or_train(config: TrainStageConfig, *, aligned: AlignStageResult | None = None,
@@ -94,8 +91,8 @@ def load_or_train(config: TrainStageConfig, *, aligned: AlignStageResult | None 
 
     Returns (checkpoint, path, cached)."""
     aligned = aligned or run_align(config, progress=progress)
-    path = model_path(config)
-    record = path.parent / "train_config.json"
+    layout = config.layout
+    path, record = layout.pose_model, layout.train_record
     if not config.force and path.is_file() and record.is_file():
         try:
             cached = json.loads(record.read_text()).get("key") == train_key(config, aligned.key)
@@ -113,35 +110,6 @@ def make_estimator(ckpt: PoseCheckpoint, features: FeatureConfig = FeatureConfig
     if extractor.name != ckpt.backbone:
         raise UnsPoseError(f"checkpoint was trained on {ckpt.backbone} features, but {extractor.name} is what loads here")
     return PoseEstimator(ckpt.model, ckpt.template, extractor, ckpt.use_stem, config)
-
-
-def default_intrinsics(height: int, width: int, fov_degrees: float = 55.0) -> np.ndarray:
-    """K for an image without calibration: principal point at the centre, the given horizontal FOV."""
-    f = width / 2 / np.tan(np.deg2rad(fov_degrees) / 2)
-    return np.array([[f, 0, width / 2], [0, f, height / 2], [0, 0, 1.0]])
-
-
-def draw_wireframe(image: np.ndarray, camera_from_object: np.ndarray, K: np.ndarray, vertices: np.ndarray, faces: np.ndarray,
-                   color=(0, 255, 0)) -> np.ndarray:
-    """(H, W, 3) uint8 copy of ``image`` with the mesh's edges drawn under ``camera_from_object``
-    (4, 4, rigid or similarity) and ``K`` (3, 3); unchanged if any vertex is behind the camera."""
-    out = image.copy()
-    cam = vertices @ camera_from_object[:3, :3].T + camera_from_object[:3, 3]
-    if (cam[:, 2] <= 0).any():
-        return out
-    uv = (cam @ K.T)[:, :2] / cam[:, 2:]
-    edges = np.unique(np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1), axis=0)
-    for a, b in edges:
-        cv2.line(out, tuple(int(x) for x in uv[a]), tuple(int(x) for x in uv[b]), color, 1, cv2.LINE_AA)
-    return out
-
-
-def draw_overlay(image: np.ndarray, prediction: PosePrediction, template_vertices: np.ndarray, faces: np.ndarray,
-                 color=(0, 255, 0)) -> np.ndarray:
-    """The template's wireframe in the predicted pose over the image (RGB uint8); none if no object was found."""
-    if prediction.score <= -1:
-        return image.copy()
-    return draw_wireframe(image, prediction.camera_from_object, prediction.K, template_vertices, faces, color)
 
 
 def predict_images(images: list[Path], checkpoint: Path, out: Path, K: np.ndarray | None = None,

@@ -9,10 +9,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import trimesh
 
 from uns_pose.data.co3d import read_video
 from uns_pose.errors import UnsPoseError
+from uns_pose.geometry.transforms import camera_up, diameter
+from uns_pose.io import read_mesh
+from uns_pose.layout import CategoryLayout
 
 
 @dataclass(frozen=True)
@@ -35,23 +37,13 @@ class Template:
         return mask
 
 
-def camera_up(camera_from_world: np.ndarray) -> np.ndarray:
-    """Mean 'up' (-y camera axis) of a video's cameras (N, 4, 4), in world coordinates, unit."""
-    ups = -camera_from_world[:, 1, :3]
-    up = ups.mean(0)
-    return up / np.linalg.norm(up)
-
-
-def load_template(data: Path, out: Path, category: str) -> Template:
-    """The reference's mesh and up from ``OUT/<category>/alignment/summary.json``."""
-    summary_path = Path(out) / category / "alignment" / "summary.json"
+def load_template(data: Path, layout: CategoryLayout) -> Template:
+    """The reference's mesh (world frame of the reference = canonical frame) and up, from the
+    alignment summary in ``layout``."""
+    summary_path = layout.alignment_summary
     if not summary_path.is_file():
-        raise UnsPoseError(f"{summary_path}: no alignment; run python -m uns_pose align --category {category} first")
+        raise UnsPoseError(f"{summary_path}: no alignment; run python -m uns_pose align --category {layout.category} first")
     reference = json.loads(summary_path.read_text())["reference"]
-    mesh = trimesh.load(Path(out) / category / reference / "mesh.ply", process=False)
-    video = read_video(Path(data), category, reference)
-    vertices = np.asarray(mesh.vertices, dtype=np.float64)
-    up = camera_up(video.camera_from_world)
-    from scipy.spatial.distance import pdist
-
-    return Template(vertices, np.asarray(mesh.faces, dtype=np.int64), up, vertices.mean(0), float(pdist(vertices).max()), reference)
+    vertices, faces = read_mesh(layout.mesh(reference))
+    up = camera_up(read_video(Path(data), layout.category, reference).camera_from_world)
+    return Template(vertices, faces, up, vertices.mean(0), diameter(vertices), reference)

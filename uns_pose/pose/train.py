@@ -10,7 +10,8 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from uns_pose.features.neural_mesh import visible_vertices
+from uns_pose.features.neural_mesh import sample_grid, visible_vertices
+from uns_pose.geometry.transforms import grid_intrinsics
 from uns_pose.pose.config import PoseTrainConfig
 from uns_pose.pose.data import TrainingFrames, warp, zoom_matrix
 from uns_pose.pose.model import NeuralMeshPoseModel, vmf_loss
@@ -66,15 +67,7 @@ def correspondences(template_vertices: torch.Tensor, faces: torch.Tensor, camera
 
     template_vertices (V, 3) canonical; camera_from_canonical (4, 4); K (3, 3) at ``image_size`` px."""
     cam = template_vertices @ camera_from_canonical[:3, :3].T + camera_from_canonical[:3, 3]
-    K_grid = torch.diag(torch.tensor([grid / image_size, grid / image_size, 1.0])) @ K
-    return visible_vertices(cam, faces, K_grid, grid)
-
-
-def sample_at(feature_map: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
-    """Bilinear features (P, C) of a (C, G, G) map at continuous grid coordinates uv (P, 2)."""
-    G = feature_map.shape[-1]
-    norm = (uv / G) * 2 - 1
-    return F.grid_sample(feature_map[None], norm[None, None], mode="bilinear", align_corners=False)[0, :, 0].T
+    return visible_vertices(cam, faces, grid_intrinsics(K, image_size, grid), grid)
 
 
 def train_pose_model(frames: TrainingFrames, template: Template, backbone_dim: int, use_stem: bool,
@@ -109,7 +102,7 @@ def train_pose_model(frames: TrainingFrames, template: Template, backbone_dim: i
                 visible, uv = correspondences(verts, faces, batch.camera_from_canonical[b], batch.K[b], size, grid)
                 ids = torch.nonzero(visible).squeeze(1)
                 if ids.numel():
-                    pix.append(sample_at(out[b], uv[ids]))
+                    pix.append(sample_grid(out[b], uv[ids]))
                     targets.append(ids)
                 mask_small = F.adaptive_avg_pool2d(batch.masks[b], grid)[0]
                 free = torch.nonzero(mask_small.reshape(-1) < 0.05).squeeze(1)
@@ -146,4 +139,4 @@ def train_pose_model(frames: TrainingFrames, template: Template, backbone_dim: i
 def _predicted_ids(feature_map: torch.Tensor, uv: torch.Tensor, vertex_features: torch.Tensor) -> torch.Tensor:
     """Vertex whose feature best matches the prediction at each uv (for the rerun sample view)."""
     with torch.no_grad():
-        return (sample_at(feature_map, uv) @ vertex_features.T).argmax(1)
+        return (sample_grid(feature_map, uv) @ vertex_features.T).argmax(1)

@@ -8,7 +8,6 @@ from dataclasses import dataclass, field
 
 import fast_simplification
 import numpy as np
-import trimesh
 
 from uns_pose.errors import UnsPoseError
 from uns_pose.reconstruct.alpha_shape import alpha_shape, compact, is_closed_manifold, particle_size, tetrahedralize
@@ -40,9 +39,6 @@ class CoarseMesh:
     alpha_steps: int
     watertight: bool
     timings: dict = field(default_factory=dict)
-
-    def to_trimesh(self) -> trimesh.Trimesh:
-        return trimesh.Trimesh(self.vertices, self.faces, process=False)
 
 
 def decimate(vertices: np.ndarray, faces: np.ndarray, max_faces: int) -> tuple[np.ndarray, np.ndarray]:

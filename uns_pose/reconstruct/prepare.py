@@ -16,7 +16,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import trimesh
 from tqdm import tqdm
 
 from uns_pose.data.co3d import read_category
@@ -24,7 +23,8 @@ from uns_pose.data.filters import FilterConfig, filter_video
 from uns_pose.data.images import write_point_cloud
 from uns_pose.data.types import Video
 from uns_pose.errors import UnsPoseError
-from uns_pose.io import atomic_write_bytes, atomic_write_json, config_key
+from uns_pose.io import atomic_write_json, config_key, file_stamp, write_mesh
+from uns_pose.layout import CategoryLayout
 from uns_pose.reconstruct.config import ReconstructConfig
 from uns_pose.reconstruct.mesh import reconstruct_mesh
 
@@ -45,6 +45,11 @@ class PrepareConfig:
     reconstruct: ReconstructConfig = field(default_factory=ReconstructConfig)
     force: bool = False
     """Recompute even when a cached result matches."""
+
+    @property
+    def layout(self) -> CategoryLayout:
+        """Where this category's outputs go (``OUT/<category>/...``)."""
+        return CategoryLayout(self.out, self.category)
 
 
 @dataclass(frozen=True)
@@ -99,29 +104,24 @@ def check_frames(video: Video) -> None:
 
 def _fingerprint(video: Video) -> list:
     """Inputs that invalidate a cached result: cameras, and the size/mtime of every file."""
-    stat = lambda p: None if p is None or not Path(p).exists() else [Path(p).stat().st_size, Path(p).stat().st_mtime_ns]  # noqa: E731
+    stamp = lambda p: None if p is None else file_stamp(p)  # noqa: E731
     return [
         np.round(video.camera_from_world, 9).tolist(),
         np.round(video.K, 6).tolist(),
-        [[stat(f.image_path), stat(f.mask_path)] for f in video.frames],
-        stat(video.point_cloud_path),
+        [[stamp(f.image_path), stamp(f.mask_path)] for f in video.frames],
+        stamp(video.point_cloud_path),
     ]
 
 
-def _write_mesh(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:
-    data = trimesh.Trimesh(vertices, faces, process=False).export(file_type="ply")
-    atomic_write_bytes(path, data)
-
-
-def prepare_video(video: Video, config: PrepareConfig, out_dir: Path) -> VideoReport:
-    """Filter and, if kept, reconstruct one video; reuses ``out_dir/<seq>/`` when its key matches."""
-    seq_dir = out_dir / video.sequence
+def prepare_video(video: Video, config: PrepareConfig) -> VideoReport:
+    """Filter and, if kept, reconstruct one video; reuses ``OUT/<category>/<seq>/`` when its key matches."""
+    layout = config.layout
     key = config_key({"version": CACHE_VERSION, "filter": config.filter, "reconstruct": config.reconstruct}, _fingerprint(video))
-    meta_path = seq_dir / "prepare.json"
+    meta_path = layout.prepare_record(video.sequence)
     if not config.force and meta_path.is_file():
         try:
             cached = json.loads(meta_path.read_text())
-            if cached.get("key") == key and (not cached["report"]["kept"] or (seq_dir / "mesh.ply").is_file()):
+            if cached.get("key") == key and (not cached["report"]["kept"] or layout.mesh(video.sequence).is_file()):
                 return VideoReport(sequence=video.sequence, cached=True, **cached["report"])
         except (json.JSONDecodeError, KeyError, TypeError):
             pass  # a damaged cache entry is recomputed
@@ -135,8 +135,8 @@ def prepare_video(video: Video, config: PrepareConfig, out_dir: Path) -> VideoRe
     else:
         points, _ = video.point_cloud()
         mesh = reconstruct_mesh(points, video.camera_from_world, video.K, masks, config.reconstruct, name=video.sequence)
-        write_point_cloud(seq_dir / "points_clean.ply", mesh.points_clean)
-        _write_mesh(seq_dir / "mesh.ply", mesh.vertices, mesh.faces)
+        write_point_cloud(layout.points_clean(video.sequence), mesh.points_clean)
+        write_mesh(layout.mesh(video.sequence), mesh.vertices, mesh.faces)
         report = VideoReport(video.sequence, True, "kept", rules, points_in=mesh.points_in, points_kept=mesh.points_kept,
                              faces=int(len(mesh.faces)), watertight=mesh.watertight, seconds=time.perf_counter() - start,
                              timings={k: round(v, 4) for k, v in mesh.timings.items()})
@@ -148,14 +148,14 @@ def prepare_category(config: PrepareConfig, *, progress: bool = True) -> Prepare
     """Run ``prepare`` on every video of ``config.category``; a video that fails is reported with
     its error and the others go on. Writes ``filter.json`` after every video, so nothing computed
     is lost if the run stops."""
-    out_dir = Path(config.out) / config.category
+    layout = config.layout
     category = read_category(Path(config.data), config.category)
     reports: dict[str, VideoReport] = {
         name: VideoReport(name, False, f"error: {msg}", error=msg) for name, msg in category.errors.items()
     }
 
     def save() -> None:
-        atomic_write_json(out_dir / "filter.json", {
+        atomic_write_json(layout.filter_report, {
             "category": config.category,
             "data": str(config.data),
             "config": {"filter": config.filter, "reconstruct": config.reconstruct},
@@ -166,12 +166,12 @@ def prepare_category(config: PrepareConfig, *, progress: bool = True) -> Prepare
     for video in bar:
         bar.set_postfix_str(video.sequence)
         try:
-            reports[video.sequence] = prepare_video(video, config, out_dir)
+            reports[video.sequence] = prepare_video(video, config)
         except UnsPoseError as exc:
             reports[video.sequence] = VideoReport(video.sequence, False, f"error: {exc}", error=str(exc))
         save()
     save()
-    return PrepareReport(config.category, out_dir, tuple(reports[n] for n in sorted(reports)))
+    return PrepareReport(config.category, layout.root, tuple(reports[n] for n in sorted(reports)))
 
 
 def format_table(report: PrepareReport) -> str:

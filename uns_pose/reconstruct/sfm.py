@@ -14,13 +14,14 @@ import sys
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import cv2
 import numpy as np
 
 from uns_pose.data.co3d import write_annotations
 from uns_pose.data.images import read_mask, read_rgb, write_jpeg, write_png, write_point_cloud
-from uns_pose.data.types import Frame, Video
+from uns_pose.data.types import Frame, Video, evenly_spaced
 from uns_pose.errors import UnsPoseError
 from uns_pose.geometry.cameras import camera_centers, optical_axes, project_points, ray_convergence_point
 
@@ -43,7 +44,7 @@ class SfmConfig:
     """Lowe's ratio test of the SIFT matcher."""
     guided_matching: bool = True
     """Re-match with the estimated two-view geometry (more inliers on wide baselines)."""
-    matcher: str = "exhaustive"
+    matcher: Literal["exhaustive", "sequential"] = "exhaustive"
     """``exhaustive`` (all pairs; fine up to a few hundred frames) or ``sequential``."""
     mask_features: bool = False
     """Detect features on the object only (the background usually helps registration)."""
@@ -99,7 +100,7 @@ def extract_video_frames(video_path: Path, frames_dir: Path, max_frames: int = 1
     if not cap.isOpened():
         raise UnsPoseError(f"{video_path}: cannot open video (missing file or unsupported codec)")
     total = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) or 0
-    wanted = set(np.linspace(0, max(total - 1, 0), min(max_frames, max(total, 1))).round().astype(int).tolist()) if total else None
+    wanted = set(evenly_spaced(total, max_frames).tolist()) if total else None
     names, index = [], 0
     while True:
         ok, frame = cap.read()
@@ -140,88 +141,110 @@ def run_sfm(frames_dir: Path, config: SfmConfig = SfmConfig(), *, masks_dir: Pat
 
     frames_dir = Path(frames_dir)
     names = list_frames(frames_dir)
+    if config.matcher not in ("exhaustive", "sequential"):
+        raise UnsPoseError(f"matcher {config.matcher!r}: expected 'exhaustive' or 'sequential'")
     tmp = tempfile.TemporaryDirectory(prefix="uns_pose_sfm_") if work_dir is None else None
     work = Path(tmp.name if tmp else work_dir)
     work.mkdir(parents=True, exist_ok=True)
     database = work / "database.db"
     database.unlink(missing_ok=True)
     try:
-        reader = pycolmap.ImageReaderOptions()
+        reader, extraction, matching, pipeline = _colmap_options(config)
         if config.mask_features and masks_dir is not None:
-            colmap_masks = work / "colmap_masks"  # COLMAP expects <image name>.png, 0 = ignore
-            colmap_masks.mkdir(exist_ok=True)
-            for name in names:
-                mask = read_mask(_mask_for(masks_dir, name))
-                cv2.imwrite(str(colmap_masks / f"{name}.png"), (mask >= 0.5).astype(np.uint8) * 255)
-            reader.mask_path = str(colmap_masks)
-        extraction = pycolmap.FeatureExtractionOptions()
-        extraction.max_image_size = config.max_image_size
-        extraction.sift.max_num_features = config.max_num_features
-        extraction.sift.estimate_affine_shape = config.affine_features
-        extraction.sift.domain_size_pooling = config.affine_features
-        matching = pycolmap.FeatureMatchingOptions()
-        matching.guided_matching = config.guided_matching
-        matching.sift.max_ratio = config.max_ratio
-        pipeline = pycolmap.IncrementalPipelineOptions()
-        pipeline.random_seed = config.seed
-        pipeline.min_model_size = 3
-        pipeline.mapper.init_min_num_inliers = config.init_min_num_inliers
-        pipeline.mapper.abs_pose_min_num_inliers = config.abs_pose_min_num_inliers
-        pipeline.mapper.abs_pose_min_inlier_ratio = config.abs_pose_min_inlier_ratio
-        pipeline.mapper.init_min_tri_angle = config.init_min_tri_angle
-        # A video has one lens, but CO3D frames are often cropped by a pixel or two. When sizes
-        # differ by <= 2 %, SfM runs on copies cropped at the bottom/right to the common size (the
-        # origin, hence K, is unchanged); otherwise pycolmap groups frames by size itself.
-        from PIL import Image
-
-        sizes = []
-        for name in names:
-            with Image.open(frames_dir / name) as im:
-                sizes.append(im.size)
-        sizes = np.array(sizes)
-        common = sizes.min(0)
-        single = config.single_camera and bool(((sizes.max(0) - common) <= 0.02 * common).all())
-        image_dir = frames_dir
-        if single and len(np.unique(sizes, axis=0)) > 1:
-            image_dir = work / "cropped"
-            image_dir.mkdir(exist_ok=True)
-            for name in names:
-                image = cv2.imread(str(frames_dir / name), cv2.IMREAD_COLOR)
-                cv2.imwrite(str(image_dir / name), image[: common[1], : common[0]], [cv2.IMWRITE_JPEG_QUALITY, 98])
+            reader.mask_path = str(_colmap_masks(masks_dir, names, work / "colmap_masks"))
+        image_dir, single = _common_size_frames(frames_dir, names, work / "cropped", config.single_camera)
         mode = pycolmap.CameraMode.SINGLE if single else pycolmap.CameraMode.AUTO
         with _quiet_stderr(quiet):
             pycolmap.extract_features(database, image_dir, image_names=names, camera_mode=mode,
                                       reader_options=reader, extraction_options=extraction)
             if config.matcher == "sequential":
                 pycolmap.match_sequential(database, matching_options=matching)
-            elif config.matcher == "exhaustive":
-                pycolmap.match_exhaustive(database, matching_options=matching)
             else:
-                raise UnsPoseError(f"matcher {config.matcher!r}: expected 'exhaustive' or 'sequential'")
+                pycolmap.match_exhaustive(database, matching_options=matching)
             models = pycolmap.incremental_mapping(database, image_dir, work / "sparse", options=pipeline)
         if not models:
             raise UnsPoseError(f"{frames_dir}: structure from motion registered no frames (too little overlap or texture?)")
-        model = max(models.values(), key=lambda r: r.num_reg_images())
-        registered = {im.name: im for im in model.images.values() if im.has_pose}
-        reg_names = sorted(registered)
-        cams, Ks, sizes, dist = [], [], [], []
-        for name in reg_names:
-            image = registered[name]
-            cam = model.cameras[image.camera_id]
-            T = np.eye(4)
-            T[:3] = image.cam_from_world().matrix()
-            cams.append(T)
-            Ks.append(cam.calibration_matrix())
-            sizes.append((cam.height, cam.width))
-            extra = list(cam.extra_params_idxs())
-            dist.append(float(cam.params[extra[0]]) if extra else 0.0)
-        points = np.array([p.xyz for p in model.points3D.values()], dtype=np.float64).reshape(-1, 3)
-        colors = np.array([p.color for p in model.points3D.values()], dtype=np.uint8).reshape(-1, 3)
-        return SfmResult(reg_names, np.stack(cams), np.stack(Ks), np.array(sizes), points, colors,
-                         [n for n in names if n not in registered], np.array(dist))
+        return _read_reconstruction(max(models.values(), key=lambda r: r.num_reg_images()), names)
     finally:
         if tmp is not None:
             tmp.cleanup()
+
+
+def _colmap_options(config: SfmConfig):
+    """pycolmap's reader, extraction, matching and mapper options from ``config``."""
+    import pycolmap
+
+    reader = pycolmap.ImageReaderOptions()
+    extraction = pycolmap.FeatureExtractionOptions()
+    extraction.max_image_size = config.max_image_size
+    extraction.sift.max_num_features = config.max_num_features
+    extraction.sift.estimate_affine_shape = config.affine_features
+    extraction.sift.domain_size_pooling = config.affine_features
+    matching = pycolmap.FeatureMatchingOptions()
+    matching.guided_matching = config.guided_matching
+    matching.sift.max_ratio = config.max_ratio
+    pipeline = pycolmap.IncrementalPipelineOptions()
+    pipeline.random_seed = config.seed
+    pipeline.min_model_size = 3
+    pipeline.mapper.init_min_num_inliers = config.init_min_num_inliers
+    pipeline.mapper.abs_pose_min_num_inliers = config.abs_pose_min_num_inliers
+    pipeline.mapper.abs_pose_min_inlier_ratio = config.abs_pose_min_inlier_ratio
+    pipeline.mapper.init_min_tri_angle = config.init_min_tri_angle
+    return reader, extraction, matching, pipeline
+
+
+def _colmap_masks(masks_dir: Path, names: list[str], folder: Path) -> Path:
+    """Masks as COLMAP wants them: ``<image name>.png``, 0 = ignore."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for name in names:
+        mask = read_mask(_mask_for(masks_dir, name))
+        cv2.imwrite(str(folder / f"{name}.png"), (mask >= 0.5).astype(np.uint8) * 255)
+    return folder
+
+
+def _common_size_frames(frames_dir: Path, names: list[str], folder: Path, single_camera: bool) -> tuple[Path, bool]:
+    """The folder SfM reads and whether all frames share one camera.
+
+    A video has one lens, but CO3D frames are often cropped by a pixel or two. When sizes differ by
+    <= 2 %, SfM runs on copies cropped at the bottom/right to the common size (the origin, hence
+    K, is unchanged); otherwise pycolmap groups frames by size itself."""
+    from PIL import Image
+
+    sizes = []
+    for name in names:
+        with Image.open(frames_dir / name) as im:
+            sizes.append(im.size)
+    sizes = np.array(sizes)
+    common = sizes.min(0)
+    single = single_camera and bool(((sizes.max(0) - common) <= 0.02 * common).all())
+    if not single or len(np.unique(sizes, axis=0)) == 1:
+        return frames_dir, single
+    folder.mkdir(parents=True, exist_ok=True)
+    for name in names:
+        image = cv2.imread(str(frames_dir / name), cv2.IMREAD_COLOR)
+        cv2.imwrite(str(folder / name), image[: common[1], : common[0]], [cv2.IMWRITE_JPEG_QUALITY, 98])
+    return folder, single
+
+
+def _read_reconstruction(model, names: list[str]) -> SfmResult:
+    """A pycolmap Reconstruction's registered frames and points in the project's convention."""
+    registered = {im.name: im for im in model.images.values() if im.has_pose}
+    reg_names = sorted(registered)
+    cams, Ks, sizes, dist = [], [], [], []
+    for name in reg_names:
+        image = registered[name]
+        cam = model.cameras[image.camera_id]
+        T = np.eye(4)
+        T[:3] = image.cam_from_world().matrix()
+        cams.append(T)
+        Ks.append(cam.calibration_matrix())
+        sizes.append((cam.height, cam.width))
+        extra = list(cam.extra_params_idxs())
+        dist.append(float(cam.params[extra[0]]) if extra else 0.0)
+    points = np.array([p.xyz for p in model.points3D.values()], dtype=np.float64).reshape(-1, 3)
+    colors = np.array([p.color for p in model.points3D.values()], dtype=np.uint8).reshape(-1, 3)
+    return SfmResult(reg_names, np.stack(cams), np.stack(Ks), np.array(sizes), points, colors,
+                     [n for n in names if n not in registered], np.array(dist))
 
 
 def _mask_for(masks_dir: Path, image_name: str) -> Path:
@@ -285,14 +308,3 @@ def write_sfm_video(result: SfmResult, frames_dir: Path, root: Path, category: s
     })
     write_annotations(Path(root), category, [video], merge=True)
     return video
-
-
-def relative_rotation_errors(camera_from_world_a: np.ndarray, camera_from_world_b: np.ndarray) -> np.ndarray:
-    """Angle (degrees) between the relative rotations R_i R_j^T of two camera sets, over all pairs
-    i < j. Inputs: (N, 4, 4) (or (N, 3, 3)) extrinsics of the same N frames in any two worlds."""
-    Ra, Rb = camera_from_world_a[:, :3, :3], camera_from_world_b[:, :3, :3]
-    i, j = np.triu_indices(len(Ra), k=1)
-    rel_a = Ra[i] @ np.transpose(Ra[j], (0, 2, 1))
-    rel_b = Rb[i] @ np.transpose(Rb[j], (0, 2, 1))
-    cos = (np.einsum("nij,nij->n", rel_a, rel_b) - 1) / 2
-    return np.degrees(np.arccos(np.clip(cos, -1, 1)))

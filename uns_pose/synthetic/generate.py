@@ -22,6 +22,7 @@ from tqdm import tqdm
 from uns_pose.data.co3d import write_annotations
 from uns_pose.data.images import write_jpeg, write_png, write_point_cloud
 from uns_pose.data.types import Frame, Video
+from uns_pose.geometry.transforms import image_axes, look_at, rotation_of, similarity_scale
 from uns_pose.io import atomic_write_json
 from uns_pose.synthetic.render import SceneRenderer
 from uns_pose.synthetic.scene import Material, Scene, _box, make_background, make_instance
@@ -54,25 +55,6 @@ class SampleConfig:
     """JPEG quality of frames and test images."""
 
 
-def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0, 0, 1.0]), roll: float = 0.0) -> np.ndarray:
-    """(4, 4) OpenCV ``camera_from_canonical`` of a camera at ``eye`` looking at ``target``
-    (camera y points down, away from ``up``), rolled by ``roll`` radians about its axis."""
-    z = target - eye
-    z = z / np.linalg.norm(z)
-    x = np.cross(z, up)
-    if np.linalg.norm(x) < 1e-6:
-        x = np.cross(z, np.array([1.0, 0, 0]))
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    R = np.stack([x, y, z])  # rows: camera axes in canonical coordinates
-    c, s = np.cos(roll), np.sin(roll)
-    R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ R
-    T = np.eye(4)
-    T[:3, :3] = R
-    T[:3, 3] = -R @ eye
-    return T
-
-
 def random_similarity(rng: np.random.Generator, diameter: float) -> np.ndarray:
     """(4, 4) ``world_from_canonical``: uniform random rotation, scale in [0.5, 2], translation
     up to 3 diameters."""
@@ -86,8 +68,8 @@ def random_similarity(rng: np.random.Generator, diameter: float) -> np.ndarray:
 def camera_from_world(camera_from_canonical: np.ndarray, world_from_canonical: np.ndarray) -> np.ndarray:
     """Rigid extrinsics in a similarity-transformed world: camera coordinates are rescaled by the
     world's scale (the projection does not change), so the result stays a rotation + translation."""
-    scale = np.cbrt(np.linalg.det(world_from_canonical[:3, :3]))
-    R_w = world_from_canonical[:3, :3] / scale
+    scale = similarity_scale(world_from_canonical)
+    R_w = rotation_of(world_from_canonical)
     R_c, t_c = camera_from_canonical[:3, :3], camera_from_canonical[:3, 3]
     out = np.eye(4)
     out[:3, :3] = R_c @ R_w.T
@@ -217,10 +199,7 @@ def make_wild_image(root: Path, category: str, stem: str, rng: np.random.Generat
         dist = diameter * rng.uniform(1.4, 2.6)
         eye = dist * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
         focal = rng.uniform(0.5, 0.75) * w * dist / diameter
-        forward = -eye / dist
-        right = np.cross(forward, [0, 0, 1.0])
-        right /= np.linalg.norm(right)
-        down = np.cross(forward, right)
+        right, down, _ = image_axes(-eye / dist)
         shift = rng.uniform(-0.22, 0.22, 2) * np.array([w, h]) / focal * dist  # move the object off-centre
         target = -shift[0] * right - shift[1] * down
         occluders = []

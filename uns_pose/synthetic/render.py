@@ -8,6 +8,7 @@ import numpy as np
 import torch
 
 from uns_pose.geometry.rasterizer import interpolate, rasterize
+from uns_pose.geometry.transforms import to_screen
 from uns_pose.synthetic.scene import PATTERNS, Scene
 
 
@@ -69,12 +70,9 @@ class SceneRenderer:
         """Render with a rigid ``camera_from_canonical`` (4, 4) and pixel ``K`` (3, 3)."""
         h, w = image_size
         T = torch.tensor(camera_from_canonical, dtype=torch.float32)
-        cam = self.vertices @ T[:3, :3].T + T[:3, 3]
-        Kt = torch.tensor(K, dtype=torch.float32)
-        z = cam[:, 2:3]
-        uv = (cam @ Kt.T)[:, :2] / z.clamp(min=1e-6)
+        screen = to_screen(self.vertices @ T[:3, :3].T + T[:3, 3], torch.tensor(K, dtype=torch.float32))
         with torch.no_grad():
-            frags = rasterize(torch.cat([uv, z], 1), self.faces, (h, w))
+            frags = rasterize(screen, self.faces, (h, w))
             hit = frags.mask
             positions = interpolate(frags, self.faces, self.vertices)
             face = frags.face_index[hit]

@@ -1,4 +1,5 @@
-"""Drive the inspector's page in headless Chromium (the browser tests and ``benchmarks/inspector.py``).
+"""Drive the inspector's page in headless Chromium: a helper of the browser tests and of
+``benchmarks/inspector.py`` (not part of the installed package).
 
 Needs Debian's ``chromium`` and Python ``playwright`` (installed with
 ``PLAYWRIGHT_SKIP_BROWSER_DOWNLOAD=1``; the system browser is used)."""

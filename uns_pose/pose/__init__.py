@@ -1,0 +1,1 @@
+"""The single-image pose model (paper §3.3): template, training, render-and-compare inference."""
