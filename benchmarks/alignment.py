@@ -74,29 +74,51 @@ def bench_category(category, args):
     ours = align_category(meshes, align_config, variants=candidates, solvers=solvers, progress=False)
     auto, every = accuracy(ours.pairwise, names, labels, ours.reference)
     tau = "inf" if math.isinf(ours.tau) else f"{ours.tau:g}"
-    print(row(f"**ours** (alpha={ours.alpha:g}, tau={tau}; auto reference)", auto, every, build + (time.perf_counter() - t0) / len(solvers), ours.reference))
+    print(
+        row(
+            f"**ours** (alpha={ours.alpha:g}, tau={tau}; auto reference)",
+            auto,
+            every,
+            build + (time.perf_counter() - t0) / len(solvers),
+            ours.reference,
+        )
+    )
     auto, every = accuracy(ours.pairwise, names, labels, ours.reference, consensus=False)
     print(row("ours without the consensus of paths (direct pairs)", auto, every, build, ours.reference))
     t0 = time.perf_counter()
     picked = align_category(meshes, AlignConfig(), variants=DEFAULT_VARIANTS, solvers=solvers, progress=False)
     auto, every = accuracy(picked.pairwise, names, labels, picked.reference)
     tau_p = "inf" if math.isinf(picked.tau) else f"{picked.tau:g}"
-    print(row(f"variant picked by cycle consistency (alpha={picked.alpha:g}, tau={tau_p})", auto, every,
-              build + (time.perf_counter() - t0) / len(solvers), picked.reference))
-    variants = [("paper weights (alpha=0.2, tau=0.01)", 0.2, 0.01, False), ("alpha=0.2, tau=0.1", 0.2, 0.1, False),
-                ("uniform weights (alpha=0.2, tau=inf)", 0.2, math.inf, False), ("alpha=0 (geometry only), tau=inf", 0.0, math.inf, False),
-                ("alpha=1 (appearance only), tau=inf", 1.0, math.inf, False), ("alpha=0 (geometry only), tau=0.01", 0.0, 0.01, False),
-                ("alpha=1 (appearance only), tau=0.01", 1.0, 0.01, False),
-                (f"ours + refinement (alpha={ours.alpha:g}, tau={tau})", ours.alpha, ours.tau, True)]
+    print(
+        row(
+            f"variant picked by cycle consistency (alpha={picked.alpha:g}, tau={tau_p})",
+            auto,
+            every,
+            build + (time.perf_counter() - t0) / len(solvers),
+            picked.reference,
+        )
+    )
+    variants = [
+        ("paper weights (alpha=0.2, tau=0.01)", 0.2, 0.01, False),
+        ("alpha=0.2, tau=0.1", 0.2, 0.1, False),
+        ("uniform weights (alpha=0.2, tau=inf)", 0.2, math.inf, False),
+        ("alpha=0 (geometry only), tau=inf", 0.0, math.inf, False),
+        ("alpha=1 (appearance only), tau=inf", 1.0, math.inf, False),
+        ("alpha=0 (geometry only), tau=0.01", 0.0, 0.01, False),
+        ("alpha=1 (appearance only), tau=0.01", 1.0, 0.01, False),
+        (f"ours + refinement (alpha={ours.alpha:g}, tau={tau})", ours.alpha, ours.tau, True),
+    ]
     for label, alpha, tau_v, refine in variants:
         t0 = time.perf_counter()
         pairwise, _ = pairwise_transforms(solvers, alpha, tau_v, refine)
         ref, _ = choose_reference(pairwise, names)
         auto, every = accuracy(pairwise, names, labels, ref)
         print(row(label, auto, every, build + (time.perf_counter() - t0) / len(solvers), ref))
-    for label, cfg in (("ours with min-min vertex distance", replace(align_config, vertex_distance="min_min")),
-                       ("ours with 4 principal-axes flips only", replace(align_config, geometric_hypotheses="flips")),
-                       ("ours without geometric hypotheses", replace(align_config, geometric_hypotheses="none"))):
+    for label, cfg in (
+        ("ours with min-min vertex distance", replace(align_config, vertex_distance="min_min")),
+        ("ours with 4 principal-axes flips only", replace(align_config, geometric_hypotheses="flips")),
+        ("ours without geometric hypotheses", replace(align_config, geometric_hypotheses="none")),
+    ):
         t0 = time.perf_counter()
         result = align_category(meshes, cfg, variants=candidates, progress=False)
         auto, every = accuracy(result.pairwise, names, labels, result.reference)
@@ -117,12 +139,16 @@ def bench_category(category, args):
         t0 = time.perf_counter()
         solver.solve(alpha=0.1 + 0.01 * i, tau=0.05 + 0.01 * i)
         times.append(time.perf_counter() - t0)
-    print(f"\nre-run after an alpha/tau change ({len(solver.hypotheses.rotation)} hypotheses, cached features): "
-          f"median of 20 = {1000 * np.median(times):.1f} ms; building a pair's solver: {1000 * build:.0f} ms")
+    print(
+        f"\nre-run after an alpha/tau change ({len(solver.hypotheses.rotation)} hypotheses, cached features): "
+        f"median of 20 = {1000 * np.median(times):.1f} ms; building a pair's solver: {1000 * build:.0f} ms"
+    )
     flagged = sorted(ours.failure_score, key=lambda s: -ours.failure_score[s])[:3]
     errors = errors_for_reference(ours.pairwise, names, ours.reference, labels)
-    print("highest failure scores (deg) and their true errors (deg): "
-          + ", ".join(f"{s}: {ours.failure_score[s]:.0f} / {errors.get(s, float('nan')):.0f}" for s in flagged))
+    print(
+        "highest failure scores (deg) and their true errors (deg): "
+        + ", ".join(f"{s}: {ours.failure_score[s]:.0f} / {errors.get(s, float('nan')):.0f}" for s in flagged)
+    )
 
 
 def main():

@@ -34,7 +34,9 @@ def launch(args, port: int) -> tuple[subprocess.Popen, float, str]:
     cmd = [sys.executable, "-m", "viewer", "--category", args.category, "--data", str(args.data), "--out", str(args.out),
            "--features", args.features, "--port", str(port)]
     t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    proc = subprocess.Popen(
+        cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"}
+    )
     lines = []
     for line in proc.stdout:
         lines.append(line)

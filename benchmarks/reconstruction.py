@@ -80,12 +80,29 @@ def bench_categories(data: Path, categories: list[str]) -> None:
         rows = [time_video(v, FilterConfig(), ReconstructConfig()) for v in videos]
         first = rows[0]["times"]
         total = {s: sum(r["times"].get(s, 0.0) for r in rows) for s in stages}
-        print(f"| {category:<8} | {'1 video':<18} | " + " | ".join(f"{first.get(s, 0):12.3f}" for s in stages) + f" | {sum(first.values()):.2f} |")
-        print(f"| {category:<8} | {f'{len(rows)} videos':<18} | " + " | ".join(f"{total[s]:12.3f}" for s in stages) + f" | {sum(total.values()) + t_read:.2f} |")
+        print(
+            f"| {category:<8} | {'1 video':<18} | "
+            + " | ".join(f"{first.get(s, 0):12.3f}" for s in stages)
+            + f" | {sum(first.values()):.2f} |"
+        )
+        print(
+            f"| {category:<8} | {f'{len(rows)} videos':<18} | "
+            + " | ".join(f"{total[s]:12.3f}" for s in stages)
+            + f" | {sum(total.values()) + t_read:.2f} |"
+        )
         kept = [r for r in rows if r["kept"]]
-        quality.append((category, len(rows), len(kept), np.mean([r["iou"] for r in kept]), min(r["iou"] for r in kept),
-                        max(r["faces"] for r in kept), all(r["watertight"] for r in kept),
-                        np.mean([r["points"][1] / r["points"][0] for r in kept])))
+        quality.append(
+            (
+                category,
+                len(rows),
+                len(kept),
+                np.mean([r["iou"] for r in kept]),
+                min(r["iou"] for r in kept),
+                max(r["faces"] for r in kept),
+                all(r["watertight"] for r in kept),
+                np.mean([r["points"][1] / r["points"][0] for r in kept]),
+            )
+        )
     print("\n## Meshes (kept videos): silhouette IoU of the mesh vs the masks over all frames\n")
     print("| category | videos | kept | mean IoU | min IoU | max faces | all watertight | kept point share |")
     print("|---|---|---|---|---|---|---|---|")
@@ -101,8 +118,15 @@ def bench_sfm() -> None:
     data = np.load(apple / "gt_cameras.npz")
     names = sorted(p.name for p in apple.glob("*.jpg"))
     gt = np.stack([ndc_to_opencv(R, T, f, np.zeros(2), 100, 100)[0] for R, T, f in zip(data["gtR"], data["gtT"], data["gtFL"])])
-    defaults = SfmConfig(single_camera=False, max_image_size=-1, guided_matching=False, init_min_num_inliers=100,
-                         abs_pose_min_num_inliers=30, abs_pose_min_inlier_ratio=0.25, init_min_tri_angle=16.0)
+    defaults = SfmConfig(
+        single_camera=False,
+        max_image_size=-1,
+        guided_matching=False,
+        init_min_num_inliers=100,
+        abs_pose_min_num_inliers=30,
+        abs_pose_min_inlier_ratio=0.25,
+        init_min_tri_angle=16.0,
+    )
     print("\n## Structure from motion, CO3D apple 110_13051_23361 (20 frames, GT cameras)\n")
     print("| config | registered | median rel. rotation error (deg) | max (deg) | points | time (s) |")
     print("|---|---|---|---|---|---|")
@@ -111,7 +135,10 @@ def bench_sfm() -> None:
         result = run_sfm(apple, config)
         seconds = time.perf_counter() - t0
         errors = relative_rotation_errors(result.camera_from_world, gt[[names.index(n) for n in result.image_names]])
-        print(f"| {label} | {len(result.image_names)}/20 | {np.median(errors):.2f} | {errors.max():.2f} | {len(result.points)} | {seconds:.1f} |")
+        print(
+            f"| {label} | {len(result.image_names)}/20 | {np.median(errors):.2f} | {errors.max():.2f} | "
+            f"{len(result.points)} | {seconds:.1f} |"
+        )
     print("\n## Structure from motion, real CO3D frames (10 per sequence, no GT cameras)\n")
     print("| sequence | config | registered | points | time (s) |")
     print("|---|---|---|---|---|")

@@ -122,10 +122,12 @@ def draw_alignment(server: viser.ViserServer, state: AppState, panel: AlignmentP
                                        thickness=2, thickness_units="screen")
         _draw_cameras(server, state, panel, state.selected, "source", (200, 120, 40), 0.08 * d, show_cameras)
         gt = current_gt_error(state)
-        panel.loss.content = (f"**{state.selected}** -> {state.reference}  \nloss {result.loss:.4f} (alpha {state.alpha:g}, tau {state.tau:g}, "
-                              f"{len(result.losses)} hypotheses, seed {state.seed}, winner: {result.origin})  \n"
-                              f"failure score {state.failure_score[state.selected]:.1f} deg"
-                              + ("" if gt is None else f" | GT error of this transform {gt:.1f} deg"))
+        panel.loss.content = (
+            f"**{state.selected}** -> {state.reference}  \nloss {result.loss:.4f} (alpha {state.alpha:g}, tau {state.tau:g}, "
+            f"{len(result.losses)} hypotheses, seed {state.seed}, winner: {result.origin})  \n"
+            f"failure score {state.failure_score[state.selected]:.1f} deg"
+            + ("" if gt is None else f" | GT error of this transform {gt:.1f} deg")
+        )
 
 
 def build_alignment_panel(server: viser.ViserServer, state: AppState, view: InitialView, submit, on_export) -> AlignmentPanel:
@@ -155,6 +157,7 @@ def build_alignment_panel(server: viser.ViserServer, state: AppState, view: Init
         submit("alignment", lambda: (select(state, name), redraw()))
 
     for handle in (alpha, tau, hyps, seed):
+
         @handle.on_update
         def _(_event) -> None:
             # Read the values now: the job may run after later events changed them (it is then dropped anyway).

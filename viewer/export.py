@@ -33,9 +33,18 @@ def export_recording(state: AppState, path: Path, pose_state: PoseState | None =
         rec.log("alignment/overlay/source", rr.Mesh3D(vertex_positions=aligned_source(state).astype(np.float32),
                                                       triangle_indices=src.faces.astype(np.uint32), vertex_colors=src_colors))
         rec.log("alignment/correspondences", rr.LineStrips3D(strongest_correspondences(state).astype(np.float32)))
-        rec.log("alignment/transform", rr.AnyValues(reference=state.reference, source=state.selected, reference_from_source=T.ravel().tolist(),
-                                                    loss=float(result.loss), alpha=float(state.alpha),
-                                                    tau=float(state.tau), colors=state.color_mode))
+        rec.log(
+            "alignment/transform",
+            rr.AnyValues(
+                reference=state.reference,
+                source=state.selected,
+                reference_from_source=T.ravel().tolist(),
+                loss=float(result.loss),
+                alpha=float(state.alpha),
+                tau=float(state.tau),
+                colors=state.color_mode,
+            ),
+        )
     if pose_state is not None and pose_state.selected is not None:
         item = pose_state.images[pose_state.selected]
         rec.log("pose/overlay", rr.Image(overlay(pose_state, item)))
@@ -61,8 +70,15 @@ def export_alignment_json(state: AppState, path: Path) -> Path:
         payload = {"seq": state.selected, "reference_seq": state.reference, "trans": np.eye(4)}
     else:
         T = state.result.reference_from_source
-        payload = {"seq": state.selected, "reference_seq": state.reference, "trans": np.linalg.inv(T), "reference_from_source": T,
-                   "loss": state.result.loss, "alpha": state.alpha, "tau": state.tau,
-                   "failure_score": state.failure_score.get(state.selected)}
+        payload = {
+            "seq": state.selected,
+            "reference_seq": state.reference,
+            "trans": np.linalg.inv(T),
+            "reference_from_source": T,
+            "loss": state.result.loss,
+            "alpha": state.alpha,
+            "tau": state.tau,
+            "failure_score": state.failure_score.get(state.selected),
+        }
     atomic_write_json(Path(path), payload)
     return Path(path)

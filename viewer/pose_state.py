@@ -17,9 +17,9 @@ from uns_pose.data.images import read_rgb
 from uns_pose.data.labels import ImagePoseLabel, SequenceLabel, read_image_pose_label
 from uns_pose.errors import UnsPoseError
 from uns_pose.eval.pose import learned_to_true, rotation_error
+from uns_pose.geometry.cameras import default_intrinsics
 from uns_pose.pose.checkpoint import PoseCheckpoint
 from uns_pose.pose.inference import PoseEstimator, PosePrediction
-from uns_pose.geometry.cameras import default_intrinsics
 from uns_pose.pose.overlay import draw_wireframe
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".webp")

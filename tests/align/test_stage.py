@@ -52,11 +52,12 @@ def test_automatic_reference_is_at_least_the_random_mean_on_sample_car(sample_ro
     ev = evaluate_category_alignment("car", result.alignment.reference, result.alignment.pairwise, labels, n_random=5,
                                      consensus=result.alignment.consensus)
     assert ev.automatic.acc30 >= ev.random_mean_std("acc30")[0]
-    # The failure score ranks the wrong alignments first: the worst-scored video is among the failures, if any.
+    # Measured with the offline descriptors: 9 of 11 within 30 degrees (Acc30 81.8); guard against regressions.
+    assert ev.automatic.acc30 >= 75, ev.errors
+    # The failure score ranks the wrong alignments (> 30 degrees) first, before every right one.
     wrong = {s for s, e in ev.errors.items() if e > 30}
-    if wrong:
-        worst = max(ev.errors, key=lambda s: result.alignment.failure_score[s])
-        assert worst in wrong
+    ranked = sorted(ev.errors, key=lambda s: -result.alignment.failure_score[s])
+    assert set(ranked[: len(wrong)]) == wrong, {s: (round(ev.errors[s]), round(result.alignment.failure_score[s])) for s in ranked}
 
 
 def _offline():

@@ -13,7 +13,7 @@ def test_zsp_labels(shared_data):
     labels = read_zsp_labels(shared_data / "labels" / "zsp_co3dv1" / "class_labels")
     assert len(labels) == 20 and all(len(v) == 10 for v in labels.values())
     for category, seqs in labels.items():
-        refs = {l.reference_sequence for l in seqs.values()}
+        refs = {label.reference_sequence for label in seqs.values()}
         assert len(refs) == 1
         for label in seqs.values():
             assert label.source == "zsp" and label.category == category

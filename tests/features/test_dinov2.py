@@ -1,3 +1,4 @@
+import numpy as np
 import pytest
 import torch
 
@@ -25,14 +26,36 @@ def test_official_state_dict_round_trip(tmp_path):
     assert torch.equal(a, b)
 
 
-def test_position_embedding_resize_matches_the_official_rule():
+def _cubic_resize_naive(values: np.ndarray, out_size: int, scale: float) -> np.ndarray:
+    """Resize axis 0 of ``values`` the way the official rule asks for, written out: output cell d
+    samples the source at (d + 0.5) / scale - 0.5 with Keys' cubic kernel (A = -0.75, PyTorch's
+    bicubic), indices clamped at the border."""
+    A = -0.75
+    near = lambda x: ((A + 2) * x - (A + 3)) * x * x + 1  # noqa: E731  |x| <= 1
+    far = lambda x: ((A * x - 5 * A) * x + 8 * A) * x - 4 * A  # noqa: E731  1 < |x| < 2
+    out = np.zeros((out_size,) + values.shape[1:])
+    for d in range(out_size):
+        src = (d + 0.5) / scale - 0.5
+        i0 = int(np.floor(src))
+        t = src - i0
+        for k, w in zip(range(-1, 3), (far(t + 1), near(t), near(1 - t), far(2 - t))):
+            out[d] += w * values[min(max(i0 + k, 0), len(values) - 1)]
+    return out
+
+
+@pytest.mark.parametrize("rows, cols", [(32, 32), (24, 32)])
+def test_position_embedding_resize_matches_the_official_rule(rows, cols):
+    """Official DINOv2: bicubic with scale_factor (n + 0.1) / 37 per axis (rows first), no antialias,
+    checked against the rule written out by hand rather than against a second torch call."""
     model = DinoV2("dinov2_s")
     torch.nn.init.normal_(model.pos_embed)
-    pe = model.interpolate_pos_encoding(32, 32)
-    assert pe.shape == (1, 1 + 32 * 32, 384)
-    grid = model.pos_embed[:, 1:].reshape(1, 37, 37, -1).permute(0, 3, 1, 2)
-    ref = torch.nn.functional.interpolate(grid, scale_factor=(32.1 / 37, 32.1 / 37), mode="bicubic", antialias=False)
-    assert torch.allclose(pe[:, 1:], ref.permute(0, 2, 3, 1).reshape(1, 1024, -1))
+    pe = model.interpolate_pos_encoding(rows, cols)
+    assert pe.shape == (1, 1 + rows * cols, 384)
+    assert torch.equal(pe[:, 0], model.pos_embed[:, 0])  # the class token's embedding is kept
+    grid = model.pos_embed[0, 1:].detach().double().numpy().reshape(37, 37, -1)
+    expected = _cubic_resize_naive(grid, rows, (rows + 0.1) / 37)
+    expected = _cubic_resize_naive(expected.transpose(1, 0, 2), cols, (cols + 0.1) / 37).transpose(1, 0, 2)
+    np.testing.assert_allclose(pe[0, 1:].detach().numpy().reshape(rows, cols, -1), expected, atol=5e-5)  # float32 rounding
     assert model.interpolate_pos_encoding(37, 37) is model.pos_embed
 
 

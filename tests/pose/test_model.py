@@ -36,7 +36,9 @@ def test_vmf_loss_prefers_the_true_vertex_and_masks_neighbours():
     mask[0, 1] = mask[1, 0] = True
     assert vmf_loss(twins[:1], targets[:1], twins, bg, mask) < vmf_loss(twins[:1], targets[:1], twins, bg, no_mask)
     # Background pixels matching a background feature are cheap, matching a vertex expensive.
-    assert vmf_loss(verts, targets, verts, bg, no_mask, background_pixels=bg) < vmf_loss(verts, targets, verts, bg, no_mask, background_pixels=verts)
+    assert vmf_loss(verts, targets, verts, bg, no_mask, background_pixels=bg) < vmf_loss(
+        verts, targets, verts, bg, no_mask, background_pixels=verts
+    )
 
 
 def test_momentum_memory_moves_towards_observed_features():
@@ -70,7 +72,9 @@ def test_render_features_is_differentiable_and_scores_the_true_pose_best():
     assert t.grad is not None and torch.isfinite(t.grad).all() and t.grad.abs().sum() > 0
     with torch.no_grad():
         target, cov = render_features(verts, faces, feats, torch.eye(3), torch.tensor([0.0, 0.0, 3.0]), K, 32)
-        flipped, cov2 = render_features(verts, faces, feats, torch.diag(torch.tensor([-1.0, -1.0, 1.0])), torch.tensor([0.0, 0.0, 3.0]), K, 32)
+        flipped, cov2 = render_features(
+            verts, faces, feats, torch.diag(torch.tensor([-1.0, -1.0, 1.0])), torch.tensor([0.0, 0.0, 3.0]), K, 32
+        )
         bg = F.normalize(-torch.ones(1, 9), dim=1)
         scores = pose_scores(target, torch.stack([target, flipped]), torch.stack([cov, cov2]), bg)
     assert scores[0] > scores[1]

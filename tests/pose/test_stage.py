@@ -105,6 +105,9 @@ def test_evaluate_pose_on_the_sample_and_a_pascal3d_fixture(trained, tmp_path, c
         "viewpoint": {"azimuth": 30.0, "elevation": 10.0, "theta": 0.0, "distance": 5.0}}}})
     reference = load_checkpoint(out / "car" / "pose" / "model.pt").template.reference
     label = data / "labels" / "car" / f"{reference}.json"
-    assert cli_main(["evaluate", "--task", "pose", "--dataset", "pascal3d", "--root", str(tmp_path), "--reference-label", str(label), *args]) == 0
+    assert (
+        cli_main(["evaluate", "--task", "pose", "--dataset", "pascal3d", "--root", str(tmp_path), "--reference-label", str(label), *args])
+        == 0
+    )
     assert "| car | pascal3d | GT box | 1 |" in capsys.readouterr().out
     assert cli_main(["evaluate", "--task", "pose", "--dataset", "pascal3d", *args]) == 2

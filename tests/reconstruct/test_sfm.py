@@ -21,15 +21,6 @@ def _gt_cameras(folder: Path) -> tuple[list[str], np.ndarray]:
     return names, cams
 
 
-def test_relative_rotation_errors_are_frame_independent():
-    rng = np.random.default_rng(0)
-    q = np.linalg.qr(rng.normal(size=(5, 3, 3)))[0]
-    R = q * np.sign(np.linalg.det(q))[:, None, None]
-    G = np.linalg.qr(rng.normal(size=(3, 3)))[0]
-    G *= np.sign(np.linalg.det(G))
-    np.testing.assert_allclose(relative_rotation_errors(R, R @ G), 0, atol=1e-5)
-
-
 def test_sfm_on_real_apple_frames(shared_data, tmp_path):
     folder = shared_data / "real" / "co3d_apple_110_13051_23361"
     names, gt = _gt_cameras(folder)

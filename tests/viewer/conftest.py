@@ -27,8 +27,9 @@ def states(viewer_args):
     return load(viewer_args, progress=False)
 
 
-def wait_for(condition, timeout: float = 30.0) -> bool:
-    """Poll ``condition()`` until it holds (True) or ``timeout`` seconds pass (False)."""
+def wait_for(condition, timeout: float = 120.0) -> bool:
+    """Poll ``condition()`` until it holds (True) or ``timeout`` seconds pass (False). Generous:
+    CI shares its machine, and a test waits on what happens, never on how fast."""
     end = time.time() + timeout
     while time.time() < end:
         if condition():
@@ -47,8 +48,8 @@ def served(states):
     state, pose_state = states
     server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
     inspector = build_app(server, state, pose_state)
-    inspector.worker.wait_idle()
+    inspector.worker.wait_idle(300)
     yield server, inspector, state, pose_state, f"http://127.0.0.1:{server.get_port()}"
-    inspector.worker.wait_idle()  # no draw may land on a stopped server
+    inspector.worker.wait_idle(300)  # no draw may land on a stopped server
     server.stop()
 

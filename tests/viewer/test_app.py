@@ -19,7 +19,7 @@ def test_slider_change_reruns_and_latest_wins(served):
     assert state.result.loss != before
     for i in range(200):  # a burst: only some run, the last one always does
         app.alignment.alpha.value = round(0.005 * i, 3)
-    assert app.worker.wait_idle()
+    assert app.worker.wait_idle(300)
     assert state.alpha == round(0.005 * 199, 3) and f"alpha {state.alpha:g}" in app.alignment.loss.content
 
 

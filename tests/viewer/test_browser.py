@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import io
 import os
-import time
 
 import numpy as np
 import pytest
@@ -28,25 +27,35 @@ def browser():
 
 
 def scene_pixels(page) -> np.ndarray:
-    """(H, W, 3) screenshot of the 3D view left of the control panel."""
+    """(H, W, 3) screenshot of the 3D canvas, the part left of the floating control panel."""
     from PIL import Image
 
+    canvas = page.locator("canvas").first.bounding_box()
+    panel = page.locator(".mantine-Paper-root", has=page.get_by_text("3D scene")).first.bounding_box()
     shot = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB"))
-    return shot[100:, 320:860]
+    x0, y0 = int(canvas["x"]), int(canvas["y"])
+    x1, y1 = int(min(canvas["x"] + canvas["width"], panel["x"])), int(canvas["y"] + canvas["height"])
+    return shot[y0:y1, x0:x1]
+
+
+def differing(a: np.ndarray, b: np.ndarray) -> float:
+    """Fraction of pixels of two (H, W, 3) images (or an image and a colour) that clearly differ."""
+    return float((np.abs(a.astype(int) - b.astype(int)).sum(-1) > 60).mean())
 
 
 def test_page_shows_meshes_and_reacts_to_alpha_and_video(served, browser):
     _, app, state, _, url = served
     page = open_page(browser, url)
-    time.sleep(2.0)  # the GLBs arrive and render
-    shown = scene_pixels(page)
-    background = np.median(shown.reshape(-1, 3), 0)
-    drawn = (np.abs(shown.astype(int) - background).sum(-1) > 60).mean()
+    shots = []
+
+    def drawn() -> bool:  # the GLBs have arrived and rendered: >1 % of the view is not background
+        shots.append(scene_pixels(page))
+        return differing(shots[-1], np.median(shots[-1].reshape(-1, 3), 0)) > 0.01
+
+    assert wait_for(drawn), differing(shots[-1], np.median(shots[-1].reshape(-1, 3), 0))
+    shown = shots[-1]
     choose(page, "3D scene", "pose")  # hides the alignment scene: the difference is the meshes and cameras
-    time.sleep(1.0)
-    hidden = scene_pixels(page)
-    changed = (np.abs(shown.astype(int) - hidden.astype(int)).sum(-1) > 60).mean()
-    assert drawn > 0.01 and changed > 0.005, (drawn, changed)
+    assert wait_for(lambda: differing(shown, scene_pixels(page)) > 0.005)
     choose(page, "3D scene", "alignment")
 
     loss_before = state.result.loss
@@ -101,19 +110,18 @@ def test_slider_flood_two_tabs_and_a_disconnect(served, browser):
             if (++i === values.length) { clearInterval(timer); done(); }
         }, 20);
     })""", values)
-    assert app.worker.wait_idle(60)
+    assert app.worker.wait_idle(300)
     assert wait_for(lambda: state.alpha == values[-1])
     assert len(received) > 50, len(received)  # edits did stream to the server (the client itself throttles some)
-    t0 = time.time()
+    # ...and still answers: a tab switch shows the pose controls (timings are benchmarks/inspector.py's).
     first.get_by_role("tab", name="Pose").click()
-    first.get_by_text("Upload an image").wait_for(timeout=5_000)
-    assert time.time() - t0 < 5.0
+    first.get_by_text("Upload an image").wait_for(timeout=120_000)
     # The other tab sees the same state.
     assert wait_for(lambda: second.get_by_text(f"alpha {values[-1]:g},", exact=False).count() > 0)
     # A browser that leaves in the middle of a re-sample does not stop the app.
     set_slider(second, "hypotheses", 2000)
     second.close()
-    assert app.worker.wait_idle(120) and state.num_hypotheses == 2000
+    assert app.worker.wait_idle(300) and state.num_hypotheses == 2000
     third = open_page(browser, url)
     set_slider(third, "seed", 5)
     assert wait_for(lambda: state.seed == 5 and third.get_by_text("2024 hypotheses", exact=False).count() > 0)

@@ -59,7 +59,9 @@ class CategoryAlignment:
 
 def paths(pairwise: dict, names: list[str], reference: str, source: str) -> list[np.ndarray]:
     """The direct transform reference <- source, then every two-step path reference <- k <- source."""
-    return [pairwise[(reference, source)]] + [pairwise[(reference, k)] @ pairwise[(k, source)] for k in names if k not in (reference, source)]
+    return [pairwise[(reference, source)]] + [
+        pairwise[(reference, k)] @ pairwise[(k, source)] for k in names if k not in (reference, source)
+    ]
 
 
 def cycle_inconsistency(pairwise: dict, names: list[str], reference: str) -> dict[str, float]:
@@ -126,8 +128,16 @@ def choose_reference(pairwise: dict, names: list[str]) -> tuple[str, dict[str, f
     return min(scores, key=lambda r: (scores[r], r)), scores
 
 
-def align_category(meshes: list[NeuralMesh], config: AlignConfig = AlignConfig(), *, variants=DEFAULT_VARIANTS,
-                   reference: str | None = None, consensus: bool = True, progress: bool = True, solvers: dict | None = None) -> CategoryAlignment:
+def align_category(
+    meshes: list[NeuralMesh],
+    config: AlignConfig = AlignConfig(),
+    *,
+    variants=DEFAULT_VARIANTS,
+    reference: str | None = None,
+    consensus: bool = True,
+    progress: bool = True,
+    solvers: dict | None = None,
+) -> CategoryAlignment:
     """Align all ``meshes`` (>= 2) into one frame.
 
     Args:
@@ -150,8 +160,11 @@ def align_category(meshes: list[NeuralMesh], config: AlignConfig = AlignConfig()
     variant_scores = {}
     for alpha, tau in candidates:
         pairwise, losses = pairwise_transforms(solvers, alpha, tau, config.refine)
-        ref, scores = (reference, {reference: float(np.mean(list(cycle_inconsistency(pairwise, names, reference).values())))}) \
-            if reference is not None else choose_reference(pairwise, names)
+        ref, scores = (
+            (reference, {reference: float(np.mean(list(cycle_inconsistency(pairwise, names, reference).values())))})
+            if reference is not None
+            else choose_reference(pairwise, names)
+        )
         variant_scores[(alpha, tau)] = scores[ref]
         if best is None or scores[ref] < best[0]:
             best = (scores[ref], alpha, tau, ref, scores, pairwise, losses)

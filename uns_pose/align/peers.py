@@ -47,14 +47,23 @@ def open3d_fpfh_ransac_icp(source: np.ndarray, reference: np.ndarray, seed: int 
     for x in (xs, xr):
         pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(x))
         pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=voxel * 4, max_nn=30))
-        feats.append(o3d.pipelines.registration.compute_fpfh_feature(pcd, o3d.geometry.KDTreeSearchParamHybrid(radius=voxel * 10, max_nn=100)))
+        feats.append(
+            o3d.pipelines.registration.compute_fpfh_feature(pcd, o3d.geometry.KDTreeSearchParamHybrid(radius=voxel * 10, max_nn=100))
+        )
         clouds.append(pcd)
     o3d.utility.random.seed(seed)
     reg = o3d.pipelines.registration
     ransac = reg.registration_ransac_based_on_feature_matching(
-        clouds[0], clouds[1], feats[0], feats[1], True, voxel * 3,
-        reg.TransformationEstimationPointToPoint(False), 3,
+        clouds[0],
+        clouds[1],
+        feats[0],
+        feats[1],
+        True,
+        voxel * 3,
+        reg.TransformationEstimationPointToPoint(False),
+        3,
         [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(voxel * 3)],
-        reg.RANSACConvergenceCriteria(100000, 0.999))
+        reg.RANSACConvergenceCriteria(100000, 0.999),
+    )
     icp = reg.registration_icp(clouds[0], clouds[1], voxel * 2, ransac.transformation, reg.TransformationEstimationPointToPoint(False))
     return np.linalg.inv(Nr) @ np.asarray(icp.transformation) @ Ns

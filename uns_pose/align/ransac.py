@@ -113,13 +113,16 @@ def _transform(R: torch.Tensor, t: torch.Tensor, s: torch.Tensor, x: torch.Tenso
     return s[:, None, None] * torch.einsum("hij,pj->hpi", R, x) + t[:, None, :]
 
 
-def principal_axes_seeds(source: torch.Tensor, reference: torch.Tensor, icp_steps: int = 15, mode: str = "flips") -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def principal_axes_seeds(
+    source: torch.Tensor, reference: torch.Tensor, icp_steps: int = 15, mode: str = "flips"
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Principal-axes alignments, each polished by similarity ICP.
 
     ``mode``: ``flips`` — the 4 proper sign flips of matched axes; ``octahedral`` — all 24 axis
     permutations and flips, for shapes whose axis order differs between instances or is
     degenerate (near-symmetric objects). source (Vs, 3), reference (Vr, 3) ->
     rotation (S, 3, 3), translation (S, 3), scale (S,)."""
+
     def axes(x):
         c = x.mean(0)
         _, _, Vt = torch.linalg.svd(x - c, full_matrices=False)
@@ -150,11 +153,18 @@ def make_hypotheses(terms: PairTerms, config: AlignConfig) -> Hypotheses:
     gen = torch.Generator().manual_seed(config.seed)
     usable = torch.nonzero(terms.psi_source >= 0).squeeze(1)
     H = config.num_hypotheses
-    picks = torch.stack([usable[torch.randperm(len(usable), generator=gen)[: config.sample_size]] for _ in range(H)]) \
-        if len(usable) >= config.sample_size else torch.zeros(0, config.sample_size, dtype=torch.long)
+    picks = (
+        torch.stack([usable[torch.randperm(len(usable), generator=gen)[: config.sample_size]] for _ in range(H)])
+        if len(usable) >= config.sample_size
+        else torch.zeros(0, config.sample_size, dtype=torch.long)
+    )
     x = terms.source[picks]
     y = terms.reference[terms.psi_source[picks]]
-    R, t, s = roma.rigid_points_registration(x, y, compute_scaling=True) if len(picks) else (torch.zeros(0, 3, 3), torch.zeros(0, 3), torch.zeros(0))
+    R, t, s = (
+        roma.rigid_points_registration(x, y, compute_scaling=True)
+        if len(picks)
+        else (torch.zeros(0, 3, 3), torch.zeros(0, 3), torch.zeros(0))
+    )
     origin = torch.zeros(len(R), dtype=torch.long)
     if config.geometric_hypotheses != "none":
         Rg, tg, sg = principal_axes_seeds(terms.source, terms.reference, mode=config.geometric_hypotheses)
@@ -209,7 +219,9 @@ def score_hypotheses(terms: PairTerms, hyps: Hypotheses, alpha: float, tau: floa
     return weighted_loss(terms, logits, geo, app, alpha)
 
 
-def refine(terms: PairTerms, R: torch.Tensor, t: torch.Tensor, s: torch.Tensor, config: AlignConfig) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, float]:
+def refine(
+    terms: PairTerms, R: torch.Tensor, t: torch.Tensor, s: torch.Tensor, config: AlignConfig
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, float]:
     """Adam on (rotation vector, translation, log scale) through the weighted loss, nearest
     neighbours re-found at every step. R (3, 3), t (3,), s () -> refined R, t, s and loss."""
     omega = torch.zeros(3, requires_grad=True)

@@ -128,11 +128,22 @@ def run_align(config: AlignStageConfig, *, progress: bool = True) -> AlignStageR
     meshes, mesh_failed, backbone = load_neural_meshes(config, sequences, progress=progress)
     failed.update(mesh_failed)
     if len(meshes) < 2:
-        raise UnsPoseError(f"category {config.category}: {len(meshes)} video(s) survived filtering and meshing; at least 2 are needed to align")
+        raise UnsPoseError(
+            f"category {config.category}: {len(meshes)} video(s) survived filtering and meshing; at least 2 are needed to align"
+        )
     if reference is not None and reference not in [m.sequence for m in meshes]:
-        raise UnsPoseError(f"reference {reference!r}: not among the aligned videos of {config.category} ({', '.join(m.sequence for m in meshes)})")
-    key = config_key(config.align, config.auto_variant, config.consensus, reference, sorted(failed), backbone,
-                     [file_stamp(layout.neural_mesh(m.sequence)) for m in meshes])
+        raise UnsPoseError(
+            f"reference {reference!r}: not among the aligned videos of {config.category} ({', '.join(m.sequence for m in meshes)})"
+        )
+    key = config_key(
+        config.align,
+        config.auto_variant,
+        config.consensus,
+        reference,
+        sorted(failed),
+        backbone,
+        [file_stamp(layout.neural_mesh(m.sequence)) for m in meshes],
+    )
     summary_path = layout.alignment_summary
     if not config.force and summary_path.is_file():
         summary = json.loads(summary_path.read_text())
@@ -142,22 +153,27 @@ def run_align(config: AlignStageConfig, *, progress: bool = True) -> AlignStageR
     result = align_category(meshes, align_config, variants=variants, reference=reference, consensus=config.consensus, progress=progress)
     for mesh in meshes:
         T = result.reference_from_source[mesh.sequence]
-        atomic_write_json(layout.alignment_record(mesh.sequence), {
-            "trans": np.linalg.inv(T),
-            "seq": mesh.sequence,
-            "reference_seq": result.reference,
-            "reference_from_source": T,
-            "failure_score": result.failure_score[mesh.sequence],
-            "loss": result.loss[mesh.sequence],
-            "status": "reference" if mesh.sequence == result.reference else "aligned",
-            "alpha": result.alpha,
-            "tau": result.tau,
-            "features": backbone,
-        })
+        atomic_write_json(
+            layout.alignment_record(mesh.sequence),
+            {
+                "trans": np.linalg.inv(T),
+                "seq": mesh.sequence,
+                "reference_seq": result.reference,
+                "reference_from_source": T,
+                "failure_score": result.failure_score[mesh.sequence],
+                "loss": result.loss[mesh.sequence],
+                "status": "reference" if mesh.sequence == result.reference else "aligned",
+                "alpha": result.alpha,
+                "tau": result.tau,
+                "features": backbone,
+            },
+        )
         write_mesh(layout.canonical_mesh(mesh.sequence), transform_points(T, mesh.vertices), mesh.faces)
     for seq, reason in failed.items():
-        atomic_write_json(layout.alignment_record(seq), {"trans": None, "seq": seq, "reference_seq": result.reference,
-                                                      "failure_score": None, "status": "failed", "reason": reason})
+        atomic_write_json(
+            layout.alignment_record(seq),
+            {"trans": None, "seq": seq, "reference_seq": result.reference, "failure_score": None, "status": "failed", "reason": reason},
+        )
     atomic_write_json(summary_path, summary_payload(result, key, backbone, failed))
     return AlignStageResult(config.category, layout.root, result, failed, backbone, False, meshes, key)
 
@@ -207,9 +223,12 @@ def alignment_from_summary(summary: dict) -> CategoryAlignment:
 
 def format_alignment_table(result: AlignStageResult) -> str:
     a = result.alignment
-    lines = [f"category {result.category}: reference {a.reference} (chosen by cycle consistency), features {result.backbone}, "
-             f"alpha={a.alpha:g} tau={a.tau:g}" + (" [cached]" if result.cached else ""),
-             f"{'sequence':<24} {'failure score (deg)':>19} {'loss':>8}  status  (failure score: median disagreement with the paths through other videos)"]
+    lines = [
+        f"category {result.category}: reference {a.reference} (chosen by cycle consistency), features {result.backbone}, "
+        f"alpha={a.alpha:g} tau={a.tau:g}" + (" [cached]" if result.cached else ""),
+        f"{'sequence':<24} {'failure score (deg)':>19} {'loss':>8}  status"
+        "  (failure score: median disagreement with the paths through other videos)",
+    ]
     rows = sorted(a.failure_score, key=lambda s: -a.failure_score[s])
     for s in rows:
         status = "reference" if s == a.reference else "aligned"

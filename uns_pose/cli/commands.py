@@ -71,7 +71,10 @@ class Sfm:
             result = run_sfm(self.frames_dir, self.sfm, masks_dir=self.masks, work_dir=Path(work))
         write_sfm_video(result, self.frames_dir, self.out, self.category, sequence, self.masks)
         total = len(result.image_names) + len(result.unregistered)
-        print(f"registered {len(result.image_names)} of {total} frames, {len(result.points)} points -> {Path(self.out) / self.category / sequence}")
+        print(
+            f"registered {len(result.image_names)} of {total} frames, {len(result.points)} points"
+            f" -> {Path(self.out) / self.category / sequence}"
+        )
         if result.unregistered:
             print("unregistered (left out of the annotations): " + json.dumps(result.unregistered))
 
@@ -133,8 +136,11 @@ class Evaluate:
             if category not in labels:
                 raise UnsPoseError(f"no labels for category {category!r} in {labels_dir}")
             alignment = alignment_from_summary(json.loads(summary_path.read_text()))
-            results.append(evaluate_category_alignment(category, alignment.reference, alignment.pairwise, labels[category],
-                                                       self.references, self.seed, alignment.consensus))
+            results.append(
+                evaluate_category_alignment(
+                    category, alignment.reference, alignment.pairwise, labels[category], self.references, self.seed, alignment.consensus
+                )
+            )
         print(format_evaluation(results))
 
     def _pose(self) -> None:
@@ -153,8 +159,10 @@ class Evaluate:
             predict = as_predict(make_estimator(ckpt))
             if self.dataset == "sample":
                 sequences, wild = read_sample_labels(Path(self.data) / "labels", category)
-                rows = [(protocol, evaluate_wild(predict, wild, sequences[ckpt.template.reference], ckpt.template.center, protocol)[0])
-                        for protocol in ("ours", "paper")]
+                rows = [
+                    (protocol, evaluate_wild(predict, wild, sequences[ckpt.template.reference], ckpt.template.center, protocol)[0])
+                    for protocol in ("ours", "paper")
+                ]
             else:
                 learned_from_dataset = reference_from_label_file(self.reference_label)
                 rows = [("GT box", evaluate_annotated(predict, read_annotations(self.root, [category]), learned_from_dataset)[0])]

@@ -190,15 +190,18 @@ def write_annotations(root: Path, category: str, videos: list[Video], *, merge: 
             frames_out.append(frame_record(root, category, video.sequence, frame, masses.get(frame.frame_number)))
         pc = None
         if video.point_cloud_path is not None:
-            pc = {"path": Path(video.point_cloud_path).resolve().relative_to(root.resolve()).as_posix(), "quality_score": None, "n_points": video.meta.get("n_points")}
-        seqs_out.append({
-            "sequence_name": video.sequence,
-            "category": category,
-            "video": {"path": None, "length": len(video.frames)},
-            "point_cloud": pc,
-            "meta": {k: v for k, v in video.meta.items() if k not in ("mask_mass", "root")},
-            "viewpoint_quality_score": None,
-        })
+            relative = Path(video.point_cloud_path).resolve().relative_to(root.resolve()).as_posix()
+            pc = {"path": relative, "quality_score": None, "n_points": video.meta.get("n_points")}
+        seqs_out.append(
+            {
+                "sequence_name": video.sequence,
+                "category": category,
+                "video": {"path": None, "length": len(video.frames)},
+                "point_cloud": pc,
+                "meta": {k: v for k, v in video.meta.items() if k not in ("mask_mass", "root")},
+                "viewpoint_quality_score": None,
+            }
+        )
     frames_out.sort(key=lambda r: (r["sequence_name"], r["frame_number"]))
     seqs_out.sort(key=lambda r: r["sequence_name"])
     atomic_write_json(cat_dir / "sequence_annotations.jgz", seqs_out, gzipped=True)

@@ -114,11 +114,27 @@ def filter_video(video: Video, masks: list[np.ndarray], config: FilterConfig = F
     views = viewpoint_coverage(centers, center)
     pct = lambda x: f"{100 * x:.1f}%"  # noqa: E731
     rules = (
-        RuleResult("mask_coverage", coverage, config.min_mask_coverage, coverage >= config.min_mask_coverage,
-                   f"object too far: mean mask coverage {pct(coverage)} < {pct(config.min_mask_coverage)}"),
-        RuleResult("centred_frames", centred, config.min_centred_frames, centred >= config.min_centred_frames,
-                   f"object not centred: 3D centre inside the central {pct(config.central_fraction)} in {pct(centred)} of frames < {pct(config.min_centred_frames)}"),
-        RuleResult("viewpoint_coverage", views, config.min_viewpoint_coverage, views >= config.min_viewpoint_coverage,
-                   f"too few viewpoints: {pct(views)} of 38 bins < {pct(config.min_viewpoint_coverage)}"),
+        RuleResult(
+            "mask_coverage",
+            coverage,
+            config.min_mask_coverage,
+            coverage >= config.min_mask_coverage,
+            f"object too far: mean mask coverage {pct(coverage)} < {pct(config.min_mask_coverage)}",
+        ),
+        RuleResult(
+            "centred_frames",
+            centred,
+            config.min_centred_frames,
+            centred >= config.min_centred_frames,
+            f"object not centred: 3D centre inside the central {pct(config.central_fraction)} in {pct(centred)} of frames"
+            f" < {pct(config.min_centred_frames)}",
+        ),
+        RuleResult(
+            "viewpoint_coverage",
+            views,
+            config.min_viewpoint_coverage,
+            views >= config.min_viewpoint_coverage,
+            f"too few viewpoints: {pct(views)} of 38 bins < {pct(config.min_viewpoint_coverage)}",
+        ),
     )
     return FilterResult(video.sequence, rules, center)

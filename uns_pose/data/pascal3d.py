@@ -79,6 +79,16 @@ def read_annotations(root: Path, categories: list[str] | None = None) -> list[An
             except (TypeError, ValueError):
                 continue  # an object without a usable viewpoint (PASCAL marks some with empty fields)
             bbox = tuple(float(x) for x in np.atleast_1d(_field(obj, "bbox"))[:4])
-            out.append(AnnotatedObject(image, cls, bbox, viewpoint_rotation(az, el, th), float(_field(vp, "distance", 0.0) or 0.0),
-                                       bool(_field(obj, "truncated", 0)), bool(_field(obj, "occluded", 0)), bool(_field(obj, "difficult", 0))))
+            out.append(
+                AnnotatedObject(
+                    image,
+                    cls,
+                    bbox,
+                    viewpoint_rotation(az, el, th),
+                    float(_field(vp, "distance", 0.0) or 0.0),
+                    bool(_field(obj, "truncated", 0)),
+                    bool(_field(obj, "occluded", 0)),
+                    bool(_field(obj, "difficult", 0)),
+                )
+            )
     return out

@@ -78,9 +78,13 @@ def make_extractor(config: FeatureConfig = FeatureConfig(), *, notify=lambda msg
     source = find_weights(arch, config.weights)
     if source is None:
         if config.features != "auto":
-            raise UnsPoseError(f"no {arch} weights: pass --weights PATH or put the official checkpoint in {torch.hub.get_dir()}/checkpoints")
-        message = (f"notice: no DINOv2 weights found (torch hub cache {torch.hub.get_dir()}/checkpoints, no network); "
-                   "using the offline dense descriptors, whose accuracy is well below DINOv2's")
+            raise UnsPoseError(
+                f"no {arch} weights: pass --weights PATH or put the official checkpoint in {torch.hub.get_dir()}/checkpoints"
+            )
+        message = (
+            f"notice: no DINOv2 weights found (torch hub cache {torch.hub.get_dir()}/checkpoints, no network); "
+            "using the offline dense descriptors, whose accuracy is well below DINOv2's"
+        )
         if message not in _NOTIFIED:  # once per process: every stage builds its own extractor
             _NOTIFIED.add(message)
             notify(message)

@@ -169,7 +169,8 @@ def load_dinov2(arch: str, source: Path | dict) -> DinoV2:
         model.load_state_dict(state, strict=True)
     except RuntimeError as exc:
         first = str(exc).splitlines()[0]
-        raise UnsPoseError(f"{source if not isinstance(source, dict) else 'state dict'}: not an official {arch} checkpoint ({first})") from None
+        where = source if not isinstance(source, dict) else "state dict"
+        raise UnsPoseError(f"{where}: not an official {arch} checkpoint ({first})") from None
     return model.eval()
 
 

@@ -7,7 +7,9 @@ import cv2
 import numpy as np
 
 
-def crop_around_mask(image: np.ndarray, mask: np.ndarray, K: np.ndarray, size: int, margin: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def crop_around_mask(
+    image: np.ndarray, mask: np.ndarray, K: np.ndarray, size: int, margin: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Square crop centred on the bounding box of ``mask >= 0.5``, side ``margin`` x its larger
     side (the whole image when the mask is empty), resized to ``size`` x ``size`` (zeros outside).
 

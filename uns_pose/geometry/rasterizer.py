@@ -90,90 +90,112 @@ def rasterize(
     if faces.ndim != 2 or faces.shape[-1] != 3:
         raise ValueError(f"faces: expected shape (F, 3), got {tuple(faces.shape)}")
     height, width = int(image_size[0]), int(image_size[1])
-    device, dtype = vertices_screen.device, vertices_screen.dtype
-    faces = faces.to(device=device, dtype=torch.long)
-    n_pix = height * width
-
+    faces = faces.to(device=vertices_screen.device, dtype=torch.long)
     with torch.no_grad():
-        verts = vertices_screen.detach()
-        tri = verts[faces]  # (F, 3, 3)
-        xy, z = tri[..., :2], tri[..., 2]
-        area = _edge(xy[:, 0], xy[:, 1], xy[:, 2])
-        lo = xy.amin(1)
-        hi = xy.amax(1)
-        keep = (
-            (z > near).all(1)
-            & (area.abs() > _EPS)
-            & (hi[:, 0] >= 0) & (hi[:, 1] >= 0) & (lo[:, 0] <= width) & (lo[:, 1] <= height)
-            & torch.isfinite(xy).all(2).all(1)
-        )
-        face_ids = torch.nonzero(keep).squeeze(1)
-        best_depth = torch.full((n_pix,), float("inf"), device=device, dtype=dtype)
-        best_face = torch.full((n_pix,), -1, device=device, dtype=torch.long)
-        if 0 < face_ids.numel() * n_pix <= dense_limit:
-            # Small images (the pose model's 32-64 px grids): every pixel against every face at once.
-            pix_index = torch.arange(n_pix, device=device)
-            pix = torch.stack([(pix_index % width).to(dtype) + 0.5, (pix_index // width).to(dtype) + 0.5], -1)
-            screen, _, depth = _barycentrics(xy[face_ids][None], z[face_ids][None], pix[:, None])  # (P, F, 3), (P, F)
-            inside = (screen >= -1e-7).all(-1) & (depth > near)
-            depth = torch.where(inside, depth, torch.full_like(depth, float("inf")))
-            best_depth, arg = depth.min(1)
-            best_face = torch.where(torch.isfinite(best_depth), face_ids[arg], torch.full_like(arg, -1))
-        elif face_ids.numel() > 0:
-            tiles_x = (width + tile - 1) // tile
-            tiles_y = (height + tile - 1) // tile
-            # Tile range per face; pixel centres sit at +0.5.
-            tx0 = ((lo[face_ids, 0] - 0.5) / tile).floor().clamp(0, tiles_x - 1).long()
-            tx1 = ((hi[face_ids, 0] - 0.5) / tile).floor().clamp(0, tiles_x - 1).long()
-            ty0 = ((lo[face_ids, 1] - 0.5) / tile).floor().clamp(0, tiles_y - 1).long()
-            ty1 = ((hi[face_ids, 1] - 0.5) / tile).floor().clamp(0, tiles_y - 1).long()
-            nx, ny = tx1 - tx0 + 1, ty1 - ty0 + 1
-            counts = nx * ny
-            pair_face = torch.repeat_interleave(face_ids, counts)
-            offsets = torch.arange(int(counts.sum()), device=device) - torch.repeat_interleave(
-                torch.cumsum(counts, 0) - counts, counts
-            )
-            nx_rep = torch.repeat_interleave(nx, counts)
-            pair_tx = torch.repeat_interleave(tx0, counts) + offsets % nx_rep
-            pair_ty = torch.repeat_interleave(ty0, counts) + offsets // nx_rep
-            local = torch.arange(tile * tile, device=device)
-            lx, ly = local % tile, local // tile
-            # Process pairs in chunks to bound memory (pairs x tile^2 samples); only the samples
-            # inside a face are kept, then one scatter picks the nearest per pixel.
-            chunk = max(1, 2_000_000 // (tile * tile))
-            hits_pix, hits_depth, hits_face = [], [], []
-            for start in range(0, pair_face.numel(), chunk):
-                f = pair_face[start : start + chunk]
-                px = pair_tx[start : start + chunk, None] * tile + lx[None]
-                py = pair_ty[start : start + chunk, None] * tile + ly[None]
-                valid = (px < width) & (py < height)
-                pix = torch.stack([px.to(dtype) + 0.5, py.to(dtype) + 0.5], dim=-1)
-                screen, _, depth = _barycentrics(xy[f][:, None], z[f][:, None], pix)
-                inside = valid & (screen >= -1e-7).all(-1) & (depth > near)
-                hits_pix.append((py * width + px)[inside])
-                hits_depth.append(depth[inside])
-                hits_face.append(f[:, None].expand_as(px)[inside])
-            pix_index, depth, face_of = torch.cat(hits_pix), torch.cat(hits_depth), torch.cat(hits_face)
-            best_depth.scatter_reduce_(0, pix_index, depth, reduce="amin")
-            winners = depth <= best_depth[pix_index]
-            # Ties (shared edges) resolve to the largest face id, deterministically.
-            best_face.scatter_reduce_(0, pix_index[winners], face_of[winners], reduce="amax")
+        tri = vertices_screen.detach()[faces]  # (F, 3, 3)
+        face_ids = _cull(tri, height, width, near)
+        if 0 < face_ids.numel() * height * width <= dense_limit:
+            best_face = _zbuffer_dense(tri, face_ids, height, width, near)
+        else:
+            best_face = _zbuffer_tiled(tri, face_ids, height, width, near, tile)
+    bary, depth = _winning_barycentrics(vertices_screen, faces, best_face, width)
+    return Fragments(face_index=best_face.view(height, width), bary=bary.view(height, width, 3), depth=depth.view(height, width))
 
-    # Differentiable barycentrics for the winning face only.
+
+def _pixel_centres(index: torch.Tensor, width: int, dtype: torch.dtype) -> torch.Tensor:
+    """(P, 2) sample points ``(j + 0.5, i + 0.5)`` of flat pixel indices (P,)."""
+    return torch.stack([(index % width).to(dtype) + 0.5, (index // width).to(dtype) + 0.5], -1)
+
+
+def _cull(tri: torch.Tensor, height: int, width: int, near: float) -> torch.Tensor:
+    """(K,) ids of the faces (F, 3, 3) worth testing: in front of ``near``, not degenerate, finite,
+    their bounding box touching the image."""
+    xy, z = tri[..., :2], tri[..., 2]
+    area = _edge(xy[:, 0], xy[:, 1], xy[:, 2])
+    lo, hi = xy.amin(1), xy.amax(1)
+    keep = (
+        (z > near).all(1)
+        & (area.abs() > _EPS)
+        & (hi[:, 0] >= 0) & (hi[:, 1] >= 0) & (lo[:, 0] <= width) & (lo[:, 1] <= height)
+        & torch.isfinite(xy).all(2).all(1)
+    )
+    return torch.nonzero(keep).squeeze(1)
+
+
+def _zbuffer_dense(tri: torch.Tensor, face_ids: torch.Tensor, height: int, width: int, near: float) -> torch.Tensor:
+    """(H W,) nearest face per pixel (-1: none), every pixel against every face at once (the pose
+    model's 32-64 px grids)."""
+    xy, z = tri[face_ids, :, :2], tri[face_ids, :, 2]
+    pix = _pixel_centres(torch.arange(height * width, device=tri.device), width, tri.dtype)
+    screen, _, depth = _barycentrics(xy[None], z[None], pix[:, None])  # (P, F, 3), (P, F)
+    inside = (screen >= -1e-7).all(-1) & (depth > near)
+    depth = torch.where(inside, depth, torch.full_like(depth, float("inf")))
+    best_depth, arg = depth.min(1)
+    return torch.where(torch.isfinite(best_depth), face_ids[arg], torch.full_like(arg, -1))
+
+
+def _zbuffer_tiled(tri: torch.Tensor, face_ids: torch.Tensor, height: int, width: int, near: float, tile: int) -> torch.Tensor:
+    """(H W,) nearest face per pixel (-1: none): each face is tested only against the pixels of the
+    square tiles its bounding box touches, in chunks; one scatter picks the nearest per pixel."""
+    device, dtype = tri.device, tri.dtype
+    best_face = torch.full((height * width,), -1, device=device, dtype=torch.long)
+    if face_ids.numel() == 0:
+        return best_face
+    xy, z = tri[..., :2], tri[..., 2]
+    lo, hi = xy[face_ids].amin(1), xy[face_ids].amax(1)
+    tiles_x, tiles_y = (width + tile - 1) // tile, (height + tile - 1) // tile
+    # Tile range per face; pixel centres sit at +0.5.
+    tx0 = ((lo[:, 0] - 0.5) / tile).floor().clamp(0, tiles_x - 1).long()
+    tx1 = ((hi[:, 0] - 0.5) / tile).floor().clamp(0, tiles_x - 1).long()
+    ty0 = ((lo[:, 1] - 0.5) / tile).floor().clamp(0, tiles_y - 1).long()
+    ty1 = ((hi[:, 1] - 0.5) / tile).floor().clamp(0, tiles_y - 1).long()
+    nx, ny = tx1 - tx0 + 1, ty1 - ty0 + 1
+    counts = nx * ny
+    pair_face = torch.repeat_interleave(face_ids, counts)
+    offsets = torch.arange(int(counts.sum()), device=device) - torch.repeat_interleave(torch.cumsum(counts, 0) - counts, counts)
+    nx_rep = torch.repeat_interleave(nx, counts)
+    pair_tx = torch.repeat_interleave(tx0, counts) + offsets % nx_rep
+    pair_ty = torch.repeat_interleave(ty0, counts) + offsets // nx_rep
+    local = torch.arange(tile * tile, device=device)
+    lx, ly = local % tile, local // tile
+    # Chunks bound the memory (pairs x tile^2 samples); only samples inside a face are kept.
+    chunk = max(1, 2_000_000 // (tile * tile))
+    hits_pix, hits_depth, hits_face = [], [], []
+    for start in range(0, pair_face.numel(), chunk):
+        f = pair_face[start : start + chunk]
+        px = pair_tx[start : start + chunk, None] * tile + lx[None]
+        py = pair_ty[start : start + chunk, None] * tile + ly[None]
+        valid = (px < width) & (py < height)
+        pix = torch.stack([px.to(dtype) + 0.5, py.to(dtype) + 0.5], dim=-1)
+        screen, _, depth = _barycentrics(xy[f][:, None], z[f][:, None], pix)
+        inside = valid & (screen >= -1e-7).all(-1) & (depth > near)
+        hits_pix.append((py * width + px)[inside])
+        hits_depth.append(depth[inside])
+        hits_face.append(f[:, None].expand_as(px)[inside])
+    pix_index, depth, face_of = torch.cat(hits_pix), torch.cat(hits_depth), torch.cat(hits_face)
+    best_depth = torch.full((height * width,), float("inf"), device=device, dtype=dtype)
+    best_depth.scatter_reduce_(0, pix_index, depth, reduce="amin")
+    winners = depth <= best_depth[pix_index]
+    # Ties (shared edges) resolve to the largest face id, deterministically.
+    best_face.scatter_reduce_(0, pix_index[winners], face_of[winners], reduce="amax")
+    return best_face
+
+
+def _winning_barycentrics(vertices_screen: torch.Tensor, faces: torch.Tensor, best_face: torch.Tensor,
+                          width: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Perspective-correct barycentrics (P, 3) and depth (P,) of the winning face of every pixel,
+    recomputed *with* gradient (zeros and inf where no face wins)."""
+    n_pix = best_face.numel()
+    device, dtype = vertices_screen.device, vertices_screen.dtype
     bary = torch.zeros(n_pix, 3, device=device, dtype=dtype)
-    depth_out = torch.full((n_pix,), float("inf"), device=device, dtype=dtype)
+    depth = torch.full((n_pix,), float("inf"), device=device, dtype=dtype)
     hit_index = torch.nonzero(best_face >= 0).squeeze(1)
     if hit_index.numel() > 0:
-        tri_g = vertices_screen[faces[best_face[hit_index]]]  # (P, 3, 3)
-        pix = torch.stack([(hit_index % width).to(dtype) + 0.5, (hit_index // width).to(dtype) + 0.5], -1)
-        _, b, d = _barycentrics(tri_g[..., :2], tri_g[..., 2], pix)
+        tri = vertices_screen[faces[best_face[hit_index]]]  # (P, 3, 3)
+        _, b, d = _barycentrics(tri[..., :2], tri[..., 2], _pixel_centres(hit_index, width, dtype))
         bary = bary.index_put((hit_index,), b)
-        depth_out = depth_out.index_put((hit_index,), d)
-    return Fragments(
-        face_index=best_face.view(height, width),
-        bary=bary.view(height, width, 3),
-        depth=depth_out.view(height, width),
-    )
+        depth = depth.index_put((hit_index,), d)
+    return bary, depth
 
 
 def interpolate(fragments: Fragments, faces: torch.Tensor, vertex_attributes: torch.Tensor) -> torch.Tensor:

@@ -55,12 +55,26 @@ def load_checkpoint(path: Path) -> PoseCheckpoint:
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise UnsPoseError(f"{path}: not a uns_pose pose checkpoint (expected format {FORMAT!r})")
     tp = payload["template"]
-    template = Template(tp["vertices"].numpy().astype(np.float64), tp["faces"].numpy().astype(np.int64), tp["up"].numpy().astype(np.float64),
-                        tp["center"].numpy().astype(np.float64), float(tp["diameter"]), str(tp["reference"]))
+    template = Template(
+        tp["vertices"].numpy().astype(np.float64),
+        tp["faces"].numpy().astype(np.int64),
+        tp["up"].numpy().astype(np.float64),
+        tp["center"].numpy().astype(np.float64),
+        float(tp["diameter"]),
+        str(tp["reference"]),
+    )
     model = NeuralMeshPoseModel(payload["backbone_dim"], len(template.vertices), use_stem=payload["use_stem"])
     try:
         model.load_state_dict(payload["state_dict"], strict=True)
     except RuntimeError as exc:
         raise UnsPoseError(f"{path}: checkpoint does not match the model ({str(exc).splitlines()[0]})") from None
-    return PoseCheckpoint(model.eval(), template, payload["backbone"], payload["backbone_dim"], payload["use_stem"],
-                          payload["image_size"], payload["category"], payload["train_config"])
+    return PoseCheckpoint(
+        model.eval(),
+        template,
+        payload["backbone"],
+        payload["backbone_dim"],
+        payload["use_stem"],
+        payload["image_size"],
+        payload["category"],
+        payload["train_config"],
+    )

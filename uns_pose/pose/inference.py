@@ -105,8 +105,12 @@ class PoseEstimator:
         self.K_nominal = torch.tensor([[self.grid, 0, self.grid / 2], [0, self.grid, self.grid / 2], [0, 0, 1.0]])
         self.depth_nominal = config.crop_margin * template.diameter
         with torch.no_grad():
-            renders = [render_features(self.verts, self.faces, self.vertex_f, R, torch.tensor([0, 0, self.depth_nominal]), self.K_nominal, self.grid)
-                       for R in self.rotations]
+            renders = [
+                render_features(
+                    self.verts, self.faces, self.vertex_f, R, torch.tensor([0, 0, self.depth_nominal]), self.K_nominal, self.grid
+                )
+                for R in self.rotations
+            ]
         self.rendered = torch.stack([r[0] for r in renders])
         self.coverage = torch.stack([r[1] for r in renders])
 
@@ -125,7 +129,9 @@ class PoseEstimator:
         bg = torch.logsumexp(torch.einsum("cij,bc->bij", F_map, self.background_f) / T, 0)
         return fg - bg
 
-    def estimate(self, image: np.ndarray, K: np.ndarray, *, box: tuple | None = None, translation: np.ndarray | None = None) -> PosePrediction:
+    def estimate(
+        self, image: np.ndarray, K: np.ndarray, *, box: tuple | None = None, translation: np.ndarray | None = None
+    ) -> PosePrediction:
         """Pose of the object in ``image`` (H, W, 3) uint8 with intrinsics ``K`` (3, 3).
 
         ``box`` (x0, y0, x1, y1) and ``translation`` (camera coordinates of the template centre) are
@@ -171,8 +177,9 @@ class PoseEstimator:
             region = box_mask(box, h, w)
         return box
 
-    def _refine_candidates(self, F_map: torch.Tensor, candidates: list[int], K_grid: torch.Tensor,
-                           translation: np.ndarray | None) -> tuple[float, torch.Tensor, torch.Tensor]:
+    def _refine_candidates(
+        self, F_map: torch.Tensor, candidates: list[int], K_grid: torch.Tensor, translation: np.ndarray | None
+    ) -> tuple[float, torch.Tensor, torch.Tensor]:
         """Coarse to fine: a few Adam steps from each candidate grid pose, the rest from the best of
         them. The start position is the crop centre at the nominal depth (rescaled to this crop's
         focal length) unless ``translation`` is given. Returns (score, R (3, 3), t (3,))."""
@@ -184,8 +191,11 @@ class PoseEstimator:
         free = translation is None
         bg = torch.einsum("cij,bc->bij", F_map, self.background_f).amax(0).detach()
         short = max(self.config.refine_steps // 4, 1) if len(candidates) > 1 else 0
-        results = [self._refine(F_map, bg, self.rotations[k], center, K_grid, free, short) for k in candidates] \
-            if short else [(0.0, self.rotations[candidates[0]], center)]
+        results = (
+            [self._refine(F_map, bg, self.rotations[k], center, K_grid, free, short) for k in candidates]
+            if short
+            else [(0.0, self.rotations[candidates[0]], center)]
+        )
         _, R, t = max(results, key=lambda r: r[0])
         return self._refine(F_map, bg, R, t, K_grid, free, self.config.refine_steps - short)
 
@@ -217,7 +227,11 @@ class PoseEstimator:
             return R, t
 
         stride = self.config.refine_stride
-        F_small, bg_small = (F_map, bg) if stride == 1 else (F_map[:, stride // 2 :: stride, stride // 2 :: stride], bg[stride // 2 :: stride, stride // 2 :: stride])
+        F_small, bg_small = (
+            (F_map, bg)
+            if stride == 1
+            else (F_map[:, stride // 2 :: stride, stride // 2 :: stride], bg[stride // 2 :: stride, stride // 2 :: stride])
+        )
         K_small = K_grid if stride == 1 else torch.diag(torch.tensor([1 / stride, 1 / stride, 1.0])) @ K_grid
         grid_small = F_small.shape[-1]
 

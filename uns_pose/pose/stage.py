@@ -104,7 +104,9 @@ def load_or_train(config: TrainStageConfig, *, aligned: AlignStageResult | None 
     return ckpt, path, False
 
 
-def make_estimator(ckpt: PoseCheckpoint, features: FeatureConfig = FeatureConfig(), config: PoseInferenceConfig = PoseInferenceConfig()) -> PoseEstimator:
+def make_estimator(
+    ckpt: PoseCheckpoint, features: FeatureConfig = FeatureConfig(), config: PoseInferenceConfig = PoseInferenceConfig()
+) -> PoseEstimator:
     """The checkpoint's model with the backbone it was trained on."""
     extractor = make_extractor(replace(features, features=ckpt.backbone, image_size=ckpt.image_size), notify=lambda m: None)
     if extractor.name != ckpt.backbone:
@@ -112,8 +114,14 @@ def make_estimator(ckpt: PoseCheckpoint, features: FeatureConfig = FeatureConfig
     return PoseEstimator(ckpt.model, ckpt.template, extractor, ckpt.use_stem, config)
 
 
-def predict_images(images: list[Path], checkpoint: Path, out: Path, K: np.ndarray | None = None,
-                   features: FeatureConfig = FeatureConfig(), config: PoseInferenceConfig = PoseInferenceConfig()) -> list[dict]:
+def predict_images(
+    images: list[Path],
+    checkpoint: Path,
+    out: Path,
+    K: np.ndarray | None = None,
+    features: FeatureConfig = FeatureConfig(),
+    config: PoseInferenceConfig = PoseInferenceConfig(),
+) -> list[dict]:
     """Write ``OUT/<stem>.json`` (R, t object->camera, K, score) and ``OUT/<stem>_overlay.png`` per image."""
     ckpt = load_checkpoint(checkpoint)
     estimator = make_estimator(ckpt, features, config)
@@ -125,10 +133,16 @@ def predict_images(images: list[Path], checkpoint: Path, out: Path, K: np.ndarra
             raise UnsPoseError(f"{path}: image is {h}x{w}; expected at least 16 px per side")
         K_used = default_intrinsics(h, w) if K is None else K
         prediction = estimator.estimate(image, K_used)
-        record = {"R": prediction.camera_from_object[:3, :3], "t": prediction.camera_from_object[:3, 3], "K": K_used,
-                  "score": prediction.score, "box": prediction.box, "category": ckpt.category,
-                  "object_frame": f"canonical frame of {ckpt.category} (reference video {ckpt.template.reference})",
-                  "timings": prediction.timings}
+        record = {
+            "R": prediction.camera_from_object[:3, :3],
+            "t": prediction.camera_from_object[:3, 3],
+            "K": K_used,
+            "score": prediction.score,
+            "box": prediction.box,
+            "category": ckpt.category,
+            "object_frame": f"canonical frame of {ckpt.category} (reference video {ckpt.template.reference})",
+            "timings": prediction.timings,
+        }
         stem = Path(path).stem
         atomic_write_json(Path(out) / f"{stem}.json", record)
         write_png(Path(out) / f"{stem}_overlay.png", draw_overlay(image, prediction, ckpt.template.vertices, ckpt.template.faces))

@@ -107,7 +107,10 @@ def reconstruct_mesh(points_world: np.ndarray, camera_from_world: np.ndarray, K:
             break
         steps += 1
         if steps > config.max_alpha_steps:
-            raise UnsPoseError(f"sequence {name}: no closed manifold alpha shape holding {config.min_component_fraction:.0%} of the points up to alpha={alpha:.4g}")
+            raise UnsPoseError(
+                f"sequence {name}: no closed manifold alpha shape holding {config.min_component_fraction:.0%} of the points"
+                f" up to alpha={alpha:.4g}"
+            )
         alpha *= config.alpha_growth
     vertices, faces = compact(clean, faces)
     timings["alpha_shape"] = time.perf_counter() - t0

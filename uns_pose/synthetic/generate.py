@@ -101,7 +101,15 @@ def orbit(kind: str, rng: np.random.Generator, diameter: float, n: int) -> list[
     e0 = np.deg2rad(rng.uniform(12, 35))
     amp = np.deg2rad(1.0 if kind == "narrow" else rng.uniform(5, 15))
     elev = e0 + amp * np.sin(2 * np.pi * t * rng.integers(1, 3) + rng.uniform(0, 2 * np.pi))
-    dist = diameter * {"good": rng.uniform(1.5, 2.0), "far": rng.uniform(5.5, 6.5), "offcenter": rng.uniform(0.95, 1.05), "narrow": rng.uniform(1.5, 2.0)}[kind]
+    dist = (
+        diameter
+        * {
+            "good": rng.uniform(1.5, 2.0),
+            "far": rng.uniform(5.5, 6.5),
+            "offcenter": rng.uniform(0.95, 1.05),
+            "narrow": rng.uniform(1.5, 2.0),
+        }[kind]
+    )
     dist = dist * (1 + 0.05 * np.sin(2 * np.pi * t * 2 + rng.uniform(0, 6)))
     az = a0 + sweep * t
     path = []
@@ -132,7 +140,7 @@ def _sfm_like_points(views, rng: np.random.Generator, diameter: float) -> tuple[
             gray = v.rgb.mean(-1)
             gy, gx = np.gradient(gray)
             weight = np.hypot(gx, gy) + 2.0
-            ok = (v.mask if group else (~v.mask & np.isfinite(v.depth) & (v.depth < 4 * diameter)))
+            ok = v.mask if group else (~v.mask & np.isfinite(v.depth) & (v.depth < 4 * diameter))
             idx = np.flatnonzero(ok)
             if idx.size == 0:
                 continue
@@ -154,7 +162,9 @@ def _sfm_like_points(views, rng: np.random.Generator, diameter: float) -> tuple[
     return pts[order], cols[order]
 
 
-def make_video(root: Path, category: str, sequence: str, kind: str, rng: np.random.Generator, config: SampleConfig) -> tuple[Video, np.ndarray]:
+def make_video(
+    root: Path, category: str, sequence: str, kind: str, rng: np.random.Generator, config: SampleConfig
+) -> tuple[Video, np.ndarray]:
     """Render one video into ``root/category/sequence``; returns the Video and ``world_from_canonical``."""
     parts, background, diameter, _, _ = _instance_scene(category, rng, distractors=int(rng.integers(4, 9)), keep_clear=2.6)
     renderer = _renderer(parts + background, rng)
@@ -181,13 +191,19 @@ def make_video(root: Path, category: str, sequence: str, kind: str, rng: np.rand
     points, colors = _sfm_like_points(views, rng, diameter)
     points_world = points @ world_from_canonical[:3, :3].T + world_from_canonical[:3, 3]
     write_point_cloud(seq_dir / "pointcloud.ply", points_world, colors)
-    video = Video(category, sequence, tuple(frames), seq_dir / "pointcloud.ply",
-                  {"source": "uns_pose synthetic", "mask_mass": masses, "n_points": int(len(points))})
+    video = Video(
+        category,
+        sequence,
+        tuple(frames),
+        seq_dir / "pointcloud.ply",
+        {"source": "uns_pose synthetic", "mask_mass": masses, "n_points": int(len(points))},
+    )
     return video, world_from_canonical
 
 
-def make_wild_image(root: Path, category: str, stem: str, rng: np.random.Generator, config: SampleConfig,
-                    min_visible: float = 0.4, attempts: int = 30) -> dict:
+def make_wild_image(
+    root: Path, category: str, stem: str, rng: np.random.Generator, config: SampleConfig, min_visible: float = 0.4, attempts: int = 30
+) -> dict:
     """One test image: object anywhere in the frame, clutter, often an occluder. Returns its label.
 
     Draws are repeated (from the same generator, so still deterministic) until at least
@@ -209,8 +225,13 @@ def make_wild_image(root: Path, category: str, stem: str, rng: np.random.Generat
             size = diameter * rng.uniform(0.15, 0.35)
             top = spot[2] + rng.uniform(-0.1, 0.25) * diameter
             height = max(top - lo[2], 0.1 * diameter)
-            occluders.append((_box([size, size, height], [spot[0], spot[1], lo[2] + height / 2]),
-                              Material(rng.uniform(0.1, 0.9, 3), "noise", 20 / diameter, 0.3), False))
+            occluders.append(
+                (
+                    _box([size, size, height], [spot[0], spot[1], lo[2] + height / 2]),
+                    Material(rng.uniform(0.1, 0.9, 3), "noise", 20 / diameter, 0.3),
+                    False,
+                )
+            )
         cam = look_at(eye, target, roll=float(rng.normal(0, np.deg2rad(8))))
         K = np.array([[focal, 0, w / 2], [0, focal, h / 2], [0, 0, 1]])
         silhouette = _renderer(parts, np.random.default_rng(0)).render(cam, K, (h, w), np.random.default_rng(0)).mask
@@ -252,12 +273,15 @@ def make_sample(config: SampleConfig = SampleConfig()) -> None:
         write_annotations(root, category, videos, merge=False)
         reference = names[0]
         for name, wfc in transforms.items():
-            atomic_write_json(root / "labels" / category / f"{name}.json", {
-                "trans": wfc @ np.linalg.inv(transforms[reference]),
-                "seq": name,
-                "reference_seq": reference,
-                "world_from_canonical": wfc,
-            })
+            atomic_write_json(
+                root / "labels" / category / f"{name}.json",
+                {
+                    "trans": wfc @ np.linalg.inv(transforms[reference]),
+                    "seq": name,
+                    "reference_seq": reference,
+                    "world_from_canonical": wfc,
+                },
+            )
         for i in tqdm(range(config.wild_per_category), desc=f"{category} test images", unit="image"):
             rng = np.random.default_rng([config.seed, c_index, 10_000 + i])
             stem = f"{category}_wild_{i:03d}"

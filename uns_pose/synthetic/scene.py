@@ -121,7 +121,9 @@ def make_car(rng: np.random.Generator) -> list[tuple[trimesh.Trimesh, Material, 
     body_h = length * (rng.uniform(0.22, 0.28) if kind == "suv" else rng.uniform(0.16, 0.21))
     body_z0 = wheel_r * 0.6
     cabin_h = length * rng.uniform(0.14, 0.20)
-    body_mat = _random_material(rng, _hsv(rng.uniform(), rng.uniform(0.5, 0.9), rng.uniform(0.5, 0.9)), ("plain", "noise", "stripes"), (0.05, 0.2), (3, 8))
+    body_mat = _random_material(
+        rng, _hsv(rng.uniform(), rng.uniform(0.5, 0.9), rng.uniform(0.5, 0.9)), ("plain", "noise", "stripes"), (0.05, 0.2), (3, 8)
+    )
     body_mat.direction = np.array([1.0, 0, 0.2])
     glass = Material(_hsv(rng.uniform(0.55, 0.65), rng.uniform(0.3, 0.6), rng.uniform(0.15, 0.3)), "noise", 4.0, 0.15)
     tyre = Material(np.array([0.07, 0.07, 0.08]) * rng.uniform(0.8, 1.3), "rings", rng.uniform(25, 40), 1.5)
@@ -136,24 +138,57 @@ def make_car(rng: np.random.Generator) -> list[tuple[trimesh.Trimesh, Material, 
     else:
         rear = -0.45 * length if kind in ("suv", "hatch") else -0.30 * length
         front = rng.uniform(0.15, 0.28) * length
-        cab = _prism((rear, front), (rear + (0.02 if kind != "sedan" else 0.12) * length, front - 0.18 * length), top, top + cabin_h, width * 0.95, width * 0.8)
+        cab = _prism(
+            (rear, front),
+            (rear + (0.02 if kind != "sedan" else 0.12) * length, front - 0.18 * length),
+            top,
+            top + cabin_h,
+            width * 0.95,
+            width * 0.8,
+        )
         parts.append((cab, glass, True))
     if kind == "sedan" and rng.uniform() < 0.5:  # spoiler on two posts
         parts.append((_box([0.08 * length, width * 0.9, 0.02 * length], [-0.47 * length, 0, top + 0.06 * length]), body_mat, True))
         for y in (-0.3 * width, 0.3 * width):
             parts.append((_box([0.03 * length, 0.03 * length, 0.05 * length], [-0.47 * length, y, top + 0.03 * length]), body_mat, True))
     if kind == "suv" and rng.uniform() < 0.6:  # roof box
-        parts.append((_box([0.35 * length, width * 0.5, 0.05 * length], [-0.1 * length, 0, top + cabin_h + 0.025 * length]), Material(np.array([0.15, 0.15, 0.15]), "stripes", 30, 0.2), True))
+        parts.append(
+            (
+                _box([0.35 * length, width * 0.5, 0.05 * length], [-0.1 * length, 0, top + cabin_h + 0.025 * length]),
+                Material(np.array([0.15, 0.15, 0.15]), "stripes", 30, 0.2),
+                True,
+            )
+        )
     for x in (0.32 * length, -0.32 * length):
         for y in (-width / 2, width / 2):
             wheel = _cylinder(wheel_r, width * 0.18, [x, y, wheel_r], axis="y", sections=16)
-            mat = Material(tyre.color, "rings", tyre.frequency, tyre.amplitude, center=np.array([x, y, wheel_r]), axis=np.array([0, 1.0, 0]))
+            mat = Material(
+                tyre.color, "rings", tyre.frequency, tyre.amplitude, center=np.array([x, y, wheel_r]), axis=np.array([0, 1.0, 0])
+            )
             parts.append((wheel, mat, True))
     lamp_z = body_z0 + body_h * 0.7
     for y in (-width * 0.32, width * 0.32):
-        parts.append((_box([0.02 * length, width * 0.2, body_h * 0.25], [length / 2 + 0.005, y, lamp_z]), Material(np.array([1.0, 0.95, 0.75])), True))
-        parts.append((_box([0.02 * length, width * 0.22, body_h * 0.2], [-length / 2 - 0.005, y, lamp_z]), Material(np.array([0.85, 0.05, 0.05])), True))
-    parts.append((_box([0.02 * length, width * 0.35, body_h * 0.3], [length / 2 + 0.006, 0, body_z0 + body_h * 0.35]), Material(np.array([0.2, 0.2, 0.22]), "stripes", 60, 0.5, direction=np.array([0, 0, 1.0])), True))
+        parts.append(
+            (
+                _box([0.02 * length, width * 0.2, body_h * 0.25], [length / 2 + 0.005, y, lamp_z]),
+                Material(np.array([1.0, 0.95, 0.75])),
+                True,
+            )
+        )
+        parts.append(
+            (
+                _box([0.02 * length, width * 0.22, body_h * 0.2], [-length / 2 - 0.005, y, lamp_z]),
+                Material(np.array([0.85, 0.05, 0.05])),
+                True,
+            )
+        )
+    parts.append(
+        (
+            _box([0.02 * length, width * 0.35, body_h * 0.3], [length / 2 + 0.006, 0, body_z0 + body_h * 0.35]),
+            Material(np.array([0.2, 0.2, 0.22]), "stripes", 60, 0.5, direction=np.array([0, 0, 1.0])),
+            True,
+        )
+    )
     return parts
 
 
@@ -165,8 +200,16 @@ def make_chair(rng: np.random.Generator) -> list[tuple[trimesh.Trimesh, Material
     seat_h = rng.uniform(0.8, 1.05)
     seat_t = rng.uniform(0.06, 0.12)
     back_h = rng.uniform(0.7, 1.1)
-    fabric = _random_material(rng, _hsv(rng.uniform(), rng.uniform(0.3, 0.8), rng.uniform(0.4, 0.85)), ("noise", "checker"), (0.1, 0.25), (25, 45))
-    wood = Material(_hsv(rng.uniform(0.05, 0.11), rng.uniform(0.4, 0.7), rng.uniform(0.3, 0.65)), "stripes", rng.uniform(30, 60), 0.25, direction=np.array([0.1, 0.2, 1.0]))
+    fabric = _random_material(
+        rng, _hsv(rng.uniform(), rng.uniform(0.3, 0.8), rng.uniform(0.4, 0.85)), ("noise", "checker"), (0.1, 0.25), (25, 45)
+    )
+    wood = Material(
+        _hsv(rng.uniform(0.05, 0.11), rng.uniform(0.4, 0.7), rng.uniform(0.3, 0.65)),
+        "stripes",
+        rng.uniform(30, 60),
+        0.25,
+        direction=np.array([0.1, 0.2, 1.0]),
+    )
     metal = Material(np.array([0.55, 0.57, 0.6]) * rng.uniform(0.6, 1.1), "noise", 15, 0.05)
     office = rng.uniform() < 0.3
     parts = [(_box([seat_d, seat_w, seat_t], [0, 0, seat_h]), fabric, True)]
@@ -183,7 +226,11 @@ def make_chair(rng: np.random.Generator) -> list[tuple[trimesh.Trimesh, Material
         r = rng.uniform(0.025, 0.05)
         for x in (seat_d / 2 - r * 1.5, -seat_d / 2 + r * 1.5):
             for y in (seat_w / 2 - r * 1.5, -seat_w / 2 + r * 1.5):
-                leg = _cylinder(r, seat_h, [x, y, seat_h / 2], sections=10) if round_legs else _box([2 * r, 2 * r, seat_h], [x, y, seat_h / 2])
+                leg = (
+                    _cylinder(r, seat_h, [x, y, seat_h / 2], sections=10)
+                    if round_legs
+                    else _box([2 * r, 2 * r, seat_h], [x, y, seat_h / 2])
+                )
                 parts.append((leg, leg_mat, True))
     back_x = -seat_d / 2 + 0.04
     back_z0 = seat_h + seat_t / 2
@@ -221,7 +268,15 @@ def make_mug(rng: np.random.Generator) -> list[tuple[trimesh.Trimesh, Material, 
     handle.apply_translation([radius + major * 0.55, 0, height * 0.5])
     parts = [(body, body_mat, True), (bottom, inner, True), (handle, handle_mat, True)]
     if rng.uniform() < 0.3:  # a lid rim changes the outline a little
-        parts.append((trimesh.creation.annulus(r_min=radius * 0.9, r_max=radius * 1.06, height=height * 0.06, sections=32).apply_translation([0, 0, height]), handle_mat, True))
+        parts.append(
+            (
+                trimesh.creation.annulus(r_min=radius * 0.9, r_max=radius * 1.06, height=height * 0.06, sections=32).apply_translation(
+                    [0, 0, height]
+                ),
+                handle_mat,
+                True,
+            )
+        )
     return parts
 
 
@@ -240,18 +295,32 @@ def make_instance(category: str, rng: np.random.Generator) -> list[tuple[trimesh
     return parts
 
 
-def make_background(rng: np.random.Generator, diameter: float, floor_z: float, *, distractors: int = 6, keep_clear: float = 2.5) -> list[tuple[trimesh.Trimesh, Material, bool]]:
+def make_background(
+    rng: np.random.Generator, diameter: float, floor_z: float, *, distractors: int = 6, keep_clear: float = 2.5
+) -> list[tuple[trimesh.Trimesh, Material, bool]]:
     """Floor, a surrounding wall and distractor objects (``keep_clear`` diameters away from the
     object so that a video's orbit never passes through them)."""
     size = 14 * diameter
     floor = trimesh.creation.box(extents=[size, size, 0.01 * diameter])
     floor = floor.subdivide().subdivide().subdivide()
     floor.apply_translation([0, 0, floor_z - 0.006 * diameter])
-    floor_mat = _random_material(rng, _hsv(rng.uniform(), rng.uniform(0.0, 0.5), rng.uniform(0.3, 0.8)), ("checker", "noise", "stripes"), (0.2, 0.5), (2 / diameter, 6 / diameter))
+    floor_mat = _random_material(
+        rng,
+        _hsv(rng.uniform(), rng.uniform(0.0, 0.5), rng.uniform(0.3, 0.8)),
+        ("checker", "noise", "stripes"),
+        (0.2, 0.5),
+        (2 / diameter, 6 / diameter),
+    )
     wall = trimesh.creation.annulus(r_min=7 * diameter, r_max=7.2 * diameter, height=8 * diameter, sections=48)
     wall = wall.subdivide()
     wall.apply_translation([0, 0, floor_z + 4 * diameter - 0.5 * diameter])
-    wall_mat = _random_material(rng, _hsv(rng.uniform(), rng.uniform(0.0, 0.4), rng.uniform(0.5, 0.9)), ("noise", "stripes", "checker"), (0.15, 0.4), (1 / diameter, 3 / diameter))
+    wall_mat = _random_material(
+        rng,
+        _hsv(rng.uniform(), rng.uniform(0.0, 0.4), rng.uniform(0.5, 0.9)),
+        ("noise", "stripes", "checker"),
+        (0.15, 0.4),
+        (1 / diameter, 3 / diameter),
+    )
     parts = [(floor, floor_mat, False), (wall, wall_mat, False)]
     for _ in range(distractors):
         r = diameter * rng.uniform(keep_clear, 5.5)
@@ -261,5 +330,17 @@ def make_background(rng: np.random.Generator, diameter: float, floor_z: float, *
         center = [r * np.cos(a), r * np.sin(a), floor_z + h / 2]
         mesh = _box([s, s * rng.uniform(0.5, 1.5), h], center) if rng.uniform() < 0.5 else _cylinder(s / 2, h, center, sections=16)
         mesh.apply_transform(trimesh.transformations.rotation_matrix(rng.uniform(0, np.pi), [0, 0, 1], center))
-        parts.append((mesh, _random_material(rng, _hsv(rng.uniform(), rng.uniform(0.2, 0.9), rng.uniform(0.3, 0.9)), PATTERNS, (0.2, 0.5), (4 / diameter, 15 / diameter)), False))
+        parts.append(
+            (
+                mesh,
+                _random_material(
+                    rng,
+                    _hsv(rng.uniform(), rng.uniform(0.2, 0.9), rng.uniform(0.3, 0.9)),
+                    PATTERNS,
+                    (0.2, 0.5),
+                    (4 / diameter, 15 / diameter),
+                ),
+                False,
+            )
+        )
     return parts

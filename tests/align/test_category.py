@@ -1,0 +1,90 @@
+"""The category-level logic on hand-built pairwise transforms: exact ones from known world frames,
+with chosen edges flipped by 180 degrees (the typical failure of a symmetric shape)."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from uns_pose.align.category import (
+    choose_reference,
+    consensus_transforms,
+    cycle_inconsistency,
+    disagreement,
+    paths,
+    transforms_for_reference,
+)
+from uns_pose.geometry.transforms import rotation_angle_deg, rotation_of
+
+NAMES = [f"v{i}" for i in range(6)]
+FLIP = np.diag([-1.0, -1.0, 1.0, 1.0])  # 180 degrees about z, in the source's frame
+
+
+def _worlds(seed: int = 0) -> dict[str, np.ndarray]:
+    """{name: world_from_canonical}: random similarities (scale 0.5-2)."""
+    rng = np.random.default_rng(seed)
+    out = {}
+    for name in NAMES:
+        T = np.eye(4)
+        T[:3, :3] = rng.uniform(0.5, 2.0) * Rotation.random(random_state=rng).as_matrix()
+        T[:3, 3] = rng.normal(size=3)
+        out[name] = T
+    return out
+
+
+def _pairwise(worlds: dict, flipped: set = frozenset()) -> dict:
+    """{(target, source): target_from_source} for every ordered pair; edges in ``flipped`` (either
+    direction) composed with a flip."""
+    out = {}
+    for a in NAMES:
+        for b in NAMES:
+            if a == b:
+                continue
+            T = worlds[a] @ np.linalg.inv(worlds[b])
+            if frozenset((a, b)) in flipped:
+                T = T @ FLIP if a < b else np.linalg.inv(worlds[b] @ np.linalg.inv(worlds[a]) @ FLIP)
+            out[(a, b)] = T
+    return out
+
+
+def _errors(worlds: dict, reference: str, chosen: dict) -> dict[str, float]:
+    return {s: float(rotation_angle_deg(rotation_of(T), rotation_of(worlds[reference] @ np.linalg.inv(worlds[s]))))
+            for s, T in chosen.items()}
+
+
+def test_exact_pairwise_transforms_are_cycle_consistent_and_reproduced():
+    worlds = _worlds()
+    pairwise = _pairwise(worlds)
+    assert max(cycle_inconsistency(pairwise, NAMES, "v0").values()) < 1e-4
+    chosen = consensus_transforms(pairwise, NAMES, "v0")
+    assert max(_errors(worlds, "v0", chosen).values()) < 1e-4
+    assert len(paths(pairwise, NAMES, "v0", "v3")) == len(NAMES) - 1  # direct + one through each other video
+
+
+def test_consensus_repairs_a_flipped_edge_that_the_direct_alignment_keeps():
+    worlds = _worlds(1)
+    pairwise = _pairwise(worlds, {frozenset(("v0", "v2"))})
+    direct = transforms_for_reference(pairwise, NAMES, "v0", consensus=False)
+    assert _errors(worlds, "v0", direct)["v2"] == pytest.approx(180.0, abs=1e-3)  # the flip is really there
+    repaired = transforms_for_reference(pairwise, NAMES, "v0", consensus=True)
+    assert max(_errors(worlds, "v0", repaired).values()) < 1e-4
+    # The flipped edge shows as the failure score of its video: every other path disagrees with it.
+    assert disagreement(pairwise, NAMES, "v0", direct)["v2"] > 90
+    assert disagreement(pairwise, NAMES, "v0", repaired)["v2"] < 1e-3
+
+
+def test_reference_choice_avoids_the_video_whose_alignments_are_inconsistent():
+    worlds = _worlds(2)
+    # v4 is a bad video: its alignments to three of the five others come out flipped.
+    pairwise = _pairwise(worlds, {frozenset(("v4", k)) for k in ("v0", "v1", "v2")})
+    reference, scores = choose_reference(pairwise, NAMES)
+    assert reference != "v4" and scores["v4"] == max(scores.values())
+    assert scores[reference] < scores["v4"]
+    chosen = consensus_transforms(pairwise, NAMES, reference)
+    failure = disagreement(pairwise, NAMES, reference, chosen)
+    assert max(failure, key=failure.get) == "v4"  # the failure score ranks the bad video first
+
+
+def test_choose_reference_breaks_ties_by_name():
+    same = {name: np.eye(4) for name in NAMES}  # every alignment the identity: all scores exactly 0
+    reference, scores = choose_reference(_pairwise(same), NAMES)
+    assert reference == "v0" and set(scores.values()) == {0.0}
