@@ -27,6 +27,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))  # the browser driver lives with the tests, outside the installed package
 
 from tests.browser import choose, chromium, free_port, open_page, set_slider  # noqa: E402
+from uns_pose.layout import CategoryLayout  # noqa: E402
 
 
 def launch(args, port: int) -> tuple[subprocess.Popen, float, str]:
@@ -85,8 +86,8 @@ def main() -> None:
     print("| launch | seconds to the URL |\n|---|---|")
     print(f"| first ({'cached' if args.keep_out else 'empty OUT: prepare, align, train'}) | {first:.1f} |")
     print(f"| warm (caches) | {warm:.1f} |\n")
-    sequences = sorted(json.loads((args.out / args.category / "alignment" / "summary.json").read_text())["failure_score"])
-    reference = json.loads((args.out / args.category / "alignment" / "summary.json").read_text())["reference"]
+    summary = json.loads(CategoryLayout(args.out, args.category).alignment_summary.read_text())
+    sequences, reference = sorted(summary["failure_score"]), summary["reference"]
     images = sorted(p.name for p in (args.data / "wild" / args.category).glob("*.jpg"))
     try:
         with chromium() as context:
