@@ -1,6 +1,8 @@
 """The inspector's alignment state logic without a browser (mirrors viewer/state.py)."""
 
 import json
+import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -8,6 +10,7 @@ import pytest
 from uns_pose.errors import UnsPoseError
 from viewer.state import (
     COLOR_MODES,
+    TAU_SLIDER_UNIFORM,
     camera_views,
     color_legend,
     current_gt_error,
@@ -15,6 +18,8 @@ from viewer.state import (
     mark_failed,
     rerun,
     select,
+    slider_to_tau,
+    tau_to_slider,
     use_as_reference,
     vertex_colors,
     weight_colors,
@@ -26,7 +31,7 @@ def test_state_loads_reruns_and_saves_actions(states, viewer_args):
     assert state.order[-1] == state.reference and state.selected == state.order[0]
     first = state.result
     assert first is not None and first.reference_from_source.shape == (4, 4)
-    a = rerun(state, alpha=0.0, tau=1e9)
+    a = rerun(state, alpha=0.0, tau=math.inf)
     b = rerun(state, alpha=1.0, tau=0.01)
     assert a.loss != b.loss and state.tau == 0.01
     again = rerun(state, num_hypotheses=60, seed=3)
@@ -42,6 +47,15 @@ def test_state_loads_reruns_and_saves_actions(states, viewer_args):
         assert json.loads(overrides.read_text()) == {"reference": state.order[0], "failed": [state.order[0]]}
     finally:
         overrides.unlink()  # the other tests share the session's caches
+
+
+def test_the_page_keeps_the_stage_settings_and_encodes_uniform_weights_once(states):
+    state, _ = states
+    rerun(state, num_hypotheses=70, seed=4)
+    solver = state.solvers[(state.selected, state.reference, 70, 4)]
+    assert solver.config == replace(state.config.align, num_hypotheses=70, seed=4)  # nothing of the stage's config dropped
+    assert slider_to_tau(TAU_SLIDER_UNIFORM) == math.inf and tau_to_slider(math.inf) == TAU_SLIDER_UNIFORM
+    assert tau_to_slider(0.01) == pytest.approx(-2.0) and slider_to_tau(-2.0) == pytest.approx(0.01)
 
 
 def test_ground_truth_is_shown_not_used(states):
