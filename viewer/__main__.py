@@ -11,6 +11,7 @@ from pathlib import Path
 import tyro
 
 from uns_pose.errors import UnsPoseError
+from uns_pose.features.backbone import Backbone
 from uns_pose.pose.config import PoseTrainConfig
 
 
@@ -27,8 +28,8 @@ class ViewerArgs:
     """Interface to bind (127.0.0.1: this machine only)."""
     port: int = 8080
     """Port; if busy, the next free one is used and printed."""
-    features: str = "auto"
-    """``dinov2_s``, ``dinov2_b``, ``offline`` or ``auto``."""
+    features: Backbone = "auto"
+    """``dinov2_s``, ``dinov2_b``, ``offline`` or ``auto`` (DINOv2-S when its weights can be had, else offline)."""
     images: Path | None = None
     """Test images of the pose view (default: DATA/wild/CATEGORY when it exists)."""
     labels: Path | None = None

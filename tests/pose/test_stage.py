@@ -15,9 +15,24 @@ def trained(tiny_sample, tmp_path_factory):
     out = tmp_path_factory.mktemp("pose_out")
     rrd = out / "run.rrd"
     code = cli_main(["train", "--category", "car", "--data", str(tiny_sample), "--out", str(out), "--features", "offline",
-                     "--pose-image-size", "112", "--train.epochs", "2", "--train.frames-per-video", "4", "--rerun-out", str(rrd)])
+                     "--train.network", "frozen", "--pose-image-size", "112", "--train.epochs", "2", "--train.frames-per-video", "4",
+                     "--rerun-out", str(rrd)])
     assert code == 0
     return tiny_sample, out, rrd
+
+
+def test_the_learned_network_trains_saves_and_predicts(tiny_sample, tmp_path):
+    """The default with the offline descriptors: a dense network trained end to end from the frames."""
+    rrd = tmp_path / "learned.rrd"
+    args = ["--category", "car", "--data", str(tiny_sample), "--out", str(tmp_path), "--features", "offline"]
+    assert cli_main(["train", *args, "--train.learned.epochs", "2", "--train.learned.image-size", "64", "--train.frames-per-video", "4",
+                     "--rerun-out", str(rrd)]) == 0
+    ckpt = load_checkpoint(tmp_path / "car" / "pose" / "model.pt")
+    assert ckpt.backbone == "learned" and ckpt.image_size == 64 and not ckpt.use_stem and ckpt.model.learned
+    image = sorted((tiny_sample / "wild" / "car").glob("*.jpg"))[0]
+    assert cli_main(["predict", str(image), "--category", "car", "--outputs", str(tmp_path), "--out", str(tmp_path / "pred")]) == 0
+    record = json.loads((tmp_path / "pred" / f"{image.stem}.json").read_text())
+    assert -1.0 <= record["score"] <= 1.0 and np.asarray(record["R"]).shape == (3, 3)
 
 
 def test_training_writes_a_checkpoint_that_loads_with_weights_only(trained):

@@ -8,10 +8,10 @@ import time
 import pytest
 
 from tests.browser import free_port
-from uns_pose.pose.config import PoseTrainConfig
+from uns_pose.pose.config import LearnedNetworkConfig, PoseTrainConfig
 from viewer.__main__ import ViewerArgs, load
 
-TINY_TRAIN = PoseTrainConfig(epochs=1, frames_per_video=4, augment_variants=1)
+TINY_TRAIN = PoseTrainConfig(epochs=1, frames_per_video=4, augment_variants=1, learned=LearnedNetworkConfig(epochs=1, image_size=64))
 
 
 @pytest.fixture(scope="session")

@@ -146,7 +146,7 @@ class Evaluate:
     def _pose(self) -> None:
         from uns_pose.data.labels import read_sample_labels
         from uns_pose.data.pascal3d import read_annotations
-        from uns_pose.eval.pose import evaluate_annotated, evaluate_wild, reference_from_label_file
+        from uns_pose.eval.pose import as_predict, evaluate_annotated, evaluate_wild, reference_from_label_file
         from uns_pose.pose.checkpoint import load_checkpoint
         from uns_pose.pose.stage import make_estimator
 
@@ -170,16 +170,6 @@ class Evaluate:
                 print(f"| {category} | {self.dataset} | {protocol} | {r.n} | {r.acc30:.1f} | {r.acc15:.1f} | {r.median:.1f} |")
 
 
-def as_predict(estimator):
-    """The ``predict(image, K, **kw) -> (camera_from_learned, score)`` of the evaluation loops."""
-
-    def predict(image, K, **kw):
-        p = estimator.estimate(image, K, **kw)
-        return p.camera_from_object, p.score
-
-    return predict
-
-
 @dataclass(frozen=True)
 class Train(TrainStageConfig):
     """Train the single-image pose model of a category from its aligned videos (runs align if needed)."""
@@ -199,7 +189,7 @@ class Train(TrainStageConfig):
 def _sample_epoch_metrics(config):
     """Per-epoch accuracy on the sample's labelled test images (evaluation code, logged only)."""
     from uns_pose.data.labels import read_sample_labels
-    from uns_pose.eval.pose import evaluate_wild
+    from uns_pose.eval.pose import as_predict, evaluate_wild
     from uns_pose.pose.stage import make_estimator
 
     sequences, wild = read_sample_labels(Path(config.data) / "labels", config.category)

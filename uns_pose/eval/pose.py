@@ -24,6 +24,16 @@ from uns_pose.geometry.cameras import default_intrinsics
 from uns_pose.geometry.transforms import rotation_angle_deg, rotation_of, similarity_scale
 
 
+def as_predict(estimator):
+    """The ``predict`` of the loops here for a :class:`uns_pose.pose.inference.PoseEstimator`."""
+
+    def predict(image, K, **kw):
+        p = estimator.estimate(image, K, **kw)
+        return p.camera_from_object, p.score
+
+    return predict
+
+
 def learned_to_true(reference_label: SequenceLabel) -> np.ndarray:
     """(4, 4) world_from_canonical of the reference video: true object frame -> learned canonical frame."""
     return reference_label.world_from_canonical

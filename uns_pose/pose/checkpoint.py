@@ -63,7 +63,8 @@ def load_checkpoint(path: Path) -> PoseCheckpoint:
         float(tp["diameter"]),
         str(tp["reference"]),
     )
-    model = NeuralMeshPoseModel(payload["backbone_dim"], len(template.vertices), use_stem=payload["use_stem"])
+    model = NeuralMeshPoseModel(payload["backbone_dim"], len(template.vertices), use_stem=payload["use_stem"],
+                                learned=payload["backbone"] == "learned")
     try:
         model.load_state_dict(payload["state_dict"], strict=True)
     except RuntimeError as exc:

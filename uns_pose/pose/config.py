@@ -2,7 +2,27 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Literal
+
+from uns_pose.pose.augment import AugmentConfig
+
+
+@dataclass(frozen=True)
+class LearnedNetworkConfig:
+    """The dense feature network learned from the aligned videos (no pretrained weights)."""
+
+    epochs: int = 30
+    """Passes over the training frames (each pass a fresh augmentation of every frame); on the sample's
+    car the loss still falls at 30 (4.5 min on a 2-core CPU), where the time budget stops it."""
+    batch_size: int = 16
+    lr: float = 2e-3
+    """Peak AdamW learning rate (linear warm-up, then cosine decay to 5 % of it)."""
+    warmup_epochs: float = 1.0
+    weight_decay: float = 1e-4
+    image_size: int = 128
+    """Side of the square training and inference crops (a multiple of 16); features at a quarter of it."""
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
 
 
 @dataclass(frozen=True)
@@ -28,6 +48,11 @@ class PoseTrainConfig:
     neighbour_radius: float = 0.06
     """Vertices closer than this fraction of the template diameter are not negatives of each other."""
     seed: int = 0
+    network: Literal["auto", "learned", "frozen"] = "auto"
+    """The pixel features: ``learned`` (a dense network trained end to end from the videos),
+    ``frozen`` (the paper's frozen backbone + a trained head), ``auto`` (frozen with DINOv2 weights,
+    learned with the offline descriptors)."""
+    learned: LearnedNetworkConfig = field(default_factory=LearnedNetworkConfig)
 
 
 @dataclass(frozen=True)

@@ -91,15 +91,16 @@ def score_against(F_flat: torch.Tensor, bg: torch.Tensor, rendered: torch.Tensor
 class PoseEstimator:
     """A trained model + template + backbone, with the pose grid rendered once."""
 
-    def __init__(self, model: NeuralMeshPoseModel, template: Template, extractor: FeatureExtractor, use_stem: bool,
-                 config: PoseInferenceConfig = PoseInferenceConfig()):
+    def __init__(self, model: NeuralMeshPoseModel, template: Template, extractor: FeatureExtractor | None, use_stem: bool,
+                 config: PoseInferenceConfig = PoseInferenceConfig(), *, image_size: int | None = None):
+        """``extractor``: the frozen backbone, None for a learned network (then ``image_size`` is its input side)."""
         self.model, self.template, self.extractor, self.use_stem, self.config = model.eval(), template, extractor, use_stem, config
-        self.size = extractor.config.image_size
+        self.size = image_size if extractor is None else extractor.config.image_size
         self.verts = torch.tensor(template.vertices - template.center, dtype=torch.float32)
         self.faces = torch.tensor(template.faces, dtype=torch.long)
         with torch.no_grad():
             self.vertex_f, self.background_f = model.normalized_memory()
-        self.grid = 2 * self.size // 14
+        self.grid = model.output_grid(self.size)
         self.rotations = grid_rotations(template.up, config)
         # Nominal crop camera: the template's bounding sphere fills 1 / margin of the crop.
         self.K_nominal = torch.tensor([[self.grid, 0, self.grid / 2], [0, self.grid, self.grid / 2], [0, 0, 1.0]])
@@ -117,8 +118,10 @@ class PoseEstimator:
     def features(self, crop: np.ndarray, crop_mask: np.ndarray | None) -> torch.Tensor:
         """(C, G, G) unit features of an (S, S, 3) crop."""
         with torch.no_grad():
+            images = torch.from_numpy(crop[None]).permute(0, 3, 1, 2).float() / 255.0 if self.use_stem or self.extractor is None else None
+            if self.extractor is None:
+                return self.model(None, images)[0]
             backbone = self.extractor(crop[None], None if crop_mask is None else crop_mask[None])
-            images = torch.from_numpy(crop[None]).permute(0, 3, 1, 2).float() / 255.0 if self.use_stem else None
             return self.model(backbone, images)[0]
 
     def foreground(self, F_map: torch.Tensor) -> torch.Tensor:

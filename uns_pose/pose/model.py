@@ -10,6 +10,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from uns_pose.pose.network import DenseFeatureNet, output_grid
+
 
 class Bottleneck(nn.Module):
     """ResNet bottleneck (1x1 -> 3x3 -> 1x1, width out/4) with a projection shortcut."""
@@ -77,9 +79,12 @@ class NeuralMeshPoseModel(nn.Module):
     step a vertex's feature moves towards the mean of the pixel features that saw it, and each
     background feature towards the clutter pixels nearest to it; only the head gets gradients."""
 
-    def __init__(self, backbone_dim: int, num_vertices: int, *, use_stem: bool, num_background: int = 32, momentum: float = 0.9):
+    def __init__(self, backbone_dim: int, num_vertices: int, *, use_stem: bool, num_background: int = 32, momentum: float = 0.9,
+                 learned: bool = False):
         super().__init__()
-        self.head = PoseHead(backbone_dim, use_stem=use_stem)
+        # ``learned``: the whole feature network is trained on images (no backbone features).
+        self.learned = learned
+        self.head = DenseFeatureNet() if learned else PoseHead(backbone_dim, use_stem=use_stem)
         self.momentum = momentum
         self.register_buffer("vertex_features", F.normalize(torch.randn(num_vertices, self.head.out_dim), dim=1))
         self.register_buffer("background_features", F.normalize(torch.randn(num_background, self.head.out_dim), dim=1))
@@ -106,8 +111,14 @@ class NeuralMeshPoseModel(nn.Module):
             self.background_features[hit] = F.normalize(self.momentum * self.background_features[hit]
                                                         + (1 - self.momentum) * sums[hit] / counts[hit, None], dim=1)
 
-    def forward(self, features: torch.Tensor, images: torch.Tensor | None = None) -> torch.Tensor:
-        return self.head(features, images)
+    def forward(self, features: torch.Tensor | None, images: torch.Tensor | None = None) -> torch.Tensor:
+        """Unit pixel features (B, C, G, G) from backbone features (B, D, g, g) [+ images (B, 3, S, S)
+        in [0, 1]], or from the images alone when the network is ``learned``."""
+        return self.head(images) if self.learned else self.head(features, images)
+
+    def output_grid(self, image_size: int) -> int:
+        """G for a square input of ``image_size`` px: S / 4 (learned) or 2 S / 14 (backbone + head)."""
+        return output_grid(image_size) if self.learned else 2 * image_size // 14
 
 
 def vmf_loss(pixel_features: torch.Tensor, targets: torch.Tensor, vertex_features: torch.Tensor, background_features: torch.Tensor,

@@ -15,13 +15,14 @@ from uns_pose.errors import UnsPoseError
 from uns_pose.features.backbone import FeatureConfig, make_extractor
 from uns_pose.geometry.cameras import default_intrinsics
 from uns_pose.io import atomic_write_json, config_key, to_jsonable
+from uns_pose.pose.augment import build_context_frames
 from uns_pose.pose.checkpoint import PoseCheckpoint, load_checkpoint, save_checkpoint
 from uns_pose.pose.config import PoseInferenceConfig, PoseTrainConfig
 from uns_pose.pose.data import build_training_frames
 from uns_pose.pose.inference import PoseEstimator
 from uns_pose.pose.overlay import draw_overlay
 from uns_pose.pose.template import load_template
-from uns_pose.pose.train import TrainLogger, train_pose_model
+from uns_pose.pose.train import TrainLogger, train_learned_model, train_pose_model
 
 
 def pose_image_size(backbone: str, requested: int | None) -> int:
@@ -42,17 +43,29 @@ class TrainStageConfig(AlignStageConfig):
     """Where the training recording goes (default: OUT/<category>/pose/train.rrd)."""
 
 
-def prepare_training(config: TrainStageConfig, *, aligned: AlignStageResult | None = None, progress: bool = True):
-    """Align (cached; pass ``aligned`` when the caller already did), then the template, the
-    backbone and the cached training frames.
+def pose_network(train: PoseTrainConfig, backbone: str) -> str:
+    """``learned`` or ``frozen``: what ``train.network`` resolves to for the alignment's backbone."""
+    if train.network != "auto":
+        return train.network
+    return "learned" if backbone == "offline" else "frozen"
 
-    Returns (frames, template, extractor)."""
+
+def prepare_training(config: TrainStageConfig, *, aligned: AlignStageResult | None = None, progress: bool = True):
+    """Align (cached; pass ``aligned`` when the caller already did), then the template and the
+    training frames: context crops for the learned network, or cached backbone features (and the
+    backbone) for the frozen one.
+
+    Returns (frames, template, extractor); extractor is None for the learned network."""
     aligned = aligned or run_align(config, progress=progress)
     alignment = aligned.alignment
     videos = [v for v in read_category(Path(config.data), config.category).videos if v.sequence in alignment.reference_from_source]
+    template = load_template(Path(config.data), config.layout)
+    if pose_network(config.train, aligned.backbone) == "learned":
+        frames = build_context_frames(videos, alignment.reference_from_source, config.train.frames_per_video,
+                                      context_size=2 * config.train.learned.image_size, progress=progress)
+        return frames, template, None
     size = pose_image_size(aligned.backbone, config.pose_image_size)
     extractor = make_extractor(replace(config.features, features=aligned.backbone, image_size=size))
-    template = load_template(Path(config.data), config.layout)
     frames = build_training_frames(videos, alignment.reference_from_source, extractor, config.train.frames_per_video,
                                    config.train.augment_variants, config.train.seed, progress=progress)
     return frames, template, extractor
@@ -70,15 +83,20 @@ def run_train(config: TrainStageConfig, *, logger: TrainLogger | None = None, on
     """Train and save ``OUT/<category>/pose/model.pt``; ``on_epoch(epoch, checkpoint)`` may return metrics to log."""
     aligned = aligned or run_align(config, progress=progress)
     frames, template, extractor = prepare_training(config, aligned=aligned, progress=progress)
-    use_stem = extractor.name == "offline"
-    size = extractor.config.image_size
+    if extractor is None:
+        backbone, dim, use_stem, size = "learned", 0, False, config.train.learned.image_size
+    else:
+        backbone, dim, use_stem, size = extractor.name, extractor.dim, extractor.name == "offline", extractor.config.image_size
 
     def wrap(epoch, model):
-        return on_epoch(epoch, PoseCheckpoint(model, template, extractor.name, extractor.dim, use_stem, size, config.category, {}))
+        return on_epoch(epoch, PoseCheckpoint(model, template, backbone, dim, use_stem, size, config.category, {}))
 
-    model = train_pose_model(frames, template, extractor.dim, use_stem, config.train, logger=logger,
-                             on_epoch=None if on_epoch is None else wrap, progress=progress)
-    ckpt = PoseCheckpoint(model, template, extractor.name, extractor.dim, use_stem, size, config.category, to_jsonable(config.train))
+    hooks = dict(logger=logger, on_epoch=None if on_epoch is None else wrap, progress=progress)
+    if extractor is None:
+        model = train_learned_model(frames, template, config.train, **hooks)
+    else:
+        model = train_pose_model(frames, template, dim, use_stem, config.train, **hooks)
+    ckpt = PoseCheckpoint(model, template, backbone, dim, use_stem, size, config.category, to_jsonable(config.train))
     layout = config.layout
     save_checkpoint(layout.pose_model, ckpt)
     atomic_write_json(layout.train_record, {"key": train_key(config, aligned.key), "config": config})
@@ -107,7 +125,9 @@ def load_or_train(config: TrainStageConfig, *, aligned: AlignStageResult | None 
 def make_estimator(
     ckpt: PoseCheckpoint, features: FeatureConfig = FeatureConfig(), config: PoseInferenceConfig = PoseInferenceConfig()
 ) -> PoseEstimator:
-    """The checkpoint's model with the backbone it was trained on."""
+    """The checkpoint's model with the backbone it was trained on (none for the learned network)."""
+    if ckpt.backbone == "learned":
+        return PoseEstimator(ckpt.model, ckpt.template, None, False, config, image_size=ckpt.image_size)
     extractor = make_extractor(replace(features, features=ckpt.backbone, image_size=ckpt.image_size), notify=lambda m: None)
     if extractor.name != ckpt.backbone:
         raise UnsPoseError(f"checkpoint was trained on {ckpt.backbone} features, but {extractor.name} is what loads here")

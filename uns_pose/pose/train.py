@@ -140,3 +140,109 @@ def _predicted_ids(feature_map: torch.Tensor, uv: torch.Tensor, vertex_features:
     """Vertex whose feature best matches the prediction at each uv (for the rerun sample view)."""
     with torch.no_grad():
         return (sample_grid(feature_map, uv) @ vertex_features.T).argmax(1)
+
+
+def pixel_targets(out: torch.Tensor, camera_from_canonical: torch.Tensor, K: torch.Tensor, visible: torch.Tensor, verts: torch.Tensor,
+                  faces: torch.Tensor, image_size: int, background_pixels: int) -> tuple[list, list, list, list]:
+    """What the contrastive loss compares, for a batch of learned-network outputs.
+
+    Args:
+        out: (B, C, G, G) unit features; camera_from_canonical: (B, 4, 4); K: (B, 3, 3) at ``image_size`` px.
+        visible: (B, S, S) in [0, 1], the unoccluded object: a template vertex is a target only where
+            its projection lands on it, and clutter features are drawn only well outside it.
+    Returns:
+        lists over the batch of (P_b, C) pixel features, (P_b,) their vertex ids, (P_b, 2) their grid
+        coordinates, (Pb_b, C) clutter features.
+    """
+    grid = out.shape[-1]
+    pooled = F.adaptive_avg_pool2d(visible[:, None], grid)[:, 0]  # (B, G, G)
+    pix, targets, coords, clutter = [], [], [], []
+    for b in range(len(out)):
+        seen, uv = correspondences(verts, faces, camera_from_canonical[b], K[b], image_size, grid)
+        ids = torch.nonzero(seen).squeeze(1)
+        if ids.numel():
+            cells = uv[ids].long().clamp(0, grid - 1)
+            ids = ids[pooled[b, cells[:, 1], cells[:, 0]] >= 0.5]
+        if ids.numel():
+            pix.append(sample_grid(out[b], uv[ids]))
+            targets.append(ids)
+            coords.append(uv[ids])
+        free = torch.nonzero(pooled[b].reshape(-1) < 0.05).squeeze(1)
+        if free.numel():
+            pick = free[torch.randperm(free.numel())[:background_pixels]]
+            clutter.append(out[b].reshape(out.shape[1], -1)[:, pick].T)
+    return pix, targets, coords, clutter
+
+
+def cosine_schedule(step: int, total: int, warmup: int, floor: float = 0.05) -> float:
+    """Learning-rate factor: linear warm-up over ``warmup`` steps, then cosine decay to ``floor``."""
+    if step < warmup:
+        return (step + 1) / warmup
+    t = (step - warmup) / max(total - warmup, 1)
+    return floor + (1 - floor) * 0.5 * (1 + np.cos(np.pi * min(t, 1.0)))
+
+
+def train_learned_model(frames, template: Template, config: PoseTrainConfig = PoseTrainConfig(), *, logger: TrainLogger | None = None,
+                        on_epoch: Callable[[int, NeuralMeshPoseModel], dict] | None = None,
+                        progress: bool = True) -> NeuralMeshPoseModel:
+    """Train the dense feature network end to end, with the vertex and background memories, on
+    augmented context frames (:class:`uns_pose.pose.augment.ContextFrames`)."""
+    from uns_pose.pose.augment import augment
+
+    learned = config.learned
+    logger = logger or NullLogger()
+    torch.manual_seed(config.seed)
+    rng = np.random.default_rng(config.seed)
+    model = NeuralMeshPoseModel(0, len(template.vertices), use_stem=False, learned=True)
+    optimizer = torch.optim.AdamW(model.head.parameters(), lr=learned.lr, weight_decay=learned.weight_decay)
+    verts = torch.tensor(template.vertices, dtype=torch.float32)
+    faces = torch.tensor(template.faces, dtype=torch.long)
+    neighbours = torch.from_numpy(template.neighbour_mask(config.neighbour_radius))
+    queue = torch.zeros(0, model.head.out_dim)
+    size, n = learned.image_size, len(frames)
+    per_epoch = -(-n // learned.batch_size)
+    total, warmup = per_epoch * learned.epochs, max(1, int(per_epoch * learned.warmup_epochs))
+    step = 0
+    logger.template(step, template.vertices, template.faces, model.normalized_memory()[0].numpy())
+    for epoch in range(learned.epochs):
+        model.train()
+        order = rng.permutation(n)
+        batches = [order[i : i + learned.batch_size] for i in range(0, n, learned.batch_size)]
+        bar = tqdm(batches, desc=f"epoch {epoch + 1}/{learned.epochs}", unit="batch", disable=not progress, leave=False)
+        for index in bar:
+            samples = [augment(frames, int(i), size, rng, learned.augment) for i in index]
+            images = torch.from_numpy(np.stack([s.image for s in samples])).permute(0, 3, 1, 2).float() / 255.0
+            visible = torch.from_numpy(np.stack([s.visible for s in samples]))
+            cams = torch.tensor(np.stack([s.camera_from_canonical for s in samples]), dtype=torch.float32)
+            Ks = torch.tensor(np.stack([s.K for s in samples]), dtype=torch.float32)
+            for group in optimizer.param_groups:
+                group["lr"] = learned.lr * cosine_schedule(step, total, warmup)
+            out = model(None, images)
+            pix, targets, coords, clutter = pixel_targets(out, cams, Ks, visible, verts, faces, size, config.background_pixels)
+            if not pix:
+                continue
+            vertex_f, background_f = model.normalized_memory()
+            bg_pixels = torch.cat(clutter) if clutter else None
+            if step % 25 == 0:
+                grid = out.shape[-1]
+                logger.sample(step, samples[0].image, (coords[0] * size / grid).detach().numpy(),
+                              (pix[0].detach() @ vertex_f.T).argmax(1).numpy())
+            pix, targets = torch.cat(pix), torch.cat(targets)
+            loss = vmf_loss(pix, targets, vertex_f, background_f, neighbours, queue, bg_pixels, config.temperature)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            model.update_memory(pix, targets, bg_pixels)
+            if bg_pixels is not None:
+                queue = torch.cat([bg_pixels.detach(), queue])[: config.background_queue]
+            value = float(loss.detach())
+            logger.scalar("train/loss", step, value)
+            logger.scalar("train/lr", step, optimizer.param_groups[0]["lr"])
+            bar.set_postfix(loss=f"{value:.3f}")
+            step += 1
+        model.eval()
+        logger.template(step, template.vertices, template.faces, model.normalized_memory()[0].detach().numpy())
+        if on_epoch is not None:
+            for name, value in (on_epoch(epoch, model) or {}).items():
+                logger.scalar(f"eval/{name}", epoch, value)
+    return model.eval()

@@ -1,0 +1,84 @@
+import numpy as np
+import pytest
+import torch
+
+from uns_pose.geometry.cameras import project_points
+from uns_pose.geometry.transforms import look_at
+from uns_pose.pose.augment import AugmentConfig, ContextFrames, augment, mask_box, object_free, random_texture
+from uns_pose.pose.network import DenseFeatureNet, output_grid
+
+
+def _frames(n: int = 6, size: int = 96) -> ContextFrames:
+    """Context crops of a bright disc on a textured background, two videos, with consistent cameras."""
+    rng = np.random.default_rng(0)
+    images, masks = [], []
+    yy, xx = np.mgrid[:size, :size]
+    for i in range(n):
+        image = random_texture(size, rng)
+        mask = ((xx - 48) ** 2 + (yy - 44) ** 2 < 20**2).astype(np.uint8) * 255
+        image[mask > 0] = (250, 30, 30)
+        images.append(image)
+        masks.append(mask)
+    K = np.array([[100.0, 0, 48], [0, 100.0, 48], [0, 0, 1]])
+    cams = [look_at(np.array([4 * np.cos(a), 4 * np.sin(a), 1.0]), np.zeros(3)) for a in np.linspace(0, 3, n)]
+    return ContextFrames(np.stack(images), np.stack(masks), np.stack([K] * n), np.stack(cams),
+                         np.stack([mask_box(m / 255) for m in masks]), ["a"] * (n // 2) + ["b"] * (n - n // 2))
+
+
+def test_augmented_intrinsics_follow_the_warp():
+    frames = _frames()
+    rng = np.random.default_rng(1)
+    point = np.array([[0.1, -0.2, 0.3]])
+    for i in range(len(frames)):
+        sample = augment(frames, i, 64, rng)
+        assert sample.image.shape == (64, 64, 3) and sample.image.dtype == np.uint8 and sample.visible.shape == (64, 64)
+        before, _ = project_points(point, frames.camera_from_canonical[i], frames.K[i])
+        after, _ = project_points(point, sample.camera_from_canonical, sample.K)
+        scale = sample.K[0, 0] / frames.K[i, 0, 0]
+        offset = sample.K[:2, 2] - scale * frames.K[i, :2, 2]
+        np.testing.assert_allclose(after, scale * before + offset, atol=1e-9)  # a similarity of the image, K updated alike
+        assert 0 < sample.visible.mean() < 1  # some object, some clutter
+
+
+def test_object_keeps_its_pixels_and_size_and_position_vary():
+    frames = _frames()
+    rng = np.random.default_rng(2)
+    plain = AugmentConfig(keep_background=1.0, occluder=0.0, grayscale=0.0, blur=0.0, noise=0.0)
+    sides, centres = [], []
+    for _ in range(20):
+        sample = augment(frames, 0, 64, rng, plain)
+        ys, xs = np.nonzero(sample.visible > 0.9)
+        sides.append(xs.max() - xs.min())
+        centres.append((xs.mean(), ys.mean()))
+        red = sample.image[sample.visible > 0.99]
+        assert (red[:, 0].astype(int) - red[:, 1] > 60).mean() > 0.8  # photometric jitter keeps the object red
+    assert np.ptp(sides) > 15 and np.ptp(np.array(centres)[:, 0]) > 8
+
+
+def test_occluders_hide_part_of_the_object_from_the_targets():
+    frames = _frames()
+    always = AugmentConfig(occluder=1.0, keep_background=1.0, object_size=(0.8, 0.8), off_centre=0.0)
+    plain = AugmentConfig(occluder=0.0, keep_background=1.0, object_size=(0.8, 0.8), off_centre=0.0)
+    occluded = augment(frames, 0, 64, np.random.default_rng(4), always).visible.sum()
+    full = augment(frames, 0, 64, np.random.default_rng(4), plain).visible.sum()
+    assert occluded < full
+
+
+def test_object_free_removes_the_object():
+    frames = _frames()
+    clean = object_free(frames.images[0], frames.masks[0])
+    inside = clean[frames.masks[0] > 0]
+    assert (inside[:, 0].astype(int) - inside[:, 1] > 150).mean() < 0.05  # the red disc is gone
+    np.testing.assert_array_equal(clean[frames.masks[0] == 0], frames.images[0][frames.masks[0] == 0])
+
+
+def test_dense_network_shapes_unit_features_and_gradients():
+    net = DenseFeatureNet()
+    x = torch.rand(2, 3, 64, 96)
+    out = net(x)
+    assert out.shape == (2, 128, 16, 24) and output_grid(64) == 16
+    torch.testing.assert_close(out.norm(dim=1), torch.ones(2, 16, 24))
+    out[:, 0].sum().backward()
+    assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in net.parameters())
+    with pytest.raises(ValueError, match="multiples of 16"):
+        net(torch.rand(1, 3, 60, 60))

@@ -1,0 +1,199 @@
+"""Training samples for the learned feature network: video frames turned into in-the-wild images.
+
+Each aligned frame is kept as a *context crop* (the object with a wide margin, its mask, the
+crop's intrinsics and the frame's canonical camera). A sample places the object at a random scale
+and off-centre position (the intrinsics follow the warp, so the canonical camera stays exact),
+composites it onto another frame's background (that frame's own object blurred away) or a random
+texture, pastes an occluder cut from another frame, and jitters colour, grey level, blur and noise.
+No flips: a mirror image is not a pose. Only masks, frames and the alignment's cameras are used.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from uns_pose.data.types import Video
+from uns_pose.geometry.crop import crop_around_mask
+
+
+@dataclass(frozen=True)
+class AugmentConfig:
+    """How frames become training images."""
+
+    object_size: tuple[float, float] = (0.3, 0.95)
+    """Side of the object's bounding box as a fraction of the image side (uniform)."""
+    off_centre: float = 0.8
+    """How far the object's centre may move from the image centre, as a fraction of the room left."""
+    keep_background: float = 0.2
+    """Probability of keeping the frame's own background (else another frame's, or a texture)."""
+    texture_background: float = 0.2
+    """Probability that a replaced background is a random texture rather than another frame."""
+    occluder: float = 0.5
+    """Probability of pasting an occluder over part of the object."""
+    occluder_size: tuple[float, float] = (0.2, 0.5)
+    """Occluder side as a fraction of the object's side."""
+    grayscale: float = 0.15
+    blur: float = 0.25
+    noise: float = 0.3
+
+
+@dataclass
+class ContextFrames:
+    """N aligned frames as context crops (C x C px, object about half the side).
+
+    Attributes:
+        images: (N, C, C, 3) uint8; masks: (N, C, C) uint8 (0/255) object masks.
+        K: (N, 3, 3) intrinsics of the crops; camera_from_canonical: (N, 4, 4) similarity.
+        boxes: (N, 4) float object boxes (x0, y0, x1, y1) in crop pixels.
+        sequences: (N,) the video of each frame.
+    """
+
+    images: np.ndarray
+    masks: np.ndarray
+    K: np.ndarray
+    camera_from_canonical: np.ndarray
+    boxes: np.ndarray
+    sequences: list
+
+    def __len__(self) -> int:
+        return len(self.K)
+
+
+def mask_box(mask: np.ndarray) -> np.ndarray:
+    """(4,) float box (x0, y0, x1, y1) of ``mask >= 0.5`` (H, W); the whole image when empty."""
+    ys, xs = np.nonzero(mask >= 0.5)
+    if len(xs) == 0:
+        return np.array([0.0, 0.0, mask.shape[1], mask.shape[0]])
+    return np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], np.float64)
+
+
+def build_context_frames(videos: list[Video], reference_from_source: dict[str, np.ndarray], frames_per_video: int = 30,
+                         context_size: int = 256, margin: float = 2.0, progress: bool = True) -> ContextFrames:
+    """Context crops of ``frames_per_video`` evenly spaced frames of every aligned video."""
+    images, masks, Ks, cams, boxes, seqs = [], [], [], [], [], []
+    for video in tqdm(videos, desc="training frames", unit="video", disable=not progress):
+        world_from_canonical = np.linalg.inv(reference_from_source[video.sequence])
+        for j in video.evenly_spaced_frames(frames_per_video):
+            mask = video.mask(j)
+            if (mask >= 0.5).sum() < 16:
+                continue  # no object to learn from in this frame
+            crop, crop_mask, K = crop_around_mask(video.image(j), mask, video.frames[j].K, context_size, margin)
+            images.append(crop)
+            masks.append((crop_mask >= 0.5).astype(np.uint8) * 255)
+            Ks.append(K)
+            cams.append(video.frames[j].camera_from_world @ world_from_canonical)
+            boxes.append(mask_box(crop_mask))
+            seqs.append(video.sequence)
+    return ContextFrames(np.stack(images), np.stack(masks), np.stack(Ks), np.stack(cams), np.stack(boxes), seqs)
+
+
+def _other(frames: ContextFrames, index: int, rng: np.random.Generator) -> int:
+    """A random frame of another video (any other frame when there is a single video)."""
+    for _ in range(8):
+        j = int(rng.integers(len(frames)))
+        if frames.sequences[j] != frames.sequences[index]:
+            return j
+    return int(rng.integers(len(frames)))
+
+
+def object_free(image: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """(H, W, 3) uint8 ``image`` with its object (``mask`` (H, W) 0/255) blurred into the surrounding
+    background, so a background made from it holds no second instance of the category."""
+    keep = (mask < 128).astype(np.float32)
+    k = max(3, (image.shape[0] // 8) | 1)
+    num = cv2.blur(image.astype(np.float32) * keep[..., None], (k, k))
+    den = cv2.blur(keep, (k, k))[..., None]
+    fill = num / np.maximum(den, 1e-3)
+    return np.where(keep[..., None] > 0, image, np.clip(fill, 0, 255)).astype(np.uint8)
+
+
+def random_texture(size: int, rng: np.random.Generator) -> np.ndarray:
+    """(size, size, 3) uint8 smooth random colour field with a little fine noise."""
+    coarse = rng.uniform(0, 255, (int(rng.integers(2, 9)), int(rng.integers(2, 9)), 3)).astype(np.float32)
+    field = cv2.resize(coarse, (size, size), interpolation=cv2.INTER_CUBIC)
+    return np.clip(field + rng.normal(0, rng.uniform(2, 20), field.shape), 0, 255).astype(np.uint8)
+
+
+def _background(frames: ContextFrames, index: int, size: int, rng: np.random.Generator, config: AugmentConfig) -> np.ndarray:
+    if rng.uniform() < config.texture_background:
+        return random_texture(size, rng)
+    j = _other(frames, index, rng)
+    source = object_free(frames.images[j], frames.masks[j])
+    C = source.shape[0]
+    zoom = rng.uniform(1.0, 2.5)
+    side = C / zoom
+    x0, y0 = rng.uniform(0, C - side, 2)
+    A = np.array([[size / side, 0, -x0 * size / side], [0, size / side, -y0 * size / side]])
+    return cv2.warpAffine(source, A, (size, size), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+
+
+def _photometric(image: np.ndarray, rng: np.random.Generator, config: AugmentConfig) -> np.ndarray:
+    hsv = cv2.cvtColor(image, cv2.COLOR_RGB2HSV).astype(np.float32)
+    hsv[..., 0] = (hsv[..., 0] + rng.uniform(-10, 10)) % 180
+    hsv[..., 1] *= rng.uniform(0.6, 1.4)
+    out = cv2.cvtColor(np.clip(hsv, 0, 255).astype(np.uint8), cv2.COLOR_HSV2RGB).astype(np.float32)
+    out = (out - 128) * rng.uniform(0.7, 1.3) + 128 + rng.uniform(-30, 30)
+    if rng.uniform() < config.grayscale:
+        out = np.repeat(out.mean(-1, keepdims=True), 3, -1)
+    if rng.uniform() < config.blur:
+        out = cv2.GaussianBlur(out, (0, 0), rng.uniform(0.5, 1.5))
+    if rng.uniform() < config.noise:
+        out = out + rng.normal(0, rng.uniform(2, 8), out.shape)
+    return np.clip(out, 0, 255).astype(np.uint8)
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One training image: image (S, S, 3) uint8; visible (S, S) float32 — the object where it is not
+    occluded (the vertex targets live there; everything else is clutter); K (3, 3) at S px;
+    camera_from_canonical (4, 4)."""
+
+    image: np.ndarray
+    visible: np.ndarray
+    K: np.ndarray
+    camera_from_canonical: np.ndarray
+
+
+def augment(frames: ContextFrames, index: int, size: int, rng: np.random.Generator, config: AugmentConfig = AugmentConfig()) -> Sample:
+    """Frame ``index`` as an in-the-wild image of ``size`` x ``size`` px (see the module docstring)."""
+    x0, y0, x1, y1 = frames.boxes[index]
+    side = max(x1 - x0, y1 - y0, 1.0)
+    target = rng.uniform(*config.object_size) * size
+    s = target / side
+    room = max(size - target, 0.0) / 2 * config.off_centre
+    centre = size / 2 + rng.uniform(-room, room, 2)
+    A = np.array([[s, 0, centre[0] - s * (x0 + x1) / 2], [0, s, centre[1] - s * (y0 + y1) / 2]])
+    image = cv2.warpAffine(frames.images[index], A, (size, size), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+    mask = cv2.warpAffine(frames.masks[index].astype(np.float32) / 255, A, (size, size), flags=cv2.INTER_LINEAR)
+    if rng.uniform() >= config.keep_background:
+        soft = cv2.GaussianBlur(mask, (0, 0), 0.7)[..., None]
+        image = (soft * image + (1 - soft) * _background(frames, index, size, rng, config)).astype(np.uint8)
+    visible = mask.copy()
+    if rng.uniform() < config.occluder:
+        image, occluded = _paste_occluder(frames, index, image, (centre, target), rng, config)
+        visible[occluded] = 0
+    return Sample(_photometric(image, rng, config), visible, np.vstack([A, [0, 0, 1]]) @ frames.K[index],
+                  frames.camera_from_canonical[index])
+
+
+def _paste_occluder(frames: ContextFrames, index: int, image: np.ndarray, placed, rng: np.random.Generator,
+                    config: AugmentConfig) -> tuple[np.ndarray, np.ndarray]:
+    """A rectangle cut from another frame over part of the object; returns the image and the (S, S)
+    bool occluded area."""
+    (cx, cy), target = placed
+    size = image.shape[0]
+    w, h = (rng.uniform(*config.occluder_size, 2) * target).astype(int) + 2
+    x = int(np.clip(cx + rng.uniform(-0.5, 0.5) * target - w / 2, 0, size - 2))
+    y = int(np.clip(cy + rng.uniform(-0.5, 0.5) * target - h / 2, 0, size - 2))
+    w, h = min(w, size - x), min(h, size - y)
+    source = frames.images[_other(frames, index, rng)]
+    sx, sy = int(rng.integers(0, source.shape[1] - w + 1)), int(rng.integers(0, source.shape[0] - h + 1))
+    out = image.copy()
+    out[y : y + h, x : x + w] = source[sy : sy + h, sx : sx + w]
+    occluded = np.zeros((size, size), bool)
+    occluded[y : y + h, x : x + w] = True
+    return out, occluded

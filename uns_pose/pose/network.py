@@ -1,0 +1,70 @@
+"""A dense feature network learned from the aligned videos, for machines without foundation-model
+weights (NeMo trains its whole backbone; this one starts from scratch).
+
+A small ResNet-style encoder (stride 16) with an FPN-style top-down decoder back to stride 4, and
+128-d unit features per output cell: ``(B, 3, S, S)`` images in [0, 1] -> ``(B, 128, S/4, S/4)``.
+At S = 128 it costs about 0.3 GMAC per image, so it trains on a 2-core CPU in minutes.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+STRIDE = 4
+"""Input pixels per output cell."""
+
+_MEAN = (0.485, 0.456, 0.406)
+_STD = (0.229, 0.224, 0.225)
+
+
+class BasicBlock(nn.Module):
+    """Two 3x3 convolutions with batch norm and a (projected when the shape changes) shortcut."""
+
+    def __init__(self, in_channels: int, out_channels: int, stride: int = 1):
+        super().__init__()
+        self.conv1 = nn.Conv2d(in_channels, out_channels, 3, stride=stride, padding=1, bias=False)
+        self.bn1 = nn.BatchNorm2d(out_channels)
+        self.conv2 = nn.Conv2d(out_channels, out_channels, 3, padding=1, bias=False)
+        self.bn2 = nn.BatchNorm2d(out_channels)
+        self.shortcut = nn.Identity() if stride == 1 and in_channels == out_channels else nn.Sequential(
+            nn.Conv2d(in_channels, out_channels, 1, stride=stride, bias=False), nn.BatchNorm2d(out_channels))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = F.relu(self.bn1(self.conv1(x)))
+        return F.relu(self.bn2(self.conv2(y)) + self.shortcut(x))
+
+
+class DenseFeatureNet(nn.Module):
+    """Encoder (widths per stage at strides 4, 8, 16) + top-down decoder to stride 4 -> unit features."""
+
+    def __init__(self, out_dim: int = 128, widths: tuple[int, int, int] = (48, 96, 192), stem: int = 32):
+        super().__init__()
+        self.stem = nn.Sequential(nn.Conv2d(3, stem, 3, stride=2, padding=1, bias=False), nn.BatchNorm2d(stem), nn.ReLU())
+        self.stage1 = nn.Sequential(BasicBlock(stem, widths[0], 2), BasicBlock(widths[0], widths[0]))
+        self.stage2 = nn.Sequential(BasicBlock(widths[0], widths[1], 2), BasicBlock(widths[1], widths[1]))
+        self.stage3 = nn.Sequential(BasicBlock(widths[1], widths[2], 2), BasicBlock(widths[2], widths[2]))
+        self.lateral = nn.ModuleList(nn.Conv2d(w, out_dim, 1) for w in widths)
+        self.smooth = nn.Sequential(nn.Conv2d(out_dim, out_dim, 3, padding=1, bias=False), nn.BatchNorm2d(out_dim), nn.ReLU(),
+                                    nn.Conv2d(out_dim, out_dim, 1))
+        self.register_buffer("mean", torch.tensor(_MEAN)[:, None, None], persistent=False)
+        self.register_buffer("std", torch.tensor(_STD)[:, None, None], persistent=False)
+        self.out_dim = out_dim
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        """images (B, 3, S, S) in [0, 1], S a multiple of 16 -> (B, out_dim, S/4, S/4) unit features."""
+        if images.ndim != 4 or images.shape[1] != 3 or images.shape[-1] % 16 or images.shape[-2] % 16:
+            raise ValueError(f"images: expected (B, 3, H, W) with H, W multiples of 16, got {tuple(images.shape)}")
+        c1 = self.stage1(self.stem((images - self.mean) / self.std))
+        c2 = self.stage2(c1)
+        c3 = self.stage3(c2)
+        x = self.lateral[2](c3)
+        x = F.interpolate(x, size=c2.shape[-2:], mode="bilinear", align_corners=False) + self.lateral[1](c2)
+        x = F.interpolate(x, size=c1.shape[-2:], mode="bilinear", align_corners=False) + self.lateral[0](c1)
+        return F.normalize(self.smooth(x), dim=1)
+
+
+def output_grid(image_size: int) -> int:
+    """Cells per side of the network's output for a square input of ``image_size`` px."""
+    return image_size // STRIDE
