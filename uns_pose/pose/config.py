@@ -22,6 +22,11 @@ class LearnedNetworkConfig:
     weight_decay: float = 1e-4
     image_size: int = 128
     """Side of the square training and inference crops (a multiple of 16); features at a quarter of it."""
+    holdout: bool = True
+    """Hold the most consistent non-reference video out of training and report the pose error on its
+    frames against its alignment cameras (label-free model selection; needs >= 3 aligned videos)."""
+    validate_every: int = 5
+    """Epochs between two held-out evaluations (and after the last)."""
     augment: AugmentConfig = field(default_factory=AugmentConfig)
 
 

@@ -23,6 +23,7 @@ from uns_pose.pose.inference import PoseEstimator
 from uns_pose.pose.overlay import draw_overlay
 from uns_pose.pose.template import load_template
 from uns_pose.pose.train import TrainLogger, train_learned_model, train_pose_model
+from uns_pose.pose.validate import heldout_errors, heldout_sequence, split_frames
 
 
 def pose_image_size(backbone: str, requested: int | None) -> int:
@@ -88,10 +89,24 @@ def run_train(config: TrainStageConfig, *, logger: TrainLogger | None = None, on
     else:
         backbone, dim, use_stem, size = extractor.name, extractor.dim, extractor.name == "offline", extractor.config.image_size
 
-    def wrap(epoch, model):
-        return on_epoch(epoch, PoseCheckpoint(model, template, backbone, dim, use_stem, size, config.category, {}))
+    learned = config.train.learned
+    held_name = heldout_sequence(aligned.alignment) if extractor is None and learned.holdout else None
+    frames, held = split_frames(frames, held_name) if extractor is None else (frames, None)
+    heldout = {}
 
-    hooks = dict(logger=logger, on_epoch=None if on_epoch is None else wrap, progress=progress)
+    def wrap(epoch, model):
+        metrics = {}
+        last = epoch + 1 == learned.epochs
+        if held is not None and ((epoch + 1) % learned.validate_every == 0 or last):
+            errors = heldout_errors(PoseEstimator(model, template, None, False, image_size=size), held)
+            heldout.update(sequence=held_name, epoch=epoch + 1, median_deg=float(np.median(errors)),
+                           acc30=float((errors < 30).mean() * 100))
+            metrics = {"heldout_median_deg": heldout["median_deg"], "heldout_acc30": heldout["acc30"]}
+        if on_epoch is not None:
+            metrics.update(on_epoch(epoch, PoseCheckpoint(model, template, backbone, dim, use_stem, size, config.category, {})) or {})
+        return metrics
+
+    hooks = dict(logger=logger, on_epoch=wrap if on_epoch is not None or held is not None else None, progress=progress)
     if extractor is None:
         model = train_learned_model(frames, template, config.train, **hooks)
     else:
@@ -99,7 +114,7 @@ def run_train(config: TrainStageConfig, *, logger: TrainLogger | None = None, on
     ckpt = PoseCheckpoint(model, template, backbone, dim, use_stem, size, config.category, to_jsonable(config.train))
     layout = config.layout
     save_checkpoint(layout.pose_model, ckpt)
-    atomic_write_json(layout.train_record, {"key": train_key(config, aligned.key), "config": config})
+    atomic_write_json(layout.train_record, {"key": train_key(config, aligned.key), "config": config, "heldout": heldout or None})
     return ckpt, layout.pose_model
 
 

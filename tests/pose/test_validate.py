@@ -1,0 +1,34 @@
+import numpy as np
+
+from uns_pose.align.category import CategoryAlignment
+from uns_pose.pose.augment import ContextFrames
+from uns_pose.pose.validate import heldout_errors, heldout_sequence, split_frames
+
+
+def _alignment(scores: dict) -> CategoryAlignment:
+    return CategoryAlignment("r", {s: np.eye(4) for s in scores}, scores, {s: 0.0 for s in scores}, {}, 0.2, float("inf"))
+
+
+def test_the_most_consistent_non_reference_video_is_held_out():
+    assert heldout_sequence(_alignment({"r": 0.0, "a": 9.0, "b": 2.0, "c": 2.0})) == "b"  # ties by name
+    assert heldout_sequence(_alignment({"r": 0.0, "a": 1.0})) is None  # two videos: both are needed
+
+
+def test_split_and_errors_against_the_alignment_cameras():
+    n = 6
+    cams = np.stack([np.eye(4)] * n)
+    frames = ContextFrames(np.zeros((n, 8, 8, 3), np.uint8), np.zeros((n, 8, 8), np.uint8), np.stack([np.eye(3)] * n), cams,
+                           np.zeros((n, 4)), ["a", "a", "b", "b", "c", "c"])
+    train, held = split_frames(frames, "b")
+    assert train.sequences == ["a", "a", "c", "c"] and held.sequences == ["b", "b"] and len(held) == 2
+    assert split_frames(frames, None) == (frames, None)
+
+    class Turned:  # an estimator that is always 90 degrees off about z
+        def estimate(self, image, K):
+            from types import SimpleNamespace
+
+            T = np.eye(4)
+            T[:2, :2] = [[0, -1], [1, 0]]
+            return SimpleNamespace(camera_from_object=T)
+
+    np.testing.assert_allclose(heldout_errors(Turned(), held), [90.0, 90.0], atol=1e-6)

@@ -1,0 +1,45 @@
+"""Label-free model selection: one aligned video is held out of training, and the pose model's
+image-only estimates on its frames are compared with the cameras the *alignment* gives them (no
+label is involved, so this runs on any category)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from uns_pose.align.category import CategoryAlignment
+from uns_pose.data.types import evenly_spaced
+from uns_pose.geometry.transforms import rotation_angle_deg, rotation_of
+from uns_pose.pose.augment import ContextFrames
+
+
+def heldout_sequence(alignment: CategoryAlignment, min_videos: int = 3) -> str | None:
+    """The non-reference video whose alignment is the most consistent (lowest failure score), or
+    None when fewer than ``min_videos`` are aligned (then every video is needed for training)."""
+    candidates = [s for s in alignment.reference_from_source if s != alignment.reference]
+    if len(candidates) + 1 < min_videos:
+        return None
+    return min(candidates, key=lambda s: (alignment.failure_score.get(s, 0.0), s))
+
+
+def split_frames(frames: ContextFrames, sequence: str | None) -> tuple[ContextFrames, ContextFrames | None]:
+    """(training frames, frames of ``sequence``) — all frames and None when ``sequence`` is None."""
+    if sequence is None:
+        return frames, None
+    held = np.array([s == sequence for s in frames.sequences])
+
+    def pick(keep: np.ndarray) -> ContextFrames:
+        index = np.flatnonzero(keep)
+        return ContextFrames(frames.images[index], frames.masks[index], frames.K[index], frames.camera_from_canonical[index],
+                             frames.boxes[index], [frames.sequences[i] for i in index])
+
+    return pick(~held), pick(held)
+
+
+def heldout_errors(estimator, frames: ContextFrames, count: int = 6) -> np.ndarray:
+    """Rotation errors (degrees) of ``estimator`` (image and intrinsics only) on ``count`` evenly
+    spaced held-out frames against their alignment-derived canonical cameras."""
+    errors = []
+    for i in evenly_spaced(len(frames), count):
+        prediction = estimator.estimate(frames.images[i], frames.K[i])
+        errors.append(float(rotation_angle_deg(rotation_of(prediction.camera_from_object), rotation_of(frames.camera_from_canonical[i]))))
+    return np.array(errors)
