@@ -116,24 +116,40 @@ def train_pose_model(frames: TrainingFrames, template: Template, backbone_dim: i
             if not pix:
                 continue
             bg_pixels = torch.cat(bg) if bg else None
-            loss = vmf_loss(torch.cat(pix), torch.cat(targets), vertex_f, background_f, neighbours, queue, bg_pixels, config.temperature)
-            optimizer.zero_grad()
-            loss.backward()
-            optimizer.step()
-            model.update_memory(torch.cat(pix), torch.cat(targets), bg_pixels)
-            if bg_pixels is not None:
-                queue = torch.cat([bg_pixels.detach(), queue])[: config.background_queue]
-            value = float(loss.detach())
-            logger.scalar("train/loss", step, value)
-            logger.scalar("train/lr", step, optimizer.param_groups[0]["lr"])
-            bar.set_postfix(loss=f"{value:.3f}")
+            queue = _contrastive_step(model, optimizer, torch.cat(pix), torch.cat(targets), bg_pixels, neighbours, queue, config,
+                                      logger, step, bar)
             step += 1
-        model.eval()
-        logger.template(step, template.vertices, template.faces, model.normalized_memory()[0].detach().numpy())
-        if on_epoch is not None:
-            for name, value in (on_epoch(epoch, model) or {}).items():
-                logger.scalar(f"eval/{name}", epoch, value)
+        _end_epoch(model, template, logger, step, epoch, on_epoch)
     return model.eval()
+
+
+def _contrastive_step(model: NeuralMeshPoseModel, optimizer, pix: torch.Tensor, targets: torch.Tensor, bg_pixels: torch.Tensor | None,
+                      neighbours: torch.Tensor, queue: torch.Tensor, config: PoseTrainConfig, logger: TrainLogger, step: int,
+                      bar) -> torch.Tensor:
+    """One optimiser step on the vMF loss, the memories' momentum update and the clutter queue
+    (returned, newest first); pix (P, C) with vertex ids targets (P,), bg_pixels (Pb, C) or None."""
+    vertex_f, background_f = model.normalized_memory()
+    loss = vmf_loss(pix, targets, vertex_f, background_f, neighbours, queue, bg_pixels, config.temperature)
+    optimizer.zero_grad()
+    loss.backward()
+    optimizer.step()
+    model.update_memory(pix, targets, bg_pixels)
+    if bg_pixels is not None:
+        queue = torch.cat([bg_pixels.detach(), queue])[: config.background_queue]
+    value = float(loss.detach())
+    logger.scalar("train/loss", step, value)
+    logger.scalar("train/lr", step, optimizer.param_groups[0]["lr"])
+    bar.set_postfix(loss=f"{value:.3f}")
+    return queue
+
+
+def _end_epoch(model: NeuralMeshPoseModel, template: Template, logger: TrainLogger, step: int, epoch: int, on_epoch) -> None:
+    """The template coloured by its features, then the caller's per-epoch metrics, logged."""
+    model.eval()
+    logger.template(step, template.vertices, template.faces, model.normalized_memory()[0].detach().numpy())
+    if on_epoch is not None:
+        for name, value in (on_epoch(epoch, model) or {}).items():
+            logger.scalar(f"eval/{name}", epoch, value)
 
 
 def _predicted_ids(feature_map: torch.Tensor, uv: torch.Tensor, vertex_features: torch.Tensor) -> torch.Tensor:
@@ -227,22 +243,8 @@ def train_learned_model(frames, template: Template, config: PoseTrainConfig = Po
                 grid = out.shape[-1]
                 logger.sample(step, samples[0].image, (coords[0] * size / grid).detach().numpy(),
                               (pix[0].detach() @ vertex_f.T).argmax(1).numpy())
-            pix, targets = torch.cat(pix), torch.cat(targets)
-            loss = vmf_loss(pix, targets, vertex_f, background_f, neighbours, queue, bg_pixels, config.temperature)
-            optimizer.zero_grad()
-            loss.backward()
-            optimizer.step()
-            model.update_memory(pix, targets, bg_pixels)
-            if bg_pixels is not None:
-                queue = torch.cat([bg_pixels.detach(), queue])[: config.background_queue]
-            value = float(loss.detach())
-            logger.scalar("train/loss", step, value)
-            logger.scalar("train/lr", step, optimizer.param_groups[0]["lr"])
-            bar.set_postfix(loss=f"{value:.3f}")
+            queue = _contrastive_step(model, optimizer, torch.cat(pix), torch.cat(targets), bg_pixels, neighbours, queue, config,
+                                      logger, step, bar)
             step += 1
-        model.eval()
-        logger.template(step, template.vertices, template.faces, model.normalized_memory()[0].detach().numpy())
-        if on_epoch is not None:
-            for name, value in (on_epoch(epoch, model) or {}).items():
-                logger.scalar(f"eval/{name}", epoch, value)
+        _end_epoch(model, template, logger, step, epoch, on_epoch)
     return model.eval()
