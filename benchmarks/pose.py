@@ -18,7 +18,7 @@ import torch
 
 from uns_pose.data.images import read_rgb
 from uns_pose.data.labels import read_sample_labels
-from uns_pose.eval.pose import as_predict, evaluate_wild
+from uns_pose.eval.pose import as_predict, evaluate_wild, failure_auroc
 from uns_pose.features.backbone import FeatureConfig
 from uns_pose.geometry.crop import crop_around_mask
 from uns_pose.pose.config import LearnedNetworkConfig, PoseTrainConfig
@@ -122,7 +122,7 @@ def main():
         for name, fn, seconds, inp in methods:
             for protocol in ("ours", "paper"):
                 report, errors, scores = evaluate_wild(fn, wild, ref_label, template.center, protocol)
-                rows.append((category, name, protocol, report, inp, seconds))
+                rows.append((category, name, protocol, report, inp, seconds, failure_auroc(scores, errors)))
         images = [read_rgb(w.image_path) for w in wild[:8]]
         Ks = [w.K for w in wild[:8]]
         for label, est in (("learned", learned), ("frozen + head", estimator)):
@@ -130,15 +130,16 @@ def main():
     print("\n## Accuracy on sample_data in-the-wild images (20 per category)\n")
     print("protocol `ours`: image + intrinsics only (the model finds the object, estimates translation and scale); "
           "`paper`: ground-truth box and translation, as the official code.\n")
-    print("| category | method | protocol | Acc30 | Acc15 | median (deg) | input | train (s) |")
-    print("|---|---|---|---|---|---|---|---|")
-    for c, name, protocol, r, inp, sec in rows:
-        print(f"| {c} | {name} | {protocol} | {r.acc30:.1f} | {r.acc15:.1f} | {r.median:.1f} | {inp} | {sec:.0f} |")
+    print("score AUROC: how well a low score flags an error > 30 degrees (0.5 = chance).\n")
+    print("| category | method | protocol | Acc30 | Acc15 | median (deg) | score AUROC | input | train (s) |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for c, name, protocol, r, inp, sec, auroc in rows:
+        print(f"| {c} | {name} | {protocol} | {r.acc30:.1f} | {r.acc15:.1f} | {r.median:.1f} | {auroc:.2f} | {inp} | {sec:.0f} |")
     for name in sorted({r[1] for r in rows}):
         for protocol in ("ours", "paper"):
             sel = [r[3] for r in rows if r[1] == name and r[2] == protocol]
             print(f"| mean | {name} | {protocol} | {np.mean([s.acc30 for s in sel]):.1f} | {np.mean([s.acc15 for s in sel]):.1f} | "
-                  f"{np.mean([s.median for s in sel]):.1f} | | |")
+                  f"{np.mean([s.median for s in sel]):.1f} | | | |")
     print("\n## Time per image (seconds, CPU, 8 test images), batch 1 and 8\n")
     print("| category | model | batch | backbone | head | template matching | refinement | beyond backbone | end to end (batch 1) |")
     print("|---|---|---|---|---|---|---|---|---|")

@@ -5,7 +5,7 @@ from scipy.spatial.transform import Rotation
 from uns_pose.data.images import write_jpeg, write_png
 from uns_pose.data.labels import ImagePoseLabel, SequenceLabel
 from uns_pose.data.pascal3d import AnnotatedObject
-from uns_pose.eval.pose import evaluate_annotated, evaluate_wild, learned_to_true, paper_protocol_inputs, rotation_error
+from uns_pose.eval.pose import evaluate_annotated, evaluate_wild, failure_auroc, learned_to_true, paper_protocol_inputs, rotation_error
 from uns_pose.geometry.transforms import look_at, transform_points
 
 K = np.array([[200.0, 0, 80], [0, 200.0, 60], [0, 0, 1]])
@@ -78,3 +78,11 @@ def test_evaluation_loops_call_predict_with_the_protocol_inputs(tmp_path):
     calls.clear()
     report, errors = evaluate_annotated(predict, objects, learned_from_object)
     assert report.n == 3 and max(errors) < 1e-4 and calls[0] == {"box": (10, 10, 50, 50)}
+
+
+def test_failure_auroc_ranks_low_scores_as_failures():
+    errors = [5, 10, 50, 170, 20]
+    assert failure_auroc([0.9, 0.8, 0.1, 0.2, 0.7], errors) == 1.0  # every failure below every success
+    assert failure_auroc([0.1, 0.2, 0.9, 0.8, 0.3], errors) == 0.0
+    assert failure_auroc([0.5] * 5, errors) == 0.5
+    assert np.isnan(failure_auroc([0.5, 0.6], [5, 10]))

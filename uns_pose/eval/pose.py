@@ -77,6 +77,18 @@ def evaluate_wild(predict, labels: list[ImagePoseLabel], reference_label: Sequen
     return AccuracyReport.from_errors(errors), errors, scores
 
 
+def failure_auroc(scores, errors, threshold: float = 30.0) -> float:
+    """How well a low score flags a failure: the probability that a random failure (error >
+    ``threshold`` degrees) scores below a random success (ties count half); 0.5 is chance, nan
+    when either group is empty."""
+    scores, errors = np.asarray(scores, np.float64), np.asarray(errors, np.float64)
+    failed, good = scores[errors > threshold], scores[errors <= threshold]
+    if len(failed) == 0 or len(good) == 0:
+        return float("nan")
+    below = (failed[:, None] < good[None, :]).mean() + 0.5 * (failed[:, None] == good[None, :]).mean()
+    return float(below)
+
+
 def reference_from_label_file(path: Path) -> np.ndarray:
     """(4, 4) ``world_from_canonical`` of the reference video from its label: the paper's hand
     label (``tform_obj.pt``) or a sample-style JSON; it maps the learned frame to the dataset's."""
