@@ -99,6 +99,10 @@ def test_odd_images_and_bad_checkpoints(trained, tmp_path):
     torch.save(payload, tmp_path / "mismatch.pt")
     with pytest.raises(UnsPoseError, match="does not match the model"):
         load_checkpoint(tmp_path / "mismatch.pt")
+    # A model of another category is refused by name.
+    image = str(tmp_path / "gray.png")
+    checkpoint = str(out / "car" / "pose" / "model.pt")
+    assert cli_main(["predict", image, "--category", "chair", "--checkpoint", checkpoint, "--out", str(tmp_path / "pred")]) == 2
 
 
 def test_evaluate_pose_on_the_sample_and_a_pascal3d_fixture(trained, tmp_path, capsys):

@@ -233,5 +233,5 @@ class Predict:
             raise UnsPoseError("no images given; expected one or more image files")
         K = None if self.K is None else np.array([[self.K[0], 0, self.K[2]], [0, self.K[1], self.K[3]], [0, 0, 1.0]])
         checkpoint = self.checkpoint or CategoryLayout(self.outputs, self.category).pose_model
-        for r, path in zip(predict_images(list(self.images), checkpoint, self.out, K), self.images):
+        for r, path in zip(predict_images(list(self.images), checkpoint, self.out, K, category=self.category), self.images):
             print(f"{path}: score {r['score']:.3f} -> {Path(self.out) / (Path(path).stem + '.json')}")

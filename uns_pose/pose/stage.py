@@ -156,9 +156,13 @@ def predict_images(
     K: np.ndarray | None = None,
     features: FeatureConfig = FeatureConfig(),
     config: PoseInferenceConfig = PoseInferenceConfig(),
+    category: str | None = None,
 ) -> list[dict]:
-    """Write ``OUT/<stem>.json`` (R, t object->camera, K, score) and ``OUT/<stem>_overlay.png`` per image."""
+    """Write ``OUT/<stem>.json`` (R, t object->camera, K, score) and ``OUT/<stem>_overlay.png`` per image;
+    a checkpoint of another ``category`` than the one asked for is refused."""
     ckpt = load_checkpoint(checkpoint)
+    if category is not None and ckpt.category != category:
+        raise UnsPoseError(f"{checkpoint}: a pose model of {ckpt.category!r}, not of {category!r}; pass the {category} checkpoint")
     estimator = make_estimator(ckpt, features, config)
     results = []
     for path in images:
