@@ -39,7 +39,8 @@ class TrainStageConfig(AlignStageConfig):
 
     train: PoseTrainConfig = field(default_factory=PoseTrainConfig)
     pose_image_size: int | None = None
-    """Crop side fed to the backbone for the pose model (default: 448 with DINOv2, 224 offline)."""
+    """Crop side fed to the frozen backbone for the pose model (default: 448 with DINOv2, 224 offline);
+    the learned network's is ``--train.learned.image-size``."""
     rerun_out: Path | None = None
     """Where the training recording goes (default: OUT/<category>/pose/train.rrd)."""
 
@@ -92,6 +93,8 @@ def run_train(config: TrainStageConfig, *, logger: TrainLogger | None = None, on
     learned = config.train.learned
     held_name = heldout_sequence(aligned.alignment) if extractor is None and learned.holdout else None
     frames, held = split_frames(frames, held_name) if extractor is None else (frames, None)
+    if held is not None and len(held) == 0:  # the held-out video gave no usable frame: nothing to check
+        held = None
     heldout = {}
 
     def wrap(epoch, model):
