@@ -20,7 +20,7 @@ from uns_pose.data.images import read_rgb
 from uns_pose.data.labels import read_sample_labels
 from uns_pose.eval.pose import as_predict, evaluate_wild, failure_auroc
 from uns_pose.features.backbone import FeatureConfig
-from uns_pose.geometry.crop import crop_around_mask
+from uns_pose.geometry.crop import box_mask, crop_around_mask
 from uns_pose.pose.config import LearnedNetworkConfig, PoseTrainConfig
 from uns_pose.pose.inference import PoseEstimator, pose_scores
 from uns_pose.pose.regression import train_regressor
@@ -37,11 +37,7 @@ def regression_predict(regressor, estimator: PoseEstimator):
             box = estimator.estimate(image, K).box  # shared detector: the baseline has none of its own
         if box is None:
             return np.eye(4), -1.0
-        h, w = image.shape[:2]
-        m = np.zeros((h, w), np.float32)
-        x0, y0, x1, y1 = (int(v) for v in box)
-        m[max(y0, 0):y1, max(x0, 0):x1] = 1
-        crop, _, _ = crop_around_mask(image, m, K, estimator.size, estimator.config.crop_margin)
+        crop, _, _ = crop_around_mask(image, box_mask(box, *image.shape[:2]), K, estimator.size, estimator.config.crop_margin)
         with torch.no_grad():
             feats = estimator.extractor(crop[None], None)
             img = torch.from_numpy(crop[None]).permute(0, 3, 1, 2).float() / 255.0 if estimator.use_stem else None

@@ -3,7 +3,6 @@ with chosen edges flipped by 180 degrees (the typical failure of a symmetric sha
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 
 from uns_pose.align.category import (
     choose_reference,
@@ -14,21 +13,16 @@ from uns_pose.align.category import (
     transforms_for_reference,
 )
 from uns_pose.geometry.transforms import rotation_angle_deg, rotation_of
+from uns_pose.synthetic.generate import random_similarity
 
 NAMES = [f"v{i}" for i in range(6)]
 FLIP = np.diag([-1.0, -1.0, 1.0, 1.0])  # 180 degrees about z, in the source's frame
 
 
 def _worlds(seed: int = 0) -> dict[str, np.ndarray]:
-    """{name: world_from_canonical}: random similarities (scale 0.5-2)."""
+    """{name: world_from_canonical}: the generator's random similarities (scale 0.5-2)."""
     rng = np.random.default_rng(seed)
-    out = {}
-    for name in NAMES:
-        T = np.eye(4)
-        T[:3, :3] = rng.uniform(0.5, 2.0) * Rotation.random(random_state=rng).as_matrix()
-        T[:3, 3] = rng.normal(size=3)
-        out[name] = T
-    return out
+    return {name: random_similarity(rng, 1.0) for name in NAMES}
 
 
 def _pairwise(worlds: dict, flipped: set = frozenset()) -> dict:

@@ -12,6 +12,7 @@ from uns_pose.eval.alignment import (
     format_evaluation,
     true_reference_from_source,
 )
+from uns_pose.synthetic.generate import random_similarity
 
 NAMES = ["a", "b", "c", "d"]
 
@@ -19,12 +20,7 @@ NAMES = ["a", "b", "c", "d"]
 def _labels(seed: int = 0) -> tuple[dict, dict]:
     """ZSP-style labels (x_seq = trans x_a) and the {name: world_from_canonical} behind them."""
     rng = np.random.default_rng(seed)
-    worlds = {}
-    for name in NAMES:
-        T = np.eye(4)
-        T[:3, :3] = rng.uniform(0.5, 2) * Rotation.random(random_state=rng).as_matrix()
-        T[:3, 3] = rng.normal(size=3)
-        worlds[name] = T
+    worlds = {name: random_similarity(rng, 1.0) for name in NAMES}
     labels = {n: SequenceLabel("toy", n, "sample", "a", worlds[n] @ np.linalg.inv(worlds["a"]), worlds[n]) for n in NAMES}
     return labels, worlds
 

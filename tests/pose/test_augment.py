@@ -3,8 +3,9 @@ import pytest
 import torch
 
 from uns_pose.geometry.cameras import project_points
+from uns_pose.geometry.crop import mask_box
 from uns_pose.geometry.transforms import look_at
-from uns_pose.pose.augment import AugmentConfig, ContextFrames, augment, mask_box, object_free, random_texture
+from uns_pose.pose.augment import AugmentConfig, ContextFrames, augment, object_free, random_texture
 from uns_pose.pose.network import DenseFeatureNet, output_grid
 
 

@@ -180,10 +180,9 @@ class Train(TrainStageConfig):
         rrd = self.rerun_out or self.layout.train_recording
         logger = RerunTrainLogger(rrd)
         on_epoch = _sample_epoch_metrics(self) if (Path(self.data) / "labels" / self.category / "wild").is_dir() else None
-        ckpt, path = run_train(self, logger=logger, on_epoch=on_epoch)
+        ckpt, path, heldout = run_train(self, logger=logger, on_epoch=on_epoch)
         logger.close()
         print(f"trained {self.category} pose model ({ckpt.backbone} features, {ckpt.image_size} px, {self.train.epochs} epochs) -> {path}")
-        heldout = json.loads(self.layout.train_record.read_text()).get("heldout")
         if heldout:
             print(f"held-out video {heldout['sequence']} (label-free check against its alignment cameras, image only): "
                   f"median {heldout['median_deg']:.1f} deg, Acc30 {heldout['acc30']:.0f} after epoch {heldout['epoch']}")

@@ -12,15 +12,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import cv2
 import numpy as np
 
-from uns_pose.data.images import read_rgb
+from uns_pose.data.images import read_mask, read_rgb
 from uns_pose.data.labels import ImagePoseLabel, SequenceLabel, read_uns_obj_pose3d_label, read_zsp_label
 from uns_pose.data.pascal3d import AnnotatedObject
 from uns_pose.errors import UnsPoseError
 from uns_pose.eval.alignment import AccuracyReport
 from uns_pose.geometry.cameras import default_intrinsics
+from uns_pose.geometry.crop import mask_box
 from uns_pose.geometry.transforms import rotation_angle_deg, rotation_of, similarity_scale
 
 
@@ -50,9 +50,10 @@ def paper_protocol_inputs(label: ImagePoseLabel, learned_from_object: np.ndarray
     position in (rigidly rescaled) camera coordinates."""
     if label.mask_path is None:
         raise UnsPoseError(f"label of {label.image_path}: no mask; the paper protocol needs the ground-truth box")
-    mask = cv2.imread(str(label.mask_path), cv2.IMREAD_GRAYSCALE)
-    ys, xs = np.nonzero(mask > 127)
-    box = (xs.min(), ys.min(), xs.max() + 1, ys.max() + 1)
+    box = mask_box(read_mask(label.mask_path))
+    if box is None:
+        raise UnsPoseError(f"{label.mask_path}: empty mask; the paper protocol needs the ground-truth box")
+    box = tuple(int(v) for v in box)
     M = label.camera_from_object @ np.linalg.inv(learned_from_object)  # similarity: camera <- learned, scale 1/s
     translation = similarity_scale(learned_from_object) * (M[:3, :3] @ template_center + M[:3, 3])
     return box, translation

@@ -7,6 +7,15 @@ import cv2
 import numpy as np
 
 
+def mask_box(mask: np.ndarray) -> np.ndarray | None:
+    """(4,) float box (x0, y0, x1, y1) in pixels, exclusive ends, of ``mask >= 0.5`` (H, W) in [0, 1];
+    None when the mask is empty."""
+    ys, xs = np.nonzero(mask >= 0.5)
+    if len(xs) == 0:
+        return None
+    return np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], np.float64)
+
+
 def crop_around_mask(
     image: np.ndarray, mask: np.ndarray, K: np.ndarray, size: int, margin: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -18,12 +27,12 @@ def crop_around_mask(
     Returns:
         the (size, size, 3) crop, its (size, size) float32 mask and the (3, 3) intrinsics of the crop.
     """
-    ys, xs = np.nonzero(mask >= 0.5)
-    if len(xs) == 0:
+    box = mask_box(mask)
+    if box is None:
         h, w = mask.shape
         cx, cy, side = w / 2, h / 2, max(h, w)
     else:
-        x0, x1, y0, y1 = xs.min(), xs.max() + 1, ys.min(), ys.max() + 1
+        x0, y0, x1, y1 = box
         cx, cy, side = (x0 + x1) / 2, (y0 + y1) / 2, max(x1 - x0, y1 - y0) * margin
     s = size / side
     A = np.array([[s, 0, size / 2 - s * cx], [0, s, size / 2 - s * cy]])

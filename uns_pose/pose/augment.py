@@ -17,7 +17,7 @@ import numpy as np
 from tqdm import tqdm
 
 from uns_pose.data.types import Video
-from uns_pose.geometry.crop import crop_around_mask
+from uns_pose.geometry.crop import crop_around_mask, mask_box
 
 
 @dataclass(frozen=True)
@@ -62,13 +62,10 @@ class ContextFrames:
     def __len__(self) -> int:
         return len(self.K)
 
-
-def mask_box(mask: np.ndarray) -> np.ndarray:
-    """(4,) float box (x0, y0, x1, y1) of ``mask >= 0.5`` (H, W); the whole image when empty."""
-    ys, xs = np.nonzero(mask >= 0.5)
-    if len(xs) == 0:
-        return np.array([0.0, 0.0, mask.shape[1], mask.shape[0]])
-    return np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], np.float64)
+    def select(self, index: np.ndarray) -> "ContextFrames":
+        """The frames at ``index`` (int array)."""
+        return ContextFrames(self.images[index], self.masks[index], self.K[index], self.camera_from_canonical[index],
+                             self.boxes[index], [self.sequences[i] for i in index])
 
 
 def build_context_frames(videos: list[Video], reference_from_source: dict[str, np.ndarray], frames_per_video: int = 30,
@@ -82,11 +79,14 @@ def build_context_frames(videos: list[Video], reference_from_source: dict[str, n
             if (mask >= 0.5).sum() < 16:
                 continue  # no object to learn from in this frame
             crop, crop_mask, K = crop_around_mask(video.image(j), mask, video.frames[j].K, context_size, margin)
+            box = mask_box(crop_mask)
+            if box is None:
+                continue
             images.append(crop)
             masks.append((crop_mask >= 0.5).astype(np.uint8) * 255)
             Ks.append(K)
             cams.append(video.frames[j].camera_from_world @ world_from_canonical)
-            boxes.append(mask_box(crop_mask))
+            boxes.append(box)
             seqs.append(video.sequence)
     return ContextFrames(np.stack(images), np.stack(masks), np.stack(Ks), np.stack(cams), np.stack(boxes), seqs)
 

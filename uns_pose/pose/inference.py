@@ -118,10 +118,8 @@ class PoseEstimator:
     def features(self, crop: np.ndarray, crop_mask: np.ndarray | None) -> torch.Tensor:
         """(C, G, G) unit features of an (S, S, 3) crop."""
         with torch.no_grad():
-            images = torch.from_numpy(crop[None]).permute(0, 3, 1, 2).float() / 255.0 if self.use_stem or self.extractor is None else None
-            if self.extractor is None:
-                return self.model(None, images)[0]
-            backbone = self.extractor(crop[None], None if crop_mask is None else crop_mask[None])
+            images = torch.from_numpy(crop[None]).permute(0, 3, 1, 2).float() / 255.0 if self.use_stem or self.model.learned else None
+            backbone = None if self.model.learned else self.extractor(crop[None], None if crop_mask is None else crop_mask[None])
             return self.model(backbone, images)[0]
 
     def foreground(self, F_map: torch.Tensor) -> torch.Tensor:

@@ -83,11 +83,15 @@ class NeuralMeshPoseModel(nn.Module):
                  learned: bool = False):
         super().__init__()
         # ``learned``: the whole feature network is trained on images (no backbone features).
-        self.learned = learned
         self.head = DenseFeatureNet() if learned else PoseHead(backbone_dim, use_stem=use_stem)
         self.momentum = momentum
         self.register_buffer("vertex_features", F.normalize(torch.randn(num_vertices, self.head.out_dim), dim=1))
         self.register_buffer("background_features", F.normalize(torch.randn(num_background, self.head.out_dim), dim=1))
+
+    @property
+    def learned(self) -> bool:
+        """True when the pixel features come from the learned network on the images alone."""
+        return isinstance(self.head, DenseFeatureNet)
 
     def normalized_memory(self) -> tuple[torch.Tensor, torch.Tensor]:
         return F.normalize(self.vertex_features, dim=1), F.normalize(self.background_features, dim=1)

@@ -81,8 +81,11 @@ def train_key(config: TrainStageConfig, alignment_key: str) -> str:
 
 
 def run_train(config: TrainStageConfig, *, logger: TrainLogger | None = None, on_epoch=None, aligned: AlignStageResult | None = None,
-              progress: bool = True) -> tuple[PoseCheckpoint, Path]:
-    """Train and save ``OUT/<category>/pose/model.pt``; ``on_epoch(epoch, checkpoint)`` may return metrics to log."""
+              progress: bool = True) -> tuple[PoseCheckpoint, Path, dict | None]:
+    """Train and save ``OUT/<category>/pose/model.pt``; ``on_epoch(epoch, checkpoint)`` may return metrics to log.
+
+    Returns the checkpoint, its path and the last held-out check (sequence, epoch, median_deg,
+    acc30) or None when no video was held out."""
     aligned = aligned or run_align(config, progress=progress)
     frames, template, extractor = prepare_training(config, aligned=aligned, progress=progress)
     if extractor is None:
@@ -92,9 +95,7 @@ def run_train(config: TrainStageConfig, *, logger: TrainLogger | None = None, on
 
     learned = config.train.learned
     held_name = heldout_sequence(aligned.alignment) if extractor is None and learned.holdout else None
-    frames, held = split_frames(frames, held_name) if extractor is None else (frames, None)
-    if held is not None and len(held) == 0:  # the held-out video gave no usable frame: nothing to check
-        held = None
+    frames, held = split_frames(frames, held_name)
     heldout = {}
 
     def wrap(epoch, model):
@@ -118,7 +119,7 @@ def run_train(config: TrainStageConfig, *, logger: TrainLogger | None = None, on
     layout = config.layout
     save_checkpoint(layout.pose_model, ckpt)
     atomic_write_json(layout.train_record, {"key": train_key(config, aligned.key), "config": config, "heldout": heldout or None})
-    return ckpt, layout.pose_model
+    return ckpt, layout.pose_model, heldout or None
 
 
 def load_or_train(config: TrainStageConfig, *, aligned: AlignStageResult | None = None,
@@ -136,7 +137,7 @@ def load_or_train(config: TrainStageConfig, *, aligned: AlignStageResult | None 
             cached = False
         if cached:
             return load_checkpoint(path), path, True
-    ckpt, path = run_train(config, aligned=aligned, progress=progress)
+    ckpt, path, _ = run_train(config, aligned=aligned, progress=progress)
     return ckpt, path, False
 
 

@@ -95,29 +95,14 @@ def train_pose_model(frames: TrainingFrames, template: Template, backbone_dim: i
         for index in bar:
             batch = make_batch(frames, index, rng, config)
             out = model(batch.features, batch.images if use_stem else None)  # (B, C, G, G)
-            grid = out.shape[-1]
-            vertex_f, background_f = model.normalized_memory()
-            pix, targets, bg = [], [], []
-            for b in range(len(index)):
-                visible, uv = correspondences(verts, faces, batch.camera_from_canonical[b], batch.K[b], size, grid)
-                ids = torch.nonzero(visible).squeeze(1)
-                if ids.numel():
-                    pix.append(sample_grid(out[b], uv[ids]))
-                    targets.append(ids)
-                mask_small = F.adaptive_avg_pool2d(batch.masks[b], grid)[0]
-                free = torch.nonzero(mask_small.reshape(-1) < 0.05).squeeze(1)
-                if free.numel():
-                    pick = free[torch.randperm(free.numel())[: config.background_pixels]]
-                    bg.append(out[b].reshape(out.shape[1], -1)[:, pick].T)
-                if b == 0 and step % 25 == 0:
-                    logger.sample(step, (batch.images[0].permute(1, 2, 0).numpy() * 255).astype(np.uint8),
-                                  (uv[ids] * size / grid).detach().numpy(),
-                                  _predicted_ids(out[0], uv[ids], vertex_f).numpy())
-            if not pix:
+            terms = pixel_targets(out, batch.camera_from_canonical, batch.K, batch.masks[:, 0], verts, faces, size,
+                                  config.background_pixels, on_object_only=False)
+            if step % 25 == 0:
+                _log_sample(logger, model, step, (batch.images[0].permute(1, 2, 0).numpy() * 255).astype(np.uint8), terms, size, out)
+            pix, targets = torch.cat(terms[0]), torch.cat(terms[1])
+            if not targets.numel():
                 continue
-            bg_pixels = torch.cat(bg) if bg else None
-            queue = _contrastive_step(model, optimizer, torch.cat(pix), torch.cat(targets), bg_pixels, neighbours, queue, config,
-                                      logger, step, bar)
+            queue = _contrastive_step(model, optimizer, pix, targets, torch.cat(terms[3]), neighbours, queue, config, logger, step, bar)
             step += 1
         _end_epoch(model, template, logger, step, epoch, on_epoch)
     return model.eval()
@@ -152,41 +137,43 @@ def _end_epoch(model: NeuralMeshPoseModel, template: Template, logger: TrainLogg
             logger.scalar(f"eval/{name}", epoch, value)
 
 
-def _predicted_ids(feature_map: torch.Tensor, uv: torch.Tensor, vertex_features: torch.Tensor) -> torch.Tensor:
-    """Vertex whose feature best matches the prediction at each uv (for the rerun sample view)."""
+def _log_sample(logger: TrainLogger, model: NeuralMeshPoseModel, step: int, image: np.ndarray, terms, size: int, out: torch.Tensor) -> None:
+    """The batch's first image with its target vertices, coloured by the vertex each one's feature
+    matches best (the rerun sample view); ``terms`` as :func:`pixel_targets` returns them."""
+    pix, _, coords, _ = terms
     with torch.no_grad():
-        return (sample_grid(feature_map, uv) @ vertex_features.T).argmax(1)
+        predicted = (pix[0] @ model.normalized_memory()[0].T).argmax(1)
+    logger.sample(step, image, (coords[0] * size / out.shape[-1]).detach().numpy(), predicted.numpy())
 
 
-def pixel_targets(out: torch.Tensor, camera_from_canonical: torch.Tensor, K: torch.Tensor, visible: torch.Tensor, verts: torch.Tensor,
-                  faces: torch.Tensor, image_size: int, background_pixels: int) -> tuple[list, list, list, list]:
-    """What the contrastive loss compares, for a batch of learned-network outputs.
+def pixel_targets(out: torch.Tensor, camera_from_canonical: torch.Tensor, K: torch.Tensor, masks: torch.Tensor, verts: torch.Tensor,
+                  faces: torch.Tensor, image_size: int, background_pixels: int, *, on_object_only: bool) -> tuple[list, list, list, list]:
+    """What the contrastive loss compares, per image of a batch.
 
     Args:
         out: (B, C, G, G) unit features; camera_from_canonical: (B, 4, 4); K: (B, 3, 3) at ``image_size`` px.
-        visible: (B, S, S) in [0, 1], the unoccluded object: a template vertex is a target only where
-            its projection lands on it, and clutter features are drawn only well outside it.
+        masks: (B, S, S) in [0, 1], the object; clutter features are drawn only well outside it.
+        on_object_only: a visible template vertex is a target only where its projection lands on the
+            mask (for augmented images, whose masks leave out occluders); else every visible vertex is.
     Returns:
-        lists over the batch of (P_b, C) pixel features, (P_b,) their vertex ids, (P_b, 2) their grid
-        coordinates, (Pb_b, C) clutter features.
+        lists of length B of (P_b, C) pixel features, (P_b,) their vertex ids, (P_b, 2) their grid
+        coordinates and (Pb_b, C) clutter features (empty where an image has none).
     """
     grid = out.shape[-1]
-    pooled = F.adaptive_avg_pool2d(visible[:, None], grid)[:, 0]  # (B, G, G)
+    pooled = F.adaptive_avg_pool2d(masks[:, None], grid)[:, 0]  # (B, G, G)
     pix, targets, coords, clutter = [], [], [], []
     for b in range(len(out)):
         seen, uv = correspondences(verts, faces, camera_from_canonical[b], K[b], image_size, grid)
         ids = torch.nonzero(seen).squeeze(1)
-        if ids.numel():
+        if on_object_only and ids.numel():
             cells = uv[ids].long().clamp(0, grid - 1)
             ids = ids[pooled[b, cells[:, 1], cells[:, 0]] >= 0.5]
-        if ids.numel():
-            pix.append(sample_grid(out[b], uv[ids]))
-            targets.append(ids)
-            coords.append(uv[ids])
+        pix.append(sample_grid(out[b], uv[ids]))
+        targets.append(ids)
+        coords.append(uv[ids])
         free = torch.nonzero(pooled[b].reshape(-1) < 0.05).squeeze(1)
-        if free.numel():
-            pick = free[torch.randperm(free.numel())[:background_pixels]]
-            clutter.append(out[b].reshape(out.shape[1], -1)[:, pick].T)
+        pick = free[torch.randperm(free.numel())[:background_pixels]] if free.numel() else free
+        clutter.append(out[b].reshape(out.shape[1], -1)[:, pick].T)
     return pix, targets, coords, clutter
 
 
@@ -234,17 +221,13 @@ def train_learned_model(frames, template: Template, config: PoseTrainConfig = Po
             for group in optimizer.param_groups:
                 group["lr"] = learned.lr * cosine_schedule(step, total, warmup)
             out = model(None, images)
-            pix, targets, coords, clutter = pixel_targets(out, cams, Ks, visible, verts, faces, size, config.background_pixels)
-            if not pix:
-                continue
-            vertex_f, background_f = model.normalized_memory()
-            bg_pixels = torch.cat(clutter) if clutter else None
+            terms = pixel_targets(out, cams, Ks, visible, verts, faces, size, config.background_pixels, on_object_only=True)
             if step % 25 == 0:
-                grid = out.shape[-1]
-                logger.sample(step, samples[0].image, (coords[0] * size / grid).detach().numpy(),
-                              (pix[0].detach() @ vertex_f.T).argmax(1).numpy())
-            queue = _contrastive_step(model, optimizer, torch.cat(pix), torch.cat(targets), bg_pixels, neighbours, queue, config,
-                                      logger, step, bar)
+                _log_sample(logger, model, step, samples[0].image, terms, size, out)
+            pix, targets = torch.cat(terms[0]), torch.cat(terms[1])
+            if not targets.numel():
+                continue
+            queue = _contrastive_step(model, optimizer, pix, targets, torch.cat(terms[3]), neighbours, queue, config, logger, step, bar)
             step += 1
         _end_epoch(model, template, logger, step, epoch, on_epoch)
     return model.eval()

@@ -21,18 +21,15 @@ def heldout_sequence(alignment: CategoryAlignment, min_videos: int = 3) -> str |
     return min(candidates, key=lambda s: (alignment.failure_score.get(s, 0.0), s))
 
 
-def split_frames(frames: ContextFrames, sequence: str | None) -> tuple[ContextFrames, ContextFrames | None]:
-    """(training frames, frames of ``sequence``) — all frames and None when ``sequence`` is None."""
+def split_frames(frames, sequence: str | None) -> tuple:
+    """(training frames, :class:`ContextFrames` of ``sequence``): the frames unchanged and None when
+    ``sequence`` is None or has no frame."""
     if sequence is None:
         return frames, None
     held = np.array([s == sequence for s in frames.sequences])
-
-    def pick(keep: np.ndarray) -> ContextFrames:
-        index = np.flatnonzero(keep)
-        return ContextFrames(frames.images[index], frames.masks[index], frames.K[index], frames.camera_from_canonical[index],
-                             frames.boxes[index], [frames.sequences[i] for i in index])
-
-    return pick(~held), pick(held)
+    if not held.any():
+        return frames, None
+    return frames.select(np.flatnonzero(~held)), frames.select(np.flatnonzero(held))
 
 
 def heldout_errors(estimator, frames: ContextFrames, count: int = 6) -> np.ndarray:
