@@ -89,9 +89,7 @@ def train_pose_model(frames: TrainingFrames, template: Template, backbone_dim: i
     logger.template(step, template.vertices, template.faces, model.normalized_memory()[0].numpy())
     for epoch in range(config.epochs):
         model.train()
-        order = rng.permutation(n)
-        batches = [order[i : i + config.batch_size] for i in range(0, n, config.batch_size)]
-        bar = tqdm(batches, desc=f"epoch {epoch + 1}/{config.epochs}", unit="batch", disable=not progress, leave=False)
+        bar = _epoch_batches(rng, n, config.batch_size, epoch, config.epochs, progress)
         for index in bar:
             batch = make_batch(frames, index, rng, config)
             out = model(batch.features, batch.images if use_stem else None)  # (B, C, G, G)
@@ -106,6 +104,13 @@ def train_pose_model(frames: TrainingFrames, template: Template, backbone_dim: i
             step += 1
         _end_epoch(model, template, logger, step, epoch, on_epoch)
     return model.eval()
+
+
+def _epoch_batches(rng: np.random.Generator, n: int, batch_size: int, epoch: int, epochs: int, progress: bool):
+    """One epoch's batches of frame indices, a fresh random order of ``range(n)``, behind a progress bar."""
+    order = rng.permutation(n)
+    batches = [order[i : i + batch_size] for i in range(0, n, batch_size)]
+    return tqdm(batches, desc=f"epoch {epoch + 1}/{epochs}", unit="batch", disable=not progress, leave=False)
 
 
 def _contrastive_step(model: NeuralMeshPoseModel, optimizer, pix: torch.Tensor, targets: torch.Tensor, bg_pixels: torch.Tensor | None,
@@ -209,9 +214,7 @@ def train_learned_model(frames, template: Template, config: PoseTrainConfig = Po
     logger.template(step, template.vertices, template.faces, model.normalized_memory()[0].numpy())
     for epoch in range(learned.epochs):
         model.train()
-        order = rng.permutation(n)
-        batches = [order[i : i + learned.batch_size] for i in range(0, n, learned.batch_size)]
-        bar = tqdm(batches, desc=f"epoch {epoch + 1}/{learned.epochs}", unit="batch", disable=not progress, leave=False)
+        bar = _epoch_batches(rng, n, learned.batch_size, epoch, learned.epochs, progress)
         for index in bar:
             samples = [augment(frames, int(i), size, rng, learned.augment) for i in index]
             images = torch.from_numpy(np.stack([s.image for s in samples])).permute(0, 3, 1, 2).float() / 255.0
