@@ -97,11 +97,8 @@ def train_pose_model(frames: TrainingFrames, template: Template, backbone_dim: i
                                   config.background_pixels, on_object_only=False)
             if step % 25 == 0:
                 _log_sample(logger, model, step, (batch.images[0].permute(1, 2, 0).numpy() * 255).astype(np.uint8), terms, size, out)
-            pix, targets = torch.cat(terms[0]), torch.cat(terms[1])
-            if not targets.numel():
-                continue
-            queue = _contrastive_step(model, optimizer, pix, targets, torch.cat(terms[3]), neighbours, queue, config, logger, step, bar)
-            step += 1
+            queue, stepped = _contrastive_step(model, optimizer, terms, neighbours, queue, config, logger, step, bar)
+            step += stepped
         _end_epoch(model, template, logger, step, epoch, on_epoch)
     return model.eval()
 
@@ -113,24 +110,26 @@ def _epoch_batches(rng: np.random.Generator, n: int, batch_size: int, epoch: int
     return tqdm(batches, desc=f"epoch {epoch + 1}/{epochs}", unit="batch", disable=not progress, leave=False)
 
 
-def _contrastive_step(model: NeuralMeshPoseModel, optimizer, pix: torch.Tensor, targets: torch.Tensor, bg_pixels: torch.Tensor | None,
-                      neighbours: torch.Tensor, queue: torch.Tensor, config: PoseTrainConfig, logger: TrainLogger, step: int,
-                      bar) -> torch.Tensor:
-    """One optimiser step on the vMF loss, the memories' momentum update and the clutter queue
-    (returned, newest first); pix (P, C) with vertex ids targets (P,), bg_pixels (Pb, C) or None."""
+def _contrastive_step(model: NeuralMeshPoseModel, optimizer, terms, neighbours: torch.Tensor, queue: torch.Tensor,
+                      config: PoseTrainConfig, logger: TrainLogger, step: int, bar) -> tuple[torch.Tensor, bool]:
+    """One optimiser step on the vMF loss over a batch's :func:`pixel_targets`, the memories' momentum
+    update and the clutter queue. Returns the queue (newest first) and whether a step was taken (no
+    step when no vertex is visible in the batch)."""
+    pix, targets, bg_pixels = torch.cat(terms[0]), torch.cat(terms[1]), torch.cat(terms[3])
+    if not targets.numel():
+        return queue, False
     vertex_f, background_f = model.normalized_memory()
     loss = vmf_loss(pix, targets, vertex_f, background_f, neighbours, queue, bg_pixels, config.temperature)
     optimizer.zero_grad()
     loss.backward()
     optimizer.step()
     model.update_memory(pix, targets, bg_pixels)
-    if bg_pixels is not None:
-        queue = torch.cat([bg_pixels.detach(), queue])[: config.background_queue]
+    queue = torch.cat([bg_pixels.detach(), queue])[: config.background_queue]
     value = float(loss.detach())
     logger.scalar("train/loss", step, value)
     logger.scalar("train/lr", step, optimizer.param_groups[0]["lr"])
     bar.set_postfix(loss=f"{value:.3f}")
-    return queue
+    return queue, True
 
 
 def _end_epoch(model: NeuralMeshPoseModel, template: Template, logger: TrainLogger, step: int, epoch: int, on_epoch) -> None:
@@ -227,10 +226,7 @@ def train_learned_model(frames, template: Template, config: PoseTrainConfig = Po
             terms = pixel_targets(out, cams, Ks, visible, verts, faces, size, config.background_pixels, on_object_only=True)
             if step % 25 == 0:
                 _log_sample(logger, model, step, samples[0].image, terms, size, out)
-            pix, targets = torch.cat(terms[0]), torch.cat(terms[1])
-            if not targets.numel():
-                continue
-            queue = _contrastive_step(model, optimizer, pix, targets, torch.cat(terms[3]), neighbours, queue, config, logger, step, bar)
-            step += 1
+            queue, stepped = _contrastive_step(model, optimizer, terms, neighbours, queue, config, logger, step, bar)
+            step += stepped
         _end_epoch(model, template, logger, step, epoch, on_epoch)
     return model.eval()
