@@ -39,13 +39,17 @@ class ViewerArgs:
     train: PoseTrainConfig = field(default_factory=PoseTrainConfig)
 
 
-def load(args: ViewerArgs, *, progress: bool = True):
-    """The alignment state and (unless ``--no-pose``) the pose state, running what is not cached."""
+def load(args: ViewerArgs, *, progress: bool = True, background: bool = False):
+    """The alignment state and (unless ``--no-pose``) the pose state, running what is not cached.
+
+    With ``background`` an untrained pose model is left to train on its own thread: the second value
+    is then a :class:`viewer.training.BackgroundTraining` (not started) instead of the pose state."""
     from uns_pose.align.stage import run_align
     from uns_pose.features.backbone import FeatureConfig
-    from uns_pose.pose.stage import TrainStageConfig, load_or_train, make_estimator
+    from uns_pose.pose.stage import TrainStageConfig, cached_model, make_estimator, run_train
     from viewer.pose_state import load_pose_state
     from viewer.state import load_state
+    from viewer.training import BackgroundTraining
 
     config = TrainStageConfig(category=args.category, data=args.data, out=args.out, features=FeatureConfig(features=args.features),
                               train=args.train)
@@ -54,13 +58,16 @@ def load(args: ViewerArgs, *, progress: bool = True):
     state = load_state(config, labels, aligned=aligned, progress=progress)
     if not args.pose:
         return state, None
-    t0 = time.perf_counter()
-    ckpt, path, cached = load_or_train(config, aligned=aligned, progress=progress)
-    if not cached:
-        print(f"trained the {args.category} pose model in {time.perf_counter() - t0:.0f} s -> {path}")
     images = args.images or Path(args.data) / "wild" / args.category
-    pose_state = load_pose_state(ckpt, make_estimator(ckpt, config.features), images, labels, state.labels)
-    return state, pose_state
+    ckpt = cached_model(config, aligned)
+    if ckpt is None and background:
+        print(f"training the {args.category} pose model in the background (progress in the page's Pose tab)", flush=True)
+        return state, BackgroundTraining(config, aligned, images, labels, state.labels)
+    if ckpt is None:
+        t0 = time.perf_counter()
+        ckpt, path, _ = run_train(config, aligned=aligned, progress=progress)
+        print(f"trained the {args.category} pose model in {time.perf_counter() - t0:.0f} s -> {path}")
+    return state, load_pose_state(ckpt, make_estimator(ckpt, config.features), images, labels, state.labels)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -68,10 +75,11 @@ def main(argv: list[str] | None = None) -> int:
     import viser
 
     from viewer.app import build_app
+    from viewer.training import BackgroundTraining
 
     t0 = time.perf_counter()
     try:
-        state, pose_state = load(args)
+        state, pose_state = load(args, background=True)
     except UnsPoseError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -84,6 +92,8 @@ def main(argv: list[str] | None = None) -> int:
     if port != args.port:
         print(f"port {args.port} is busy; using {port} instead")
     build_app(server, state, pose_state)
+    if isinstance(pose_state, BackgroundTraining):
+        pose_state.start()  # after the page exists: it shows the progress from the first batch on
     print(f"uns-pose inspector for {args.category} (ready in {time.perf_counter() - t0:.1f} s): http://{args.host}:{port}", flush=True)
     try:
         while True:

@@ -16,6 +16,7 @@ from viewer.export import export_alignment_json, export_meshes, export_recording
 from viewer.pose_state import PoseState
 from viewer.pose_view import PosePanel, build_pose_panel
 from viewer.state import AppState, initial_view
+from viewer.training import BackgroundTraining
 
 SCENES = ("alignment", "pose")
 
@@ -71,10 +72,13 @@ class Inspector:
     alignment: AlignmentPanel
     pose: PosePanel | None
     worker: LatestWins
+    training: viser.GuiProgressBarHandle | None = None
+    """The Pose tab's progress bar while the model trains in the background."""
 
 
-def build_app(server: viser.ViserServer, state: AppState, pose_state: PoseState | None = None) -> Inspector:
-    """Build the inspector on ``server``; without ``pose_state`` (no trained model) the pose tab says so."""
+def build_app(server: viser.ViserServer, state: AppState, pose_state: PoseState | BackgroundTraining | None = None) -> Inspector:
+    """Build the inspector on ``server``. The pose tab shows ``pose_state``; a training still under way
+    (progress bar, then the tab's controls when it ends); or, with None, that there is no model."""
     server.gui.configure_theme(control_width="large")
     view = initial_view(state)
     server.scene.set_up_direction(view.up)
@@ -96,8 +100,9 @@ def build_app(server: viser.ViserServer, state: AppState, pose_state: PoseState 
 
     def export() -> None:
         directory = state.layout.exports_dir
+        trained = pose_state.result if isinstance(pose_state, BackgroundTraining) else pose_state  # None while training
         with state.lock:
-            rrd = export_recording(state, directory / f"{state.selected}.rrd", pose_state)
+            rrd = export_recording(state, directory / f"{state.selected}.rrd", trained)
             meshes = export_meshes(state, directory, "ply") + export_meshes(state, directory, "glb")
             record = export_alignment_json(state, directory / f"{state.selected}.json")
         alignment.notice.content = f"wrote `{rrd}`, {len(meshes)} meshes and `{record}`"
@@ -105,13 +110,42 @@ def build_app(server: viser.ViserServer, state: AppState, pose_state: PoseState 
     tabs = server.gui.add_tab_group()
     with tabs.add_tab("Alignment"):
         alignment = build_alignment_panel(server, state, view, worker.submit, export)
-    pose = None
-    with tabs.add_tab("Pose"):
+    panels = Inspector(scene, status, alignment, None, worker)
+    with tabs.add_tab("Pose") as pose_tab:
         if pose_state is None:
             server.gui.add_markdown("No pose model: launch without `--no-pose` to train one.")
+        elif isinstance(pose_state, BackgroundTraining):
+            _show_training(server, pose_tab, pose_state, panels)
         else:
-            def on_pose_selected() -> None:
-                scene.value = "pose"
+            panels.pose = _pose_panel(server, pose_state, panels)
+    return panels
 
-            pose = build_pose_panel(server, pose_state, worker.submit, on_pose_selected)
-    return Inspector(scene, status, alignment, pose, worker)
+
+def _pose_panel(server: viser.ViserServer, pose_state: PoseState, panels: Inspector) -> PosePanel:
+    def on_pose_selected() -> None:
+        panels.scene.value = "pose"
+
+    return build_pose_panel(server, pose_state, panels.worker.submit, on_pose_selected)
+
+
+def _show_training(server: viser.ViserServer, tab, training: BackgroundTraining, panels: Inspector) -> None:
+    """A progress bar and a line of text in the Pose tab; the tab's controls replace them when the
+    model is ready (the alignment tab stays live throughout)."""
+    panels.training = server.gui.add_progress_bar(0.0, animated=True)
+    line = server.gui.add_markdown(f"**Training the pose model** in the background: {training.progress.describe()}")
+
+    def on_progress(progress) -> None:
+        panels.training.value = 100.0 * progress.fraction
+        line.content = f"**Training the pose model** in the background: {progress.describe()}"
+
+    def on_done(pose_state: PoseState) -> None:
+        panels.training.visible = False
+        line.content = f"Pose model trained ({training.progress.describe()})."
+        with tab:
+            panels.pose = _pose_panel(server, pose_state, panels)
+
+    def on_error(message: str) -> None:
+        panels.training.visible = False
+        line.content = message
+
+    training.subscribe(on_progress, on_done, on_error)

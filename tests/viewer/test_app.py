@@ -4,11 +4,13 @@ import os
 import subprocess
 import sys
 import time
+from dataclasses import replace
 
 from tests.browser import free_port
 from tests.viewer.conftest import wait_for
 from uns_pose.errors import UnsPoseError
-from viewer.__main__ import main
+from uns_pose.layout import CategoryLayout
+from viewer.__main__ import load, main
 
 
 def test_slider_change_reruns_and_latest_wins(served):
@@ -73,3 +75,35 @@ def test_busy_port_is_reported(viewer_args):
         finally:
             proc.kill()
             proc.wait()
+
+
+def test_an_untrained_pose_model_trains_behind_a_served_page(viewer_args, tmp_path):
+    import viser
+
+    from viewer.app import build_app
+    from viewer.training import BackgroundTraining
+
+    args = replace(viewer_args, train=replace(viewer_args.train, seed=7))  # the alignment is cached, this model is not
+    state, training = load(args, progress=False, background=True)
+    assert isinstance(training, BackgroundTraining) and not training.done.is_set()
+    recording = CategoryLayout(args.out, args.category).train_recording
+    recording.unlink(missing_ok=True)
+    seen = []
+    training.subscribe(seen.append, lambda _: None, lambda _: None)
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    try:
+        app = build_app(server, state, training)
+        assert app.pose is None and app.training.visible  # the page is up, the pose tab says it is training
+        app.alignment.alpha.value = 1.0  # and the alignment tab is live
+        assert wait_for(lambda: state.alpha == 1.0)
+        training.start()
+        assert training.done.wait(600) and training.error is None
+        assert wait_for(lambda: app.pose is not None)
+        assert not app.training.visible and seen and seen[-1].fraction == 1.0
+        assert recording.is_file()  # the viewer records its training as `train` does
+        app.pose.image.value = training.result.order[0]
+        assert wait_for(lambda: training.result.order[0] in app.pose.info.content)
+        assert load(args, progress=False, background=True)[1].__class__.__name__ == "PoseState"  # cached now
+        app.worker.wait_idle(300)
+    finally:
+        server.stop()

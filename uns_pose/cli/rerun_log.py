@@ -38,6 +38,9 @@ class RerunTrainLogger:
         self.rec.log("template/mesh", self.rr.Mesh3D(vertex_positions=vertices.astype(np.float32), triangle_indices=faces.astype(np.uint32),
                                                      vertex_colors=self.vertex_colors))
 
+    def progress(self, done: int, total: int, epoch: int, epochs: int) -> None:
+        pass  # the step counter is the recording's timeline already
+
     def close(self) -> None:
         self.rec.flush()
         self.rec.disconnect()

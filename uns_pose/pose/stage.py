@@ -122,23 +122,17 @@ def run_train(config: TrainStageConfig, *, logger: TrainLogger | None = None, on
     return ckpt, layout.pose_model, heldout or None
 
 
-def load_or_train(config: TrainStageConfig, *, aligned: AlignStageResult | None = None,
-                  progress: bool = True) -> tuple[PoseCheckpoint, Path, bool]:
-    """The cached model when it was trained with this config from the current alignment, else train.
-
-    Returns (checkpoint, path, cached)."""
-    aligned = aligned or run_align(config, progress=progress)
+def cached_model(config: TrainStageConfig, aligned: AlignStageResult) -> PoseCheckpoint | None:
+    """The saved model when it was trained with this config from this alignment, else None."""
     layout = config.layout
     path, record = layout.pose_model, layout.train_record
-    if not config.force and path.is_file() and record.is_file():
-        try:
-            cached = json.loads(record.read_text()).get("key") == train_key(config, aligned.key)
-        except (json.JSONDecodeError, AttributeError):
-            cached = False
-        if cached:
-            return load_checkpoint(path), path, True
-    ckpt, path, _ = run_train(config, aligned=aligned, progress=progress)
-    return ckpt, path, False
+    if config.force or not path.is_file() or not record.is_file():
+        return None
+    try:
+        cached = json.loads(record.read_text()).get("key") == train_key(config, aligned.key)
+    except (json.JSONDecodeError, AttributeError):
+        cached = False
+    return load_checkpoint(path) if cached else None
 
 
 def make_estimator(

@@ -27,6 +27,9 @@ class TrainLogger(Protocol):
 
     def template(self, step: int, vertices: np.ndarray, faces: np.ndarray, vertex_features: np.ndarray) -> None: ...
 
+    def progress(self, done: int, total: int, epoch: int, epochs: int) -> None:
+        """After each batch: ``done`` of ``total`` batches, in epoch ``epoch`` (1-based) of ``epochs``."""
+
 
 class NullLogger:
     def scalar(self, name, step, value):
@@ -37,6 +40,32 @@ class NullLogger:
 
     def template(self, step, vertices, faces, vertex_features):
         pass
+
+    def progress(self, done, total, epoch, epochs):
+        pass
+
+
+class TeeLogger:
+    """Every call forwarded to each of ``loggers`` (e.g. a recording and a progress bar)."""
+
+    def __init__(self, *loggers: TrainLogger):
+        self.loggers = loggers
+
+    def scalar(self, name, step, value):
+        for logger in self.loggers:
+            logger.scalar(name, step, value)
+
+    def sample(self, step, image, uv, vertex_ids):
+        for logger in self.loggers:
+            logger.sample(step, image, uv, vertex_ids)
+
+    def template(self, step, vertices, faces, vertex_features):
+        for logger in self.loggers:
+            logger.template(step, vertices, faces, vertex_features)
+
+    def progress(self, done, total, epoch, epochs):
+        for logger in self.loggers:
+            logger.progress(done, total, epoch, epochs)
 
 
 @dataclass
@@ -85,7 +114,8 @@ def train_pose_model(frames: TrainingFrames, template: Template, backbone_dim: i
     queue = torch.zeros(0, model.head.out_dim)
     size = frames.images.shape[2]
     n = len(frames.K)
-    step = 0
+    step = done = 0
+    total = -(-n // config.batch_size) * config.epochs
     logger.template(step, template.vertices, template.faces, model.normalized_memory()[0].numpy())
     for epoch in range(config.epochs):
         model.train()
@@ -99,6 +129,8 @@ def train_pose_model(frames: TrainingFrames, template: Template, backbone_dim: i
                 _log_sample(logger, model, step, (batch.images[0].permute(1, 2, 0).numpy() * 255).astype(np.uint8), terms, size, out)
             queue, stepped = _contrastive_step(model, optimizer, terms, neighbours, queue, config, logger, step, bar)
             step += stepped
+            done += 1
+            logger.progress(done, total, epoch + 1, config.epochs)
         _end_epoch(model, template, logger, step, epoch, on_epoch)
     return model.eval()
 
@@ -209,7 +241,7 @@ def train_learned_model(frames, template: Template, config: PoseTrainConfig = Po
     size, n = learned.image_size, len(frames)
     per_epoch = -(-n // learned.batch_size)
     total, warmup = per_epoch * learned.epochs, max(1, int(per_epoch * learned.warmup_epochs))
-    step = 0
+    step = done = 0
     logger.template(step, template.vertices, template.faces, model.normalized_memory()[0].numpy())
     for epoch in range(learned.epochs):
         model.train()
@@ -228,5 +260,7 @@ def train_learned_model(frames, template: Template, config: PoseTrainConfig = Po
                 _log_sample(logger, model, step, samples[0].image, terms, size, out)
             queue, stepped = _contrastive_step(model, optimizer, terms, neighbours, queue, config, logger, step, bar)
             step += stepped
+            done += 1
+            logger.progress(done, total, epoch + 1, learned.epochs)
         _end_epoch(model, template, logger, step, epoch, on_epoch)
     return model.eval()

@@ -1,0 +1,136 @@
+"""Pose training started by the inspector: it runs on its own thread while the page is already
+served, reports its progress (epoch, loss, held-out error) to whoever listens, and hands over a
+:class:`viewer.pose_state.PoseState` when the model is saved. The training itself is
+:func:`uns_pose.pose.stage.run_train` (the same code, cache and recording as ``train``)."""
+
+from __future__ import annotations
+
+import threading
+import time
+import traceback
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Callable
+
+from uns_pose.align.stage import AlignStageResult
+from uns_pose.errors import UnsPoseError
+from uns_pose.pose.stage import TrainStageConfig, make_estimator, run_train
+from uns_pose.pose.train import TeeLogger
+from viewer.pose_state import PoseState, load_pose_state
+
+
+@dataclass(frozen=True)
+class TrainingProgress:
+    """What the page shows while the model trains."""
+
+    fraction: float = 0.0
+    """Batches done / all batches, in [0, 1]."""
+    epoch: int = 0
+    epochs: int = 0
+    loss: float | None = None
+    heldout_median_deg: float | None = None
+    """Median error on the held-out video against its alignment cameras (label-free), when checked."""
+    elapsed_s: float = 0.0
+
+    def describe(self) -> str:
+        """One markdown line."""
+        if self.epochs == 0:
+            return "preparing the training frames…"
+        text = f"epoch {self.epoch}/{self.epochs}"
+        if self.loss is not None:
+            text += f", loss {self.loss:.3f}"
+        if self.heldout_median_deg is not None:
+            text += f", held-out video median error {self.heldout_median_deg:.0f}° (against its alignment)"
+        return text + f", {self.elapsed_s:.0f} s"
+
+
+class _ProgressLogger:
+    """The training loop's logger that turns its calls into :class:`TrainingProgress` updates."""
+
+    def __init__(self, publish: Callable[[TrainingProgress], None]):
+        self.publish, self.state, self.t0 = publish, TrainingProgress(), time.perf_counter()
+
+    def _update(self, **changes) -> None:
+        self.state = replace(self.state, elapsed_s=time.perf_counter() - self.t0, **changes)
+        self.publish(self.state)
+
+    def scalar(self, name, step, value):
+        if name == "train/loss":
+            self.state = replace(self.state, loss=float(value))  # shown with the next progress call
+        elif name == "eval/heldout_median_deg":
+            self._update(heldout_median_deg=float(value))
+
+    def sample(self, step, image, uv, vertex_ids):
+        pass
+
+    def template(self, step, vertices, faces, vertex_features):
+        pass
+
+    def progress(self, done, total, epoch, epochs):
+        self._update(fraction=done / max(total, 1), epoch=epoch, epochs=epochs)
+
+
+class BackgroundTraining:
+    """Train the pose model of ``config.category`` on a daemon thread (``start()``); listeners get
+    every progress update, then exactly one of the finished :class:`PoseState` or an error line."""
+
+    def __init__(self, config: TrainStageConfig, aligned: AlignStageResult, images: Path | None, labels: Path | None,
+                 sequence_labels: dict):
+        self.config, self.aligned = config, aligned
+        self.images, self.labels, self.sequence_labels = images, labels, sequence_labels
+        self.progress = TrainingProgress()
+        self.result: PoseState | None = None
+        self.error: str | None = None
+        self.done = threading.Event()
+        self._lock = threading.Lock()
+        self._listeners: list = []
+
+    def subscribe(self, on_progress: Callable[[TrainingProgress], None], on_done: Callable[[PoseState], None],
+                  on_error: Callable[[str], None]) -> None:
+        """Register a listener; one that comes after the end is told the outcome at once."""
+        with self._lock:
+            self._listeners.append((on_progress, on_done, on_error))
+            finished = self.done.is_set()
+        if finished:
+            self._tell(on_done, on_error)
+
+    def start(self) -> "BackgroundTraining":
+        threading.Thread(target=self._run, daemon=True, name="pose-training").start()
+        return self
+
+    def _publish(self, progress: TrainingProgress) -> None:
+        self.progress = progress
+        with self._lock:
+            listeners = list(self._listeners)
+        for on_progress, _, _ in listeners:
+            on_progress(progress)
+
+    def _tell(self, on_done, on_error) -> None:
+        if self.result is not None:
+            on_done(self.result)
+        else:
+            on_error(self.error or "pose training stopped")
+
+    def _run(self) -> None:
+        from uns_pose.cli.rerun_log import RerunTrainLogger
+
+        t0 = time.perf_counter()
+        recording = RerunTrainLogger(self.config.rerun_out or self.config.layout.train_recording)
+        try:
+            ckpt, path, _ = run_train(self.config, aligned=self.aligned, logger=TeeLogger(recording, _ProgressLogger(self._publish)),
+                                      progress=False)
+            self.result = load_pose_state(ckpt, make_estimator(ckpt, self.config.features), self.images, self.labels,
+                                          self.sequence_labels)
+            print(f"trained the {self.config.category} pose model in {time.perf_counter() - t0:.0f} s -> {path}", flush=True)
+        except UnsPoseError as exc:
+            self.error = f"error: {exc}"
+        except Exception as exc:  # the page must learn that training died, not wait for ever
+            traceback.print_exc()
+            self.error = f"pose training failed ({type(exc).__name__}): {exc}"
+        finally:
+            recording.close()
+            with self._lock:
+                self.done.set()
+                listeners = list(self._listeners)
+        for _, on_done, on_error in listeners:
+            self._tell(on_done, on_error)
