@@ -23,6 +23,8 @@ class PosePanel:
 
     image: viser.GuiDropdownHandle
     upload: viser.GuiUploadButtonHandle
+    truth: viser.GuiCheckboxHandle
+    """Show the ground-truth wireframe and camera (labelled images only)."""
     overlay: viser.GuiImageHandle
     info: viser.GuiMarkdownHandle
 
@@ -35,27 +37,54 @@ def _frustum(server: viser.ViserServer, name: str, camera_from_object: np.ndarra
                                     wxyz=viser.transforms.SO3.from_matrix(pose[:3, :3]).wxyz, position=pose[:3, 3], color=color)
 
 
-def draw_pose(server: viser.ViserServer, state: PoseState, panel: PosePanel) -> None:
-    """Show the selected image's overlay, its text and the cameras (drawing only)."""
+def draw_pose(server: viser.ViserServer, state: PoseState, panel: PosePanel) -> list[np.ndarray]:
+    """Show the selected image's overlay, its text and the cameras (drawing only); returns the
+    (4, 4) camera_from_object of the cameras shown."""
     if state.selected is None:
-        return
+        return []
     item = state.images[state.selected]
     template = state.checkpoint.template
     thumb = item.image[::max(1, item.image.shape[1] // 160), ::max(1, item.image.shape[1] // 160)]
+    show_truth = panel.truth.value
     with server.atomic():
-        panel.overlay.image = overlay(state, item)
-        panel.info.content = describe(item) + "  \ngreen: predicted" + ("; magenta: ground truth" if item.label is not None else "")
+        panel.overlay.image = overlay(state, item, show_truth=show_truth)
+        legend = "green: predicted template, yellow: detected box"
+        if item.label is not None and show_truth:
+            legend += ", magenta: ground truth"
+        panel.info.content = describe(item) + "  \n" + legend
         scale = 0.3 * template.diameter
         p = item.prediction
+        cameras = []
         if p is not None and p.score > -1:
             _frustum(server, "/pose/predicted", p.camera_from_object, item.K, item.image.shape[:2], thumb, PREDICTED_COLOR, scale)
+            cameras.append(p.camera_from_object)
         else:
             server.scene.remove_by_name("/pose/predicted")
-        truth = true_camera_from_learned(state, item)
+        truth = true_camera_from_learned(state, item) if show_truth else None
         if truth is not None:
+            cameras.append(truth)
             _frustum(server, "/pose/truth", truth, item.K, item.image.shape[:2], None, TRUE_COLOR, scale)
         else:
             server.scene.remove_by_name("/pose/truth")
+    return cameras
+
+
+def frame_view(server: viser.ViserServer, center: np.ndarray, up: np.ndarray, diameter: float,
+               camera_from_object: list[np.ndarray]) -> None:
+    """Point every client's 3D view at the template (centre and up (3,), canonical frame) from far
+    enough back, beside the cameras ((4, 4) each), that the template and all of them are in view."""
+    centres = [rigid_part(np.linalg.inv(T))[:3, 3] for T in camera_from_object]
+    reach = max([diameter] + [float(np.linalg.norm(c - center)) for c in centres])
+    side = np.mean(centres, 0) - center if centres else np.array([1.0, -1.0, 0.6])
+    side = side / (np.linalg.norm(side) or 1.0)
+    up = np.asarray(up, float) / np.linalg.norm(up)
+    # From beside and above the cameras' side, 2.5x the farthest camera's distance: everything fits a 50-degree view.
+    direction = side + 0.8 * np.cross(up, side) + 0.6 * up
+    position = center + 2.5 * reach * direction / np.linalg.norm(direction)
+    for client in server.get_clients().values():
+        with client.atomic():
+            client.camera.look_at = center
+            client.camera.position = position
 
 
 def build_pose_panel(server: viser.ViserServer, state: PoseState, submit, on_selected) -> PosePanel:
@@ -63,9 +92,10 @@ def build_pose_panel(server: viser.ViserServer, state: PoseState, submit, on_sel
     options = state.order or [NO_IMAGE]
     image = server.gui.add_dropdown("Test image", options, initial_value=options[0])
     upload = server.gui.add_upload_button("Upload an image", mime_type="image/*")
+    truth = server.gui.add_checkbox("Show ground truth", initial_value=True, hint="magenta wireframe and camera, labelled images only")
     shown = server.gui.add_image(np.zeros((8, 8, 3), np.uint8), label="pose overlay")
     info = server.gui.add_markdown("Pick a test image or upload one; its pose is estimated on selection.")
-    panel = PosePanel(image, upload, shown, info)
+    panel = PosePanel(image, upload, truth, shown, info)
     template = state.checkpoint.template
     mesh = trimesh.Trimesh(template.vertices, template.faces, process=False)
     mesh.visual.vertex_colors = np.tile([180, 180, 190, 255], (len(template.vertices), 1)).astype(np.uint8)
@@ -75,14 +105,19 @@ def build_pose_panel(server: viser.ViserServer, state: PoseState, submit, on_sel
         if name == NO_IMAGE:
             return
         predict(state, name)
-        draw_pose(server, state, panel)
-        if switch:
+        cameras = draw_pose(server, state, panel)
+        if switch:  # the user chose it: show the pose scene, framed on the template and the cameras
             on_selected()
+            frame_view(server, template.center, template.up, template.diameter, cameras)
 
     @image.on_update
     def _(_event) -> None:
         name = image.value
         submit("pose", lambda: show(name))
+
+    @truth.on_update
+    def _(_event) -> None:
+        submit("pose", lambda: draw_pose(server, state, panel))
 
     @upload.on_upload
     def _(_event) -> None:

@@ -49,11 +49,11 @@ def test_sphere_area_matches_analytic_projection():
     assert frags.depth[64, 64].item() == pytest.approx(2.0, abs=0.01)
 
 
-@pytest.mark.parametrize("tile,dense_limit", [(4, 0), (8, 0), (32, 0), (16, 10**9)])
-def test_tiles_and_the_dense_path_agree(tile, dense_limit):
+@pytest.mark.parametrize("tile", [1, 8, 16, 64])
+def test_every_tile_size_gives_the_same_image(tile):
     screen, faces = _sphere_screen()
-    ref = rasterize(screen, faces, (64, 64), tile=16, dense_limit=0)
-    other = rasterize(screen, faces, (64, 64), tile=tile, dense_limit=dense_limit)
+    ref = rasterize(screen, faces, (64, 64), tile=4)
+    other = rasterize(screen, faces, (64, 64), tile=tile)
     assert torch.equal(ref.face_index, other.face_index)
     assert torch.allclose(ref.bary, other.bary)
 

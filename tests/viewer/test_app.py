@@ -32,6 +32,9 @@ def test_video_selection_pose_and_errors_reach_the_page(served):
     app.pose.image.value = pose_state.order[1]
     assert wait_for(lambda: pose_state.order[1] in app.pose.info.content and app.scene.value == "pose")
     assert app.pose.overlay.image.shape == pose_state.images[pose_state.order[1]].image.shape
+    assert "magenta: ground truth" in app.pose.info.content
+    app.pose.truth.value = False
+    assert wait_for(lambda: "magenta" not in app.pose.info.content)
     def broken():
         raise UnsPoseError("x.png: broken")
 

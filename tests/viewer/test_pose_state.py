@@ -20,6 +20,7 @@ def test_test_images_predict_with_error_from_labels(states):
     # The true overlay is drawn from the label alone; the predicted one only when an object was found.
     truth = true_camera_from_learned(pose_state, item)
     assert truth is not None and not np.array_equal(overlay(pose_state, item), item.image)
+    assert not np.array_equal(overlay(pose_state, item), overlay(pose_state, item, show_truth=False))  # the toggle
     first = item.prediction
     assert predict(pose_state, item.name).prediction is first  # cached
 

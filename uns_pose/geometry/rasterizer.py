@@ -1,7 +1,7 @@
 """The project's one triangle rasterizer: a pure-torch z-buffer.
 
 It serves the sample generator (RGB, mask, depth), vertex visibility for feature projection and
-the pose stage's differentiable render-and-compare. Faces are binned into square screen tiles
+the pose stage's differentiable render-and-compare. Faces are binned into small square screen tiles
 (every face is only tested against the pixels of the tiles its bounding box touches), the
 nearest face per pixel wins a ``scatter_reduce`` on depth without gradient, and the barycentric
 coordinates of the winning face are then recomputed *with* gradient, so ``bary`` and ``depth``
@@ -69,8 +69,7 @@ def rasterize(
     image_size: tuple[int, int],
     *,
     near: float = 1e-4,
-    tile: int = 16,
-    dense_limit: int = 600_000,
+    tile: int = 4,
 ) -> Fragments:
     """Rasterize a triangle mesh that is already in screen space.
 
@@ -80,8 +79,9 @@ def rasterize(
         faces: (F, 3) long vertex indices.
         image_size: (H, W) in pixels.
         near: faces with any vertex at depth <= near are skipped (no clipping).
-        tile: side of the square tiles used for binning, pixels.
-        dense_limit: below this many pixel-face pairs, skip the binning and test all pairs at once.
+        tile: side of the square tiles used for binning, pixels. Small tiles waste the fewest
+            samples outside a face's bounding box: 4 px was the fastest of 4/8/16 px, and faster than
+            testing every pixel against every face, from 32 to 256 px images with 238 to 15k faces.
     Returns:
         :class:`Fragments` of shape (H, W).
     """
@@ -94,10 +94,7 @@ def rasterize(
     with torch.no_grad():
         tri = vertices_screen.detach()[faces]  # (F, 3, 3)
         face_ids = _cull(tri, height, width, near)
-        if 0 < face_ids.numel() * height * width <= dense_limit:
-            best_face = _zbuffer_dense(tri, face_ids, height, width, near)
-        else:
-            best_face = _zbuffer_tiled(tri, face_ids, height, width, near, tile)
+        best_face = _zbuffer_tiled(tri, face_ids, height, width, near, tile)
     bary, depth = _winning_barycentrics(vertices_screen, faces, best_face, width)
     return Fragments(face_index=best_face.view(height, width), bary=bary.view(height, width, 3), depth=depth.view(height, width))
 
@@ -120,18 +117,6 @@ def _cull(tri: torch.Tensor, height: int, width: int, near: float) -> torch.Tens
         & torch.isfinite(xy).all(2).all(1)
     )
     return torch.nonzero(keep).squeeze(1)
-
-
-def _zbuffer_dense(tri: torch.Tensor, face_ids: torch.Tensor, height: int, width: int, near: float) -> torch.Tensor:
-    """(H W,) nearest face per pixel (-1: none), every pixel against every face at once (the pose
-    model's 32-64 px grids)."""
-    xy, z = tri[face_ids, :, :2], tri[face_ids, :, 2]
-    pix = _pixel_centres(torch.arange(height * width, device=tri.device), width, tri.dtype)
-    screen, _, depth = _barycentrics(xy[None], z[None], pix[:, None])  # (P, F, 3), (P, F)
-    inside = (screen >= -1e-7).all(-1) & (depth > near)
-    depth = torch.where(inside, depth, torch.full_like(depth, float("inf")))
-    best_depth, arg = depth.min(1)
-    return torch.where(torch.isfinite(best_depth), face_ids[arg], torch.full_like(arg, -1))
 
 
 def _zbuffer_tiled(tri: torch.Tensor, face_ids: torch.Tensor, height: int, width: int, near: float, tile: int) -> torch.Tensor:

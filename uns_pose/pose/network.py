@@ -36,11 +36,35 @@ class BasicBlock(nn.Module):
         return F.relu(self.bn2(self.conv2(y)) + self.shortcut(x))
 
 
+class GlobalContext(nn.Module):
+    """One transformer block over the coarsest cells (a depthwise 3x3 convolution as the position
+    code, so any input size works): every cell sees the whole object, which tells a car's side
+    seen from the front from the same side seen from the back."""
+
+    def __init__(self, channels: int, heads: int = 4):
+        super().__init__()
+        self.position = nn.Conv2d(channels, channels, 3, padding=1, groups=channels)
+        self.norm1, self.norm2 = nn.LayerNorm(channels), nn.LayerNorm(channels)
+        self.attention = nn.MultiheadAttention(channels, heads, batch_first=True)
+        self.mlp = nn.Sequential(nn.Linear(channels, 2 * channels), nn.GELU(), nn.Linear(2 * channels, channels))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, C, h, w) -> (B, C, h, w)."""
+        b, c, h, w = x.shape
+        x = x + self.position(x)
+        tokens = x.flatten(2).transpose(1, 2)  # (B, h w, C)
+        y = self.norm1(tokens)
+        tokens = tokens + self.attention(y, y, y, need_weights=False)[0]
+        tokens = tokens + self.mlp(self.norm2(tokens))
+        return tokens.transpose(1, 2).reshape(b, c, h, w)
+
+
 class DenseFeatureNet(nn.Module):
     """Encoder (widths per stage at strides 4, 8, 16) + top-down decoder to stride 4 -> unit features."""
 
-    def __init__(self, out_dim: int = 128, widths: tuple[int, int, int] = (48, 96, 192), stem: int = 32):
+    def __init__(self, out_dim: int = 128, widths: tuple[int, int, int] = (48, 96, 192), stem: int = 32, context: bool = False):
         super().__init__()
+        self.context = GlobalContext(widths[2]) if context else nn.Identity()
         self.stem = nn.Sequential(nn.Conv2d(3, stem, 3, stride=2, padding=1, bias=False), nn.BatchNorm2d(stem), nn.ReLU())
         self.stage1 = nn.Sequential(BasicBlock(stem, widths[0], 2), BasicBlock(widths[0], widths[0]))
         self.stage2 = nn.Sequential(BasicBlock(widths[0], widths[1], 2), BasicBlock(widths[1], widths[1]))
@@ -58,7 +82,7 @@ class DenseFeatureNet(nn.Module):
             raise ValueError(f"images: expected (B, 3, H, W) with H, W multiples of 16, got {tuple(images.shape)}")
         c1 = self.stage1(self.stem((images - self.mean) / self.std))
         c2 = self.stage2(c1)
-        c3 = self.stage3(c2)
+        c3 = self.context(self.stage3(c2))
         x = self.lateral[2](c3)
         x = F.interpolate(x, size=c2.shape[-2:], mode="bilinear", align_corners=False) + self.lateral[1](c2)
         x = F.interpolate(x, size=c1.shape[-2:], mode="bilinear", align_corners=False) + self.lateral[0](c1)
