@@ -4,6 +4,7 @@ import torch
 import torch.nn.functional as F
 import trimesh
 
+from uns_pose.geometry.transforms import rotation_angle_deg
 from uns_pose.pose.config import PoseInferenceConfig
 from uns_pose.pose.inference import distinct_best, grid_rotations, pose_scores, render_features
 from uns_pose.pose.model import NeuralMeshPoseModel, vmf_loss
@@ -55,7 +56,9 @@ def test_pose_grid_has_144_distinct_rotations():
     R = grid_rotations(np.array([0.0, 0.0, 1.0]), PoseInferenceConfig())
     assert R.shape == (144, 3, 3)
     assert torch.allclose(R @ R.transpose(1, 2), torch.eye(3).expand(144, 3, 3), atol=1e-5)
-    assert len(distinct_best(torch.arange(144.0), R, 3)) == 3
+    angles = rotation_angle_deg(R[:, None].numpy(), R[None].numpy())
+    picked = distinct_best(torch.arange(144.0), angles, 3)
+    assert len(picked) == 3 and picked[0] == 143 and all(angles[i, j] >= 45 for i in picked for j in picked if i != j)
 
 
 def test_render_features_is_differentiable_and_scores_the_true_pose_best():

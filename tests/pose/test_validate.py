@@ -24,11 +24,11 @@ def test_split_and_errors_against_the_alignment_cameras():
     assert split_frames(frames, None) == (frames, None)
 
     class Turned:  # an estimator that is always 90 degrees off about z
-        def estimate(self, image, K):
+        def estimate_many(self, images, Ks):
             from types import SimpleNamespace
 
             T = np.eye(4)
             T[:2, :2] = [[0, -1], [1, 0]]
-            return SimpleNamespace(camera_from_object=T)
+            return [SimpleNamespace(camera_from_object=T) for _ in images]
 
     np.testing.assert_allclose(heldout_errors(Turned(), held), [90.0, 90.0], atol=1e-6)

@@ -110,3 +110,16 @@ def test_an_untrained_pose_model_trains_behind_a_served_page(viewer_args, tmp_pa
         app.worker.wait_idle(300)
     finally:
         server.stop()
+
+
+def test_a_damaged_pose_model_is_a_cache_miss(viewer_args, capsys):
+    from uns_pose.pose.checkpoint import load_checkpoint
+
+    load(viewer_args, progress=False)  # this config's model is the cached one (another test trains another)
+    capsys.readouterr()
+    path = CategoryLayout(viewer_args.out, viewer_args.category).pose_model
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    _, pose_state = load(viewer_args, progress=False)
+    out = capsys.readouterr().out
+    assert f"notice: {path}: cannot load checkpoint" in out and "training again" in out
+    assert pose_state.checkpoint.category == "car" and load_checkpoint(path).category == "car"  # trained and saved again

@@ -14,7 +14,8 @@ from uns_pose.io import atomic_write_bytes
 from uns_pose.pose.model import NeuralMeshPoseModel
 from uns_pose.pose.template import Template
 
-FORMAT = "uns_pose.pose/1"
+FORMAT = "uns_pose.pose/2"
+"""/2: the learned network has a global-context block."""
 
 
 @dataclass(frozen=True)

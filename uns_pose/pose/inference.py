@@ -102,6 +102,7 @@ class PoseEstimator:
             self.vertex_f, self.background_f = model.normalized_memory()
         self.grid = model.output_grid(self.size)
         self.rotations = grid_rotations(template.up, config)
+        self.grid_angles = rotation_angle_deg(self.rotations[:, None].numpy(), self.rotations[None].numpy())  # (N, N)
         # Nominal crop camera: the template's bounding sphere fills 1 / margin of the crop.
         self.K_nominal = torch.tensor([[self.grid, 0, self.grid / 2], [0, self.grid, self.grid / 2], [0, 0, 1.0]])
         self.depth_nominal = config.crop_margin * template.diameter
@@ -115,12 +116,12 @@ class PoseEstimator:
         self.rendered = torch.stack([r[0] for r in renders])
         self.coverage = torch.stack([r[1] for r in renders])
 
-    def features(self, crop: np.ndarray, crop_mask: np.ndarray | None) -> torch.Tensor:
-        """(C, G, G) unit features of an (S, S, 3) crop."""
+    def features(self, crops: np.ndarray, crop_masks: np.ndarray | None = None) -> torch.Tensor:
+        """(B, C, G, G) unit features of (B, S, S, 3) uint8 crops (one forward pass for all)."""
         with torch.no_grad():
-            images = torch.from_numpy(crop[None]).permute(0, 3, 1, 2).float() / 255.0 if self.use_stem or self.model.learned else None
-            backbone = None if self.model.learned else self.extractor(crop[None], None if crop_mask is None else crop_mask[None])
-            return self.model(backbone, images)[0]
+            images = torch.from_numpy(crops).permute(0, 3, 1, 2).float() / 255.0 if self.use_stem or self.model.learned else None
+            backbone = None if self.model.learned else self.extractor(crops, crop_masks)
+            return self.model(backbone, images)
 
     def foreground(self, F_map: torch.Tensor) -> torch.Tensor:
         """(G, G) log-odds of object vs clutter under the model's vMF mixture (the quantity the
@@ -137,21 +138,49 @@ class PoseEstimator:
 
         ``box`` (x0, y0, x1, y1) and ``translation`` (camera coordinates of the template centre) are
         only for the paper's protocol (ground-truth crop and translation); leave them None otherwise."""
-        timings = {}
+        return self.estimate_many([image], [K], boxes=[box], translations=[translation])[0]
+
+    def estimate_many(self, images: list[np.ndarray], Ks: list[np.ndarray], *, boxes: list | None = None,
+                      translations: list | None = None, batch_size: int = 8) -> list[PosePrediction]:
+        """:meth:`estimate` for many images: the network sees ``batch_size`` of them per forward pass
+        (both detection passes and the pose crops); matching and refinement run per image. A batched
+        step's time is shared evenly among its images in ``timings``."""
+        n = len(images)
+        boxes, translations = boxes or [None] * n, translations or [None] * n
+        out: list[PosePrediction] = []
+        for s in range(0, n, batch_size):
+            part = slice(s, s + batch_size)
+            out += self._estimate_batch(images[part], Ks[part], boxes[part], translations[part])
+        return out
+
+    def _estimate_batch(self, images: list, Ks: list, boxes: list, translations: list) -> list[PosePrediction]:
+        n = len(images)
         t0 = time.perf_counter()
-        if box is None:
-            box = self.locate(image, K)
-        timings["detect"] = time.perf_counter() - t0
-        if box is None:
-            return PosePrediction(np.eye(4), K, -1.0, None, timings)
+        boxes = list(boxes)
+        todo = [i for i in range(n) if boxes[i] is None]
+        for i, box in zip(todo, self.locate_many([images[i] for i in todo], [Ks[i] for i in todo])):
+            boxes[i] = box
+        detect = (time.perf_counter() - t0) / n
+        found = [i for i in range(n) if boxes[i] is not None]
+        results = [PosePrediction(np.eye(4), Ks[i], -1.0, None, {"detect": detect}) for i in range(n)]
+        if not found:
+            return results
         t0 = time.perf_counter()
-        crop, _, K_crop = crop_around_mask(image, box_mask(box, *image.shape[:2]), K, self.size, self.config.crop_margin)
-        F_map = self.features(crop, None)
-        timings["features"] = time.perf_counter() - t0
+        crops = [crop_around_mask(images[i], box_mask(boxes[i], *images[i].shape[:2]), Ks[i], self.size, self.config.crop_margin)
+                 for i in found]
+        F_maps = self.features(np.stack([c[0] for c in crops]))
+        timings = {"detect": detect, "features": (time.perf_counter() - t0) / len(found)}
+        for j, i in enumerate(found):
+            results[i] = self._solve(F_maps[j], crops[j][2], Ks[i], boxes[i], translations[i], dict(timings))
+        return results
+
+    def _solve(self, F_map: torch.Tensor, K_crop: np.ndarray, K: np.ndarray, box: tuple, translation: np.ndarray | None,
+               timings: dict) -> PosePrediction:
+        """Template matching and refinement on one crop's features (C, G, G); K_crop (3, 3) at S px."""
         t0 = time.perf_counter()
         with torch.no_grad():
             scores = pose_scores(F_map, self.rendered, self.coverage, self.background_f)
-        candidates = distinct_best(scores, self.rotations, self.config.refine_candidates)
+        candidates = distinct_best(scores, self.grid_angles, self.config.refine_candidates)
         timings["template_matching"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         K_grid = torch.tensor(grid_intrinsics(K_crop, self.size, self.grid), dtype=torch.float32)
@@ -164,19 +193,25 @@ class PoseEstimator:
         return PosePrediction(camera_from_object, K, score, tuple(float(v) for v in box), timings)
 
     def locate(self, image: np.ndarray, K: np.ndarray) -> tuple | None:
-        """The object's box (x0, y0, x1, y1) in ``image`` (H, W, 3), or None when there is none.
+        """The object's box (x0, y0, x1, y1) in ``image`` (H, W, 3), or None when there is none."""
+        return self.locate_many([image], [K])[0]
+
+    def locate_many(self, images: list[np.ndarray], Ks: list[np.ndarray]) -> list[tuple | None]:
+        """:meth:`locate` for many images, each pass one forward pass for all.
 
         Pass 1 looks at the whole (letterboxed) image, pass 2 at a crop around what pass 1 found:
         the object is then seen at the scale it was trained at, and the box tightens."""
-        h, w = image.shape[:2]
-        region = np.ones((h, w), np.float32)
-        box = None
+        boxes: list = [None] * len(images)
+        regions: list = [np.ones(im.shape[:2], np.float32) for im in images]
         for margin in (1.0, self.config.crop_margin * 1.25):
-            box = self._detect(image, K, region, margin)
-            if box is None:
-                return None
-            region = box_mask(box, h, w)
-        return box
+            active = [i for i in range(len(images)) if regions[i] is not None]
+            if not active:
+                break
+            found = self._detect([images[i] for i in active], [Ks[i] for i in active], [regions[i] for i in active], margin)
+            for i, box in zip(active, found):
+                boxes[i] = box
+                regions[i] = None if box is None else box_mask(box, *images[i].shape[:2])
+        return boxes
 
     def _refine_candidates(
         self, F_map: torch.Tensor, candidates: list[int], K_grid: torch.Tensor, translation: np.ndarray | None
@@ -200,20 +235,25 @@ class PoseEstimator:
         _, R, t = max(results, key=lambda r: r[0])
         return self._refine(F_map, bg, R, t, K_grid, free, self.config.refine_steps - short)
 
-    def _detect(self, image: np.ndarray, K: np.ndarray, region: np.ndarray, margin: float) -> tuple | None:
-        """The box of the largest component where the foreground log-odds, mapped back to image
-        pixels, are positive (None if too small), looking at a crop around ``region`` (H, W)."""
-        h, w = image.shape[:2]
-        crop, _, K_crop = crop_around_mask(image, region, K, self.size, margin)
-        margin_map = self.foreground(self.features(crop, None)).numpy().astype(np.float32)
-        A_grid = (grid_intrinsics(K_crop, self.size, self.grid) @ np.linalg.inv(K))[:2]  # image px -> grid cells
-        full = cv2.warpAffine(margin_map, cv2.invertAffineTransform(A_grid), (w, h), flags=cv2.INTER_LINEAR, borderValue=-1.0)
-        n, _, stats, _ = cv2.connectedComponentsWithStats((full > 0).astype(np.uint8))
-        if n <= 1 or stats[1:, cv2.CC_STAT_AREA].max() < self.config.min_foreground * h * w:
-            return None
-        k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-        x, y, bw, bh = stats[k, :4]
-        return float(x), float(y), float(x + bw), float(y + bh)
+    def _detect(self, images: list, Ks: list, regions: list, margin: float) -> list[tuple | None]:
+        """Per image, the box of the largest component where the foreground log-odds, mapped back to
+        image pixels, are positive (None if too small), looking at a crop around its ``region`` (H, W)."""
+        crops = [crop_around_mask(im, region, K, self.size, margin) for im, K, region in zip(images, Ks, regions)]
+        F_maps = self.features(np.stack([c[0] for c in crops]))
+        boxes = []
+        for image, K, (_, _, K_crop), F_map in zip(images, Ks, crops, F_maps):
+            h, w = image.shape[:2]
+            margin_map = self.foreground(F_map).numpy().astype(np.float32)
+            A_grid = (grid_intrinsics(K_crop, self.size, self.grid) @ np.linalg.inv(K))[:2]  # image px -> grid cells
+            full = cv2.warpAffine(margin_map, cv2.invertAffineTransform(A_grid), (w, h), flags=cv2.INTER_LINEAR, borderValue=-1.0)
+            n, _, stats, _ = cv2.connectedComponentsWithStats((full > 0).astype(np.uint8))
+            if n <= 1 or stats[1:, cv2.CC_STAT_AREA].max() < self.config.min_foreground * h * w:
+                boxes.append(None)
+                continue
+            k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+            x, y, bw, bh = stats[k, :4]
+            boxes.append((float(x), float(y), float(x + bw), float(y + bh)))
+        return boxes
 
     def _refine(self, F_map, bg, R0, center, K_grid, free_translation: bool, steps: int):
         """Adam on (rotation vector, image-plane shift, log depth) from a pose (R0, center) -> (score, R, t)."""
@@ -254,11 +294,12 @@ class PoseEstimator:
             return float(score_at(R, t)), R, t
 
 
-def distinct_best(scores: torch.Tensor, rotations: torch.Tensor, k: int, min_angle: float = 45.0) -> list[int]:
-    """Indices of the ``k`` best-scoring grid poses at least ``min_angle`` degrees apart."""
+def distinct_best(scores: torch.Tensor, angles_deg: np.ndarray, k: int, min_angle: float = 45.0) -> list[int]:
+    """Indices of the ``k`` best-scoring grid poses at least ``min_angle`` degrees apart; scores
+    (N,), angles_deg (N, N) between the grid's rotations."""
     picked: list[int] = []
     for i in torch.argsort(scores, descending=True).tolist():
-        if all(rotation_angle_deg(rotations[i], rotations[j]) >= min_angle for j in picked):
+        if all(angles_deg[i, j] >= min_angle for j in picked):
             picked.append(i)
         if len(picked) == k:
             break

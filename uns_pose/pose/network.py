@@ -60,9 +60,13 @@ class GlobalContext(nn.Module):
 
 
 class DenseFeatureNet(nn.Module):
-    """Encoder (widths per stage at strides 4, 8, 16) + top-down decoder to stride 4 -> unit features."""
+    """Encoder (widths per stage at strides 4, 8, 16) + a :class:`GlobalContext` block on the
+    coarsest cells + top-down decoder to stride 4 -> unit features.
 
-    def __init__(self, out_dim: int = 128, widths: tuple[int, int, int] = (48, 96, 192), stem: int = 32, context: bool = False):
+    The context block was measured on the sample (30 epochs, seed 0, image only): Acc30 car 55 vs
+    50 without it, chair 20 vs 15, score AUROC on car 0.80 vs 0.67, at the same training time."""
+
+    def __init__(self, out_dim: int = 128, widths: tuple[int, int, int] = (48, 96, 192), stem: int = 32, context: bool = True):
         super().__init__()
         self.context = GlobalContext(widths[2]) if context else nn.Identity()
         self.stem = nn.Sequential(nn.Conv2d(3, stem, 3, stride=2, padding=1, bias=False), nn.BatchNorm2d(stem), nn.ReLU())

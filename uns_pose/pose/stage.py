@@ -132,7 +132,13 @@ def cached_model(config: TrainStageConfig, aligned: AlignStageResult) -> PoseChe
         cached = json.loads(record.read_text()).get("key") == train_key(config, aligned.key)
     except (json.JSONDecodeError, AttributeError):
         cached = False
-    return load_checkpoint(path) if cached else None
+    if not cached:
+        return None
+    try:
+        return load_checkpoint(path)
+    except UnsPoseError as exc:  # damaged, or saved by an older version: train again
+        print(f"notice: {exc}; training again", flush=True)
+        return None
 
 
 def make_estimator(

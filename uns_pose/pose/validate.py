@@ -35,8 +35,7 @@ def split_frames(frames, sequence: str | None) -> tuple:
 def heldout_errors(estimator, frames: ContextFrames, count: int = 6) -> np.ndarray:
     """Rotation errors (degrees) of ``estimator`` (image and intrinsics only) on ``count`` evenly
     spaced held-out frames against their alignment-derived canonical cameras."""
-    errors = []
-    for i in evenly_spaced(len(frames), count):
-        prediction = estimator.estimate(frames.images[i], frames.K[i])
-        errors.append(float(rotation_angle_deg(rotation_of(prediction.camera_from_object), rotation_of(frames.camera_from_canonical[i]))))
-    return np.array(errors)
+    index = evenly_spaced(len(frames), count)
+    predictions = estimator.estimate_many([frames.images[i] for i in index], [frames.K[i] for i in index])
+    return np.array([float(rotation_angle_deg(rotation_of(p.camera_from_object), rotation_of(frames.camera_from_canonical[i])))
+                     for p, i in zip(predictions, index)])
