@@ -9,6 +9,9 @@ per-image time split (backbone / head / template matching / refinement, and end 
 from __future__ import annotations
 
 import argparse
+import subprocess
+import sys
+import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -21,9 +24,10 @@ from uns_pose.data.labels import read_sample_labels
 from uns_pose.eval.pose import as_predict, evaluate_wild, failure_auroc
 from uns_pose.features.backbone import FeatureConfig
 from uns_pose.geometry.crop import box_mask, crop_around_mask
+from uns_pose.pose.checkpoint import PoseCheckpoint, save_checkpoint
 from uns_pose.pose.config import LearnedNetworkConfig, PoseTrainConfig
-from uns_pose.pose.inference import PoseEstimator, pose_scores
-from uns_pose.pose.regression import train_regressor
+from uns_pose.pose.inference import PoseEstimator
+from uns_pose.pose.regression import LearnedRotationRegressor, train_learned_regressor, train_regressor
 from uns_pose.pose.stage import TrainStageConfig, prepare_training
 from uns_pose.pose.train import train_learned_model, train_pose_model
 
@@ -31,51 +35,45 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def regression_predict(regressor, estimator: PoseEstimator):
-    """Rotation from the regressor on the same crop our detector finds (or the GT box)."""
+    """Rotation from the regressor on the same crop our detector finds (or the GT box); a
+    :class:`LearnedRotationRegressor` takes the crop itself, the frozen one the backbone's features."""
     def predict(image, K, box=None, translation=None):
         if box is None:
-            box = estimator.estimate(image, K).box  # shared detector: the baseline has none of its own
+            box = estimator.locate(image, K)  # shared detector: the baseline has none of its own
         if box is None:
             return np.eye(4), -1.0
         crop, _, _ = crop_around_mask(image, box_mask(box, *image.shape[:2]), K, estimator.size, estimator.config.crop_margin)
         with torch.no_grad():
-            feats = estimator.extractor(crop[None], None)
-            img = torch.from_numpy(crop[None]).permute(0, 3, 1, 2).float() / 255.0 if estimator.use_stem else None
-            R = regressor(feats, img)[0].double().numpy()
+            img = torch.from_numpy(crop[None]).permute(0, 3, 1, 2).float() / 255.0
+            if isinstance(regressor, LearnedRotationRegressor):
+                R = regressor(img)[0].double().numpy()
+            else:
+                R = regressor(estimator.extractor(crop[None], None), img if estimator.use_stem else None)[0].double().numpy()
         T = np.eye(4)
         T[:3, :3] = R
         return T, 0.0
     return predict
 
 
+STEPS = ("detect", "features", "template_matching", "refine")
+
+
 def timing_split(estimator: PoseEstimator, images: list[np.ndarray], Ks: list[np.ndarray], batch: int) -> dict:
-    """Seconds per image for each part, images processed ``batch`` at a time (backbone and head batched)."""
-    t = {"backbone": 0.0, "head": 0.0, "template matching": 0.0, "refinement": 0.0, "end to end": 0.0}
-    crops = []
-    for im, K in zip(images, Ks):
-        m = np.ones(im.shape[:2], np.float32)
-        crops.append(crop_around_mask(im, m, K, estimator.size, 1.0)[0])
-    for i in range(0, len(crops), batch):
-        chunk = np.stack(crops[i : i + batch])
-        t0 = time.perf_counter()
-        with torch.no_grad():
-            feats = None if estimator.extractor is None else estimator.extractor(chunk, None)
-            t["backbone"] += time.perf_counter() - t0
-            t0 = time.perf_counter()
-            learned = estimator.extractor is None
-            imgs = torch.from_numpy(chunk).permute(0, 3, 1, 2).float() / 255.0 if estimator.use_stem or learned else None
-            out = estimator.model(feats, imgs)
-            t["head"] += time.perf_counter() - t0
-            t0 = time.perf_counter()
-            for F_map in out:
-                pose_scores(F_map, estimator.rendered, estimator.coverage, estimator.background_f)
-            t["template matching"] += time.perf_counter() - t0
-    for im, K in zip(images, Ks):
-        t0 = time.perf_counter()
-        p = estimator.estimate(im, K)
-        t["end to end"] += time.perf_counter() - t0
-        t["refinement"] += p.timings.get("refine", 0.0)
-    return {k: v / len(images) for k, v in t.items()}
+    """Seconds per image of each step of :meth:`PoseEstimator.estimate_many` (image in, pose out,
+    the network run on ``batch`` images at a time), and end to end."""
+    estimator.estimate_many(images[:1], Ks[:1])  # warm-up: first-call allocations are not the method's time
+    t0 = time.perf_counter()
+    predictions = estimator.estimate_many(images, Ks, batch_size=batch)
+    split = {k: float(np.mean([p.timings.get(k, 0.0) for p in predictions])) for k in STEPS}
+    return {**split, "end to end": (time.perf_counter() - t0) / len(images)}
+
+
+def shell_predict_seconds(checkpoint: Path, image: Path, out: Path) -> float:
+    """Wall time of ``python -m uns_pose predict`` on one image, as a user runs it (imports included)."""
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "uns_pose", "predict", str(image), "--checkpoint", str(checkpoint), "--category",
+                    checkpoint.parent.parent.name, "--out", str(out)], check=True, capture_output=True)
+    return time.perf_counter() - t0
 
 
 def main():
@@ -88,7 +86,7 @@ def main():
     parser.add_argument("--features", default="auto")
     args = parser.parse_args()
     torch.set_num_threads(2)
-    rows, timings = [], {}
+    rows, timings, shell = [], {}, {}
     for category in args.categories:
         train = PoseTrainConfig(epochs=args.epochs, network="frozen", learned=LearnedNetworkConfig(epochs=args.learned_epochs))
         config = TrainStageConfig(category=category, data=args.data, out=args.out, features=FeatureConfig(features=args.features),
@@ -107,6 +105,9 @@ def main():
         t0 = time.perf_counter()
         learned_model = train_learned_model(learned_frames, template, learned_config.train, progress=False)
         learned_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        learned_regressor = train_learned_regressor(learned_frames, learned_config.train, progress=False)
+        learned_reg_s = time.perf_counter() - t0
         learned = PoseEstimator(learned_model, template, None, False, image_size=train.learned.image_size)
         sequences, wild = read_sample_labels(args.data / "labels", category)
         ref_label = sequences[template.reference]
@@ -114,7 +115,9 @@ def main():
         input_name = f"{extractor.name} features" + (" + trainable CNN stem on the image" if use_stem else "")
         methods = (("learned dense network (neural mesh, render-and-compare)", as_predict(learned), learned_s, "the image"),
                    ("frozen backbone + head (neural mesh, render-and-compare)", as_predict(estimator), train_s, input_name),
-                   ("regression baseline (6D head)", regression_predict(regressor, estimator), reg_s, input_name))
+                   ("regression baseline (6D head)", regression_predict(regressor, estimator), reg_s, input_name),
+                   ("regression baseline (6D head on the learned network)", regression_predict(learned_regressor, learned), learned_reg_s,
+                    "the image"))
         for name, fn, seconds, inp in methods:
             for protocol in ("ours", "paper"):
                 report, errors, scores = evaluate_wild(fn, wild, ref_label, template.center, protocol)
@@ -123,6 +126,10 @@ def main():
         Ks = [w.K for w in wild[:8]]
         for label, est in (("learned", learned), ("frozen + head", estimator)):
             timings[(category, label)] = {b: timing_split(est, images, Ks, b) for b in (1, 8)}
+        with tempfile.TemporaryDirectory() as tmp:
+            ckpt = Path(tmp) / category / "pose" / "model.pt"
+            save_checkpoint(ckpt, PoseCheckpoint(learned_model, template, "learned", 0, False, train.learned.image_size, category, {}))
+            shell[category] = shell_predict_seconds(ckpt, wild[0].image_path, Path(tmp) / "predictions")
     print("\n## Accuracy on sample_data in-the-wild images (20 per category)\n")
     print("protocol `ours`: image + intrinsics only (the model finds the object, estimates translation and scale); "
           "`paper`: ground-truth box and translation, as the official code.\n")
@@ -136,13 +143,20 @@ def main():
             sel = [r[3] for r in rows if r[1] == name and r[2] == protocol]
             print(f"| mean | {name} | {protocol} | {np.mean([s.acc30 for s in sel]):.1f} | {np.mean([s.acc15 for s in sel]):.1f} | "
                   f"{np.mean([s.median for s in sel]):.1f} | | | |")
-    print("\n## Time per image (seconds, CPU, 8 test images), batch 1 and 8\n")
-    print("| category | model | batch | backbone | head | template matching | refinement | beyond backbone | end to end (batch 1) |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("\n## Time per image (seconds, CPU, 8 test images), the network on 1 or 8 images at a time\n")
+    print("detect: both detection passes of the network; features: the pose crop through the network (frozen: backbone + head); "
+          "end to end: image in, pose out, model loaded.\n")
+    print("| category | model | batch | detect | features | template matching | refinement | end to end |")
+    print("|---|---|---|---|---|---|---|---|")
     for (c, label), by_batch in timings.items():
         for b, t in by_batch.items():
-            print(f"| {c} | {label} | {b} | {t['backbone']:.3f} | {t['head']:.3f} | {t['template matching']:.3f} | {t['refinement']:.3f} | "
-                  f"{t['head'] + t['template matching'] + t['refinement']:.3f} | {t['end to end']:.3f} |")
+            print(f"| {c} | {label} | {b} | {t['detect']:.3f} | {t['features']:.3f} | {t['template_matching']:.3f} | {t['refine']:.3f} | "
+                  f"{t['end to end']:.3f} |")
+    print("\n## `python -m uns_pose predict` on one image, from the shell (learned model; imports, checkpoint, pose grid included)\n")
+    print("| category | seconds |")
+    print("|---|---|")
+    for c, seconds in shell.items():
+        print(f"| {c} | {seconds:.1f} |")
 
 
 if __name__ == "__main__":

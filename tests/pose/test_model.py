@@ -1,12 +1,13 @@
 import numpy as np
 import pytest
+import roma
 import torch
 import torch.nn.functional as F
 import trimesh
 
 from uns_pose.geometry.transforms import rotation_angle_deg
 from uns_pose.pose.config import PoseInferenceConfig
-from uns_pose.pose.inference import distinct_best, grid_rotations, pose_scores, render_features
+from uns_pose.pose.inference import distinct_best, grid_rotations, pose_scores, render_features, rendered_similarity
 from uns_pose.pose.model import NeuralMeshPoseModel, vmf_loss
 
 
@@ -104,3 +105,23 @@ def test_estimator_runs_end_to_end_with_a_given_box(stride):
     R = p.camera_from_object[:3, :3]
     assert np.allclose(R @ R.T, np.eye(3), atol=1e-5) and np.isfinite(p.camera_from_object).all()
     assert -1 <= p.score <= 1 and set(p.timings) >= {"features", "template_matching", "refine"}
+
+
+def test_rendered_similarity_equals_rendering_the_features():
+    m = trimesh.creation.icosphere(2)
+    verts = torch.tensor(m.vertices, dtype=torch.float32)
+    faces = torch.tensor(m.faces)
+    vertex_f = torch.nn.functional.normalize(torch.randn(len(verts), 16), dim=1)
+    F_map = torch.nn.functional.normalize(torch.randn(16, 24, 24), dim=0)
+    K = torch.tensor([[30.0, 0, 12], [0, 30.0, 12], [0, 0, 1]])
+    omega = torch.tensor([0.3, -0.2, 0.1], requires_grad=True)
+    t = torch.tensor([0.1, 0.0, 4.0])
+    rendered, cover = render_features(verts, faces, vertex_f, roma.rotvec_to_rotmat(omega), t, K, 24)
+    expected = (rendered * F_map).sum(0).flatten()
+    fg, fast_cover = rendered_similarity(verts, faces, vertex_f @ F_map.flatten(1), vertex_f @ vertex_f.T, roma.rotvec_to_rotmat(omega),
+                                         t, K, 24)
+    assert torch.equal(fast_cover, cover.flatten()) and cover.any()
+    assert torch.allclose(fg, expected, atol=1e-5)
+    g_fast = torch.autograd.grad(fg.sum(), omega)[0]
+    g_ref = torch.autograd.grad(expected.sum(), omega)[0]
+    assert torch.allclose(g_fast, g_ref, atol=1e-4)

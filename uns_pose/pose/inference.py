@@ -74,6 +74,25 @@ def render_features(template_vertices: torch.Tensor, faces: torch.Tensor, vertex
     return feats.permute(2, 0, 1), frags.mask
 
 
+def rendered_similarity(template_vertices: torch.Tensor, faces: torch.Tensor, similarity: torch.Tensor, gram: torch.Tensor,
+                        R: torch.Tensor, t: torch.Tensor, K: torch.Tensor, grid: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per pixel, <F, rendered unit feature> and coverage, without rendering the features.
+
+    The rendered feature is normalize(sum_k b_k f_k) over the winning face's vertices, so its dot
+    product with the pixel's feature F is sum_k b_k <F, f_k> / sqrt(sum_jk b_j b_k <f_j, f_k>): it
+    needs only ``similarity`` (V, P) = <f_v, F_p> and ``gram`` (V, V) = <f_v, f_w>, computed once per
+    image, instead of C-dimensional sums at every step. Equal to :func:`render_features` followed by
+    the dot product; differentiable in R, t. Returns (P,) similarities (0 off the template) and (P,) bool."""
+    frags = rasterize(to_screen(template_vertices @ R.T + t, K), faces, (grid, grid))
+    cover = frags.mask.reshape(-1)
+    hit = torch.nonzero(cover).squeeze(1)
+    corners = faces[frags.face_index.reshape(-1)[hit]]  # (H, 3)
+    b = frags.bary.reshape(-1, 3)[hit]
+    num = (b * similarity[corners, hit[:, None]]).sum(1)
+    norm2 = torch.einsum("hj,hjk,hk->h", b, gram[corners[:, :, None], corners[:, None, :]], b)
+    return torch.zeros(cover.shape[0], dtype=num.dtype).index_put((hit,), num / norm2.clamp_min(1e-12).sqrt()), cover
+
+
 def pose_scores(F_map: torch.Tensor, rendered: torch.Tensor, coverage: torch.Tensor, background: torch.Tensor) -> torch.Tensor:
     """(N,) scores: F_map (C, G, G); rendered (N, C, G, G); coverage (N, G, G); background (Nb, C)."""
     flat = F_map.reshape(F_map.shape[0], -1)  # (C, P)
@@ -100,6 +119,7 @@ class PoseEstimator:
         self.faces = torch.tensor(template.faces, dtype=torch.long)
         with torch.no_grad():
             self.vertex_f, self.background_f = model.normalized_memory()
+            self.gram = self.vertex_f @ self.vertex_f.T  # (V, V)
         self.grid = model.output_grid(self.size)
         self.rotations = grid_rotations(template.up, config)
         self.grid_angles = rotation_angle_deg(self.rotations[:, None].numpy(), self.rotations[None].numpy())  # (N, N)
@@ -276,11 +296,12 @@ class PoseEstimator:
         K_small = K_grid if stride == 1 else torch.diag(torch.tensor([1 / stride, 1 / stride, 1.0])) @ K_grid
         grid_small = F_small.shape[-1]
 
-        F_flat, bg_flat = F_small.flatten(1), bg_small.flatten()
+        bg_flat = bg_small.flatten()
+        similarity = self.vertex_f @ F_small.flatten(1)  # (V, P)
 
         def score_at(R, t):
-            rendered, cover = render_features(self.verts, self.faces, self.vertex_f, R, t, K_small, grid_small)
-            return score_against(F_flat, bg_flat, rendered.flatten(1), cover.flatten())
+            fg, cover = rendered_similarity(self.verts, self.faces, similarity, self.gram, R, t, K_small, grid_small)
+            return torch.where(cover, torch.maximum(fg, bg_flat), bg_flat).mean()
 
         for _ in range(steps):
             score = score_at(*pose())

@@ -1,5 +1,5 @@
-"""Regression baseline: the same frozen backbone (and stem) with a 6D rotation head (Zhou et al.
-2019), trained on the same frames and canonical cameras."""
+"""Regression baselines: a 6D rotation head (Zhou et al. 2019) on the same frozen backbone (and
+stem), or on the same learned dense network, trained on the same frames and canonical cameras."""
 
 from __future__ import annotations
 
@@ -14,7 +14,8 @@ from uns_pose.geometry.transforms import rotation_of
 from uns_pose.pose.config import PoseTrainConfig
 from uns_pose.pose.data import TrainingFrames
 from uns_pose.pose.model import Bottleneck, ImageStem
-from uns_pose.pose.train import make_batch
+from uns_pose.pose.network import DenseFeatureNet
+from uns_pose.pose.train import cosine_schedule, make_batch
 
 
 class RotationRegressor(nn.Module):
@@ -54,4 +55,49 @@ def train_regressor(frames: TrainingFrames, backbone_dim: int, use_stem: bool, c
             opt.zero_grad()
             loss.backward()
             opt.step()
+    return model.eval()
+
+
+class LearnedRotationRegressor(nn.Module):
+    """The learned dense network (:class:`DenseFeatureNet`, from scratch) pooled into a 6D rotation
+    head: images (B, 3, S, S) in [0, 1] -> camera_from_canonical rotations (B, 3, 3)."""
+
+    def __init__(self):
+        super().__init__()
+        self.net = DenseFeatureNet()
+        self.fc = nn.Sequential(nn.Linear(self.net.out_dim, 256), nn.ReLU(), nn.Linear(256, 6))
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        six = self.fc(self.net(images).mean((2, 3))).reshape(-1, 3, 2)
+        return roma.special_gramschmidt(six)
+
+
+def train_learned_regressor(frames, config: PoseTrainConfig = PoseTrainConfig(), *, progress: bool = True) -> LearnedRotationRegressor:
+    """The regression twin of :func:`uns_pose.pose.train.train_learned_model`: the same augmented
+    context frames (:class:`uns_pose.pose.augment.ContextFrames`), schedule and epochs."""
+    from uns_pose.pose.augment import augment
+
+    learned = config.learned
+    torch.manual_seed(config.seed)
+    rng = np.random.default_rng(config.seed)
+    model = LearnedRotationRegressor()
+    opt = torch.optim.AdamW(model.parameters(), lr=learned.lr, weight_decay=learned.weight_decay)
+    n = len(frames)
+    per_epoch = -(-n // learned.batch_size)
+    total, warmup = per_epoch * learned.epochs, max(1, int(per_epoch * learned.warmup_epochs))
+    step = 0
+    for _ in tqdm(range(learned.epochs), desc="regression baseline (learned network)", unit="epoch", disable=not progress):
+        model.train()
+        order = rng.permutation(n)
+        for i in range(0, n, learned.batch_size):
+            samples = [augment(frames, int(j), learned.image_size, rng, learned.augment) for j in order[i : i + learned.batch_size]]
+            images = torch.from_numpy(np.stack([s.image for s in samples])).permute(0, 3, 1, 2).float() / 255.0
+            targets = torch.tensor(rotation_of(np.stack([s.camera_from_canonical for s in samples])), dtype=torch.float32)
+            for group in opt.param_groups:
+                group["lr"] = learned.lr * cosine_schedule(step, total, warmup)
+            loss = F.mse_loss(model(images), targets)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            step += 1
     return model.eval()
