@@ -30,7 +30,7 @@ from uns_pose.align.stage import AlignStageConfig, load_neural_meshes, variant_r
 from uns_pose.data.labels import read_zsp_labels
 from uns_pose.eval.alignment import AccuracyReport, errors_for_reference
 from uns_pose.features.backbone import FeatureConfig
-from uns_pose.reconstruct.prepare import prepare_category
+from uns_pose.reconstruct.prepare import kept_videos, prepare_category
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -60,7 +60,7 @@ def peer_pairwise(meshes, fn):
 def bench_category(category, args):
     config = AlignStageConfig(category=category, data=args.data, out=args.out, features=FeatureConfig(features=args.features))
     report = prepare_category(config.prepare_config(), progress=False)
-    meshes, failed, backbone = load_neural_meshes(config, report.kept, progress=False)
+    meshes, failed, backbone = load_neural_meshes(config, kept_videos(config, report), report.kept, progress=False)
     names = [m.sequence for m in meshes]
     labels = read_zsp_labels(args.data / "labels")[category]
     print(f"\n## {category}: {len(meshes)} videos, features {backbone}\n")

@@ -13,11 +13,13 @@ import math
 import os
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, TypeVar
 
 import numpy as np
 
 from uns_pose.errors import UnsPoseError
+
+T = TypeVar("T")
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
@@ -107,3 +109,28 @@ def read_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
     except Exception as exc:
         raise UnsPoseError(f"{path}: not a readable mesh ({type(exc).__name__}: {exc})") from None
     return np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
+
+
+def read_cache(path: Path, load: Callable[[Path], T], *, notify: Callable[[str], None] = print) -> T | None:
+    """``load(path)`` for a cache entry; None when it is absent, and None with one notice naming it
+    when it is there but does not load (truncated, corrupt, from an older version): every cache
+    read treats damage as a miss, so the stage recomputes the entry instead of failing."""
+    path = Path(path)
+    if not path.is_file():
+        return None
+    try:
+        return load(path)
+    except Exception as exc:  # any way a damaged file fails to parse is the same miss
+        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        if reason.startswith(str(path)):
+            reason = reason[len(str(path)) :].lstrip(": ")
+        notify(f"notice: cache {path} does not load ({reason}); recomputing it")
+        return None
+
+
+def read_json(path: Path) -> Any:
+    """The JSON value in ``path``, raising :class:`UnsPoseError` naming it when it is malformed."""
+    try:
+        return json.loads(Path(path).read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise UnsPoseError(f"{path}: malformed JSON ({getattr(exc, 'msg', type(exc).__name__)})") from None

@@ -14,7 +14,6 @@ import numpy as np
 
 from uns_pose.align.ransac import PairAlignment, PairSolver
 from uns_pose.align.stage import AlignStageConfig, AlignStageResult, read_overrides, run_align, write_overrides
-from uns_pose.data.co3d import read_category
 from uns_pose.data.labels import SequenceLabel, read_zsp_labels
 from uns_pose.data.types import Video
 from uns_pose.errors import UnsPoseError
@@ -89,7 +88,7 @@ def load_state(config: AlignStageConfig, labels_dir: Path | None = None, *, alig
     a = aligned.alignment
     meshes = [m for m in aligned.meshes if m.sequence in a.reference_from_source]
     order = sorted((s for s in a.failure_score if s != a.reference), key=lambda s: -a.failure_score[s]) + [a.reference]
-    videos = {v.sequence: v for v in read_category(Path(config.data), config.category).videos if v.sequence in a.reference_from_source}
+    videos = {s: v for s, v in aligned.videos.items() if s in a.reference_from_source}
     labels = read_labels(labels_dir, config.category)
     state = AppState(config, a.reference, order, dict(a.failure_score), {m.sequence: m for m in meshes}, a.alpha, a.tau,
                      videos=videos, labels=labels, gt_error=alignment_errors(a.reference_from_source, a.reference, labels))

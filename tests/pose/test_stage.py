@@ -105,6 +105,21 @@ def test_odd_images_and_bad_checkpoints(trained, tmp_path):
     assert cli_main(["predict", image, "--category", "chair", "--checkpoint", checkpoint, "--out", str(tmp_path / "pred")]) == 2
 
 
+def test_predict_fails_per_image_and_keeps_the_good_ones(trained, tmp_path, capsys):
+    data, out, _ = trained
+    good = sorted((data / "wild" / "car").glob("*.jpg"))[:2]
+    (tmp_path / "notes.jpg").write_text("not an image")
+    images = [str(good[0]), str(tmp_path / "notes.jpg"), str(good[1])]
+    code = cli_main(["predict", *images, "--category", "car", "--outputs", str(out), "--out", str(tmp_path / "pred")])
+    captured = capsys.readouterr()
+    assert code == 2
+    assert all((tmp_path / "pred" / f"{p.stem}.json").is_file() and (tmp_path / "pred" / f"{p.stem}_overlay.png").is_file() for p in good)
+    assert not (tmp_path / "pred" / "notes.json").exists()
+    errors = [line for line in captured.err.splitlines() if line.startswith("error:")]
+    assert len(errors) == 2 and "notes.jpg" in errors[0] and errors[1].startswith("error: 1 of 3 images failed")
+    assert sum(f"{p}: score" in captured.out for p in good) == 2
+
+
 def test_evaluate_pose_on_the_sample_and_a_pascal3d_fixture(trained, tmp_path, capsys):
     import shutil
 

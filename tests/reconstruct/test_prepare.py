@@ -39,7 +39,7 @@ def broken(tiny_sample, tmp_path):
     return data, tmp_path / "out"
 
 
-def test_bad_inputs_are_reported_per_video_and_resume_after_a_fix(broken):
+def test_damaged_frames_are_skipped_by_name_and_resume_after_a_fix(broken):
     data, out = broken
     config = PrepareConfig(category="car", data=data, out=out)
     first = prepare_category(config, progress=False)
@@ -55,15 +55,16 @@ def test_bad_inputs_are_reported_per_video_and_resume_after_a_fix(broken):
 
     second = prepare_category(config, progress=False)
     by_name = {v.sequence: v for v in second.videos}
-    assert "frame000002.jpg" in by_name["car_000"].error and "cannot be decoded" in by_name["car_000"].error
-    assert "frame000003.png" in by_name["car_001"].error and "expected 96x128" in by_name["car_001"].error
+    (why0,), (why1,) = by_name["car_000"].skipped_frames.values(), by_name["car_001"].skipped_frames.values()
+    assert f"{frame} cannot be decoded" in why0 and by_name["car_000"].skipped() == [2]
+    assert why1.startswith(f"mask {mask}: size does not match the annotated 96x128") and by_name["car_001"].skipped() == [3]
+    assert by_name["car_000"].kept and by_name["car_001"].kept  # from their other 7 frames
     assert all(by_name[s].cached for s in ("car_far", "car_narrow", "car_offcenter"))
-    for v in second.videos:
-        assert v.error is None or "\n" not in v.error
+    assert f"skipped car_000 frame 2: {frame} cannot be decoded" in format_table(second)
 
     frame.unlink()
     missing = prepare_category(config, progress=False)
-    assert "is missing" in {v.sequence: v for v in missing.videos}["car_000"].error
+    assert "is missing" in {v.sequence: v for v in missing.videos}["car_000"].skipped_frames[2]
 
     frame.write_bytes(original)
     mask.write_bytes(original_mask)

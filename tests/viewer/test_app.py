@@ -121,5 +121,5 @@ def test_a_damaged_pose_model_is_a_cache_miss(viewer_args, capsys):
     path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
     _, pose_state = load(viewer_args, progress=False)
     out = capsys.readouterr().out
-    assert f"notice: {path}: cannot load checkpoint" in out and "training again" in out
+    assert f"notice: cache {path} does not load" in out and "recomputing it" in out
     assert pose_state.checkpoint.category == "car" and load_checkpoint(path).category == "car"  # trained and saved again

@@ -22,14 +22,24 @@ from tqdm import tqdm
 
 from uns_pose.align.category import DEFAULT_VARIANTS, CategoryAlignment, align_category
 from uns_pose.align.config import AlignConfig
-from uns_pose.data.co3d import read_category
+from uns_pose.data.types import Video
 from uns_pose.errors import UnsPoseError
 from uns_pose.features.backbone import FeatureConfig, make_extractor
 from uns_pose.features.neural_mesh import NeuralMesh, NeuralMeshConfig, build_neural_mesh
 from uns_pose.geometry.transforms import transform_points
-from uns_pose.io import atomic_write_bytes, atomic_write_json, config_key, file_stamp, json_float, read_mesh, write_mesh
+from uns_pose.io import (
+    atomic_write_bytes,
+    atomic_write_json,
+    config_key,
+    file_stamp,
+    json_float,
+    read_cache,
+    read_json,
+    read_mesh,
+    write_mesh,
+)
 from uns_pose.layout import CategoryLayout
-from uns_pose.reconstruct.prepare import PrepareConfig, prepare_category
+from uns_pose.reconstruct.prepare import PrepareConfig, kept_videos, prepare_category, skipped_frame_lines
 
 
 @dataclass(frozen=True)
@@ -67,6 +77,12 @@ class AlignStageResult:
     cached: bool
     meshes: list
     key: str
+    videos: dict = field(default_factory=dict)
+    """{sequence: Video} of the aligned videos, damaged frames left out (what later stages read)."""
+    rejected: dict = field(default_factory=dict)
+    """{sequence: reason} of the videos ``prepare`` rejected, for the table."""
+    skipped_frames: dict = field(default_factory=dict)
+    """{sequence: {frame_number: why}} of the damaged frames ``prepare`` left out."""
 
 
 def read_overrides(layout: CategoryLayout) -> dict:
@@ -86,12 +102,13 @@ def write_overrides(layout: CategoryLayout, reference: str | None, failed: list[
     atomic_write_json(layout.overrides, {"reference": reference, "failed": sorted(set(failed))})
 
 
-def load_neural_meshes(config: AlignStageConfig, sequences: list[str], *, progress: bool = True) -> tuple[list[NeuralMesh], dict, str]:
-    """Neural meshes of ``sequences`` (cached in ``OUT/<category>/<seq>/neural_mesh.npz``).
+def load_neural_meshes(config: AlignStageConfig, videos: dict[str, Video], sequences: list[str], *,
+                       progress: bool = True) -> tuple[list[NeuralMesh], dict, str]:
+    """Neural meshes of ``sequences`` (cached in ``OUT/<category>/<seq>/neural_mesh.npz``) from
+    ``videos`` (:func:`uns_pose.reconstruct.prepare.kept_videos`).
 
     Returns the meshes, {sequence: error} for the videos that failed, and the backbone name."""
     layout = config.layout
-    videos = {v.sequence: v for v in read_category(Path(config.data), config.category, sequences=sequences).videos}
     extractor = None
     meshes, failed = [], {}
     features_key = {k: v for k, v in config.features.__dict__.items() if k not in ("batch_size", "device")}
@@ -103,8 +120,11 @@ def load_neural_meshes(config: AlignStageConfig, sequences: list[str], *, progre
             if extractor is None:
                 extractor = make_extractor(config.features)
             key = config_key(features_key, config.neural, extractor.name, file_stamp(layout.mesh(seq)))
-            if not config.force and cache.is_file() and key_path.is_file() and key_path.read_text() == key:
-                meshes.append(NeuralMesh.load(cache))
+            cached = None
+            if not config.force and read_cache(key_path, Path.read_text) == key:
+                cached = read_cache(cache, NeuralMesh.load)
+            if cached is not None:
+                meshes.append(cached)
                 continue
             vertices, faces = read_mesh(layout.mesh(seq))
             neural = build_neural_mesh(videos[seq], vertices, faces, extractor, config.neural)
@@ -125,8 +145,12 @@ def run_align(config: AlignStageConfig, *, progress: bool = True) -> AlignStageR
     reference = config.reference or overrides["reference"]
     sequences = [s for s in report.kept if s not in overrides["failed"]]
     failed = {s: "marked failed by the user" for s in overrides["failed"] if s in report.kept}
-    meshes, mesh_failed, backbone = load_neural_meshes(config, sequences, progress=progress)
+    videos = kept_videos(config, report)
+    meshes, mesh_failed, backbone = load_neural_meshes(config, videos, sequences, progress=progress)
     failed.update(mesh_failed)
+    aligned_videos = {m.sequence: videos[m.sequence] for m in meshes}
+    rejected = {v.sequence: v.reason for v in report.videos if not v.kept}
+    skipped = {v.sequence: v.skipped_frames for v in report.videos if v.skipped_frames}
     if len(meshes) < 2:
         raise UnsPoseError(
             f"category {config.category}: {len(meshes)} video(s) survived filtering and meshing; at least 2 are needed to align"
@@ -145,10 +169,10 @@ def run_align(config: AlignStageConfig, *, progress: bool = True) -> AlignStageR
         [file_stamp(layout.neural_mesh(m.sequence)) for m in meshes],
     )
     summary_path = layout.alignment_summary
-    if not config.force and summary_path.is_file():
-        summary = json.loads(summary_path.read_text())
-        if summary.get("key") == key:
-            return AlignStageResult(config.category, layout.root, alignment_from_summary(summary), failed, backbone, True, meshes, key)
+    cached = None if config.force else read_cache(summary_path, _read_summary)
+    if cached is not None and cached[0] == key:
+        return AlignStageResult(config.category, layout.root, cached[1], failed, backbone, True, meshes, key, aligned_videos, rejected,
+                                skipped)
     align_config, variants = variant_rule(config.align, backbone, config.auto_variant)
     result = align_category(meshes, align_config, variants=variants, reference=reference, consensus=config.consensus, progress=progress)
     for mesh in meshes:
@@ -174,8 +198,20 @@ def run_align(config: AlignStageConfig, *, progress: bool = True) -> AlignStageR
             layout.alignment_record(seq),
             {"trans": None, "seq": seq, "reference_seq": result.reference, "failure_score": None, "status": "failed", "reason": reason},
         )
+    remove_stale_records(layout, {m.sequence for m in meshes} | set(failed))
     atomic_write_json(summary_path, summary_payload(result, key, backbone, failed))
-    return AlignStageResult(config.category, layout.root, result, failed, backbone, False, meshes, key)
+    return AlignStageResult(config.category, layout.root, result, failed, backbone, False, meshes, key, aligned_videos, rejected, skipped)
+
+
+def remove_stale_records(layout: CategoryLayout, current: set[str]) -> list[Path]:
+    """Delete ``alignment/<seq>.json`` and ``<seq>.ply`` of videos outside ``current`` (dropped since an
+    earlier run), so no file says "aligned" for a video this alignment left out. Returns them."""
+    keep = {layout.alignment_summary, layout.overrides, layout.align_config}
+    stale = [path for pattern in ("*.json", "*.ply") for path in layout.alignment_dir.glob(pattern)
+             if path not in keep and path.stem not in current]
+    for path in stale:
+        path.unlink(missing_ok=True)
+    return stale
 
 
 def variant_rule(align: AlignConfig, backbone: str, auto: bool) -> tuple[AlignConfig, tuple]:
@@ -203,6 +239,12 @@ def summary_payload(result: CategoryAlignment, key: str, backbone: str, failed: 
         "reference_from_source": result.reference_from_source,
         "pairwise": [[target, source, T] for (target, source), T in result.pairwise.items()],
     }
+
+
+def _read_summary(path: Path) -> tuple[str, CategoryAlignment]:
+    """(cache key, alignment) of a ``summary.json``; raises when it is malformed or incomplete."""
+    summary = read_json(path)
+    return summary["key"], alignment_from_summary(summary)
 
 
 def alignment_from_summary(summary: dict) -> CategoryAlignment:
@@ -235,5 +277,8 @@ def format_alignment_table(result: AlignStageResult) -> str:
         lines.append(f"{s:<24} {a.failure_score[s]:19.1f} {a.loss[s]:8.4f}  {status}")
     for s, reason in result.failed.items():
         lines.append(f"{s:<24} {'-':>19} {'-':>8}  failed: {reason}")
+    for s, reason in result.rejected.items():
+        lines.append(f"{s:<24} {'-':>19} {'-':>8}  rejected by prepare: {reason}")
+    lines += skipped_frame_lines(result.skipped_frames)
     lines.append(f"results in {result.out_dir / 'alignment'}")
     return "\n".join(lines)

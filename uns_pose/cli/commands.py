@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -232,5 +233,12 @@ class Predict:
             raise UnsPoseError("no images given; expected one or more image files")
         K = None if self.K is None else np.array([[self.K[0], 0, self.K[2]], [0, self.K[1], self.K[3]], [0, 0, 1.0]])
         checkpoint = self.checkpoint or CategoryLayout(self.outputs, self.category).pose_model
-        for r, path in zip(predict_images(list(self.images), checkpoint, self.out, K, category=self.category), self.images):
-            print(f"{path}: score {r['score']:.3f} -> {Path(self.out) / (Path(path).stem + '.json')}")
+        results = predict_images(list(self.images), checkpoint, self.out, K, category=self.category)
+        for r in results:
+            if "error" in r:
+                print(f"error: {r['error']}", file=sys.stderr)
+            else:
+                print(f"{r['image']}: score {r['score']:.3f} -> {Path(self.out) / (Path(r['image']).stem + '.json')}")
+        failed = sum("error" in r for r in results)
+        if failed:
+            raise UnsPoseError(f"{failed} of {len(results)} images failed (listed above); the others were written to {self.out}")

@@ -78,7 +78,13 @@ class NeuralMesh:
     @staticmethod
     def load(path: Path) -> "NeuralMesh":
         with np.load(path, allow_pickle=False) as z:
-            return NeuralMesh(str(z["sequence"]), z["vertices"], z["faces"], z["features"], z["valid"], z["view_ids"], str(z["backbone"]))
+            mesh = NeuralMesh(str(z["sequence"]), z["vertices"], z["faces"], z["features"], z["valid"], z["view_ids"], str(z["backbone"]))
+        V = len(mesh.vertices)
+        if mesh.vertices.shape != (V, 3) or mesh.faces.ndim != 2 or mesh.faces.shape[1] != 3 or len(mesh.features) != V \
+                or len(mesh.valid) != V or (len(mesh.faces) and (mesh.faces.min() < 0 or mesh.faces.max() >= V)):
+            raise UnsPoseError(f"{path}: inconsistent neural mesh arrays (vertices {mesh.vertices.shape}, faces {mesh.faces.shape}, "
+                               f"features {mesh.features.shape}, valid {mesh.valid.shape})")
+        return mesh
 
 
 def visible_vertices(vertices_cam: torch.Tensor, faces: torch.Tensor, K: torch.Tensor, grid: int) -> tuple[torch.Tensor, torch.Tensor]:

@@ -9,12 +9,11 @@ from pathlib import Path
 import numpy as np
 
 from uns_pose.align.stage import AlignStageConfig, AlignStageResult, run_align
-from uns_pose.data.co3d import read_category
 from uns_pose.data.images import read_rgb, write_png
 from uns_pose.errors import UnsPoseError
 from uns_pose.features.backbone import FeatureConfig, make_extractor
 from uns_pose.geometry.cameras import default_intrinsics
-from uns_pose.io import atomic_write_json, config_key, to_jsonable
+from uns_pose.io import atomic_write_json, config_key, read_cache, read_json, to_jsonable
 from uns_pose.pose.augment import build_context_frames
 from uns_pose.pose.checkpoint import PoseCheckpoint, load_checkpoint, save_checkpoint
 from uns_pose.pose.config import PoseInferenceConfig, PoseTrainConfig
@@ -60,7 +59,7 @@ def prepare_training(config: TrainStageConfig, *, aligned: AlignStageResult | No
     Returns (frames, template, extractor); extractor is None for the learned network."""
     aligned = aligned or run_align(config, progress=progress)
     alignment = aligned.alignment
-    videos = [v for v in read_category(Path(config.data), config.category).videos if v.sequence in alignment.reference_from_source]
+    videos = [v for s, v in aligned.videos.items() if s in alignment.reference_from_source]
     template = load_template(Path(config.data), config.layout)
     if pose_network(config.train, aligned.backbone) == "learned":
         frames = build_context_frames(videos, alignment.reference_from_source, config.train.frames_per_video,
@@ -125,20 +124,9 @@ def run_train(config: TrainStageConfig, *, logger: TrainLogger | None = None, on
 def cached_model(config: TrainStageConfig, aligned: AlignStageResult) -> PoseCheckpoint | None:
     """The saved model when it was trained with this config from this alignment, else None."""
     layout = config.layout
-    path, record = layout.pose_model, layout.train_record
-    if config.force or not path.is_file() or not record.is_file():
+    if config.force or read_cache(layout.train_record, lambda p: read_json(p)["key"]) != train_key(config, aligned.key):
         return None
-    try:
-        cached = json.loads(record.read_text()).get("key") == train_key(config, aligned.key)
-    except (json.JSONDecodeError, AttributeError):
-        cached = False
-    if not cached:
-        return None
-    try:
-        return load_checkpoint(path)
-    except UnsPoseError as exc:  # damaged, or saved by an older version: train again
-        print(f"notice: {exc}; training again", flush=True)
-        return None
+    return read_cache(layout.pose_model, load_checkpoint)  # damaged, or saved by an older version: None, trained again
 
 
 def make_estimator(
@@ -161,33 +149,49 @@ def predict_images(
     features: FeatureConfig = FeatureConfig(),
     config: PoseInferenceConfig = PoseInferenceConfig(),
     category: str | None = None,
+    batch_size: int = 8,
 ) -> list[dict]:
     """Write ``OUT/<stem>.json`` (R, t object->camera, K, score) and ``OUT/<stem>_overlay.png`` per image;
-    a checkpoint of another ``category`` than the one asked for is refused."""
+    a checkpoint of another ``category`` than the one asked for is refused.
+
+    Each image succeeds or fails on its own: the result per image (in order) is its record, or
+    ``{"image": path, "error": message}`` when it cannot be read or is too small."""
     ckpt = load_checkpoint(checkpoint)
     if category is not None and ckpt.category != category:
         raise UnsPoseError(f"{checkpoint}: a pose model of {ckpt.category!r}, not of {category!r}; pass the {category} checkpoint")
     estimator = make_estimator(ckpt, features, config)
-    results = []
-    for path in images:
-        image = read_rgb(Path(path))
-        h, w = image.shape[:2]
-        if min(h, w) < 16:
-            raise UnsPoseError(f"{path}: image is {h}x{w}; expected at least 16 px per side")
-        K_used = default_intrinsics(h, w) if K is None else K
-        prediction = estimator.estimate(image, K_used)
-        record = {
-            "R": prediction.camera_from_object[:3, :3],
-            "t": prediction.camera_from_object[:3, 3],
-            "K": K_used,
-            "score": prediction.score,
-            "box": prediction.box,
-            "category": ckpt.category,
-            "object_frame": f"canonical frame of {ckpt.category} (reference video {ckpt.template.reference})",
-            "timings": prediction.timings,
-        }
-        stem = Path(path).stem
-        atomic_write_json(Path(out) / f"{stem}.json", record)
-        write_png(Path(out) / f"{stem}_overlay.png", draw_overlay(image, prediction, ckpt.template.vertices, ckpt.template.faces))
-        results.append(json.loads(json.dumps(to_jsonable(record))))
-    return results
+    results: dict[Path, dict] = {}
+    for start in range(0, len(images), batch_size):
+        readable = []
+        for path in map(Path, images[start : start + batch_size]):
+            try:
+                readable.append((path, _read_test_image(path)))
+            except UnsPoseError as exc:
+                results[path] = {"image": str(path), "error": str(exc)}
+        Ks = [default_intrinsics(*image.shape[:2]) if K is None else K for _, image in readable]
+        predictions = dict(zip([p for p, _ in readable], estimator.estimate_many([im for _, im in readable], Ks)))
+        for path, image in readable:
+            prediction = predictions[path]
+            record = {
+                "image": str(path),
+                "R": prediction.camera_from_object[:3, :3],
+                "t": prediction.camera_from_object[:3, 3],
+                "K": prediction.K,
+                "score": prediction.score,
+                "box": prediction.box,
+                "category": ckpt.category,
+                "object_frame": f"canonical frame of {ckpt.category} (reference video {ckpt.template.reference})",
+                "timings": prediction.timings,
+            }
+            atomic_write_json(Path(out) / f"{path.stem}.json", record)
+            write_png(Path(out) / f"{path.stem}_overlay.png", draw_overlay(image, prediction, ckpt.template.vertices, ckpt.template.faces))
+            results[path] = json.loads(json.dumps(to_jsonable(record)))
+    return [results[Path(path)] for path in images]
+
+
+def _read_test_image(path: Path) -> np.ndarray:
+    image = read_rgb(path)
+    h, w = image.shape[:2]
+    if min(h, w) < 16:
+        raise UnsPoseError(f"{path}: image is {h}x{w}; expected at least 16 px per side")
+    return image

@@ -9,9 +9,8 @@ is retried on the next run.
 
 from __future__ import annotations
 
-import json
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -23,12 +22,12 @@ from uns_pose.data.filters import FilterConfig, filter_video
 from uns_pose.data.images import write_point_cloud
 from uns_pose.data.types import Video
 from uns_pose.errors import UnsPoseError
-from uns_pose.io import atomic_write_json, config_key, file_stamp, write_mesh
+from uns_pose.io import atomic_write_json, config_key, file_stamp, read_cache, read_json, write_mesh
 from uns_pose.layout import CategoryLayout
 from uns_pose.reconstruct.config import ReconstructConfig
 from uns_pose.reconstruct.mesh import reconstruct_mesh
 
-CACHE_VERSION = 1
+CACHE_VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -45,6 +44,9 @@ class PrepareConfig:
     reconstruct: ReconstructConfig = field(default_factory=ReconstructConfig)
     force: bool = False
     """Recompute even when a cached result matches."""
+    min_frames: int = 5
+    """A video with fewer readable frames is rejected (damaged frames are skipped and reported);
+    whether the rest still sees the object from enough sides is filter rule c's call."""
 
     @property
     def layout(self) -> CategoryLayout:
@@ -65,9 +67,15 @@ class VideoReport:
     points_kept: int | None = None
     faces: int | None = None
     watertight: bool | None = None
+    skipped_frames: dict = field(default_factory=dict)
+    """{frame_number: why} of the damaged frames left out."""
     cached: bool = False
     seconds: float = 0.0
     timings: dict = field(default_factory=dict)
+
+    def skipped(self) -> list[int]:
+        """Frame numbers of the damaged frames left out."""
+        return sorted(self.skipped_frames)
 
     def to_json(self) -> dict:
         return {k: v for k, v in self.__dict__.items() if k not in ("sequence", "cached")}
@@ -84,22 +92,41 @@ class PrepareReport:
         return [v.sequence for v in self.videos if v.kept]
 
 
-def check_frames(video: Video) -> None:
-    """Every frame and mask exists, decodes, and has the annotated size (else UnsPoseError).
+def _decodes_at_size(path: Path | None, h: int, w: int) -> str | None:
+    """Why the image at ``path`` is unusable (missing, undecodable, not H x W), or None if it is fine.
 
-    Images are decoded at 1/8 resolution (JPEG DCT scaling), which is fast and still catches
-    truncated or corrupt files."""
+    Decoded at 1/8 resolution (JPEG DCT scaling): fast, and still catches truncated or corrupt files."""
+    if path is None:
+        return "has no mask; masks are required"
+    if not path.is_file():
+        return f"{path} is missing"
+    data = np.fromfile(path, dtype=np.uint8)
+    small = cv2.imdecode(data, cv2.IMREAD_REDUCED_GRAYSCALE_8) if data.size else None
+    if small is None:
+        return f"{path} cannot be decoded (truncated or corrupt?)"
+    # JPEG rounds the 1/8 size up, other formats down.
+    if small.shape[0] not in (h // 8, -(-h // 8)) or small.shape[1] not in (w // 8, -(-w // 8)):
+        return f"{path}: size does not match the annotated {h}x{w} (HxW)"
+    return None
+
+
+def damaged_frames(video: Video) -> dict[int, str]:
+    """{frame_number: why} for every frame whose image or mask is missing, does not decode or has
+    another size than annotated; the other frames are usable (cameras were checked on reading)."""
+    damaged = {}
     for frame in video.frames:
         h, w = frame.image_size
-        if not frame.image_path.is_file():
-            raise UnsPoseError(f"sequence {video.sequence}: frame file {frame.image_path} is missing")
-        data = np.fromfile(frame.image_path, dtype=np.uint8)
-        small = cv2.imdecode(data, cv2.IMREAD_REDUCED_GRAYSCALE_8) if data.size else None
-        if small is None:
-            raise UnsPoseError(f"sequence {video.sequence}: frame file {frame.image_path} cannot be decoded (corrupt?)")
-        # JPEG rounds the 1/8 size up, other formats down.
-        if small.shape[0] not in (h // 8, -(-h // 8)) or small.shape[1] not in (w // 8, -(-w // 8)):
-            raise UnsPoseError(f"{frame.image_path}: image size does not match the annotated {h}x{w} (HxW)")
+        why = _decodes_at_size(frame.image_path, h, w)
+        mask_why = None if why else _decodes_at_size(frame.mask_path, h, w)
+        if why or mask_why:
+            damaged[frame.frame_number] = why if why else f"mask {mask_why}"
+    return damaged
+
+
+def without_frames(video: Video, frame_numbers) -> Video:
+    """``video`` without the frames numbered ``frame_numbers`` (the damaged ones ``prepare`` skipped)."""
+    drop = set(frame_numbers)
+    return replace(video, frames=tuple(f for f in video.frames if f.frame_number not in drop)) if drop else video
 
 
 def _fingerprint(video: Video) -> list:
@@ -113,31 +140,44 @@ def _fingerprint(video: Video) -> list:
     ]
 
 
+def _read_record(path: Path) -> tuple[str, VideoReport]:
+    """(cache key, report) of a ``prepare.json``; raises when it is malformed or incomplete."""
+    record = read_json(path)
+    report = record["report"]
+    skipped = {int(k): v for k, v in report.pop("skipped_frames", {}).items()}  # JSON keys are strings
+    return record["key"], VideoReport(sequence=path.parent.name, cached=True, skipped_frames=skipped, **report)
+
+
 def prepare_video(video: Video, config: PrepareConfig) -> VideoReport:
     """Filter and, if kept, reconstruct one video; reuses ``OUT/<category>/<seq>/`` when its key matches."""
     layout = config.layout
-    key = config_key({"version": CACHE_VERSION, "filter": config.filter, "reconstruct": config.reconstruct}, _fingerprint(video))
+    settings = {"version": CACHE_VERSION, "filter": config.filter, "reconstruct": config.reconstruct, "min_frames": config.min_frames}
+    key = config_key(settings, _fingerprint(video))
     meta_path = layout.prepare_record(video.sequence)
-    if not config.force and meta_path.is_file():
-        try:
-            cached = json.loads(meta_path.read_text())
-            if cached.get("key") == key and (not cached["report"]["kept"] or layout.mesh(video.sequence).is_file()):
-                return VideoReport(sequence=video.sequence, cached=True, **cached["report"])
-        except (json.JSONDecodeError, KeyError, TypeError):
-            pass  # a damaged cache entry is recomputed
+    cached = None if config.force else read_cache(meta_path, _read_record)
+    if cached is not None and cached[0] == key and (not cached[1].kept or layout.mesh(video.sequence).is_file()):
+        return cached[1]
     start = time.perf_counter()
-    check_frames(video)
+    damaged = damaged_frames(video)
+    usable = len(video) - len(damaged)
+    if usable < config.min_frames:
+        report = VideoReport(video.sequence, False, f"only {usable} of {len(video)} frames are readable (at least {config.min_frames} "
+                             "needed)", skipped_frames=damaged, seconds=time.perf_counter() - start)
+        atomic_write_json(meta_path, {"key": key, "report": report.to_json()})
+        return report
+    video = without_frames(video, damaged)
     masks = [video.mask(i) for i in range(len(video))]
     verdict = filter_video(video, masks, config.filter)
     rules = verdict.to_json()["rules"]
     if not verdict.kept:
-        report = VideoReport(video.sequence, False, verdict.reason, rules, seconds=time.perf_counter() - start)
+        report = VideoReport(video.sequence, False, verdict.reason, rules, skipped_frames=damaged, seconds=time.perf_counter() - start)
     else:
         points, _ = video.point_cloud()
         mesh = reconstruct_mesh(points, video.camera_from_world, video.K, masks, config.reconstruct, name=video.sequence)
         write_point_cloud(layout.points_clean(video.sequence), mesh.points_clean)
         write_mesh(layout.mesh(video.sequence), mesh.vertices, mesh.faces)
-        report = VideoReport(video.sequence, True, "kept", rules, points_in=mesh.points_in, points_kept=mesh.points_kept,
+        report = VideoReport(video.sequence, True, "kept", rules, skipped_frames=damaged, points_in=mesh.points_in,
+                             points_kept=mesh.points_kept,
                              faces=int(len(mesh.faces)), watertight=mesh.watertight, seconds=time.perf_counter() - start,
                              timings={k: round(v, 4) for k, v in mesh.timings.items()})
     atomic_write_json(meta_path, {"key": key, "report": report.to_json()})
@@ -174,6 +214,14 @@ def prepare_category(config: PrepareConfig, *, progress: bool = True) -> Prepare
     return PrepareReport(config.category, layout.root, tuple(reports[n] for n in sorted(reports)))
 
 
+def kept_videos(config: PrepareConfig, report: PrepareReport) -> dict[str, Video]:
+    """{sequence: video} of the videos ``prepare`` kept, without the damaged frames it skipped:
+    what every later stage reads."""
+    skipped = {v.sequence: v.skipped() for v in report.videos}
+    videos = read_category(Path(config.data), config.category, sequences=report.kept).videos
+    return {v.sequence: without_frames(v, skipped[v.sequence]) for v in videos if v.sequence in skipped}
+
+
 def format_table(report: PrepareReport) -> str:
     """The table ``prepare`` prints: verdict and reason, points before/after cleaning, faces, watertight."""
     head = f"{'sequence':<24} {'verdict':<8} {'points in':>9} {'kept':>6} {'faces':>5} {'watertight':>10} {'time':>6}  reason"
@@ -184,6 +232,12 @@ def format_table(report: PrepareReport) -> str:
         seconds = "cached" if v.cached else f"{v.seconds:.1f}s"
         lines.append(f"{v.sequence:<24} {verdict:<8} {fmt(v.points_in):>9} {fmt(v.points_kept):>6} {fmt(v.faces):>5} "
                      f"{fmt(v.watertight):>10} {seconds:>6}  {'' if v.kept else v.reason}")
+    lines += skipped_frame_lines({v.sequence: v.skipped_frames for v in report.videos})
     kept = len(report.kept)
     lines.append(f"{kept} of {len(report.videos)} videos kept; results in {report.out_dir}")
     return "\n".join(lines)
+
+
+def skipped_frame_lines(skipped: dict) -> list[str]:
+    """One line per damaged frame left out: {sequence: {frame_number: why}} -> lines."""
+    return [f"skipped {sequence} frame {number}: {why}" for sequence, frames in skipped.items() for number, why in frames.items()]
