@@ -134,3 +134,16 @@ def read_json(path: Path) -> Any:
         return json.loads(Path(path).read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise UnsPoseError(f"{path}: malformed JSON ({getattr(exc, 'msg', type(exc).__name__)})") from None
+
+
+def load_tensors(path: Path) -> Any:
+    """``torch.load`` of a tensors-only file (``weights_only``: a pickle that would run code is
+    refused, never run), on the CPU, without torch's warnings about unusual pickle protocols: the
+    caller turns a failure into its own one-line error."""
+    import warnings
+
+    import torch
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return torch.load(Path(path), map_location="cpu", weights_only=True)

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from uns_pose.errors import UnsPoseError
+from uns_pose.io import load_tensors
 
 
 @dataclass(frozen=True)
@@ -136,18 +137,17 @@ def read_uns_obj_pose3d_labels(directory: Path) -> dict[str, dict[str, SequenceL
 
 def read_uns_obj_pose3d_label(tform_path: Path) -> SequenceLabel:
     """One hand label, ``<category>/<sequence>/tform_obj.pt`` (+ ``axis.pt`` beside it)."""
-    import torch
 
     tform_path = Path(tform_path)
     seq_dir = tform_path.parent
     try:
-        tform = torch.load(tform_path, map_location="cpu", weights_only=True)
+        tform = load_tensors(tform_path)
     except Exception as exc:
         raise UnsPoseError(f"{tform_path}: cannot load ({type(exc).__name__}); expected a 4x4 tensor") from None
     canonical_from_world = _matrix(np.asarray(tform, dtype=np.float64), (4, 4), str(tform_path))
     axis = None
     if (seq_dir / "axis.pt").is_file():
-        axis = np.asarray(torch.load(seq_dir / "axis.pt", map_location="cpu", weights_only=True), dtype=np.float64)
+        axis = np.asarray(load_tensors(seq_dir / "axis.pt"), dtype=np.float64)
     return SequenceLabel(
         category=seq_dir.parent.name,
         sequence=seq_dir.name,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -11,7 +12,7 @@ import numpy as np
 import torch
 
 from uns_pose.errors import UnsPoseError
-from uns_pose.features.dinov2 import DinoV2, find_weights, load_dinov2
+from uns_pose.features.dinov2 import DinoV2, find_weights, load_dinov2, weights_sources
 from uns_pose.features.offline import DIM as OFFLINE_DIM
 from uns_pose.features.offline import offline_descriptors
 
@@ -81,8 +82,10 @@ def make_extractor(config: FeatureConfig = FeatureConfig(), *, notify=lambda msg
             raise UnsPoseError(
                 f"no {arch} weights: pass --weights PATH or put the official checkpoint in {torch.hub.get_dir()}/checkpoints"
             )
+        cached, url = weights_sources(arch)
+        offline = " (UNS_POSE_OFFLINE is set)" if os.environ.get("UNS_POSE_OFFLINE") else ""
         message = (
-            f"notice: no DINOv2 weights found (torch hub cache {torch.hub.get_dir()}/checkpoints, no network); "
+            f"notice: no {arch} weights: looked for {cached}, then {url}{offline or ' (not reachable)'}; "
             "using the offline dense descriptors, whose accuracy is well below DINOv2's"
         )
         if message not in _NOTIFIED:  # once per process: every stage builds its own extractor

@@ -10,7 +10,8 @@ and a final LayerNorm. :meth:`DinoV2.patch_features` returns the normalised patc
 from __future__ import annotations
 
 import os
-import socket
+import sys
+import urllib.request
 from pathlib import Path
 
 import torch
@@ -18,10 +19,13 @@ import torch.nn.functional as F
 from torch import nn
 
 from uns_pose.errors import UnsPoseError
+from uns_pose.io import load_tensors
 
 ARCHS = {
-    "dinov2_s": {"embed_dim": 384, "depth": 12, "num_heads": 6, "file": "dinov2_vits14_pretrain.pth", "url_dir": "dinov2_vits14"},
-    "dinov2_b": {"embed_dim": 768, "depth": 12, "num_heads": 12, "file": "dinov2_vitb14_pretrain.pth", "url_dir": "dinov2_vitb14"},
+    "dinov2_s": {"embed_dim": 384, "depth": 12, "num_heads": 6, "file": "dinov2_vits14_pretrain.pth", "url_dir": "dinov2_vits14",
+                 "megabytes": 88},
+    "dinov2_b": {"embed_dim": 768, "depth": 12, "num_heads": 12, "file": "dinov2_vitb14_pretrain.pth", "url_dir": "dinov2_vitb14",
+                 "megabytes": 346},
 }
 OFFICIAL_URL = "https://dl.fbaipublicfiles.com/dinov2/{url_dir}/{file}"
 PATCH = 14
@@ -136,35 +140,47 @@ class DinoV2(nn.Module):
         return tokens.transpose(1, 2).reshape(B, self.embed_dim, H // PATCH, W // PATCH)
 
 
-def find_weights(arch: str, weights: Path | None = None) -> Path | dict | None:
+def weights_sources(arch: str) -> tuple[Path, str]:
+    """(the torch hub cache file, the official URL) where ``arch``'s checkpoint is looked for, in that order."""
+    spec = ARCHS[arch]
+    return Path(torch.hub.get_dir()) / "checkpoints" / spec["file"], OFFICIAL_URL.format(**spec)
+
+
+def find_weights(arch: str, weights: Path | None = None, *, notify=lambda msg: print(msg, file=sys.stderr)) -> Path | None:
     """Where the official checkpoint is: ``weights`` if given (must exist), else the torch hub
-    cache, else — on a connected machine, unless ``UNS_POSE_OFFLINE`` is set — the official URL
-    (downloaded into the hub cache).
-    Returns a path, a loaded state dict, or None if none can be had."""
+    cache, else — on a connected machine, unless ``UNS_POSE_OFFLINE`` is set — the official URL,
+    downloaded into the hub cache (one line says so, with the size). None if none can be had."""
     spec = ARCHS[arch]
     if weights is not None:
         if not Path(weights).is_file():
             raise UnsPoseError(f"{weights}: DINOv2 weights file is missing (expected {spec['file']})")
         return Path(weights)
-    cached = Path(torch.hub.get_dir()) / "checkpoints" / spec["file"]
+    cached, url = weights_sources(arch)
     if cached.is_file():
         return cached
     if os.environ.get("UNS_POSE_OFFLINE"):
         return None
-    previous = socket.getdefaulttimeout()
-    socket.setdefaulttimeout(10)
-    try:
-        return torch.hub.load_state_dict_from_url(OFFICIAL_URL.format(**spec), map_location="cpu", progress=True, weights_only=True)
-    except Exception:  # no network, DNS failure, HTTP error: fall back to the offline backend
+    try:  # a 10 s probe first: offline machines learn it fast and print nothing of torch's
+        urllib.request.urlopen(urllib.request.Request(url, method="HEAD"), timeout=10).close()
+    except Exception:  # no network, DNS failure, HTTP error: the caller falls back
         return None
-    finally:
-        socket.setdefaulttimeout(previous)
+    notify(f"downloading the {arch} weights ({spec['megabytes']} MB) from {url} to {cached}")
+    cached.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        torch.hub.download_url_to_file(url, str(cached), progress=True)  # through a temporary file, then renamed
+    except Exception as exc:
+        raise UnsPoseError(f"{url}: download failed ({type(exc).__name__}); retry, or put {spec['file']} in {cached.parent}") from None
+    return cached
 
 
 def load_dinov2(arch: str, source: Path | dict) -> DinoV2:
     """A DinoV2 with the official weights loaded strictly (``weights_only``)."""
     model = DinoV2(arch)
-    state = source if isinstance(source, dict) else torch.load(source, map_location="cpu", weights_only=True)
+    try:
+        state = source if isinstance(source, dict) else load_tensors(source)
+    except Exception as exc:
+        expected = ARCHS[arch]["file"]
+        raise UnsPoseError(f"{source}: cannot load DINOv2 weights ({type(exc).__name__}); expected the official {expected}") from None
     try:
         model.load_state_dict(state, strict=True)
     except RuntimeError as exc:
@@ -174,4 +190,4 @@ def load_dinov2(arch: str, source: Path | dict) -> DinoV2:
     return model.eval()
 
 
-__all__ = ["DinoV2", "find_weights", "load_dinov2"]
+__all__ = ["DinoV2", "find_weights", "load_dinov2", "weights_sources"]

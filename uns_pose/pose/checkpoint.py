@@ -10,7 +10,7 @@ import numpy as np
 import torch
 
 from uns_pose.errors import UnsPoseError
-from uns_pose.io import atomic_write_bytes
+from uns_pose.io import atomic_write_bytes, load_tensors
 from uns_pose.pose.model import NeuralMeshPoseModel
 from uns_pose.pose.template import Template
 
@@ -50,7 +50,7 @@ def load_checkpoint(path: Path) -> PoseCheckpoint:
     if not path.is_file():
         raise UnsPoseError(f"{path}: checkpoint is missing; train first (python -m uns_pose train --category ...)")
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
+        payload = load_tensors(path)
     except Exception as exc:
         raise UnsPoseError(f"{path}: cannot load checkpoint ({type(exc).__name__}); expected a uns_pose pose checkpoint") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
