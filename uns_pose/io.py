@@ -147,3 +147,14 @@ def load_tensors(path: Path) -> Any:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return torch.load(Path(path), map_location="cpu", weights_only=True)
+
+
+def save_tensors(path: Path, payload: Any) -> None:
+    """``torch.save`` of tensors, numbers and strings, written atomically (read with :func:`load_tensors`)."""
+    import io
+
+    import torch
+
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    atomic_write_bytes(Path(path), buffer.getvalue())

@@ -105,6 +105,11 @@ class CategoryLayout:
         return self.pose_dir / "train_config.json"
 
     @property
+    def train_state(self) -> Path:
+        """The training run's state after its last finished epoch (removed when the model is saved)."""
+        return self.pose_dir / "train_state.pt"
+
+    @property
     def train_recording(self) -> Path:
         return self.pose_dir / "train.rrd"
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import io
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -10,7 +9,7 @@ import numpy as np
 import torch
 
 from uns_pose.errors import UnsPoseError
-from uns_pose.io import atomic_write_bytes, load_tensors
+from uns_pose.io import load_tensors, save_tensors
 from uns_pose.pose.model import NeuralMeshPoseModel
 from uns_pose.pose.template import Template
 
@@ -40,9 +39,7 @@ def save_checkpoint(path: Path, ckpt: PoseCheckpoint) -> None:
         "backbone": ckpt.backbone, "backbone_dim": int(ckpt.backbone_dim), "use_stem": bool(ckpt.use_stem),
         "image_size": int(ckpt.image_size), "category": ckpt.category, "train_config": ckpt.train_config,
     }
-    buf = io.BytesIO()
-    torch.save(payload, buf)
-    atomic_write_bytes(Path(path), buf.getvalue())
+    save_tensors(Path(path), payload)
 
 
 def load_checkpoint(path: Path) -> PoseCheckpoint:

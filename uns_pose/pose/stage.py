@@ -13,7 +13,7 @@ from uns_pose.data.images import read_rgb, write_png
 from uns_pose.errors import UnsPoseError
 from uns_pose.features.backbone import FeatureConfig, make_extractor
 from uns_pose.geometry.cameras import default_intrinsics
-from uns_pose.io import atomic_write_json, config_key, read_cache, read_json, to_jsonable
+from uns_pose.io import atomic_write_json, config_key, load_tensors, read_cache, read_json, save_tensors, to_jsonable
 from uns_pose.pose.augment import build_context_frames
 from uns_pose.pose.checkpoint import PoseCheckpoint, load_checkpoint, save_checkpoint
 from uns_pose.pose.config import PoseInferenceConfig, PoseTrainConfig
@@ -109,15 +109,28 @@ def run_train(config: TrainStageConfig, *, logger: TrainLogger | None = None, on
             metrics.update(on_epoch(epoch, PoseCheckpoint(model, template, backbone, dim, use_stem, size, config.category, {})) or {})
         return metrics
 
-    hooks = dict(logger=logger, on_epoch=wrap if on_epoch is not None or held is not None else None, progress=progress)
+    layout = config.layout
+    key = train_key(config, aligned.key)
+    resume = read_cache(layout.train_state, load_tensors)
+    if not isinstance(resume, dict) or resume.get("key") != key:
+        resume = None  # another config's or alignment's run: start afresh
+    if resume is not None:
+        heldout.update(json.loads(resume["heldout"]))
+        print(f"resuming the {config.category} pose model's training after epoch {resume['epoch']} ({layout.train_state})", flush=True)
+
+    def save_state(state: dict) -> None:
+        save_tensors(layout.train_state, {**state, "key": key, "heldout": json.dumps(heldout)})
+
+    hooks = dict(logger=logger, on_epoch=wrap if on_epoch is not None or held is not None else None, progress=progress,
+                 resume=resume, save_state=save_state)
     if extractor is None:
         model = train_learned_model(frames, template, config.train, **hooks)
     else:
         model = train_pose_model(frames, template, dim, use_stem, config.train, **hooks)
     ckpt = PoseCheckpoint(model, template, backbone, dim, use_stem, size, config.category, to_jsonable(config.train))
-    layout = config.layout
     save_checkpoint(layout.pose_model, ckpt)
-    atomic_write_json(layout.train_record, {"key": train_key(config, aligned.key), "config": config, "heldout": heldout or None})
+    atomic_write_json(layout.train_record, {"key": key, "config": config, "heldout": heldout or None})
+    layout.train_state.unlink(missing_ok=True)
     return ckpt, layout.pose_model, heldout or None
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import math
 from dataclasses import dataclass
 from typing import Callable, Protocol
 
@@ -101,8 +103,12 @@ def correspondences(template_vertices: torch.Tensor, faces: torch.Tensor, camera
 
 def train_pose_model(frames: TrainingFrames, template: Template, backbone_dim: int, use_stem: bool,
                      config: PoseTrainConfig = PoseTrainConfig(), *, logger: TrainLogger | None = None,
-                     on_epoch: Callable[[int, NeuralMeshPoseModel], dict] | None = None, progress: bool = True) -> NeuralMeshPoseModel:
-    """Train the head, vertex and background features with the vMF loss."""
+                     on_epoch: Callable[[int, NeuralMeshPoseModel], dict] | None = None, progress: bool = True,
+                     resume: dict | None = None, save_state: Callable[[dict], None] | None = None) -> NeuralMeshPoseModel:
+    """Train the head, vertex and background features with the vMF loss.
+
+    ``save_state`` gets a :func:`training_state` after every epoch; pass the last one back as
+    ``resume`` to go on from there (the result equals an uninterrupted run's)."""
     logger = logger or NullLogger()
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
@@ -114,10 +120,10 @@ def train_pose_model(frames: TrainingFrames, template: Template, backbone_dim: i
     queue = torch.zeros(0, model.head.out_dim)
     size = frames.images.shape[2]
     n = len(frames.K)
-    step = done = 0
     total = -(-n // config.batch_size) * config.epochs
+    first, step, done, queue = restore_training(resume, model, optimizer, rng, queue)
     logger.template(step, template.vertices, template.faces, model.normalized_memory()[0].numpy())
-    for epoch in range(config.epochs):
+    for epoch in range(first, config.epochs):
         model.train()
         bar = _epoch_batches(rng, n, config.batch_size, epoch, config.epochs, progress)
         for index in bar:
@@ -132,7 +138,31 @@ def train_pose_model(frames: TrainingFrames, template: Template, backbone_dim: i
             done += 1
             logger.progress(done, total, epoch + 1, config.epochs)
         _end_epoch(model, template, logger, step, epoch, on_epoch)
+        if save_state is not None:
+            save_state(training_state(epoch + 1, step, done, model, optimizer, rng, queue))
     return model.eval()
+
+
+def training_state(epoch: int, step: int, done: int, model: NeuralMeshPoseModel, optimizer, rng: np.random.Generator,
+                   queue: torch.Tensor) -> dict:
+    """Everything a run needs to go on after ``epoch`` epochs as if it had never stopped: weights
+    and memories, optimiser moments, both random generators, the clutter queue, the counters
+    (tensors, numbers and strings only, for ``weights_only`` loading)."""
+    return {"epoch": epoch, "step": step, "done": done, "model": model.state_dict(), "optimizer": optimizer.state_dict(),
+            "numpy_rng": json.dumps(rng.bit_generator.state), "torch_rng": torch.get_rng_state(), "queue": queue.clone()}
+
+
+def restore_training(state: dict | None, model: NeuralMeshPoseModel, optimizer, rng: np.random.Generator,
+                     queue: torch.Tensor) -> tuple[int, int, int, torch.Tensor]:
+    """Load a :func:`training_state` into the run's objects; returns (first epoch, step, batches
+    done, queue), or the start (0, 0, 0, ``queue``) when ``state`` is None."""
+    if state is None:
+        return 0, 0, 0, queue
+    model.load_state_dict(state["model"])
+    optimizer.load_state_dict(state["optimizer"])
+    rng.bit_generator.state = json.loads(state["numpy_rng"])
+    torch.set_rng_state(state["torch_rng"])
+    return int(state["epoch"]), int(state["step"]), int(state["done"]), state["queue"]
 
 
 def _epoch_batches(rng: np.random.Generator, n: int, batch_size: int, epoch: int, epochs: int, progress: bool):
@@ -218,14 +248,15 @@ def cosine_schedule(step: int, total: int, warmup: int, floor: float = 0.05) -> 
     if step < warmup:
         return (step + 1) / warmup
     t = (step - warmup) / max(total - warmup, 1)
-    return floor + (1 - floor) * 0.5 * (1 + np.cos(np.pi * min(t, 1.0)))
+    return float(floor + (1 - floor) * 0.5 * (1 + math.cos(math.pi * min(t, 1.0))))
 
 
 def train_learned_model(frames, template: Template, config: PoseTrainConfig = PoseTrainConfig(), *, logger: TrainLogger | None = None,
-                        on_epoch: Callable[[int, NeuralMeshPoseModel], dict] | None = None,
-                        progress: bool = True) -> NeuralMeshPoseModel:
+                        on_epoch: Callable[[int, NeuralMeshPoseModel], dict] | None = None, progress: bool = True,
+                        resume: dict | None = None, save_state: Callable[[dict], None] | None = None) -> NeuralMeshPoseModel:
     """Train the dense feature network end to end, with the vertex and background memories, on
-    augmented context frames (:class:`uns_pose.pose.augment.ContextFrames`)."""
+    augmented context frames (:class:`uns_pose.pose.augment.ContextFrames`); ``resume`` and
+    ``save_state`` as in :func:`train_pose_model`."""
     from uns_pose.pose.augment import augment
 
     learned = config.learned
@@ -241,9 +272,9 @@ def train_learned_model(frames, template: Template, config: PoseTrainConfig = Po
     size, n = learned.image_size, len(frames)
     per_epoch = -(-n // learned.batch_size)
     total, warmup = per_epoch * learned.epochs, max(1, int(per_epoch * learned.warmup_epochs))
-    step = done = 0
+    first, step, done, queue = restore_training(resume, model, optimizer, rng, queue)
     logger.template(step, template.vertices, template.faces, model.normalized_memory()[0].numpy())
-    for epoch in range(learned.epochs):
+    for epoch in range(first, learned.epochs):
         model.train()
         bar = _epoch_batches(rng, n, learned.batch_size, epoch, learned.epochs, progress)
         for index in bar:
@@ -263,4 +294,6 @@ def train_learned_model(frames, template: Template, config: PoseTrainConfig = Po
             done += 1
             logger.progress(done, total, epoch + 1, learned.epochs)
         _end_epoch(model, template, logger, step, epoch, on_epoch)
+        if save_state is not None:
+            save_state(training_state(epoch + 1, step, done, model, optimizer, rng, queue))
     return model.eval()
