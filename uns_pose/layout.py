@@ -83,6 +83,10 @@ class CategoryLayout:
         """The video's mesh mapped into the canonical frame."""
         return self.alignment_dir / f"{sequence}.ply"
 
+    def pair_record(self, source: str, reference: str) -> Path:
+        """The results of one pair's alignments (per alpha, tau): what a resumed ``align`` reuses."""
+        return self.alignment_dir / "pairs" / f"{source}__{reference}.json"
+
     @property
     def overrides(self) -> Path:
         return self.alignment_dir / "overrides.json"

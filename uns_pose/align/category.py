@@ -13,8 +13,10 @@ variant (alpha, tau) among a few candidates, because which one works depends on 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from itertools import combinations
+from typing import Protocol
 
 import numpy as np
 from tqdm import tqdm
@@ -110,14 +112,51 @@ def disagreement(pairwise: dict, names: list[str], reference: str, chosen: dict[
     return out
 
 
-def pairwise_transforms(solvers: dict, alpha: float, tau: float, refine: bool) -> tuple[dict, dict]:
-    """All ordered-pair transforms and losses from the cached solvers of pairs (i, j), i < j."""
+class PairCache(Protocol):
+    """Pair results kept between runs (the stage keeps them on disk), so a stopped alignment
+    resumes without solving again the pairs it had solved."""
+
+    def get(self, source: str, reference: str, alpha: float, tau: float) -> tuple[np.ndarray, float] | None: ...
+
+    def put(self, source: str, reference: str, alpha: float, tau: float, reference_from_source: np.ndarray, loss: float) -> None: ...
+
+
+class LazySolvers(Mapping):
+    """{(source, reference): PairSolver} for every pair i < j of ``meshes``, each built on first
+    use (the expensive, alpha/tau-free part): pairs answered by a :class:`PairCache` never build one."""
+
+    def __init__(self, meshes: list[NeuralMesh], config: AlignConfig):
+        self.meshes = {m.sequence: m for m in meshes}
+        self.config = config
+        self.pairs = [(meshes[i].sequence, meshes[j].sequence) for i, j in combinations(range(len(meshes)), 2)]
+        self.built: dict = {}
+
+    def __getitem__(self, pair):
+        if pair not in self.built:
+            self.built[pair] = PairSolver(self.meshes[pair[0]], self.meshes[pair[1]], self.config)
+        return self.built[pair]
+
+    def __iter__(self):
+        return iter(self.pairs)
+
+    def __len__(self) -> int:
+        return len(self.pairs)
+
+
+def pairwise_transforms(solvers: Mapping, alpha: float, tau: float, refine: bool, *, cache: PairCache | None = None,
+                        progress: bool = False) -> tuple[dict, dict]:
+    """All ordered-pair transforms and losses from the solvers of pairs (i, j), i < j (or the cache)."""
     transforms, losses = {}, {}
-    for (src, ref), solver in solvers.items():
-        result = solver.solve(alpha=alpha, tau=tau, refine_best=refine)
-        transforms[(ref, src)] = result.reference_from_source
-        transforms[(src, ref)] = np.linalg.inv(result.reference_from_source)
-        losses[(ref, src)] = losses[(src, ref)] = result.loss
+    for src, ref in tqdm(list(solvers), desc=f"align pairs (alpha {alpha:g}, tau {tau:g})", unit="pair", disable=not progress):
+        hit = None if cache is None else cache.get(src, ref, alpha, tau)
+        if hit is None:
+            result = solvers[(src, ref)].solve(alpha=alpha, tau=tau, refine_best=refine)
+            hit = result.reference_from_source, float(result.loss)
+            if cache is not None:
+                cache.put(src, ref, alpha, tau, *hit)
+        transforms[(ref, src)] = hit[0]
+        transforms[(src, ref)] = np.linalg.inv(hit[0])
+        losses[(ref, src)] = losses[(src, ref)] = hit[1]
     return transforms, losses
 
 
@@ -136,7 +175,8 @@ def align_category(
     reference: str | None = None,
     consensus: bool = True,
     progress: bool = True,
-    solvers: dict | None = None,
+    solvers: Mapping | None = None,
+    cache: PairCache | None = None,
 ) -> CategoryAlignment:
     """Align all ``meshes`` (>= 2) into one frame.
 
@@ -146,7 +186,9 @@ def align_category(
         reference: force this reference instead of the automatic choice.
         consensus: each video's transform is the consensus of the paths through the other videos
             (:func:`consensus_transforms`) instead of its direct alignment to the reference.
-        solvers: precomputed {(source, reference): PairSolver} to reuse (the viewer, the benchmark).
+        solvers: precomputed {(source, reference): PairSolver} to reuse (the viewer, the benchmark);
+            default: built lazily, only for the pairs ``cache`` does not answer.
+        cache: pair results of an earlier (possibly interrupted) run.
     """
     names = [m.sequence for m in meshes]
     if len(names) < 2:
@@ -154,12 +196,12 @@ def align_category(
     if reference is not None and reference not in names:
         raise UnsPoseError(f"reference {reference!r} is not among the aligned videos: {', '.join(names)}")
     if solvers is None:
-        solvers = build_solvers(meshes, config, progress=progress)
+        solvers = LazySolvers(meshes, config)
     candidates = [(config.alpha, config.tau)] + [v for v in variants if v != (config.alpha, config.tau)]
     best = None
     variant_scores = {}
     for alpha, tau in candidates:
-        pairwise, losses = pairwise_transforms(solvers, alpha, tau, config.refine)
+        pairwise, losses = pairwise_transforms(solvers, alpha, tau, config.refine, cache=cache, progress=progress)
         ref, scores = (
             (reference, {reference: float(np.mean(list(cycle_inconsistency(pairwise, names, reference).values())))})
             if reference is not None
@@ -188,8 +230,5 @@ def align_category(
 def build_solvers(meshes: list[NeuralMesh], config: AlignConfig, *, progress: bool = True) -> dict:
     """{(source, reference): PairSolver} for every pair i < j (the expensive, alpha/tau-free part).
     A pair that cannot be aligned (no overlap) raises UnsPoseError naming both videos."""
-    pairs = list(combinations(range(len(meshes)), 2))
-    solvers = {}
-    for i, j in tqdm(pairs, desc="align pairs", unit="pair", disable=not progress):
-        solvers[(meshes[i].sequence, meshes[j].sequence)] = PairSolver(meshes[i], meshes[j], config)
-    return solvers
+    lazy = LazySolvers(meshes, config)
+    return {pair: lazy[pair] for pair in tqdm(lazy, desc="pair solvers", unit="pair", disable=not progress)}

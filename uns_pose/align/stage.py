@@ -36,6 +36,7 @@ from uns_pose.io import (
     read_cache,
     read_json,
     read_mesh,
+    to_jsonable,
     write_mesh,
 )
 from uns_pose.layout import CategoryLayout
@@ -174,7 +175,9 @@ def run_align(config: AlignStageConfig, *, progress: bool = True) -> AlignStageR
         return AlignStageResult(config.category, layout.root, cached[1], failed, backbone, True, meshes, key, aligned_videos, rejected,
                                 skipped)
     align_config, variants = variant_rule(config.align, backbone, config.auto_variant)
-    result = align_category(meshes, align_config, variants=variants, reference=reference, consensus=config.consensus, progress=progress)
+    cache = DiskPairCache(layout, align_config, backbone)
+    result = align_category(meshes, align_config, variants=variants, reference=reference, consensus=config.consensus, progress=progress,
+                            cache=cache)
     for mesh in meshes:
         T = result.reference_from_source[mesh.sequence]
         atomic_write_json(
@@ -201,6 +204,36 @@ def run_align(config: AlignStageConfig, *, progress: bool = True) -> AlignStageR
     remove_stale_records(layout, {m.sequence for m in meshes} | set(failed))
     atomic_write_json(summary_path, summary_payload(result, key, backbone, failed))
     return AlignStageResult(config.category, layout.root, result, failed, backbone, False, meshes, key, aligned_videos, rejected, skipped)
+
+
+class DiskPairCache:
+    """:class:`uns_pose.align.category.PairCache` in ``alignment/pairs/<source>__<reference>.json``,
+    one atomic file per pair, keyed by the pair solver's settings and both neural meshes' files: a
+    run stopped (killed, out of memory) after some pairs resumes from the next one."""
+
+    def __init__(self, layout: CategoryLayout, config: AlignConfig, backbone: str):
+        self.layout = layout
+        self.settings = config_key(replace(config, alpha=0.0, tau=0.0), backbone)  # (alpha, tau) index the results instead
+
+    def _key(self, source: str, reference: str) -> str:
+        return config_key(self.settings, file_stamp(self.layout.neural_mesh(source)), file_stamp(self.layout.neural_mesh(reference)))
+
+    @staticmethod
+    def _variant(alpha: float, tau: float) -> str:
+        return json.dumps([alpha, to_jsonable(tau)])
+
+    def _results(self, source: str, reference: str) -> dict:
+        record = read_cache(self.layout.pair_record(source, reference), read_json)
+        ok = isinstance(record, dict) and record.get("key") == self._key(source, reference) and isinstance(record.get("results"), dict)
+        return record["results"] if ok else {}
+
+    def get(self, source: str, reference: str, alpha: float, tau: float):
+        hit = self._results(source, reference).get(self._variant(alpha, tau))
+        return None if hit is None else (np.asarray(hit[0], np.float64), float(hit[1]))
+
+    def put(self, source: str, reference: str, alpha: float, tau: float, reference_from_source: np.ndarray, loss: float) -> None:
+        results = {**self._results(source, reference), self._variant(alpha, tau): [reference_from_source, loss]}
+        atomic_write_json(self.layout.pair_record(source, reference), {"key": self._key(source, reference), "results": results})
 
 
 def remove_stale_records(layout: CategoryLayout, current: set[str]) -> list[Path]:
