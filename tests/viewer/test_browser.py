@@ -127,3 +127,62 @@ def test_slider_flood_two_tabs_and_a_disconnect(served, browser):
     assert wait_for(lambda: state.seed == 5 and third.get_by_text("2024 hypotheses", exact=False).count() > 0)
     first.close()
     third.close()
+
+
+def _rss_mb() -> float:
+    """Resident memory of this process (the app runs in it), MB."""
+    with open("/proc/self/status") as status:
+        return next(int(line.split()[1]) for line in status if line.startswith("VmRSS:")) / 1024
+
+
+_RANDOM_EDITS = """([[alpha, tau], [seconds, seed]]) => { window.soak = new Promise(done => {
+    const setValue = Object.getOwnPropertyDescriptor(HTMLInputElement.prototype, "value").set;
+    let x = seed;
+    const random = () => (x = (x * 16807) % 2147483647) / 2147483647;
+    const edit = (box, value) => {
+        setValue.call(box, String(value));
+        box.dispatchEvent(new Event("input", {bubbles: true}));
+        box.dispatchEvent(new KeyboardEvent("keydown", {key: "Enter", bubbles: true}));
+    };
+    const end = Date.now() + 1000 * seconds;
+    const timer = setInterval(() => {
+        if (random() < 0.5) edit(alpha, Math.round(100 * random()) / 100);
+        else edit(tau, Math.round(60 * random() - 30) / 10);
+        if (Date.now() > end) { clearInterval(timer); done(); }
+    }, 50);
+}); }"""
+
+
+def _start_soak(page, seconds: float, seed: int) -> None:
+    """Start random alpha / tau edits in ``page``, 20 a second for ``seconds``; ``window.soak`` ends with them."""
+    boxes = [slider_box(page, "alpha").element_handle(), slider_box(page, "log10 tau (3 = uniform)").element_handle()]
+    page.evaluate(_RANDOM_EDITS, [boxes, [seconds, seed]])
+
+
+def test_a_minute_of_random_edits_from_two_tabs_keeps_memory_flat(served, browser):
+    import gc
+
+    _, app, state, _, url = served
+    first, second = open_page(browser, url), open_page(browser, url)
+    for page, seed in ((first, 1), (second, 2)):  # warm-up: first-use allocations are not growth
+        _start_soak(page, 5, seed)
+    for page in (first, second):
+        page.evaluate("() => window.soak")
+    assert app.worker.wait_idle(300)
+    gc.collect()
+    before = _rss_mb()
+    received = []
+    app.alignment.alpha.on_update(lambda event: received.append(event.target.value))
+    for page, seed in ((first, 3), (second, 4)):  # both tabs edit at once for a minute
+        _start_soak(page, 60, seed)
+    for page in (first, second):
+        page.evaluate("() => window.soak")
+    assert app.worker.wait_idle(300)
+    gc.collect()
+    growth = _rss_mb() - before
+    assert len(received) > 100, len(received)  # the edits did reach the server
+    assert growth < 50, f"RSS grew by {growth:.0f} MB over a minute of edits"
+    set_slider(first, "seed", 9)  # and the page still answers
+    assert wait_for(lambda: state.seed == 9)
+    first.close()
+    second.close()
