@@ -6,6 +6,7 @@ JSON is strict: non-finite floats are written as the strings ``"inf"``, ``"-inf"
 from __future__ import annotations
 
 import dataclasses
+import errno
 import gzip
 import hashlib
 import json
@@ -33,6 +34,11 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
             f.write(data)
         os.chmod(tmp, 0o644)  # mkstemp creates 0600; caches and data are meant to be shared
         os.replace(tmp, path)
+    except OSError as exc:
+        Path(tmp).unlink(missing_ok=True)
+        if exc.errno in (errno.ENOSPC, errno.EFBIG, errno.EDQUOT):
+            raise UnsPoseError(f"{path}: cannot write ({exc.strerror}); its previous version, if any, is kept") from None
+        raise
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import signal
 import sys
+import threading
 from typing import Annotated, Union
 
 import tyro
@@ -24,6 +26,8 @@ Command = Union[
 def main(argv: list[str] | None = None) -> int:
     command = tyro.cli(Command, args=argv, prog="python -m uns_pose",
                        description="uns-pose: category-level 3D pose from object-centric videos, without pose labels.")
+    if hasattr(signal, "SIGXFSZ") and threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a file-size limit is then an error we report, not a kill
     try:
         command.main()
     except UnsPoseError as exc:
