@@ -23,6 +23,7 @@ from uns_pose.data.images import read_rgb
 from uns_pose.data.labels import read_sample_labels
 from uns_pose.eval.pose import as_predict, evaluate_wild, failure_auroc
 from uns_pose.features.backbone import FeatureConfig
+from uns_pose.geometry.cameras import default_intrinsics
 from uns_pose.geometry.crop import box_mask, crop_around_mask
 from uns_pose.pose.checkpoint import PoseCheckpoint, save_checkpoint
 from uns_pose.pose.config import LearnedNetworkConfig, PoseTrainConfig
@@ -68,6 +69,17 @@ def timing_split(estimator: PoseEstimator, images: list[np.ndarray], Ks: list[np
     return {**split, "end to end": (time.perf_counter() - t0) / len(images)}
 
 
+def other_category_images(data: Path, category: str) -> list[Path]:
+    """The other sample categories' wild images: pictures without an object of ``category``."""
+    return sorted(p for folder in (data / "wild").iterdir() if folder.is_dir() and folder.name != category for p in folder.glob("*.jpg"))
+
+
+def absent_auroc(own: list[float], other: list[float]) -> float:
+    """Probability that an image of the category scores above an image without it (ties half)."""
+    a, b = np.asarray(own)[:, None], np.asarray(other)[None, :]
+    return float((a > b).mean() + 0.5 * (a == b).mean())
+
+
 def shell_predict_seconds(checkpoint: Path, image: Path, out: Path) -> float:
     """Wall time of ``python -m uns_pose predict`` on one image, as a user runs it (imports included)."""
     t0 = time.perf_counter()
@@ -86,7 +98,7 @@ def main():
     parser.add_argument("--features", default="auto")
     args = parser.parse_args()
     torch.set_num_threads(2)
-    rows, timings, shell = [], {}, {}
+    rows, timings, shell, absent = [], {}, {}, {}
     for category in args.categories:
         train = PoseTrainConfig(epochs=args.epochs, network="frozen", learned=LearnedNetworkConfig(epochs=args.learned_epochs))
         config = TrainStageConfig(category=category, data=args.data, out=args.out, features=FeatureConfig(features=args.features),
@@ -130,6 +142,10 @@ def main():
             ckpt = Path(tmp) / category / "pose" / "model.pt"
             save_checkpoint(ckpt, PoseCheckpoint(learned_model, template, "learned", 0, False, train.learned.image_size, category, {}))
             shell[category] = shell_predict_seconds(ckpt, wild[0].image_path, Path(tmp) / "predictions")
+        own = [p.score for p in learned.estimate_many([read_rgb(w.image_path) for w in wild], [w.K for w in wild])]
+        strangers = [read_rgb(q) for q in other_category_images(args.data, category)]
+        other = [p.score for p in learned.estimate_many(strangers, [default_intrinsics(*im.shape[:2]) for im in strangers])]
+        absent[category] = (absent_auroc(own, other), float(np.mean(np.array(other) < min(own))), len(other))
     print("\n## Accuracy on sample_data in-the-wild images (20 per category)\n")
     print("protocol `ours`: image + intrinsics only (the model finds the object, estimates translation and scale); "
           "`paper`: ground-truth box and translation, as the official code.\n")
@@ -152,6 +168,13 @@ def main():
         for b, t in by_batch.items():
             print(f"| {c} | {label} | {b} | {t['detect']:.3f} | {t['features']:.3f} | {t['template_matching']:.3f} | {t['refine']:.3f} | "
                   f"{t['end to end']:.3f} |")
+    print("\n## Images without the object (the other categories' wild images), learned model\n")
+    print("AUROC: the probability that one of the category's images scores above one without its object; "
+          "below all: the share of object-free images that score below every image of the category.\n")
+    print("| category | object-free images | AUROC | below all |")
+    print("|---|---|---|---|")
+    for c, (auroc, below, n) in absent.items():
+        print(f"| {c} | {n} | {auroc:.2f} | {100 * below:.0f} % |")
     print("\n## `python -m uns_pose predict` on one image, from the shell (learned model; imports, checkpoint, pose grid included)\n")
     print("| category | seconds |")
     print("|---|---|")
