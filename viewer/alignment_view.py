@@ -22,6 +22,7 @@ from viewer.state import (
     color_legend,
     current_gt_error,
     mark_failed,
+    plausibility_warning,
     rerun,
     select,
     slider_to_tau,
@@ -29,11 +30,15 @@ from viewer.state import (
     tau_to_slider,
     use_as_reference,
     vertex_colors,
+    weight_legend,
 )
 
 SIDE_OFFSET = 1.3
 """Side-by-side copies sit this many reference diameters left and right of the overlay."""
 CAMERAS_PER_VIDEO = 6
+SCENE_LEGEND = ("**In the scene**: centre, the source aligned onto the reference; left, the reference alone; right, the aligned "
+                "source alone (each labelled). Blue frustums: the reference video's cameras; orange: the source's. Red lines: "
+                "the heaviest appearance correspondences.")
 
 
 @dataclass
@@ -47,6 +52,12 @@ class AlignmentPanel:
     seed: viser.GuiSliderHandle
     colors: viser.GuiDropdownHandle
     cameras: viser.GuiCheckboxHandle
+    lines: viser.GuiCheckboxHandle
+    legend: viser.GuiMarkdownHandle
+    """What the colours mean now ("uniform weights" at tau = inf)."""
+    colour_bar: viser.GuiImageHandle
+    warning: viser.GuiMarkdownHandle
+    """A flag on implausible transforms (degenerate scale), empty otherwise."""
     loss: viser.GuiMarkdownHandle
     use_as_reference: viser.GuiButtonHandle
     mark_failed: viser.GuiButtonHandle
@@ -103,50 +114,74 @@ def draw_alignment(server: viser.ViserServer, state: AppState, panel: AlignmentP
     d = panel.view.diameter
     offset = SIDE_OFFSET * d * panel.view.right
     show_cameras = panel.cameras.value
+    weights_vary = state.color_mode != "feature PCA" and not np.isinf(state.tau)
     with server.atomic():
+        panel.legend.content = weight_legend(state)
+        panel.colour_bar.visible = weights_vary
+        server.scene.add_label("/alignment/labels/reference", f"reference: {state.reference}", position=ref.vertices.mean(0) - offset
+                               + 0.6 * d * panel.view.up)
         server.scene.add_mesh_trimesh("/alignment/overlay/reference", _mesh(ref.vertices, ref.faces, ref_colors))
         server.scene.add_mesh_trimesh("/alignment/side/reference", _mesh(ref.vertices, ref.faces, ref_colors), position=-offset)
         _draw_cameras(server, state, panel, state.reference, "reference", (60, 60, 200), 0.08 * d, show_cameras)
         if result is None:
-            for path in ("/alignment/overlay/source", "/alignment/side/source", "/alignment/correspondences",
+            for path in ("/alignment/overlay/source", "/alignment/side/source", "/alignment/correspondences", "/alignment/labels/source",
                          *(f"/alignment/cameras/source/{i}" for i in range(CAMERAS_PER_VIDEO))):
                 server.scene.remove_by_name(path)
             panel.frustums = {key: shown for key, shown in panel.frustums.items() if key[0] != "source"}
             panel.loss.content = f"**{state.selected}** is the reference."
+            panel.warning.content = ""
             return
         src = state.meshes[state.selected]
         moved = aligned_source(state)
         server.scene.add_mesh_trimesh("/alignment/overlay/source", _mesh(moved, src.faces, src_colors))
         server.scene.add_mesh_trimesh("/alignment/side/source", _mesh(moved, src.faces, src_colors), position=offset)
-        server.scene.add_line_segments("/alignment/correspondences", strongest_correspondences(state), colors=(255, 80, 80),
-                                       thickness=2, thickness_units="screen")
+        server.scene.add_label("/alignment/labels/source", f"source: {state.selected}", position=moved.mean(0) + offset
+                               + 0.6 * d * panel.view.up)
+        if panel.lines.value:
+            server.scene.add_line_segments("/alignment/correspondences", strongest_correspondences(state), colors=(255, 30, 30),
+                                           thickness=4, thickness_units="screen")
+        else:
+            server.scene.remove_by_name("/alignment/correspondences")
         _draw_cameras(server, state, panel, state.selected, "source", (200, 120, 40), 0.08 * d, show_cameras)
         gt = current_gt_error(state)
         panel.loss.content = (
             f"**{state.selected}** -> {state.reference}  \nloss {result.loss:.4f} (alpha {state.alpha:g}, tau {state.tau:g}, "
-            f"{len(result.losses)} hypotheses, seed {state.seed}, winner: {result.origin})  \n"
+            f"{state.num_hypotheses} RANSAC + {len(result.losses) - state.num_hypotheses} geometric hypotheses, seed {state.seed}, "
+            f"winner: {result.origin})  \n"
             f"failure score {state.failure_score[state.selected]:.1f} deg"
             + ("" if gt is None else f" | GT error of this transform {gt:.1f} deg")
         )
+        panel.warning.content = plausibility_warning(state) or ""
 
 
 def build_alignment_panel(server: viser.ViserServer, state: AppState, view: InitialView, submit, on_export) -> AlignmentPanel:
     """The panel's controls; ``submit(channel, job)`` runs ``job`` on the worker (latest wins per channel)."""
-    server.gui.add_markdown(video_table(state))
     video = server.gui.add_dropdown("Video (worst first)", state.order, initial_value=state.selected)
-    alpha = server.gui.add_slider("alpha", 0.0, 1.0, 0.05, state.alpha)
-    tau = server.gui.add_slider(f"log10 tau ({TAU_SLIDER_UNIFORM:g} = uniform)", -3.0, TAU_SLIDER_UNIFORM, 0.1, tau_to_slider(state.tau))
-    hyps = server.gui.add_slider("hypotheses", 50, 2000, 50, state.num_hypotheses)
-    seed = server.gui.add_slider("seed", 0, 20, 1, state.seed)
-    colors = server.gui.add_dropdown("Vertex colours", COLOR_MODES, initial_value=state.color_mode)
-    legend = server.gui.add_image(color_legend(), label="weight: 1e-3 (blue) - 1 (green) - 1e3 (yellow); 1 = average")
-    cameras = server.gui.add_checkbox("Camera frustums", True)
     loss = server.gui.add_markdown("")
-    as_ref = server.gui.add_button("Use as reference")
-    failed = server.gui.add_button("Mark failed")
-    export = server.gui.add_button("Export rerun recording + meshes + JSON")
-    notice = server.gui.add_markdown("")
-    panel = AlignmentPanel(video, alpha, tau, hyps, seed, colors, cameras, loss, as_ref, failed, export, notice, view)
+    warning = server.gui.add_markdown("")
+    with server.gui.add_folder("Actions"):
+        as_ref = server.gui.add_button("Use as reference")
+        failed = server.gui.add_button("Mark failed")
+        export = server.gui.add_button("Export rerun recording + meshes + JSON")
+        notice = server.gui.add_markdown("")
+    with server.gui.add_folder("Loss and RANSAC"):
+        alpha = server.gui.add_slider("alpha", 0.0, 1.0, 0.05, state.alpha)
+        tau = server.gui.add_slider(f"log10 tau ({TAU_SLIDER_UNIFORM:g} = uniform)", -3.0, TAU_SLIDER_UNIFORM, 0.1,
+                                    tau_to_slider(state.tau))
+        hyps = server.gui.add_slider("hypotheses", 50, 2000, 50, state.num_hypotheses,
+                                     hint="RANSAC samples; the geometric seeds (--align.geometric-hypotheses) come on top")
+        seed = server.gui.add_slider("seed", 0, 20, 1, state.seed)
+    with server.gui.add_folder("Display"):
+        server.gui.add_markdown(SCENE_LEGEND)
+        colors = server.gui.add_dropdown("Vertex colours", COLOR_MODES, initial_value=state.color_mode)
+        legend = server.gui.add_markdown("")
+        colour_bar = server.gui.add_image(color_legend(), label="weight: 1e-3 (blue) - 1 (green) - 1e3 (yellow); 1 = average")
+        cameras = server.gui.add_checkbox("Camera frustums", True)
+        lines = server.gui.add_checkbox("Correspondences", True, hint="the 40 heaviest appearance correspondences, red")
+    with server.gui.add_folder("Videos", expand_by_default=False):
+        server.gui.add_markdown(video_table(state))
+    panel = AlignmentPanel(video, alpha, tau, hyps, seed, colors, cameras, lines, legend, colour_bar, warning, loss, as_ref, failed, export,
+                           notice, view)
 
     def redraw() -> None:
         draw_alignment(server, state, panel)
@@ -167,12 +202,13 @@ def build_alignment_panel(server: viser.ViserServer, state: AppState, view: Init
     @colors.on_update
     def _(_event) -> None:
         state.color_mode = colors.value
-        legend.visible = colors.value != "feature PCA"
         submit("alignment", redraw)
 
-    @cameras.on_update
-    def _(_event) -> None:
-        submit("alignment", redraw)
+    for toggle in (cameras, lines):
+
+        @toggle.on_update
+        def _(_event) -> None:
+            submit("alignment", redraw)
 
     @as_ref.on_click
     def _(_event) -> None:

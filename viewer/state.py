@@ -196,6 +196,37 @@ def aligned_source(state: AppState) -> np.ndarray | None:
     return transform_points(state.result.reference_from_source, state.meshes[state.selected].vertices)
 
 
+PLAUSIBLE_SIZE = (0.5, 2.0)
+"""An aligned source whose diameter is outside this range of the reference's is flagged: the
+videos show objects of one category, so a 20x shrink is a degenerate solution, not a small car."""
+
+
+def size_ratio(state: AppState) -> float | None:
+    """Diameter of the aligned source / the reference's (None for the reference itself)."""
+    moved = aligned_source(state)
+    if moved is None:
+        return None
+    return diameter(moved) / max(diameter(state.meshes[state.reference].vertices), 1e-12)
+
+
+def plausibility_warning(state: AppState) -> str | None:
+    """A one-line warning when the current transform is implausible (degenerate scale), else None."""
+    ratio = size_ratio(state)
+    if ratio is None or PLAUSIBLE_SIZE[0] <= ratio <= PLAUSIBLE_SIZE[1]:
+        return None
+    return (f"warning: the aligned source is {ratio:.2g}x the reference's size — a degenerate scale, so this transform is not "
+            "plausible (try other alpha / tau, or mark the video failed)")
+
+
+def weight_legend(state: AppState) -> str:
+    """What the vertex colours mean now (the colour bar is shown only when weights vary)."""
+    if state.color_mode == "feature PCA":
+        return "colours: a PCA of the vertex features fitted on both meshes (similar colour = similar features)"
+    if math.isinf(state.tau):
+        return "uniform weights (tau = inf): every vertex weighs 1, so both meshes have one colour"
+    return f"colours: the {state.color_mode} of each vertex, log scale: 1e-3 blue, 1 (average) green, 1e3 yellow"
+
+
 def strongest_correspondences(state: AppState, k: int = 40) -> np.ndarray:
     """(k, 2, 3) segments from the aligned source to the reference for the k heaviest correspondences."""
     result = state.result

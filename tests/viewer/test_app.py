@@ -123,3 +123,27 @@ def test_a_damaged_pose_model_is_a_cache_miss(viewer_args, capsys):
     out = capsys.readouterr().out
     assert f"notice: cache {path} does not load" in out and "recomputing it" in out
     assert pose_state.checkpoint.category == "car" and load_checkpoint(path).category == "car"  # trained and saved again
+
+
+def test_the_page_explains_its_colours_hypotheses_and_implausible_transforms(served):
+    from dataclasses import replace as with_changes
+
+    import numpy as np
+
+    from viewer.state import plausibility_warning
+
+    _, app, state, _, _ = served
+    app.alignment.video.value = state.order[0]
+    assert wait_for(lambda: f"**{state.order[0]}** ->" in app.alignment.loss.content)
+    assert f"{state.num_hypotheses} RANSAC + " in app.alignment.loss.content and "geometric hypotheses" in app.alignment.loss.content
+    app.alignment.tau.value = 3.0  # the slider's end: tau = inf
+    assert wait_for(lambda: app.alignment.legend.content.startswith("uniform weights (tau = inf)"))
+    assert not app.alignment.colour_bar.visible
+    app.alignment.tau.value = 0.0
+    assert wait_for(lambda: "log scale" in app.alignment.legend.content and app.alignment.colour_bar.visible)
+    assert app.worker.wait_idle(300)
+    with state.lock:
+        assert plausibility_warning(state) is None or "degenerate" in plausibility_warning(state)
+        shrink = np.diag([0.05, 0.05, 0.05, 1.0])
+        state.result = with_changes(state.result, reference_from_source=shrink @ state.result.reference_from_source)
+        assert "0.05x the reference's size" in plausibility_warning(state)

@@ -124,7 +124,7 @@ def test_slider_flood_two_tabs_and_a_disconnect(served, browser):
     assert app.worker.wait_idle(300) and state.num_hypotheses == 2000
     third = open_page(browser, url)
     set_slider(third, "seed", 5)
-    assert wait_for(lambda: state.seed == 5 and third.get_by_text("2024 hypotheses", exact=False).count() > 0)
+    assert wait_for(lambda: state.seed == 5 and third.get_by_text("2000 RANSAC + 24 geometric hypotheses", exact=False).count() > 0)
     first.close()
     third.close()
 
@@ -186,3 +186,16 @@ def test_a_minute_of_random_edits_from_two_tabs_keeps_memory_flat(served, browse
     assert wait_for(lambda: state.seed == 9)
     first.close()
     second.close()
+
+
+def test_the_scene_legend_and_the_export_notice_are_in_view_at_1400_by_900(served, browser):
+    _, _, _, _, url = served
+    page = open_page(browser, url)
+    page.set_viewport_size({"width": 1400, "height": 900})
+    page.get_by_text("Blue frustums: the reference video's cameras", exact=False).first.wait_for(timeout=120_000)
+    page.get_by_role("button", name="Export rerun recording + meshes + JSON").click()
+    notice = page.get_by_text("wrote", exact=False).first
+    notice.wait_for(timeout=300_000)
+    box = notice.bounding_box()
+    assert box is not None and box["y"] + box["height"] <= 900, box  # visible without scrolling
+    page.close()
