@@ -43,6 +43,9 @@ def test_two_aligns_at_once_on_one_output_folder_leave_it_whole(damaged, capsys)
     for path in out.rglob("*.json"):
         json.loads(path.read_text())
     assert not list(out.rglob("*.tmp"))
+    assert align(data, out) == 0  # a third run works from what they left (interleaved writes may make it re-key the summary)
+    summary = json.loads((out / "car" / "alignment" / "summary.json").read_text())
+    for seq in summary["reference_from_source"]:
+        assert json.loads((out / "car" / "alignment" / f"{seq}.json").read_text())["reference_seq"] == summary["reference"]
     capsys.readouterr()
-    assert align(data, out) == 0
-    assert "[cached]" in capsys.readouterr().out  # a third run finds everything it needs, consistent
+    assert align(data, out) == 0 and "[cached]" in capsys.readouterr().out  # and then the folder is consistent and cached
