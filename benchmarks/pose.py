@@ -134,6 +134,9 @@ def main():
             for protocol in ("ours", "paper"):
                 report, errors, scores = evaluate_wild(fn, wild, ref_label, template.center, protocol)
                 rows.append((category, name, protocol, report, inp, seconds, failure_auroc(scores, errors)))
+                # As it goes, so a long run stopped half-way still says what it measured.
+                print(f"[{category}] {name}, {protocol}: Acc30 {report.acc30:.1f}, Acc15 {report.acc15:.1f}, median {report.median:.1f}, "
+                      f"train {seconds:.0f} s", file=sys.stderr, flush=True)
         images = [read_rgb(w.image_path) for w in wild[:8]]
         Ks = [w.K for w in wild[:8]]
         for label, est in (("learned", learned), ("frozen + head", estimator)):
