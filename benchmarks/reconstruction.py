@@ -22,7 +22,7 @@ from uns_pose.geometry.cameras import ndc_to_opencv
 from uns_pose.geometry.rasterizer import rasterize
 from uns_pose.reconstruct.config import ReconstructConfig
 from uns_pose.reconstruct.mesh import reconstruct_mesh
-from uns_pose.reconstruct.prepare import check_frames
+from uns_pose.reconstruct.prepare import damaged_frames
 from uns_pose.reconstruct.sfm import SfmConfig, run_sfm
 
 REPO = Path(__file__).resolve().parents[1]
@@ -47,7 +47,7 @@ def silhouette_iou(vertices, faces, video, masks) -> float:
 def time_video(video, filter_config, reconstruct_config) -> dict:
     t = {}
     t0 = time.perf_counter()
-    check_frames(video)
+    damaged_frames(video)
     t["check frames"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     masks = [video.mask(i) for i in range(len(video))]
