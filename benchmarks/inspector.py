@@ -1,4 +1,4 @@
-"""Inspector benchmark: launch times (first launch runs prepare -> align -> train; warm launch
+"""Inspector benchmark: launch times (first launch runs prepare -> align, serves the page and trains the pose model behind it; warm launch
 loads the caches) and what a user waits for in the page, measured in headless Chromium.
 
     python benchmarks/inspector.py [--category car] [--data sample_data] [--out /tmp/uns_pose_viewer_bench] [--repeats 20]
@@ -46,6 +46,14 @@ def launch(args, port: int) -> tuple[subprocess.Popen, float, str]:
     raise SystemExit(f"viewer exited without serving:\n{''.join(lines)}")
 
 
+def wait_for_line(proc: subprocess.Popen, text: str) -> None:
+    """Read the viewer's output until a line contains ``text`` (the background training's end)."""
+    for line in proc.stdout:
+        if text in line:
+            return
+    raise SystemExit(f"viewer exited before printing {text!r}")
+
+
 def wait_text(page, text: str, timeout: float = 120.0) -> float:
     t0 = time.perf_counter()
     page.get_by_text(text, exact=False).first.wait_for(timeout=timeout * 1000)
@@ -78,13 +86,20 @@ def main() -> None:
     if not args.keep_out and args.out.exists():
         shutil.rmtree(args.out)
 
-    proc, first, _ = launch(args, free_port())
+    t0 = time.perf_counter()
+    proc, first, out = launch(args, free_port())
+    trained = None
+    if "training the" in out:  # the pose model trains behind the served page: wait for it
+        wait_for_line(proc, "trained the")
+        trained = time.perf_counter() - t0
     proc.kill()
     proc.wait()
     port = free_port()
     proc, warm, _ = launch(args, port)
     print("| launch | seconds to the URL |\n|---|---|")
-    print(f"| first ({'cached' if args.keep_out else 'empty OUT: prepare, align, train'}) | {first:.1f} |")
+    print(f"| first ({'cached' if args.keep_out else 'empty OUT: prepare, align'}) | {first:.1f} |")
+    if trained is not None:
+        print(f"| first, until the pose model trained behind the page was saved | {trained:.1f} |")
     print(f"| warm (caches) | {warm:.1f} |\n")
     summary = json.loads(CategoryLayout(args.out, args.category).alignment_summary.read_text())
     sequences, reference = sorted(summary["failure_score"]), summary["reference"]
