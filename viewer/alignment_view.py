@@ -31,6 +31,7 @@ from viewer.state import (
     use_as_reference,
     vertex_colors,
     weight_legend,
+    weights_vary,
 )
 
 SIDE_OFFSET = 1.3
@@ -114,10 +115,9 @@ def draw_alignment(server: viser.ViserServer, state: AppState, panel: AlignmentP
     d = panel.view.diameter
     offset = SIDE_OFFSET * d * panel.view.right
     show_cameras = panel.cameras.value
-    weights_vary = state.color_mode != "feature PCA" and not np.isinf(state.tau)
     with server.atomic():
         panel.legend.content = weight_legend(state)
-        panel.colour_bar.visible = weights_vary
+        panel.colour_bar.visible = weights_vary(state)
         server.scene.add_label("/alignment/labels/reference", f"reference: {state.reference}", position=ref.vertices.mean(0) - offset
                                + 0.6 * d * panel.view.up)
         server.scene.add_mesh_trimesh("/alignment/overlay/reference", _mesh(ref.vertices, ref.faces, ref_colors))

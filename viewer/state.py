@@ -20,7 +20,7 @@ from uns_pose.errors import UnsPoseError
 from uns_pose.eval.alignment import alignment_errors
 from uns_pose.features.pca import pca_colors
 from uns_pose.geometry.cameras import camera_centers
-from uns_pose.geometry.transforms import camera_up, diameter, rigid_part, transform_points
+from uns_pose.geometry.transforms import camera_up, diameter, rigid_part, similarity_scale, transform_points
 from uns_pose.layout import CategoryLayout
 
 COLOR_MODES = ("appearance weight", "geometric weight", "feature PCA")
@@ -203,10 +203,10 @@ videos show objects of one category, so a 20x shrink is a degenerate solution, n
 
 def size_ratio(state: AppState) -> float | None:
     """Diameter of the aligned source / the reference's (None for the reference itself)."""
-    moved = aligned_source(state)
-    if moved is None:
+    if state.result is None:
         return None
-    return diameter(moved) / max(diameter(state.meshes[state.reference].vertices), 1e-12)
+    source, reference = state.meshes[state.selected].vertices, state.meshes[state.reference].vertices
+    return similarity_scale(state.result.reference_from_source) * diameter(source) / max(diameter(reference), 1e-12)
 
 
 def plausibility_warning(state: AppState) -> str | None:
@@ -218,11 +218,16 @@ def plausibility_warning(state: AppState) -> str | None:
             "plausible (try other alpha / tau, or mark the video failed)")
 
 
+def weights_vary(state: AppState) -> bool:
+    """Whether the colours show weights that differ between vertices (the colour bar applies)."""
+    return state.color_mode != "feature PCA" and not math.isinf(state.tau)
+
+
 def weight_legend(state: AppState) -> str:
-    """What the vertex colours mean now (the colour bar is shown only when weights vary)."""
+    """What the vertex colours mean now (the colour bar is shown only when :func:`weights_vary`)."""
     if state.color_mode == "feature PCA":
         return "colours: a PCA of the vertex features fitted on both meshes (similar colour = similar features)"
-    if math.isinf(state.tau):
+    if not weights_vary(state):
         return "uniform weights (tau = inf): every vertex weighs 1, so both meshes have one colour"
     return f"colours: the {state.color_mode} of each vertex, log scale: 1e-3 blue, 1 (average) green, 1e3 yellow"
 

@@ -214,9 +214,14 @@ class DiskPairCache:
     def __init__(self, layout: CategoryLayout, config: AlignConfig, backbone: str):
         self.layout = layout
         self.settings = config_key(replace(config, alpha=0.0, tau=0.0), backbone)  # (alpha, tau) index the results instead
+        self._keys: dict = {}
 
     def _key(self, source: str, reference: str) -> str:
-        return config_key(self.settings, file_stamp(self.layout.neural_mesh(source)), file_stamp(self.layout.neural_mesh(reference)))
+        """The pair's key, from the neural meshes as they were when first asked (one stat per file and run)."""
+        if (source, reference) not in self._keys:
+            stamps = file_stamp(self.layout.neural_mesh(source)), file_stamp(self.layout.neural_mesh(reference))
+            self._keys[(source, reference)] = config_key(self.settings, *stamps)
+        return self._keys[(source, reference)]
 
     @staticmethod
     def _variant(alpha: float, tau: float) -> str:

@@ -15,7 +15,7 @@ from uns_pose.pose.config import PoseTrainConfig
 from uns_pose.pose.data import TrainingFrames
 from uns_pose.pose.model import Bottleneck, ImageStem
 from uns_pose.pose.network import DenseFeatureNet
-from uns_pose.pose.train import cosine_schedule, make_batch
+from uns_pose.pose.train import augmented_batch, cosine_schedule, make_batch, set_lr
 
 
 class RotationRegressor(nn.Module):
@@ -75,8 +75,6 @@ class LearnedRotationRegressor(nn.Module):
 def train_learned_regressor(frames, config: PoseTrainConfig = PoseTrainConfig(), *, progress: bool = True) -> LearnedRotationRegressor:
     """The regression twin of :func:`uns_pose.pose.train.train_learned_model`: the same augmented
     context frames (:class:`uns_pose.pose.augment.ContextFrames`), schedule and epochs."""
-    from uns_pose.pose.augment import augment
-
     learned = config.learned
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
@@ -90,12 +88,10 @@ def train_learned_regressor(frames, config: PoseTrainConfig = PoseTrainConfig(),
         model.train()
         order = rng.permutation(n)
         for i in range(0, n, learned.batch_size):
-            samples = [augment(frames, int(j), learned.image_size, rng, learned.augment) for j in order[i : i + learned.batch_size]]
-            images = torch.from_numpy(np.stack([s.image for s in samples])).permute(0, 3, 1, 2).float() / 255.0
-            targets = torch.tensor(rotation_of(np.stack([s.camera_from_canonical for s in samples])), dtype=torch.float32)
-            for group in opt.param_groups:
-                group["lr"] = learned.lr * cosine_schedule(step, total, warmup)
-            loss = F.mse_loss(model(images), targets)
+            batch = augmented_batch(frames, order[i : i + learned.batch_size], rng, learned)
+            targets = torch.tensor(rotation_of(batch.camera_from_canonical.double().numpy()), dtype=torch.float32)
+            set_lr(opt, learned.lr * cosine_schedule(step, total, warmup))
+            loss = F.mse_loss(model(batch.images), targets)
             opt.zero_grad()
             loss.backward()
             opt.step()

@@ -182,9 +182,7 @@ def predict_images(
             except UnsPoseError as exc:
                 results[path] = {"image": str(path), "error": str(exc)}
         Ks = [default_intrinsics(*image.shape[:2]) if K is None else K for _, image in readable]
-        predictions = dict(zip([p for p, _ in readable], estimator.estimate_many([im for _, im in readable], Ks)))
-        for path, image in readable:
-            prediction = predictions[path]
+        for (path, image), prediction in zip(readable, estimator.estimate_many([im for _, im in readable], Ks)):
             record = {
                 "image": str(path),
                 "R": prediction.camera_from_object[:3, :3],

@@ -72,9 +72,9 @@ class TeeLogger:
 
 @dataclass
 class Batch:
-    features: torch.Tensor  # (B, D, g, g)
+    features: torch.Tensor | None  # (B, D, g, g); None for the learned network
     images: torch.Tensor  # (B, 3, S, S) in [0, 1]
-    masks: torch.Tensor  # (B, 1, S, S) in [0, 1]
+    masks: torch.Tensor  # (B, 1, S, S) in [0, 1]; (B, S, S) from augmented_batch
     camera_from_canonical: torch.Tensor  # (B, 4, 4)
     K: torch.Tensor  # (B, 3, 3) at S px, zoom included
 
@@ -120,13 +120,13 @@ def train_pose_model(frames: TrainingFrames, template: Template, backbone_dim: i
     queue = torch.zeros(0, model.head.out_dim)
     size = frames.images.shape[2]
     n = len(frames.K)
-    total = -(-n // config.batch_size) * config.epochs
-    first, step, done, queue = restore_training(resume, model, optimizer, rng, queue)
+    per_epoch = -(-n // config.batch_size)
+    first, step, queue = restore_training(resume, model, optimizer, rng, queue)
     logger.template(step, template.vertices, template.faces, model.normalized_memory()[0].numpy())
     for epoch in range(first, config.epochs):
         model.train()
         bar = _epoch_batches(rng, n, config.batch_size, epoch, config.epochs, progress)
-        for index in bar:
+        for i, index in enumerate(bar):
             batch = make_batch(frames, index, rng, config)
             out = model(batch.features, batch.images if use_stem else None)  # (B, C, G, G)
             terms = pixel_targets(out, batch.camera_from_canonical, batch.K, batch.masks[:, 0], verts, faces, size,
@@ -135,34 +135,32 @@ def train_pose_model(frames: TrainingFrames, template: Template, backbone_dim: i
                 _log_sample(logger, model, step, (batch.images[0].permute(1, 2, 0).numpy() * 255).astype(np.uint8), terms, size, out)
             queue, stepped = _contrastive_step(model, optimizer, terms, neighbours, queue, config, logger, step, bar)
             step += stepped
-            done += 1
-            logger.progress(done, total, epoch + 1, config.epochs)
+            logger.progress(epoch * per_epoch + i + 1, per_epoch * config.epochs, epoch + 1, config.epochs)
         _end_epoch(model, template, logger, step, epoch, on_epoch)
         if save_state is not None:
-            save_state(training_state(epoch + 1, step, done, model, optimizer, rng, queue))
+            save_state(training_state(epoch + 1, step, model, optimizer, rng, queue))
     return model.eval()
 
 
-def training_state(epoch: int, step: int, done: int, model: NeuralMeshPoseModel, optimizer, rng: np.random.Generator,
-                   queue: torch.Tensor) -> dict:
+def training_state(epoch: int, step: int, model: NeuralMeshPoseModel, optimizer, rng: np.random.Generator, queue: torch.Tensor) -> dict:
     """Everything a run needs to go on after ``epoch`` epochs as if it had never stopped: weights
     and memories, optimiser moments, both random generators, the clutter queue, the counters
     (tensors, numbers and strings only, for ``weights_only`` loading)."""
-    return {"epoch": epoch, "step": step, "done": done, "model": model.state_dict(), "optimizer": optimizer.state_dict(),
+    return {"epoch": epoch, "step": step, "model": model.state_dict(), "optimizer": optimizer.state_dict(),
             "numpy_rng": json.dumps(rng.bit_generator.state), "torch_rng": torch.get_rng_state(), "queue": queue.clone()}
 
 
 def restore_training(state: dict | None, model: NeuralMeshPoseModel, optimizer, rng: np.random.Generator,
-                     queue: torch.Tensor) -> tuple[int, int, int, torch.Tensor]:
-    """Load a :func:`training_state` into the run's objects; returns (first epoch, step, batches
-    done, queue), or the start (0, 0, 0, ``queue``) when ``state`` is None."""
+                     queue: torch.Tensor) -> tuple[int, int, torch.Tensor]:
+    """Load a :func:`training_state` into the run's objects; returns (first epoch, optimiser steps,
+    queue), or the start (0, 0, ``queue``) when ``state`` is None."""
     if state is None:
-        return 0, 0, 0, queue
+        return 0, 0, queue
     model.load_state_dict(state["model"])
     optimizer.load_state_dict(state["optimizer"])
     rng.bit_generator.state = json.loads(state["numpy_rng"])
     torch.set_rng_state(state["torch_rng"])
-    return int(state["epoch"]), int(state["step"]), int(state["done"]), state["queue"]
+    return int(state["epoch"]), int(state["step"]), state["queue"]
 
 
 def _epoch_batches(rng: np.random.Generator, n: int, batch_size: int, epoch: int, epochs: int, progress: bool):
@@ -243,6 +241,23 @@ def pixel_targets(out: torch.Tensor, camera_from_canonical: torch.Tensor, K: tor
     return pix, targets, coords, clutter
 
 
+def augmented_batch(frames, index: np.ndarray, rng: np.random.Generator, learned) -> Batch:
+    """Frames ``index`` of :class:`uns_pose.pose.augment.ContextFrames` as freshly augmented training
+    images at ``learned.image_size`` (``masks`` (B, S, S): the unoccluded object; no backbone features)."""
+    from uns_pose.pose.augment import augment
+
+    samples = [augment(frames, int(i), learned.image_size, rng, learned.augment) for i in index]
+    images = torch.from_numpy(np.stack([s.image for s in samples])).permute(0, 3, 1, 2).float() / 255.0
+    return Batch(None, images, torch.from_numpy(np.stack([s.visible for s in samples])),
+                 torch.tensor(np.stack([s.camera_from_canonical for s in samples]), dtype=torch.float32),
+                 torch.tensor(np.stack([s.K for s in samples]), dtype=torch.float32))
+
+
+def set_lr(optimizer, lr: float) -> None:
+    for group in optimizer.param_groups:
+        group["lr"] = lr
+
+
 def cosine_schedule(step: int, total: int, warmup: int, floor: float = 0.05) -> float:
     """Learning-rate factor: linear warm-up over ``warmup`` steps, then cosine decay to ``floor``."""
     if step < warmup:
@@ -257,8 +272,6 @@ def train_learned_model(frames, template: Template, config: PoseTrainConfig = Po
     """Train the dense feature network end to end, with the vertex and background memories, on
     augmented context frames (:class:`uns_pose.pose.augment.ContextFrames`); ``resume`` and
     ``save_state`` as in :func:`train_pose_model`."""
-    from uns_pose.pose.augment import augment
-
     learned = config.learned
     logger = logger or NullLogger()
     torch.manual_seed(config.seed)
@@ -272,28 +285,23 @@ def train_learned_model(frames, template: Template, config: PoseTrainConfig = Po
     size, n = learned.image_size, len(frames)
     per_epoch = -(-n // learned.batch_size)
     total, warmup = per_epoch * learned.epochs, max(1, int(per_epoch * learned.warmup_epochs))
-    first, step, done, queue = restore_training(resume, model, optimizer, rng, queue)
+    first, step, queue = restore_training(resume, model, optimizer, rng, queue)
     logger.template(step, template.vertices, template.faces, model.normalized_memory()[0].numpy())
     for epoch in range(first, learned.epochs):
         model.train()
         bar = _epoch_batches(rng, n, learned.batch_size, epoch, learned.epochs, progress)
-        for index in bar:
-            samples = [augment(frames, int(i), size, rng, learned.augment) for i in index]
-            images = torch.from_numpy(np.stack([s.image for s in samples])).permute(0, 3, 1, 2).float() / 255.0
-            visible = torch.from_numpy(np.stack([s.visible for s in samples]))
-            cams = torch.tensor(np.stack([s.camera_from_canonical for s in samples]), dtype=torch.float32)
-            Ks = torch.tensor(np.stack([s.K for s in samples]), dtype=torch.float32)
-            for group in optimizer.param_groups:
-                group["lr"] = learned.lr * cosine_schedule(step, total, warmup)
-            out = model(None, images)
-            terms = pixel_targets(out, cams, Ks, visible, verts, faces, size, config.background_pixels, on_object_only=True)
+        for i, index in enumerate(bar):
+            batch = augmented_batch(frames, index, rng, learned)
+            set_lr(optimizer, learned.lr * cosine_schedule(step, total, warmup))
+            out = model(None, batch.images)
+            terms = pixel_targets(out, batch.camera_from_canonical, batch.K, batch.masks, verts, faces, size, config.background_pixels,
+                                  on_object_only=True)
             if step % 25 == 0:
-                _log_sample(logger, model, step, samples[0].image, terms, size, out)
+                _log_sample(logger, model, step, (batch.images[0].permute(1, 2, 0).numpy() * 255).astype(np.uint8), terms, size, out)
             queue, stepped = _contrastive_step(model, optimizer, terms, neighbours, queue, config, logger, step, bar)
             step += stepped
-            done += 1
-            logger.progress(done, total, epoch + 1, learned.epochs)
+            logger.progress(epoch * per_epoch + i + 1, total, epoch + 1, learned.epochs)
         _end_epoch(model, template, logger, step, epoch, on_epoch)
         if save_state is not None:
-            save_state(training_state(epoch + 1, step, done, model, optimizer, rng, queue))
+            save_state(training_state(epoch + 1, step, model, optimizer, rng, queue))
     return model.eval()

@@ -157,31 +157,33 @@ def prepare_video(video: Video, config: PrepareConfig) -> VideoReport:
     cached = None if config.force else read_cache(meta_path, _read_record)
     if cached is not None and cached[0] == key and (not cached[1].kept or layout.mesh(video.sequence).is_file()):
         return cached[1]
+    report = _filter_and_reconstruct(video, config)
+    atomic_write_json(meta_path, {"key": key, "report": report.to_json()})
+    return report
+
+
+def _filter_and_reconstruct(video: Video, config: PrepareConfig) -> VideoReport:
+    """The verdict on one video from its readable frames, and its mesh (written) if kept."""
+    layout = config.layout
     start = time.perf_counter()
     damaged = damaged_frames(video)
     usable = len(video) - len(damaged)
     if usable < config.min_frames:
-        report = VideoReport(video.sequence, False, f"only {usable} of {len(video)} frames are readable (at least {config.min_frames} "
-                             "needed)", skipped_frames=damaged, seconds=time.perf_counter() - start)
-        atomic_write_json(meta_path, {"key": key, "report": report.to_json()})
-        return report
+        return VideoReport(video.sequence, False, f"only {usable} of {len(video)} frames are readable (at least {config.min_frames} "
+                           "needed)", skipped_frames=damaged, seconds=time.perf_counter() - start)
     video = without_frames(video, damaged)
     masks = [video.mask(i) for i in range(len(video))]
     verdict = filter_video(video, masks, config.filter)
     rules = verdict.to_json()["rules"]
     if not verdict.kept:
-        report = VideoReport(video.sequence, False, verdict.reason, rules, skipped_frames=damaged, seconds=time.perf_counter() - start)
-    else:
-        points, _ = video.point_cloud()
-        mesh = reconstruct_mesh(points, video.camera_from_world, video.K, masks, config.reconstruct, name=video.sequence)
-        write_point_cloud(layout.points_clean(video.sequence), mesh.points_clean)
-        write_mesh(layout.mesh(video.sequence), mesh.vertices, mesh.faces)
-        report = VideoReport(video.sequence, True, "kept", rules, skipped_frames=damaged, points_in=mesh.points_in,
-                             points_kept=mesh.points_kept,
-                             faces=int(len(mesh.faces)), watertight=mesh.watertight, seconds=time.perf_counter() - start,
-                             timings={k: round(v, 4) for k, v in mesh.timings.items()})
-    atomic_write_json(meta_path, {"key": key, "report": report.to_json()})
-    return report
+        return VideoReport(video.sequence, False, verdict.reason, rules, skipped_frames=damaged, seconds=time.perf_counter() - start)
+    points, _ = video.point_cloud()
+    mesh = reconstruct_mesh(points, video.camera_from_world, video.K, masks, config.reconstruct, name=video.sequence)
+    write_point_cloud(layout.points_clean(video.sequence), mesh.points_clean)
+    write_mesh(layout.mesh(video.sequence), mesh.vertices, mesh.faces)
+    return VideoReport(video.sequence, True, "kept", rules, skipped_frames=damaged, points_in=mesh.points_in, points_kept=mesh.points_kept,
+                       faces=int(len(mesh.faces)), watertight=mesh.watertight, seconds=time.perf_counter() - start,
+                       timings={k: round(v, 4) for k, v in mesh.timings.items()})
 
 
 def prepare_category(config: PrepareConfig, *, progress: bool = True) -> PrepareReport:
