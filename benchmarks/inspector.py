@@ -26,7 +26,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))  # the browser driver lives with the tests, outside the installed package
 
-from tests.browser import choose, chromium, free_port, open_page, set_slider  # noqa: E402
+from tests.browser import choose, chromium, free_port, open_page, set_slider, show_view  # noqa: E402
 from uns_pose.layout import CategoryLayout  # noqa: E402
 
 
@@ -119,7 +119,7 @@ def main() -> None:
                 choose(page, "Video (worst first)", name)
                 wait_text(page, f"{name} -> {reference}")
                 select.append(time.perf_counter() - t0)
-            page.get_by_role("tab", name="Pose").click()
+            show_view(page, "Pose")
             pose = []
             for name in images[1 : args.repeats + 1]:  # the first one is estimated at launch
                 t0 = time.perf_counter()

@@ -65,3 +65,8 @@ def choose(page, label: str, option: str) -> None:
     page.locator(f"xpath=//*[normalize-space(text())='{label}']/ancestor::*[.//input[not(@type='hidden')]][1]"
                  "//input[not(@type='hidden')]").first.click()
     page.get_by_role("option", name=option, exact=True).click()
+
+
+def show_view(page, name: str) -> None:
+    """Click the "View" switch's ``name`` button ("Alignment" or "Pose")."""
+    page.get_by_role("button", name=name, exact=True).click()

@@ -12,6 +12,7 @@ import numpy as np
 import trimesh
 import viser
 
+from viewer.notices import ClientNotices
 from viewer.state import (
     COLOR_MODES,
     TAU_SLIDER_UNIFORM,
@@ -63,7 +64,8 @@ class AlignmentPanel:
     use_as_reference: viser.GuiButtonHandle
     mark_failed: viser.GuiButtonHandle
     export: viser.GuiButtonHandle
-    notice: viser.GuiMarkdownHandle
+    notices: ClientNotices
+    """What an action did, told to the page that clicked it (a fresh page starts empty)."""
     view: InitialView
     """The page's first view (its right is where the side-by-side copies go)."""
     frustums: dict = field(default_factory=dict)
@@ -155,15 +157,15 @@ def draw_alignment(server: viser.ViserServer, state: AppState, panel: AlignmentP
 
 
 def build_alignment_panel(server: viser.ViserServer, state: AppState, view: InitialView, submit, on_export) -> AlignmentPanel:
-    """The panel's controls; ``submit(channel, job)`` runs ``job`` on the worker (latest wins per channel)."""
+    """The panel's controls; ``submit(channel, job)`` runs ``job`` on the worker (latest wins per channel);
+    ``on_export()`` writes the exports and returns the line to show the page that asked."""
     video = server.gui.add_dropdown("Video (worst first)", state.order, initial_value=state.selected)
     loss = server.gui.add_markdown("")
     warning = server.gui.add_markdown("")
-    with server.gui.add_folder("Actions"):
+    with server.gui.add_folder("Actions") as actions:
         as_ref = server.gui.add_button("Use as reference")
         failed = server.gui.add_button("Mark failed")
         export = server.gui.add_button("Export rerun recording + meshes + JSON")
-        notice = server.gui.add_markdown("")
     with server.gui.add_folder("Loss and RANSAC"):
         alpha = server.gui.add_slider("alpha", 0.0, 1.0, 0.05, state.alpha)
         tau = server.gui.add_slider(f"log10 tau ({TAU_SLIDER_UNIFORM:g} = uniform)", -3.0, TAU_SLIDER_UNIFORM, 0.1,
@@ -181,7 +183,7 @@ def build_alignment_panel(server: viser.ViserServer, state: AppState, view: Init
     with server.gui.add_folder("Videos", expand_by_default=False):
         server.gui.add_markdown(video_table(state))
     panel = AlignmentPanel(video, alpha, tau, hyps, seed, colors, cameras, lines, legend, colour_bar, warning, loss, as_ref, failed, export,
-                           notice, view)
+                           ClientNotices(server, actions), view)
 
     def redraw() -> None:
         draw_alignment(server, state, panel)
@@ -211,18 +213,19 @@ def build_alignment_panel(server: viser.ViserServer, state: AppState, view: Init
             submit("alignment", redraw)
 
     @as_ref.on_click
-    def _(_event) -> None:
+    def _(event) -> None:
         use_as_reference(state, state.selected)
-        notice.content = f"saved: {state.selected} is the reference from the next `align` / launch (overrides.json)"
+        panel.notices.show(event.client_id, f"saved: {state.selected} is the reference from the next `align` / launch (overrides.json)")
 
     @failed.on_click
-    def _(_event) -> None:
+    def _(event) -> None:
         mark_failed(state, state.selected)
-        notice.content = f"saved: {state.selected} is left out from the next `align` / launch (overrides.json)"
+        panel.notices.show(event.client_id, f"saved: {state.selected} is left out from the next `align` / launch (overrides.json)")
 
     @export.on_click
-    def _(_event) -> None:
-        submit("export", on_export)
+    def _(event) -> None:
+        client_id = event.client_id
+        submit(f"export {client_id}", lambda: panel.notices.show(client_id, on_export()))
 
     redraw()
     return panel

@@ -1,6 +1,7 @@
-"""The viser inspector: an alignment tab and a pose tab over one 3D scene, with every computation
-on one worker thread where, per channel, only the newest request waits (50 slider events a second
-collapse into a few reruns and the page never blocks)."""
+"""The viser inspector: an alignment view and a pose view, each with its own controls and its own 3D
+scene (the "View" buttons switch both together), with every computation on one worker thread where,
+per channel, only the newest request waits (50 slider events a second collapse into a few reruns
+and the page never blocks)."""
 
 from __future__ import annotations
 
@@ -18,7 +19,8 @@ from viewer.pose_view import PosePanel, build_pose_panel
 from viewer.state import AppState, initial_view
 from viewer.training import BackgroundTraining
 
-SCENES = ("alignment", "pose")
+VIEWS = ("Alignment", "Pose")
+"""The page's views; each has a control folder and a scene root (``/alignment``, ``/pose``)."""
 
 
 class LatestWins:
@@ -65,72 +67,80 @@ class LatestWins:
 
 @dataclass
 class Inspector:
-    """The page's handles: the scene switch, the error line, both panels, the worker."""
+    """The page's handles: the view switch, the error line, both panels, the worker."""
 
-    scene: viser.GuiDropdownHandle
+    view: viser.GuiButtonGroupHandle
+    """"Alignment" | "Pose": which controls and which 3D scene the page shows (one switch for both)."""
     status: viser.GuiMarkdownHandle
     alignment: AlignmentPanel
     pose: PosePanel | None
     worker: LatestWins
+    folders: dict
+    """{view: GuiFolderHandle} of each view's controls."""
+    roots: dict
+    """{view: FrameHandle} of each view's scene."""
     training: viser.GuiProgressBarHandle | None = None
-    """The Pose tab's progress bar while the model trains in the background."""
+    """The Pose view's progress bar while the model trains in the background."""
+
+    def show(self, name: str) -> None:
+        """Show view ``name``'s controls and scene, hide the other's."""
+        if name not in VIEWS:
+            raise UnsPoseError(f"view {name!r}: expected one of {', '.join(VIEWS)}")
+        for key in VIEWS:
+            self.folders[key].visible = self.roots[key].visible = key == name
+        if self.view.value != name:
+            self.view.value = name
 
 
 def build_app(server: viser.ViserServer, state: AppState, pose_state: PoseState | BackgroundTraining | None = None) -> Inspector:
-    """Build the inspector on ``server``. The pose tab shows ``pose_state``; a training still under way
-    (progress bar, then the tab's controls when it ends); or, with None, that there is no model."""
+    """Build the inspector on ``server``. The pose view shows ``pose_state``; a training still under way
+    (progress bar, then the view's controls when it ends); or, with None, that there is no model."""
     server.gui.configure_theme(control_width="large")
     view = initial_view(state)
     server.scene.set_up_direction(view.up)
     server.initial_camera.look_at = view.look_at
     server.initial_camera.position = view.position
     server.initial_camera.up = view.up
-    scene = server.gui.add_dropdown("3D scene", SCENES, initial_value="alignment")
+    switch = server.gui.add_button_group("View", VIEWS, hint="the controls and the 3D scene of the alignment or of the pose model")
     status = server.gui.add_markdown("")
     worker = LatestWins(lambda message: setattr(status, "content", message))
-    roots = {name: server.scene.add_frame(f"/{name}", show_axes=False, visible=name == "alignment") for name in SCENES}
+    folders = {name: server.gui.add_folder(None, visible=name == VIEWS[0]) for name in VIEWS}  # no header: the switch names them
+    roots = {name: server.scene.add_frame(f"/{name.lower()}", show_axes=False, visible=name == VIEWS[0]) for name in VIEWS}
 
-    def show_scene(name: str) -> None:
-        for key, frame in roots.items():
-            frame.visible = key == name
-
-    @scene.on_update
-    def _(_event) -> None:
-        show_scene(scene.value)
-
-    def export() -> None:
+    def export() -> str:
         directory = state.layout.exports_dir
         trained = pose_state.result if isinstance(pose_state, BackgroundTraining) else pose_state  # None while training
         with state.lock:
             rrd = export_recording(state, directory / f"{state.selected}.rrd", trained)
             meshes = export_meshes(state, directory, "ply") + export_meshes(state, directory, "glb")
             record = export_alignment_json(state, directory / f"{state.selected}.json")
-        alignment.notice.content = f"wrote `{rrd}`, {len(meshes)} meshes and `{record}`"
+        return f"wrote `{rrd}`, {len(meshes)} meshes and `{record}`"
 
-    tabs = server.gui.add_tab_group()
-    with tabs.add_tab("Alignment"):
+    with folders["Alignment"]:
         alignment = build_alignment_panel(server, state, view, worker.submit, export)
-    panels = Inspector(scene, status, alignment, None, worker)
-    with tabs.add_tab("Pose") as pose_tab:
+    panels = Inspector(switch, status, alignment, None, worker, folders, roots)
+
+    @switch.on_click
+    def _(_event) -> None:
+        panels.show(switch.value)
+
+    with folders["Pose"]:
         if pose_state is None:
             server.gui.add_markdown("No pose model: launch without `--no-pose` to train one.")
         elif isinstance(pose_state, BackgroundTraining):
-            _show_training(server, pose_tab, pose_state, panels)
+            _show_training(server, pose_state, panels)
         else:
             panels.pose = _pose_panel(server, pose_state, panels)
     return panels
 
 
 def _pose_panel(server: viser.ViserServer, pose_state: PoseState, panels: Inspector) -> PosePanel:
-    def on_pose_selected() -> None:
-        panels.scene.value = "pose"
-
-    return build_pose_panel(server, pose_state, panels.worker.submit, on_pose_selected)
+    return build_pose_panel(server, pose_state, panels.worker.submit, lambda: panels.show("Pose"))
 
 
-def _show_training(server: viser.ViserServer, tab, training: BackgroundTraining, panels: Inspector) -> None:
-    """A progress bar and a line of text in the Pose tab; the tab's controls replace them when the
-    model is ready (the alignment tab stays live throughout)."""
+def _show_training(server: viser.ViserServer, training: BackgroundTraining, panels: Inspector) -> None:
+    """A progress bar and a line of text in the Pose view; its controls replace them when the
+    model is ready (the alignment view stays live throughout)."""
     panels.training = server.gui.add_progress_bar(0.0, animated=True)
     line = server.gui.add_markdown(f"**Training the pose model** in the background: {training.progress.describe()}")
 
@@ -141,7 +151,7 @@ def _show_training(server: viser.ViserServer, tab, training: BackgroundTraining,
     def on_done(pose_state: PoseState) -> None:
         panels.training.visible = False
         line.content = f"Pose model trained ({training.progress.describe()})."
-        with tab:
+        with panels.folders["Pose"]:
             panels.pose = _pose_panel(server, pose_state, panels)
 
     def on_error(message: str) -> None:

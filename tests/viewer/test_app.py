@@ -30,7 +30,8 @@ def test_video_selection_pose_and_errors_reach_the_page(served):
     app.alignment.video.value = state.reference
     assert wait_for(lambda: "is the reference" in app.alignment.loss.content)
     app.pose.image.value = pose_state.order[1]
-    assert wait_for(lambda: pose_state.order[1] in app.pose.info.content and app.scene.value == "pose")
+    assert wait_for(lambda: pose_state.order[1] in app.pose.info.content and app.view.value == "Pose")
+    assert app.roots["Pose"].visible and app.folders["Pose"].visible and not app.roots["Alignment"].visible
     assert app.pose.overlay.image.shape == pose_state.images[pose_state.order[1]].image.shape
     assert "magenta: ground truth" in app.pose.info.content
     app.pose.truth.value = False

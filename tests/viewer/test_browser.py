@@ -9,7 +9,7 @@ import os
 import numpy as np
 import pytest
 
-from tests.browser import CHROMIUM, choose, chromium, open_page, set_slider, slider_box
+from tests.browser import CHROMIUM, choose, chromium, open_page, set_slider, show_view, slider_box
 from tests.viewer.conftest import wait_for
 
 pytestmark = pytest.mark.browser
@@ -31,7 +31,7 @@ def scene_pixels(page) -> np.ndarray:
     from PIL import Image
 
     canvas = page.locator("canvas").first.bounding_box()
-    panel = page.locator(".mantine-Paper-root", has=page.get_by_text("3D scene")).first.bounding_box()
+    panel = page.locator(".mantine-Paper-root", has=page.get_by_text("View", exact=True)).first.bounding_box()
     shot = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB"))
     x0, y0 = int(canvas["x"]), int(canvas["y"])
     x1, y1 = int(min(canvas["x"] + canvas["width"], panel["x"])), int(canvas["y"] + canvas["height"])
@@ -54,9 +54,11 @@ def test_page_shows_meshes_and_reacts_to_alpha_and_video(served, browser):
 
     assert wait_for(drawn), differing(shots[-1], np.median(shots[-1].reshape(-1, 3), 0))
     shown = shots[-1]
-    choose(page, "3D scene", "pose")  # hides the alignment scene: the difference is the meshes and cameras
+    show_view(page, "Pose")  # the scene follows the view: the alignment's meshes and cameras go, its controls too
     assert wait_for(lambda: differing(shown, scene_pixels(page)) > 0.005)
-    choose(page, "3D scene", "alignment")
+    assert wait_for(lambda: page.get_by_text("Upload an image").is_visible() and not page.get_by_text("Use as reference").is_visible())
+    show_view(page, "Alignment")
+    assert wait_for(lambda: differing(shown, scene_pixels(page)) < 0.005 and page.get_by_text("Use as reference").is_visible())
 
     loss_before = state.result.loss
     set_slider(page, "alpha", 1)
@@ -74,7 +76,7 @@ def test_pose_overlay_appears_and_export_reads_back(served, browser):
 
     _, app, state, pose_state, url = served
     page = open_page(browser, url)
-    page.get_by_role("tab", name="Pose").click()
+    show_view(page, "Pose")
     name = pose_state.order[1]
     choose(page, "Test image", name)
     assert wait_for(lambda: page.get_by_text(f"{name}: score", exact=False).count() > 0
@@ -83,7 +85,7 @@ def test_pose_overlay_appears_and_export_reads_back(served, browser):
     sizes = page.locator("img").evaluate_all("els => els.map(e => [e.naturalHeight, e.naturalWidth])")
     assert [h, w] in sizes, sizes  # the overlay image is in the page at the test image's size
 
-    page.get_by_role("tab", name="Alignment").click()
+    show_view(page, "Alignment")
     page.get_by_text("Export rerun recording + meshes + JSON").click()
     assert wait_for(lambda: page.get_by_text("wrote", exact=False).count() > 0)
     rrd = state.layout.exports_dir / f"{state.selected}.rrd"
@@ -113,11 +115,13 @@ def test_slider_flood_two_tabs_and_a_disconnect(served, browser):
     assert app.worker.wait_idle(300)
     assert wait_for(lambda: state.alpha == values[-1])
     assert len(received) > 50, len(received)  # edits did stream to the server (the client itself throttles some)
-    # ...and still answers: a tab switch shows the pose controls (timings are benchmarks/inspector.py's).
-    first.get_by_role("tab", name="Pose").click()
-    first.get_by_text("Upload an image").wait_for(timeout=120_000)
     # The other tab sees the same state.
     assert wait_for(lambda: second.get_by_text(f"alpha {values[-1]:g},", exact=False).count() > 0)
+    # ...and still answers: a view switch shows the pose controls (timings are benchmarks/inspector.py's), in both tabs.
+    show_view(first, "Pose")
+    first.get_by_text("Upload an image").wait_for(timeout=120_000)
+    second.get_by_text("Upload an image").wait_for(timeout=120_000)
+    show_view(second, "Alignment")
     # A browser that leaves in the middle of a re-sample does not stop the app.
     set_slider(second, "hypotheses", 2000)
     second.close()
@@ -189,7 +193,7 @@ def test_a_minute_of_random_edits_from_two_tabs_keeps_memory_flat(served, browse
 
 
 def test_the_scene_legend_and_the_export_notice_are_in_view_at_1400_by_900(served, browser):
-    _, _, _, _, url = served
+    _, app, _, _, url = served
     page = open_page(browser, url)
     page.set_viewport_size({"width": 1400, "height": 900})
     page.get_by_text("Blue frustums: the reference video's cameras", exact=False).first.wait_for(timeout=120_000)
@@ -198,4 +202,11 @@ def test_the_scene_legend_and_the_export_notice_are_in_view_at_1400_by_900(serve
     notice.wait_for(timeout=300_000)
     box = notice.bounding_box()
     assert box is not None and box["y"] + box["height"] <= 900, box  # visible without scrolling
+    # The notice is this page's: a page opened afterwards starts without it, and this one keeps it.
+    later = open_page(browser, url)
+    assert app.worker.wait_idle(300)
+    assert later.get_by_text("wrote", exact=False).count() == 0
+    assert page.get_by_text("wrote", exact=False).count() == 1
+    later.close()
+    page.close()
     page.close()
