@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shutil
 import statistics
 import subprocess
@@ -26,32 +25,13 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))  # the browser driver lives with the tests, outside the installed package
 
-from tests.browser import choose, chromium, free_port, open_page, set_slider, show_view  # noqa: E402
+from tests.browser import choose, chromium, free_port, launch_viewer, open_page, set_slider, show_view, wait_for_line  # noqa: E402
 from uns_pose.layout import CategoryLayout  # noqa: E402
 
 
 def launch(args, port: int) -> tuple[subprocess.Popen, float, str]:
-    """Start ``python -m viewer``; return the process, seconds to its URL line, and its output so far."""
-    cmd = [sys.executable, "-m", "viewer", "--category", args.category, "--data", str(args.data), "--out", str(args.out),
-           "--features", args.features, "--port", str(port)]
-    t0 = time.perf_counter()
-    proc = subprocess.Popen(
-        cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"}
-    )
-    lines = []
-    for line in proc.stdout:
-        lines.append(line)
-        if "http://" in line and "inspector" in line:
-            return proc, time.perf_counter() - t0, "".join(lines)
-    raise SystemExit(f"viewer exited without serving:\n{''.join(lines)}")
-
-
-def wait_for_line(proc: subprocess.Popen, text: str) -> None:
-    """Read the viewer's output until a line contains ``text`` (the background training's end)."""
-    for line in proc.stdout:
-        if text in line:
-            return
-    raise SystemExit(f"viewer exited before printing {text!r}")
+    return launch_viewer(["--category", args.category, "--data", str(args.data), "--out", str(args.out), "--features", args.features],
+                         port)
 
 
 def wait_text(page, text: str, timeout: float = 120.0) -> float:

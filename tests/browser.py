@@ -9,12 +9,18 @@ from __future__ import annotations
 import contextlib
 import os
 import socket
+import subprocess
+import sys
 import tempfile
+import time
 from pathlib import Path
 
 CHROMIUM = Path(os.environ.get("UNS_POSE_CHROMIUM", "/usr/lib/chromium/chromium"))
 FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
          "--disable-component-update", "--disable-sync", "--enable-unsafe-swiftshader")
+
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 def free_port() -> int:
@@ -70,3 +76,25 @@ def choose(page, label: str, option: str) -> None:
 def show_view(page, name: str) -> None:
     """Click the "View" switch's ``name`` button ("Alignment" or "Pose")."""
     page.get_by_role("button", name=name, exact=True).click()
+
+
+def launch_viewer(arguments: list[str], port: int) -> tuple[subprocess.Popen, float, str]:
+    """Start ``python -m viewer ARGUMENTS --port PORT``; return the process, the seconds until it
+    printed its URL, and its output so far (raises SystemExit with that output if it exits first)."""
+    t0 = time.perf_counter()
+    proc = subprocess.Popen([sys.executable, "-m", "viewer", *arguments, "--port", str(port)], cwd=REPO, stdout=subprocess.PIPE,
+                            stderr=subprocess.DEVNULL, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    lines = []
+    for line in proc.stdout:
+        lines.append(line)
+        if "http://" in line and "inspector" in line:
+            return proc, time.perf_counter() - t0, "".join(lines)
+    raise SystemExit(f"viewer exited without serving:\n{''.join(lines)}")
+
+
+def wait_for_line(proc: subprocess.Popen, text: str) -> None:
+    """Read the viewer's output until a line contains ``text`` (e.g. the background training's end)."""
+    for line in proc.stdout:
+        if text in line:
+            return
+    raise SystemExit(f"viewer exited before printing {text!r}")

@@ -61,7 +61,7 @@ def load(args: ViewerArgs, *, progress: bool = True, background: bool = False):
     images = args.images or Path(args.data) / "wild" / args.category
     ckpt = cached_model(config, aligned)
     if ckpt is None and background:
-        print(f"training the {args.category} pose model in the background (progress in the page's Pose tab)", flush=True)
+        print(f"training the {args.category} pose model in the background (progress in the page's Pose view)", flush=True)
         return state, BackgroundTraining(config, aligned, images, labels, state.labels)
     if ckpt is None:
         t0 = time.perf_counter()

@@ -21,6 +21,11 @@ from viewer.training import BackgroundTraining
 
 VIEWS = ("Alignment", "Pose")
 """The page's views; each has a control folder and a scene root (``/alignment``, ``/pose``)."""
+VIEW_HEADINGS = {
+    "Alignment": "### Alignment\nEach video's neural mesh aligned to the reference's, in the category's canonical frame.",
+    "Pose": "### Pose\nA single image's pose, estimated by the model trained on the aligned videos.",
+}
+"""The first line of each view's controls: which view the page shows (the switch's buttons do not)."""
 
 
 class LatestWins:
@@ -117,6 +122,7 @@ def build_app(server: viser.ViserServer, state: AppState, pose_state: PoseState 
         return f"wrote `{rrd}`, {len(meshes)} meshes and `{record}`"
 
     with folders["Alignment"]:
+        server.gui.add_markdown(VIEW_HEADINGS["Alignment"])
         alignment = build_alignment_panel(server, state, view, worker.submit, export)
     panels = Inspector(switch, status, alignment, None, worker, folders, roots)
 
@@ -125,6 +131,7 @@ def build_app(server: viser.ViserServer, state: AppState, pose_state: PoseState 
         panels.show(switch.value)
 
     with folders["Pose"]:
+        server.gui.add_markdown(VIEW_HEADINGS["Pose"])
         if pose_state is None:
             server.gui.add_markdown("No pose model: launch without `--no-pose` to train one.")
         elif isinstance(pose_state, BackgroundTraining):

@@ -78,13 +78,13 @@ def frame_view(server: viser.ViserServer, center: np.ndarray, up: np.ndarray, di
     side = np.mean(centres, 0) - center if centres else np.array([1.0, -1.0, 0.6])
     side = side / (np.linalg.norm(side) or 1.0)
     up = np.asarray(up, float) / np.linalg.norm(up)
-    # From beside and above the cameras' side, 2.5x the farthest camera's distance: everything fits a 50-degree view.
+    # From beside and above the cameras' side, 1.6x the farthest camera's distance: viser's 75-degree view holds them all.
     direction = side + 0.8 * np.cross(up, side) + 0.6 * up
-    position = center + 2.5 * reach * direction / np.linalg.norm(direction)
+    position = center + 1.6 * reach * direction / np.linalg.norm(direction)
     for client in server.get_clients().values():
-        with client.atomic():
-            client.camera.look_at = center
+        with client.atomic():  # position first: viser moves look_at along with a new position
             client.camera.position = position
+            client.camera.look_at = center
 
 
 def build_pose_panel(server: viser.ViserServer, state: PoseState, submit, on_selected) -> PosePanel:

@@ -97,7 +97,7 @@ def test_an_untrained_pose_model_trains_behind_a_served_page(viewer_args, tmp_pa
     server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
     try:
         app = build_app(server, state, training)
-        assert app.pose is None and app.training.visible  # the page is up, the pose tab says it is training
+        assert app.pose is None and app.training.visible  # the page is up, the pose view says it is training
         app.alignment.alpha.value = 1.0  # and the alignment tab is live
         assert wait_for(lambda: state.alpha == 1.0)
         training.start()

@@ -43,16 +43,17 @@ def differing(a: np.ndarray, b: np.ndarray) -> float:
     return float((np.abs(a.astype(int) - b.astype(int)).sum(-1) > 60).mean())
 
 
+def drawn(shot: np.ndarray, fraction: float = 0.01) -> bool:
+    """Whether more than ``fraction`` of an (H, W, 3) scene screenshot is not background (its median colour)."""
+    return differing(shot, np.median(shot.reshape(-1, 3), 0)) > fraction
+
+
 def test_page_shows_meshes_and_reacts_to_alpha_and_video(served, browser):
     _, app, state, _, url = served
     page = open_page(browser, url)
     shots = []
-
-    def drawn() -> bool:  # the GLBs have arrived and rendered: >1 % of the view is not background
-        shots.append(scene_pixels(page))
-        return differing(shots[-1], np.median(shots[-1].reshape(-1, 3), 0)) > 0.01
-
-    assert wait_for(drawn), differing(shots[-1], np.median(shots[-1].reshape(-1, 3), 0))
+    # The GLBs have arrived and rendered: >1 % of the view is not background.
+    assert wait_for(lambda: shots.append(scene_pixels(page)) or drawn(shots[-1]))
     shown = shots[-1]
     show_view(page, "Pose")  # the scene follows the view: the alignment's meshes and cameras go, its controls too
     assert wait_for(lambda: differing(shown, scene_pixels(page)) > 0.005)
@@ -84,6 +85,8 @@ def test_pose_overlay_appears_and_export_reads_back(served, browser):
     h, w = pose_state.images[name].image.shape[:2]
     sizes = page.locator("img").evaluate_all("els => els.map(e => [e.naturalHeight, e.naturalWidth])")
     assert [h, w] in sizes, sizes  # the overlay image is in the page at the test image's size
+    # The view is framed on the template and the cameras: they are on screen (not a blank view).
+    assert wait_for(lambda: drawn(scene_pixels(page), 0.005))
 
     show_view(page, "Alignment")
     page.get_by_text("Export rerun recording + meshes + JSON").click()
