@@ -70,6 +70,8 @@ class AlignmentPanel:
     """The page's first view (its right is where the side-by-side copies go)."""
     frustums: dict = field(default_factory=dict)
     """{(role, i): (sequence, handle)} of the camera frustums on screen."""
+    labels: dict = field(default_factory=dict)
+    """{"reference" | "source": LabelHandle} of the scene's labels on screen (drawn as text in WebGL, not in the DOM)."""
 
 
 def video_table(state: AppState) -> str:
@@ -120,8 +122,8 @@ def draw_alignment(server: viser.ViserServer, state: AppState, panel: AlignmentP
     with server.atomic():
         panel.legend.content = weight_legend(state)
         panel.colour_bar.visible = weights_vary(state)
-        server.scene.add_label("/alignment/labels/reference", f"reference: {state.reference}", position=ref.vertices.mean(0) - offset
-                               + 0.6 * d * panel.view.up)
+        panel.labels["reference"] = server.scene.add_label("/alignment/labels/reference", f"reference: {state.reference}",
+                                                           position=ref.vertices.mean(0) - offset + 0.6 * d * panel.view.up)
         server.scene.add_mesh_trimesh("/alignment/overlay/reference", _mesh(ref.vertices, ref.faces, ref_colors))
         server.scene.add_mesh_trimesh("/alignment/side/reference", _mesh(ref.vertices, ref.faces, ref_colors), position=-offset)
         _draw_cameras(server, state, panel, state.reference, "reference", (60, 60, 200), 0.08 * d, show_cameras)
@@ -130,6 +132,7 @@ def draw_alignment(server: viser.ViserServer, state: AppState, panel: AlignmentP
                          *(f"/alignment/cameras/source/{i}" for i in range(CAMERAS_PER_VIDEO))):
                 server.scene.remove_by_name(path)
             panel.frustums = {key: shown for key, shown in panel.frustums.items() if key[0] != "source"}
+            panel.labels.pop("source", None)
             panel.loss.content = f"**{state.selected}** is the reference."
             panel.warning.content = ""
             return
@@ -137,8 +140,8 @@ def draw_alignment(server: viser.ViserServer, state: AppState, panel: AlignmentP
         moved = aligned_source(state)
         server.scene.add_mesh_trimesh("/alignment/overlay/source", _mesh(moved, src.faces, src_colors))
         server.scene.add_mesh_trimesh("/alignment/side/source", _mesh(moved, src.faces, src_colors), position=offset)
-        server.scene.add_label("/alignment/labels/source", f"source: {state.selected}", position=moved.mean(0) + offset
-                               + 0.6 * d * panel.view.up)
+        panel.labels["source"] = server.scene.add_label("/alignment/labels/source", f"source: {state.selected}",
+                                                        position=moved.mean(0) + offset + 0.6 * d * panel.view.up)
         if panel.lines.value:
             server.scene.add_line_segments("/alignment/correspondences", strongest_correspondences(state), colors=(255, 30, 30),
                                            thickness=4, thickness_units="screen")

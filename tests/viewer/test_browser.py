@@ -213,3 +213,20 @@ def test_the_scene_legend_and_the_export_notice_are_in_view_at_1400_by_900(serve
     later.close()
     page.close()
     page.close()
+
+
+def test_the_meshes_are_labelled_and_the_colour_legend_follows_tau(served, browser):
+    _, app, state, _, url = served
+    page = open_page(browser, url)
+    choose(page, "Video (worst first)", state.order[0])
+    assert wait_for(lambda: page.get_by_text(f"{state.order[0]} -> {state.reference}", exact=False).count() > 0)
+    # The scene's own labels name the two meshes (WebGL text: read from the scene, not the DOM).
+    assert app.worker.wait_idle(300)
+    assert {role: label.text for role, label in app.alignment.labels.items()} == {
+        "reference": f"reference: {state.reference}", "source": f"source: {state.order[0]}"}
+    set_slider(page, "log10 tau (3 = uniform)", 3)
+    assert wait_for(lambda: page.get_by_text("uniform weights (tau = inf)", exact=False).is_visible())
+    set_slider(page, "log10 tau (3 = uniform)", 0)
+    assert wait_for(lambda: page.get_by_text("log scale: 1e-3 blue", exact=False).is_visible()
+                    and page.get_by_text("uniform weights (tau = inf)", exact=False).count() == 0)
+    page.close()
