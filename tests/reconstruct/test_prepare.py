@@ -15,7 +15,7 @@ from uns_pose.reconstruct.prepare import PrepareConfig, format_table, prepare_ca
 def test_prepare_sample_car_end_to_end(sample_root, tmp_path):
     report = prepare_category(PrepareConfig(category="car", data=sample_root, out=tmp_path), progress=False)
     by_name = {v.sequence: v for v in report.videos}
-    assert "mask coverage" in by_name["car_far"].reason and not by_name["car_far"].kept
+    assert "object too far: mean span" in by_name["car_far"].reason and not by_name["car_far"].kept
     assert "not centred" in by_name["car_offcenter"].reason and not by_name["car_offcenter"].kept
     assert "viewpoints" in by_name["car_narrow"].reason and not by_name["car_narrow"].kept
     kept = [v for v in report.videos if v.kept]

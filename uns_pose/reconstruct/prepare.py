@@ -225,19 +225,30 @@ def kept_videos(config: PrepareConfig, report: PrepareReport) -> dict[str, Video
 
 
 def format_table(report: PrepareReport) -> str:
-    """The table ``prepare`` prints: verdict and reason, points before/after cleaning, faces, watertight."""
-    head = f"{'sequence':<24} {'verdict':<8} {'points in':>9} {'kept':>6} {'faces':>5} {'watertight':>10} {'time':>6}  reason"
+    """The table ``prepare`` prints: verdict and reason, rule a's two measures (pixel coverage and
+    span, the one that decides starred), points before/after cleaning, faces, watertight."""
+    head = (f"{'sequence':<24} {'verdict':<8} {'coverage':>8} {'span':>7} {'points in':>9} {'kept':>6} {'faces':>5} {'watertight':>10} "
+            f"{'time':>6}  reason")
     lines = [head, "-" * len(head)]
     for v in report.videos:
         verdict = "kept" if v.kept else ("error" if v.error else "rejected")
         fmt = lambda x: "-" if x is None else str(x)  # noqa: E731
         seconds = "cached" if v.cached else f"{v.seconds:.1f}s"
-        lines.append(f"{v.sequence:<24} {verdict:<8} {fmt(v.points_in):>9} {fmt(v.points_kept):>6} {fmt(v.faces):>5} "
-                     f"{fmt(v.watertight):>10} {seconds:>6}  {'' if v.kept else v.reason}")
+        lines.append(f"{v.sequence:<24} {verdict:<8} {_rule_cell(v.rules, 'mask_coverage'):>8} {_rule_cell(v.rules, 'object_span'):>7} "
+                     f"{fmt(v.points_in):>9} {fmt(v.points_kept):>6} {fmt(v.faces):>5} {fmt(v.watertight):>10} {seconds:>6}  "
+                     f"{'' if v.kept else v.reason}")
     lines += skipped_frame_lines({v.sequence: v.skipped_frames for v in report.videos})
     kept = len(report.kept)
     lines.append(f"{kept} of {len(report.videos)} videos kept; results in {report.out_dir}")
     return "\n".join(lines)
+
+
+def _rule_cell(rules: dict | None, name: str) -> str:
+    """A rule's measured value in percent, starred when it is the one that decides ("-": not measured)."""
+    rule = (rules or {}).get(name)
+    if rule is None:
+        return "-"
+    return f"{100 * rule['value']:.1f}%" + ("*" if rule.get("applied", True) else " ")
 
 
 def skipped_frame_lines(skipped: dict) -> list[str]:

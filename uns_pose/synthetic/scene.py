@@ -280,7 +280,40 @@ def make_mug(rng: np.random.Generator) -> list[tuple[trimesh.Trimesh, Material, 
     return parts
 
 
-CATEGORIES = {"car": make_car, "chair": make_chair, "mug": make_mug}
+def _tube(start, end, radius: float) -> trimesh.Trimesh:
+    return trimesh.creation.cylinder(radius=radius, segment=np.array([start, end], float), sections=8)
+
+
+def make_bicycle(rng: np.random.Generator) -> list[tuple[trimesh.Trimesh, Material, bool]]:
+    """A bicycle: two thin wheels and a frame of thin tubes. Thin by design: it fills a few percent
+    of a frame it spans (the case the filters' span rule is for), and its two wheels make it
+    nearly symmetric under a half turn about up."""
+    wheel = rng.uniform(0.3, 0.38)
+    base = wheel * rng.uniform(2.9, 3.3)
+    tube = wheel * rng.uniform(0.05, 0.07)
+    frame_mat = _random_material(rng, _hsv(rng.uniform(), rng.uniform(0.4, 0.9), rng.uniform(0.5, 0.9)), ("plain", "stripes"), (0.1, 0.3),
+                                 (6, 12))
+    tyre_mat = Material(np.array([0.12, 0.12, 0.13]), "noise", 20, 0.2)
+    rear, front = np.array([-base / 2, 0, 0]), np.array([base / 2, 0, 0])
+    crank = np.array([-0.05 * base, 0, -0.1 * wheel])
+    seat = np.array([-0.2 * base, 0, 1.35 * wheel])
+    head = np.array([0.33 * base, 0, 1.45 * wheel])
+    parts = []
+    for hub in (rear, front):
+        tyre = trimesh.creation.torus(major_radius=wheel, minor_radius=wheel * 0.07, major_sections=28, minor_sections=6)
+        tyre.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))
+        tyre.apply_translation(hub)
+        parts.append((tyre, tyre_mat, True))
+    for start, end in ((rear, crank), (rear, seat), (crank, seat), (crank, head), (seat, head), (head, front)):
+        parts.append((_tube(start, end, tube), frame_mat, True))
+    bar = head + np.array([0, 0, 0.2 * wheel])
+    parts.append((_tube(head, bar, tube), frame_mat, True))
+    parts.append((_tube(bar - [0, 0.7 * wheel, 0], bar + [0, 0.7 * wheel, 0], tube), frame_mat, True))
+    parts.append((_box([0.5 * wheel, 0.2 * wheel, 0.08 * wheel], seat + [0, 0, 0.1 * wheel]), tyre_mat, True))
+    return parts
+
+
+CATEGORIES = {"car": make_car, "chair": make_chair, "mug": make_mug, "bicycle": make_bicycle}
 
 
 def make_instance(category: str, rng: np.random.Generator) -> list[tuple[trimesh.Trimesh, Material, bool]]:
