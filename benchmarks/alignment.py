@@ -1,7 +1,10 @@
 """Alignment benchmark: ours (automatic variant and reference), the ablations, and two geometric
 peers on the same meshes, per sample category, plus the re-run latency and peak memory.
 
-    python benchmarks/alignment.py [--data sample_data] [--out outputs] [--categories car chair mug] [--features offline]
+    python benchmarks/alignment.py [--data sample_data] [--out outputs] [--categories car chair mug] [--features offline] [--thin 6]
+
+First, filter rule a on every category's videos, the paper's pixel count beside the object's span
+(the default), including ``--thin`` generated bicycles (thin, well framed) and one far bicycle.
 
 Accuracy follows the ZSP protocol (rotation error, scale removed) against sample_data/labels,
 with the reference each method picks by cycle consistency ("auto") and averaged over all
@@ -15,6 +18,7 @@ from __future__ import annotations
 import argparse
 import math
 import resource
+import tempfile
 import time
 from dataclasses import replace
 from itertools import combinations
@@ -27,6 +31,8 @@ from uns_pose.align.category import DEFAULT_VARIANTS, align_category, build_solv
 from uns_pose.align.config import AlignConfig
 from uns_pose.align.peers import open3d_fpfh_ransac_icp, principal_axes_icp
 from uns_pose.align.stage import AlignStageConfig, load_neural_meshes, variant_rule
+from uns_pose.data.co3d import read_category, write_annotations
+from uns_pose.data.filters import FilterConfig, filter_video
 from uns_pose.data.labels import read_zsp_labels
 from uns_pose.eval.alignment import AccuracyReport, errors_for_reference
 from uns_pose.features.backbone import FeatureConfig
@@ -55,6 +61,44 @@ def peer_pairwise(meshes, fn):
         pairwise[(b.sequence, a.sequence)] = T
         pairwise[(a.sequence, b.sequence)] = np.linalg.inv(T)
     return pairwise, (time.perf_counter() - t0) / max(len(pairwise) // 2, 1)
+
+
+def auroc(scores: dict, errors: dict, wrong_deg: float = 30.0) -> str:
+    """AUROC of the failure score against "true error > wrong_deg" ("n/a" without both kinds of video)."""
+    wrong = [scores[s] for s in errors if errors[s] > wrong_deg]
+    right = [scores[s] for s in errors if errors[s] <= wrong_deg]
+    if not wrong or not right:
+        return "n/a"
+    return f"{np.mean([(w > r) + 0.5 * (w == r) for w in wrong for r in right]):.2f}"
+
+
+def filter_rows(root: Path, category: str) -> str:
+    """One table row: the videos kept by rule a as the paper counts pixels and as the span measures it."""
+    kept, rejected = {}, {}
+    for rule in ("pixels", "span"):
+        verdicts = [filter_video(v, [v.mask(i) for i in range(len(v))], FilterConfig(size_rule=rule))
+                    for v in read_category(root, category).videos]
+        kept[rule] = sum(v.kept for v in verdicts)
+        rejected[rule] = ", ".join(v.sequence for v in verdicts if not v.kept) or "-"
+    total = len(read_category(root, category).videos)
+    return f"| {category} | {total} | {kept['pixels']} | {rejected['pixels']} | {kept['span']} | {rejected['span']} |"
+
+
+def filter_table(args) -> None:
+    from uns_pose.synthetic.generate import SampleConfig, make_video
+
+    print("## filter rule a: the paper's pixel count vs the object's span (default)\n")
+    print("| category | videos | kept (pixels >= 10 %) | rejected | kept (span >= 30 %) | rejected |\n|---|---|---|---|---|---|")
+    for category in args.categories:
+        print(filter_rows(args.data, category))
+    if args.thin:
+        with tempfile.TemporaryDirectory(prefix="uns_pose_thin_") as root:
+            config = SampleConfig(frames_per_video=30)
+            videos = [make_video(Path(root), "bicycle", f"bicycle_{i:03d}", "good", np.random.default_rng(100 + i), config)[0]
+                      for i in range(args.thin)]
+            videos.append(make_video(Path(root), "bicycle", "bicycle_far", "far", np.random.default_rng(99), config)[0])
+            write_annotations(Path(root), "bicycle", videos, merge=False)
+            print(filter_rows(Path(root), "bicycle") + " (generated: thin and well framed, plus one far)")
 
 
 def bench_category(category, args):
@@ -149,6 +193,9 @@ def bench_category(category, args):
         "highest failure scores (deg) and their true errors (deg): "
         + ", ".join(f"{s}: {ours.failure_score[s]:.0f} / {errors.get(s, float('nan')):.0f}" for s in flagged)
     )
+    scored = {s: e for s, e in errors.items() if s != ours.reference}
+    print(f"failure flag quality: AUROC of the failure score against true error > 30 deg = {auroc(ours.failure_score, scored)} "
+          f"({sum(e > 30 for e in scored.values())} of {len(scored)} videos > 30 deg)")
 
 
 def main():
@@ -157,8 +204,10 @@ def main():
     parser.add_argument("--out", type=Path, default=REPO / "outputs")
     parser.add_argument("--categories", nargs="+", default=["car", "chair", "mug"])
     parser.add_argument("--features", default="auto")
+    parser.add_argument("--thin", type=int, default=6, help="generated thin, well-framed videos in the filter table (0: none)")
     args = parser.parse_args()
     torch.set_num_threads(2)
+    filter_table(args)
     for category in args.categories:
         bench_category(category, args)
     print(f"\npeak memory (max RSS of this process): {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
