@@ -1,4 +1,5 @@
 import json
+import math
 
 import numpy as np
 import pytest
@@ -21,12 +22,13 @@ def test_align_stage_on_the_tiny_sample(tiny_sample, tmp_path, capsys):
         T = np.asarray(data["reference_from_source"])
         np.testing.assert_allclose(np.asarray(data["trans"]) @ T, np.eye(4), atol=1e-8)
         assert data["reference_seq"] == result.alignment.reference and data["failure_score"] >= 0
+        assert data["symmetry_order"] == 1 and data["failure_score_symmetric"] <= data["failure_score"] + 1e-9  # one path: no evidence
         assert (align_dir / f"{name}.ply").is_file()
         assert (tmp_path / "car" / name / "neural_mesh.npz").stat().st_size < 10e6
     again = run_align(config, progress=False)
     assert again.cached
     summary = alignment_from_summary(json.loads((align_dir / "summary.json").read_text()))
-    assert summary.reference == result.alignment.reference
+    assert summary.reference == result.alignment.reference and summary.symmetry.order == 1
     # A forced reference and a video marked failed come from overrides.json.
     other = next(n for n in names if n != result.alignment.reference)
     write_overrides(config.layout, other, [])
@@ -64,3 +66,20 @@ def _offline():
     from uns_pose.features.backbone import FeatureConfig
 
     return FeatureConfig(features="offline")
+
+
+@pytest.mark.slow
+def test_the_sample_mug_is_found_ambiguous_about_up_and_its_correct_videos_are_not_flagged(sample_root, tmp_path):
+    result = run_align(AlignStageConfig(category="mug", data=sample_root, out=tmp_path, features=_offline()), progress=False)
+    a = result.alignment
+    labels = read_zsp_labels(sample_root / "labels")["mug"]
+    ev = evaluate_category_alignment("mug", a.reference, a.pairwise, labels, n_random=0, consensus=a.consensus, symmetry=a.symmetry)
+    # Measured with the offline descriptors: every video within 30 degrees, yet the plain failure score
+    # puts some near 90 (paths turned about the mug's axis); the estimate calls it ambiguous about up
+    # at any angle, and modulo that every score is small.
+    assert a.symmetry_order == math.inf, a.symmetry
+    assert ev.automatic.acc30 == 100 and ev.symmetric.acc30 == 100, ev.errors
+    assert max(a.failure_score.values()) > 45
+    assert max(a.failure_score_symmetric.values()) < 30, a.failure_score_symmetric
+    record = json.loads((tmp_path / "mug" / "alignment" / f"{a.reference}.json").read_text())
+    assert record["symmetry_order"] == "inf"  # strict JSON: infinity is written as "inf"

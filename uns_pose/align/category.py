@@ -23,6 +23,7 @@ from tqdm import tqdm
 
 from uns_pose.align.config import AlignConfig
 from uns_pose.align.ransac import PairSolver
+from uns_pose.align.symmetry import SymmetryConfig, SymmetryEstimate, disagreement_modulo_symmetry, estimate_symmetry
 from uns_pose.errors import UnsPoseError
 from uns_pose.features.neural_mesh import NeuralMesh
 from uns_pose.geometry.transforms import rotation_angle_deg, rotation_of
@@ -57,6 +58,15 @@ class CategoryAlignment:
     variant_scores: dict = field(default_factory=dict)
     pairwise: dict = field(default_factory=dict)
     consensus: bool = True
+    symmetry: SymmetryEstimate | None = None
+    """The category's ambiguity about up (:mod:`uns_pose.align.symmetry`); None when no up was given."""
+    failure_score_symmetric: dict = field(default_factory=dict)
+    """{sequence: the failure score modulo the symmetry} (equal to ``failure_score`` for order 1)."""
+
+    @property
+    def symmetry_order(self) -> float:
+        """1, 2, 4 or math.inf (1 when no symmetry was estimated)."""
+        return 1 if self.symmetry is None else self.symmetry.order
 
 
 def paths(pairwise: dict, names: list[str], reference: str, source: str) -> list[np.ndarray]:
@@ -177,6 +187,8 @@ def align_category(
     progress: bool = True,
     solvers: Mapping | None = None,
     cache: PairCache | None = None,
+    up: np.ndarray | None = None,
+    symmetry: SymmetryConfig = SymmetryConfig(),
 ) -> CategoryAlignment:
     """Align all ``meshes`` (>= 2) into one frame.
 
@@ -189,6 +201,8 @@ def align_category(
         solvers: precomputed {(source, reference): PairSolver} to reuse (the viewer, the benchmark);
             default: built lazily, only for the pairs ``cache`` does not answer.
         cache: pair results of an earlier (possibly interrupted) run.
+        up: (3,) up of the reference's world, for the symmetry estimate; the stage passes the mean
+            image-up of each candidate reference's cameras as {sequence: (3,)}.
     """
     names = [m.sequence for m in meshes]
     if len(names) < 2:
@@ -213,6 +227,12 @@ def align_category(
     _, alpha, tau, ref, scores, pairwise, losses = best
     chosen = transforms_for_reference(pairwise, names, ref, consensus)
     failure = disagreement(pairwise, names, ref, chosen)
+    found, failure_symmetric = None, dict(failure)
+    if up is not None:
+        others = [s for s in names if s != ref]
+        candidates = {s: paths(pairwise, names, ref, s) for s in others}
+        found = estimate_symmetry({s: chosen[s] for s in others}, candidates, up[ref] if isinstance(up, Mapping) else up, symmetry)
+        failure_symmetric.update(disagreement_modulo_symmetry({s: chosen[s] for s in others}, candidates, found))
     return CategoryAlignment(
         reference=ref,
         reference_from_source=chosen,
@@ -224,6 +244,8 @@ def align_category(
         variant_scores=variant_scores,
         pairwise=pairwise,
         consensus=consensus,
+        symmetry=found,
+        failure_score_symmetric=failure_symmetric,
     )
 
 

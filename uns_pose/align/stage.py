@@ -22,11 +22,12 @@ from tqdm import tqdm
 
 from uns_pose.align.category import DEFAULT_VARIANTS, CategoryAlignment, align_category
 from uns_pose.align.config import AlignConfig
+from uns_pose.align.symmetry import SymmetryConfig, SymmetryEstimate
 from uns_pose.data.types import Video
 from uns_pose.errors import UnsPoseError
 from uns_pose.features.backbone import FeatureConfig, make_extractor
 from uns_pose.features.neural_mesh import NeuralMesh, NeuralMeshConfig, build_neural_mesh
-from uns_pose.geometry.transforms import transform_points
+from uns_pose.geometry.transforms import camera_up, transform_points
 from uns_pose.io import (
     atomic_write_bytes,
     atomic_write_json,
@@ -60,6 +61,8 @@ class AlignStageConfig(PrepareConfig):
     consensus: bool = True
     """Each video's transform is the consensus of its direct alignment and the paths through the
     other videos (robust to a flipped pairwise alignment); off: the direct alignment only."""
+    symmetry: SymmetryConfig = field(default_factory=SymmetryConfig)
+    """How the category's ambiguity about up is read from the path disagreements."""
 
     def prepare_config(self) -> PrepareConfig:
         return PrepareConfig(**{k: getattr(self, k) for k in PrepareConfig.__dataclass_fields__})
@@ -164,6 +167,7 @@ def run_align(config: AlignStageConfig, *, progress: bool = True) -> AlignStageR
         config.align,
         config.auto_variant,
         config.consensus,
+        config.symmetry,
         reference,
         sorted(failed),
         backbone,
@@ -176,8 +180,9 @@ def run_align(config: AlignStageConfig, *, progress: bool = True) -> AlignStageR
                                 skipped)
     align_config, variants = variant_rule(config.align, backbone, config.auto_variant)
     cache = DiskPairCache(layout, align_config, backbone)
+    ups = {m.sequence: camera_up(videos[m.sequence].camera_from_world) for m in meshes}
     result = align_category(meshes, align_config, variants=variants, reference=reference, consensus=config.consensus, progress=progress,
-                            cache=cache)
+                            cache=cache, up=ups, symmetry=config.symmetry)
     for mesh in meshes:
         T = result.reference_from_source[mesh.sequence]
         atomic_write_json(
@@ -188,6 +193,8 @@ def run_align(config: AlignStageConfig, *, progress: bool = True) -> AlignStageR
                 "reference_seq": result.reference,
                 "reference_from_source": T,
                 "failure_score": result.failure_score[mesh.sequence],
+                "failure_score_symmetric": result.failure_score_symmetric[mesh.sequence],
+                "symmetry_order": result.symmetry_order,
                 "loss": result.loss[mesh.sequence],
                 "status": "reference" if mesh.sequence == result.reference else "aligned",
                 "alpha": result.alpha,
@@ -272,6 +279,12 @@ def summary_payload(result: CategoryAlignment, key: str, backbone: str, failed: 
         "reference_scores": result.reference_scores,
         "variant_scores": [[a, t, s] for (a, t), s in result.variant_scores.items()],
         "failure_score": result.failure_score,
+        "failure_score_symmetric": result.failure_score_symmetric,
+        "symmetry_order": result.symmetry_order,
+        "symmetry": None if result.symmetry is None else {
+            "order": result.symmetry.order, "up": result.symmetry.up, "ambiguous": result.symmetry.ambiguous,
+            "axis_alignment": result.symmetry.axis_alignment, "on_grid": result.symmetry.on_grid,
+            "description": result.symmetry.describe()},
         "loss": result.loss,
         "failed": failed,
         "reference_from_source": result.reference_from_source,
@@ -282,6 +295,8 @@ def summary_payload(result: CategoryAlignment, key: str, backbone: str, failed: 
 def _read_summary(path: Path) -> tuple[str, CategoryAlignment]:
     """(cache key, alignment) of a ``summary.json``; raises when it is malformed or incomplete."""
     summary = read_json(path)
+    if "symmetry" not in summary or "failure_score_symmetric" not in summary:
+        raise KeyError("symmetry (written since the symmetry estimate exists)")
     return summary["key"], alignment_from_summary(summary)
 
 
@@ -298,7 +313,16 @@ def alignment_from_summary(summary: dict) -> CategoryAlignment:
         variant_scores={(float(a), json_float(t)): s for a, t, s in summary["variant_scores"]},
         pairwise={(t, s): np.asarray(T) for t, s, T in summary["pairwise"]},
         consensus=bool(summary.get("consensus", True)),
+        symmetry=_symmetry_from_summary(summary.get("symmetry")),  # absent from summaries older than the estimate
+        failure_score_symmetric=summary.get("failure_score_symmetric", summary["failure_score"]),
     )
+
+
+def _symmetry_from_summary(record: dict | None) -> SymmetryEstimate | None:
+    if record is None:
+        return None
+    return SymmetryEstimate(json_float(record["order"]), np.asarray(record["up"], float), float(record["ambiguous"]),
+                            json_float(record["axis_alignment"]), {int(k): float(v) for k, v in record["on_grid"].items()})
 
 
 def format_alignment_table(result: AlignStageResult) -> str:
@@ -306,17 +330,19 @@ def format_alignment_table(result: AlignStageResult) -> str:
     lines = [
         f"category {result.category}: reference {a.reference} (chosen by cycle consistency), features {result.backbone}, "
         f"alpha={a.alpha:g} tau={a.tau:g}" + (" [cached]" if result.cached else ""),
-        f"{'sequence':<24} {'failure score (deg)':>19} {'loss':>8}  status"
+        "symmetry: " + ("not estimated" if a.symmetry is None else a.symmetry.describe()),
+        f"{'sequence':<24} {'failure score (deg)':>19} {'modulo symmetry':>15} {'loss':>8}  status"
         "  (failure score: median disagreement with the paths through other videos)",
     ]
     rows = sorted(a.failure_score, key=lambda s: -a.failure_score[s])
     for s in rows:
         status = "reference" if s == a.reference else "aligned"
-        lines.append(f"{s:<24} {a.failure_score[s]:19.1f} {a.loss[s]:8.4f}  {status}")
+        lines.append(f"{s:<24} {a.failure_score[s]:19.1f} {a.failure_score_symmetric.get(s, a.failure_score[s]):15.1f} "
+                     f"{a.loss[s]:8.4f}  {status}")
     for s, reason in result.failed.items():
-        lines.append(f"{s:<24} {'-':>19} {'-':>8}  failed: {reason}")
+        lines.append(f"{s:<24} {'-':>19} {'-':>15} {'-':>8}  failed: {reason}")
     for s, reason in result.rejected.items():
-        lines.append(f"{s:<24} {'-':>19} {'-':>8}  rejected by prepare: {reason}")
+        lines.append(f"{s:<24} {'-':>19} {'-':>15} {'-':>8}  rejected by prepare: {reason}")
     lines += skipped_frame_lines(result.skipped_frames)
     lines.append(f"results in {result.out_dir / 'alignment'}")
     return "\n".join(lines)

@@ -139,7 +139,8 @@ class Evaluate:
             alignment = alignment_from_summary(json.loads(summary_path.read_text()))
             results.append(
                 evaluate_category_alignment(
-                    category, alignment.reference, alignment.pairwise, labels[category], self.references, self.seed, alignment.consensus
+                    category, alignment.reference, alignment.pairwise, labels[category], self.references, self.seed, alignment.consensus,
+                    alignment.symmetry,
                 )
             )
         print(format_evaluation(results))

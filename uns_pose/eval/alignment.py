@@ -3,11 +3,13 @@ the reference, Acc@30/15/10 and the median, per category and averaged over categ
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from uns_pose.align.category import transforms_for_reference
+from uns_pose.align.symmetry import SymmetryEstimate, angle_modulo_symmetry
 from uns_pose.data.labels import SequenceLabel
 from uns_pose.geometry.transforms import rotation_angle_deg, rotation_of
 
@@ -36,14 +38,19 @@ def true_reference_from_source(labels: dict[str, SequenceLabel], reference: str,
     return labels[reference].sequence_from_reference @ np.linalg.inv(labels[source].sequence_from_reference)
 
 
-def alignment_errors(reference_from_source: dict[str, np.ndarray], reference: str, labels: dict[str, SequenceLabel]) -> dict[str, float]:
-    """Rotation error (degrees) of every labelled source != reference."""
+def alignment_errors(reference_from_source: dict[str, np.ndarray], reference: str, labels: dict[str, SequenceLabel],
+                     symmetry: SymmetryEstimate | None = None) -> dict[str, float]:
+    """Rotation error (degrees) of every labelled source != reference; with ``symmetry``, the
+    symmetry-aware error: minimised over the turns about up that its order allows."""
     out = {}
     for s, T in reference_from_source.items():
         if s == reference or s not in labels or reference not in labels:
             continue
-        gt = true_reference_from_source(labels, reference, s)
-        out[s] = float(rotation_angle_deg(rotation_of(T), rotation_of(gt)))
+        R_gt = rotation_of(true_reference_from_source(labels, reference, s))
+        if symmetry is None:
+            out[s] = float(rotation_angle_deg(rotation_of(T), R_gt))
+        else:
+            out[s] = float(angle_modulo_symmetry(rotation_of(T), R_gt, symmetry.up, symmetry.order))
     return out
 
 
@@ -63,6 +70,9 @@ class CategoryEvaluation:
     random_references: tuple[str, ...]
     random: tuple[AccuracyReport, ...]
     errors: dict
+    symmetric: AccuracyReport | None = None
+    """The automatic reference's accuracy modulo the estimated symmetry (None: none estimated)."""
+    symmetry_order: float = 1
 
     def random_mean_std(self, metric: str) -> tuple[float, float]:
         values = np.array([getattr(r, metric) for r in self.random])
@@ -70,16 +80,23 @@ class CategoryEvaluation:
 
 
 def evaluate_category_alignment(category: str, reference: str, pairwise: dict, labels: dict[str, SequenceLabel],
-                                n_random: int = 5, seed: int = 0, consensus: bool = True) -> CategoryEvaluation:
+                                n_random: int = 5, seed: int = 0, consensus: bool = True,
+                                symmetry: SymmetryEstimate | None = None) -> CategoryEvaluation:
     """Accuracy with the chosen ``reference`` and with ``n_random`` other random references (from
-    the cached pairwise transforms, so no re-alignment is needed)."""
+    the cached pairwise transforms, so no re-alignment is needed); with the alignment's
+    ``symmetry``, also the chosen reference's symmetry-aware accuracy."""
     names = sorted({s for _, s in pairwise} | {t for t, _ in pairwise})
     errors = errors_for_reference(pairwise, names, reference, labels, consensus)
     rng = np.random.default_rng(seed)
     labelled = [n for n in names if n in labels]
     others = list(rng.choice(labelled, size=min(n_random, len(labelled)), replace=False)) if labelled else []
     random = tuple(AccuracyReport.from_errors(errors_for_reference(pairwise, names, r, labels, consensus).values()) for r in others)
-    return CategoryEvaluation(category, reference, AccuracyReport.from_errors(errors.values()), tuple(others), random, errors)
+    symmetric = None
+    if symmetry is not None:
+        chosen = transforms_for_reference(pairwise, names, reference, consensus)
+        symmetric = AccuracyReport.from_errors(alignment_errors(chosen, reference, labels, symmetry).values())
+    return CategoryEvaluation(category, reference, AccuracyReport.from_errors(errors.values()), tuple(others), random, errors, symmetric,
+                              1 if symmetry is None else symmetry.order)
 
 
 def format_evaluation(results: list[CategoryEvaluation]) -> str:
@@ -96,4 +113,10 @@ def format_evaluation(results: list[CategoryEvaluation]) -> str:
         rmean = lambda attr: float(np.mean([r.random_mean_std(attr)[0] for r in results]))  # noqa: E731
         lines.append(f"| mean | | | {mean('acc30'):.1f} | {mean('acc15'):.1f} | {mean('acc10'):.1f} | {mean('median'):.1f} | "
                      f"{rmean('acc30'):.1f} | {rmean('acc15'):.1f} | {rmean('acc10'):.1f} | {rmean('median'):.1f} |")
+    for r in results:
+        if r.symmetric is not None:
+            fold = "none" if r.symmetry_order == 1 else ("any angle" if math.isinf(r.symmetry_order) else f"{r.symmetry_order:g}-fold")
+            s = r.symmetric
+            lines.append(f"{r.category}: symmetry about up {fold}; modulo it, Acc30 {s.acc30:.1f}, Acc15 {s.acc15:.1f}, "
+                         f"Acc10 {s.acc10:.1f}, median {s.median:.1f} deg (plain: Acc30 {r.automatic.acc30:.1f})")
     return "\n".join(lines)
