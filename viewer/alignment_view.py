@@ -28,6 +28,7 @@ from viewer.state import (
     select,
     slider_to_tau,
     strongest_correspondences,
+    symmetric,
     tau_to_slider,
     use_as_reference,
     vertex_colors,
@@ -75,17 +76,21 @@ class AlignmentPanel:
 
 
 def video_table(state: AppState) -> str:
-    """Markdown table of the videos, worst failure score first (GT error column when labels exist)."""
-    with_gt = bool(state.gt_error)
-    rows = ["| video | failure score (deg) |" + (" GT error (deg) |" if with_gt else ""),
-            "|---|---|" + ("---|" if with_gt else "")]
+    """Markdown table of the videos, worst failure score first (with the score modulo the
+    symmetry when the category is ambiguous about up, and the GT error when labels exist)."""
+    with_gt, with_sym = bool(state.gt_error), symmetric(state)
+    rows = ["| video | failure score (deg) |" + (" modulo symmetry |" if with_sym else "") + (" GT error (deg) |" if with_gt else ""),
+            "|---|---|" + ("---|" if with_sym else "") + ("---|" if with_gt else "")]
     for s in state.order:
         score = "reference" if s == state.reference else f"{state.failure_score[s]:.1f}"
         row = f"| {s} | {score} |"
+        if with_sym:
+            row += " - |" if s == state.reference else f" {state.failure_score_symmetric.get(s, state.failure_score[s]):.1f} |"
         if with_gt:
             row += f" {state.gt_error[s]:.1f} |" if s in state.gt_error else " - |"
         rows.append(row)
-    return "\n".join(rows)
+    head = "" if state.symmetry is None else f"**Symmetry**: {state.symmetry.describe()}\n\n"
+    return head + "\n".join(rows)
 
 
 def _mesh(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray) -> trimesh.Trimesh:
@@ -154,7 +159,9 @@ def draw_alignment(server: viser.ViserServer, state: AppState, panel: AlignmentP
             f"{state.num_hypotheses} RANSAC + {len(result.losses) - state.num_hypotheses} geometric hypotheses, seed {state.seed}, "
             f"winner: {result.origin})  \n"
             f"failure score {state.failure_score[state.selected]:.1f} deg"
+            + (f" ({state.failure_score_symmetric[state.selected]:.1f} modulo symmetry)" if symmetric(state) else "")
             + ("" if gt is None else f" | GT error of this transform {gt:.1f} deg")
+            + (f"  \n{state.symmetry.describe()}" if symmetric(state) else "")
         )
         panel.warning.content = plausibility_warning(state) or ""
 

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from uns_pose.align.ransac import PairAlignment, PairSolver
+from uns_pose.align.symmetry import SymmetryEstimate
 from uns_pose.align.stage import AlignStageConfig, AlignStageResult, read_overrides, run_align, write_overrides
 from uns_pose.data.labels import SequenceLabel, read_zsp_labels
 from uns_pose.data.types import Video
@@ -60,6 +61,10 @@ class AppState:
     """{sequence: SequenceLabel}: evaluation only (the error column), empty without a label folder."""
     gt_error: dict = field(default_factory=dict)
     """{sequence: degrees} of the category alignment against the labels."""
+    symmetry: SymmetryEstimate | None = None
+    """The category's ambiguity about up, as the alignment estimated it (label-free)."""
+    failure_score_symmetric: dict = field(default_factory=dict)
+    """{sequence: failure score modulo the symmetry}."""
     num_hypotheses: int = 1000
     seed: int = 0
     color_mode: str = COLOR_MODES[0]
@@ -91,7 +96,8 @@ def load_state(config: AlignStageConfig, labels_dir: Path | None = None, *, alig
     videos = {s: v for s, v in aligned.videos.items() if s in a.reference_from_source}
     labels = read_labels(labels_dir, config.category)
     state = AppState(config, a.reference, order, dict(a.failure_score), {m.sequence: m for m in meshes}, a.alpha, a.tau,
-                     videos=videos, labels=labels, gt_error=alignment_errors(a.reference_from_source, a.reference, labels))
+                     videos=videos, labels=labels, gt_error=alignment_errors(a.reference_from_source, a.reference, labels),
+                     symmetry=a.symmetry, failure_score_symmetric=dict(a.failure_score_symmetric))
     select(state, order[0])
     return state
 
@@ -104,6 +110,11 @@ def video_label(state: AppState, sequence: str) -> str:
     if sequence in state.gt_error:
         text += f" | GT err {state.gt_error[sequence]:.0f}"
     return text
+
+
+def symmetric(state: AppState) -> bool:
+    """Whether the alignment found the category ambiguous about up (order > 1)."""
+    return state.symmetry is not None and state.symmetry.order != 1
 
 
 def _solver(state: AppState, source: str) -> PairSolver:

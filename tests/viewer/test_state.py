@@ -130,3 +130,19 @@ def test_exports_read_back(states, tmp_path):
     assert len(meshes) == 4 and all(len(trimesh.load(p, force="mesh").faces) > 0 for p in meshes)
     record = json.loads(export_alignment_json(state, tmp_path / "a.json").read_text())
     np.testing.assert_allclose(np.asarray(record["trans"]) @ np.asarray(record["reference_from_source"]), np.eye(4), atol=1e-8)
+
+
+def test_the_page_says_when_a_category_is_ambiguous_about_up(states):
+    import numpy as np
+
+    from uns_pose.align.symmetry import SymmetryEstimate
+    from viewer.alignment_view import video_table
+
+    state, _ = states
+    assert state.symmetry is not None and state.symmetry.order == 1  # two videos: no evidence of a symmetry
+    assert "modulo symmetry" not in video_table(state) and "not symmetric about up" in video_table(state)
+    source = next(s for s in state.order if s != state.reference)
+    two_fold = replace(state, symmetry=SymmetryEstimate(2, np.array([0, 0, 1.0]), 0.3, 0.99, {2: 1.0, 4: 1.0}),
+                       failure_score_symmetric={source: 1.5})
+    table = video_table(two_fold)
+    assert "pose ambiguous about up by 2-fold" in table and f"| {source} | {state.failure_score[source]:.1f} | 1.5 |" in table
