@@ -34,8 +34,9 @@ from uns_pose.align.stage import AlignStageConfig, load_neural_meshes, variant_r
 from uns_pose.data.co3d import read_category, write_annotations
 from uns_pose.data.filters import FilterConfig, filter_video
 from uns_pose.data.labels import read_zsp_labels
-from uns_pose.eval.alignment import AccuracyReport, errors_for_reference
+from uns_pose.eval.alignment import AccuracyReport, alignment_errors, errors_for_reference
 from uns_pose.features.backbone import FeatureConfig
+from uns_pose.geometry.transforms import camera_up
 from uns_pose.reconstruct.prepare import kept_videos, prepare_category
 
 REPO = Path(__file__).resolve().parents[1]
@@ -104,7 +105,9 @@ def filter_table(args) -> None:
 def bench_category(category, args):
     config = AlignStageConfig(category=category, data=args.data, out=args.out, features=FeatureConfig(features=args.features))
     report = prepare_category(config.prepare_config(), progress=False)
-    meshes, failed, backbone = load_neural_meshes(config, kept_videos(config, report), report.kept, progress=False)
+    videos = kept_videos(config, report)
+    meshes, failed, backbone = load_neural_meshes(config, videos, report.kept, progress=False)
+    ups = {m.sequence: camera_up(videos[m.sequence].camera_from_world) for m in meshes}
     names = [m.sequence for m in meshes]
     labels = read_zsp_labels(args.data / "labels")[category]
     print(f"\n## {category}: {len(meshes)} videos, features {backbone}\n")
@@ -115,7 +118,7 @@ def bench_category(category, args):
     build = (time.perf_counter() - t0) / len(solvers)
     t0 = time.perf_counter()
     align_config, candidates = variant_rule(AlignConfig(), backbone, True)
-    ours = align_category(meshes, align_config, variants=candidates, solvers=solvers, progress=False)
+    ours = align_category(meshes, align_config, variants=candidates, solvers=solvers, progress=False, up=ups)
     auto, every = accuracy(ours.pairwise, names, labels, ours.reference)
     tau = "inf" if math.isinf(ours.tau) else f"{ours.tau:g}"
     print(
@@ -196,6 +199,13 @@ def bench_category(category, args):
     scored = {s: e for s, e in errors.items() if s != ours.reference}
     print(f"failure flag quality: AUROC of the failure score against true error > 30 deg = {auroc(ours.failure_score, scored)} "
           f"({sum(e > 30 for e in scored.values())} of {len(scored)} videos > 30 deg)")
+    symmetric = alignment_errors(ours.reference_from_source, ours.reference, labels, ours.symmetry)
+    sym_acc = AccuracyReport.from_errors(symmetric.values())
+    print(f"symmetry (label-free): {ours.symmetry.describe()}; symmetry-aware Acc30 {sym_acc.acc30:.1f}, Acc15 {sym_acc.acc15:.1f}, "
+          f"median {sym_acc.median:.1f} deg; AUROC of the failure score modulo symmetry against the symmetry-aware error > 30 deg = "
+          f"{auroc(ours.failure_score_symmetric, symmetric)}; highest scores modulo symmetry / symmetry-aware errors: "
+          + ", ".join(f"{s}: {ours.failure_score_symmetric[s]:.0f} / {symmetric[s]:.0f}"
+                      for s in sorted(symmetric, key=lambda s: -ours.failure_score_symmetric[s])[:3]))
 
 
 def main():

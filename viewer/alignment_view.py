@@ -24,6 +24,7 @@ from viewer.state import (
     current_gt_error,
     mark_failed,
     plausibility_warning,
+    repair_note,
     rerun,
     select,
     slider_to_tau,
@@ -78,9 +79,10 @@ class AlignmentPanel:
 def video_table(state: AppState) -> str:
     """Markdown table of the videos, worst failure score first (with the score modulo the
     symmetry when the category is ambiguous about up, and the GT error when labels exist)."""
-    with_gt, with_sym = bool(state.gt_error), symmetric(state)
-    rows = ["| video | failure score (deg) |" + (" modulo symmetry |" if with_sym else "") + (" GT error (deg) |" if with_gt else ""),
-            "|---|---|" + ("---|" if with_sym else "") + ("---|" if with_gt else "")]
+    with_gt, with_sym, with_repair = bool(state.gt_error), symmetric(state), bool(state.repairs)
+    rows = ["| video | failure score (deg) |" + (" modulo symmetry |" if with_sym else "") + (" GT error (deg) |" if with_gt else "")
+            + (" repair |" if with_repair else ""),
+            "|---|---|" + ("---|" if with_sym else "") + ("---|" if with_gt else "") + ("---|" if with_repair else "")]
     for s in state.order:
         score = "reference" if s == state.reference else f"{state.failure_score[s]:.1f}"
         row = f"| {s} | {score} |"
@@ -88,6 +90,9 @@ def video_table(state: AppState) -> str:
             row += " - |" if s == state.reference else f" {state.failure_score_symmetric.get(s, state.failure_score[s]):.1f} |"
         if with_gt:
             row += f" {state.gt_error[s]:.1f} |" if s in state.gt_error else " - |"
+        if with_repair:
+            repair = state.repairs.get(s)
+            row += " - |" if repair is None else f" {'repaired: ' + repair.candidate if repair.changed else 'flagged, kept'} |"
         rows.append(row)
     head = "" if state.symmetry is None else f"**Symmetry**: {state.symmetry.describe()}\n\n"
     return head + "\n".join(rows)
@@ -162,6 +167,7 @@ def draw_alignment(server: viser.ViserServer, state: AppState, panel: AlignmentP
             + (f" ({state.failure_score_symmetric[state.selected]:.1f} modulo symmetry)" if symmetric(state) else "")
             + ("" if gt is None else f" | GT error of this transform {gt:.1f} deg")
             + (f"  \n{state.symmetry.describe()}" if symmetric(state) else "")
+            + (f"  \n{repair_note(state, state.selected)}" if repair_note(state, state.selected) else "")
         )
         panel.warning.content = plausibility_warning(state) or ""
 

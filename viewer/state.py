@@ -13,15 +13,23 @@ from pathlib import Path
 import numpy as np
 
 from uns_pose.align.ransac import PairAlignment, PairSolver
-from uns_pose.align.symmetry import SymmetryEstimate
 from uns_pose.align.stage import AlignStageConfig, AlignStageResult, read_overrides, run_align, write_overrides
+from uns_pose.align.symmetry import SymmetryEstimate
 from uns_pose.data.labels import SequenceLabel, read_zsp_labels
 from uns_pose.data.types import Video
 from uns_pose.errors import UnsPoseError
 from uns_pose.eval.alignment import alignment_errors
 from uns_pose.features.pca import pca_colors
 from uns_pose.geometry.cameras import camera_centers
-from uns_pose.geometry.transforms import camera_up, diameter, rigid_part, similarity_scale, transform_points
+from uns_pose.geometry.transforms import (
+    camera_up,
+    diameter,
+    rigid_part,
+    rotation_angle_deg,
+    rotation_of,
+    similarity_scale,
+    transform_points,
+)
 from uns_pose.layout import CategoryLayout
 
 COLOR_MODES = ("appearance weight", "geometric weight", "feature PCA")
@@ -65,6 +73,8 @@ class AppState:
     """The category's ambiguity about up, as the alignment estimated it (label-free)."""
     failure_score_symmetric: dict = field(default_factory=dict)
     """{sequence: failure score modulo the symmetry}."""
+    repairs: dict = field(default_factory=dict)
+    """{flagged sequence: uns_pose.align.repair.Repair}."""
     num_hypotheses: int = 1000
     seed: int = 0
     color_mode: str = COLOR_MODES[0]
@@ -97,7 +107,7 @@ def load_state(config: AlignStageConfig, labels_dir: Path | None = None, *, alig
     labels = read_labels(labels_dir, config.category)
     state = AppState(config, a.reference, order, dict(a.failure_score), {m.sequence: m for m in meshes}, a.alpha, a.tau,
                      videos=videos, labels=labels, gt_error=alignment_errors(a.reference_from_source, a.reference, labels),
-                     symmetry=a.symmetry, failure_score_symmetric=dict(a.failure_score_symmetric))
+                     symmetry=a.symmetry, failure_score_symmetric=dict(a.failure_score_symmetric), repairs=dict(a.repairs))
     select(state, order[0])
     return state
 
@@ -115,6 +125,18 @@ def video_label(state: AppState, sequence: str) -> str:
 def symmetric(state: AppState) -> bool:
     """Whether the alignment found the category ambiguous about up (order > 1)."""
     return state.symmetry is not None and state.symmetry.order != 1
+
+
+def repair_note(state: AppState, sequence: str) -> str | None:
+    """What the label-free repair did to a flagged video (None when it was not flagged)."""
+    repair = state.repairs.get(sequence)
+    if repair is None:
+        return None
+    if not repair.changed:
+        return f"flagged by its failure score; kept (no candidate lowers the category loss {repair.loss_before:.3f})"
+    turn = float(rotation_angle_deg(rotation_of(repair.before), rotation_of(repair.after)))
+    return (f"flagged and repaired: {repair.candidate}, category loss {repair.loss_before:.3f} -> {repair.loss_after:.3f}, "
+            f"{turn:.0f} deg from the transform before repair")
 
 
 def _solver(state: AppState, source: str) -> PairSolver:

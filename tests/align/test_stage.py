@@ -29,6 +29,7 @@ def test_align_stage_on_the_tiny_sample(tiny_sample, tmp_path, capsys):
     assert again.cached
     summary = alignment_from_summary(json.loads((align_dir / "summary.json").read_text()))
     assert summary.reference == result.alignment.reference and summary.symmetry.order == 1
+    assert summary.repairs == {} and math.isinf(summary.repair_threshold)  # two videos: no outlier can be told
     # A forced reference and a video marked failed come from overrides.json.
     other = next(n for n in names if n != result.alignment.reference)
     write_overrides(config.layout, other, [])

@@ -146,3 +146,22 @@ def test_the_page_says_when_a_category_is_ambiguous_about_up(states):
                        failure_score_symmetric={source: 1.5})
     table = video_table(two_fold)
     assert "pose ambiguous about up by 2-fold" in table and f"| {source} | {state.failure_score[source]:.1f} | 1.5 |" in table
+
+
+def test_the_page_says_what_the_repair_did(states):
+    import numpy as np
+
+    from uns_pose.align.repair import Repair
+    from viewer.alignment_view import video_table
+    from viewer.state import repair_note
+
+    state, _ = states
+    source = next(s for s in state.order if s != state.reference)
+    assert repair_note(state, source) is None and "repair" not in video_table(state)
+    half_turn = np.diag([-1.0, -1.0, 1.0, 1.0])
+    repaired = replace(state, repairs={source: Repair(source, np.eye(4), half_turn, 0.8, 0.6, "turn 180 about up")})
+    assert "repaired: turn 180 about up" in video_table(repaired)
+    note = repair_note(repaired, source)
+    assert "0.800 -> 0.600" in note and "180 deg from the transform before repair" in note
+    kept = replace(state, repairs={source: Repair(source, np.eye(4), np.eye(4), 0.8, 0.8, "kept")})
+    assert "flagged, kept" in video_table(kept) and repair_note(kept, source).startswith("flagged by its failure score; kept")

@@ -23,6 +23,7 @@ from tqdm import tqdm
 
 from uns_pose.align.config import AlignConfig
 from uns_pose.align.ransac import PairSolver
+from uns_pose.align.repair import PairLoss, RepairConfig, repair_alignment
 from uns_pose.align.symmetry import SymmetryConfig, SymmetryEstimate, disagreement_modulo_symmetry, estimate_symmetry
 from uns_pose.errors import UnsPoseError
 from uns_pose.features.neural_mesh import NeuralMesh
@@ -62,6 +63,10 @@ class CategoryAlignment:
     """The category's ambiguity about up (:mod:`uns_pose.align.symmetry`); None when no up was given."""
     failure_score_symmetric: dict = field(default_factory=dict)
     """{sequence: the failure score modulo the symmetry} (equal to ``failure_score`` for order 1)."""
+    repairs: dict = field(default_factory=dict)
+    """{flagged sequence: Repair} (:mod:`uns_pose.align.repair`): before and after, kept or replaced."""
+    repair_threshold: float = math.inf
+    """The flag threshold (degrees of failure score modulo symmetry) the category's own scores set."""
 
     @property
     def symmetry_order(self) -> float:
@@ -139,9 +144,15 @@ class LazySolvers(Mapping):
         self.meshes = {m.sequence: m for m in meshes}
         self.config = config
         self.pairs = [(meshes[i].sequence, meshes[j].sequence) for i, j in combinations(range(len(meshes)), 2)]
+        self._pair_set = set(self.pairs)
         self.built: dict = {}
 
+    def __contains__(self, pair) -> bool:  # only the pairs i < j: the Mapping default would build any key
+        return pair in self._pair_set
+
     def __getitem__(self, pair):
+        if pair not in self._pair_set:
+            raise KeyError(pair)
         if pair not in self.built:
             self.built[pair] = PairSolver(self.meshes[pair[0]], self.meshes[pair[1]], self.config)
         return self.built[pair]
@@ -170,6 +181,17 @@ def pairwise_transforms(solvers: Mapping, alpha: float, tau: float, refine: bool
     return transforms, losses
 
 
+def pair_loss_of(solvers: Mapping, alpha: float, tau: float) -> PairLoss:
+    """The :data:`uns_pose.align.repair.PairLoss` of the pairs' solvers (i < j; the other way round is inverted)."""
+
+    def pair_loss(source: str, target: str, target_from_source: np.ndarray) -> np.ndarray:
+        if (source, target) in solvers:
+            return solvers[(source, target)].score(target_from_source, alpha, tau)
+        return solvers[(target, source)].score(np.linalg.inv(target_from_source), alpha, tau)
+
+    return pair_loss
+
+
 def choose_reference(pairwise: dict, names: list[str]) -> tuple[str, dict[str, float]]:
     """The video whose alignments are the most cycle-consistent, and every candidate's mean
     inconsistency (degrees); ties go to the first name in sorted order."""
@@ -189,6 +211,7 @@ def align_category(
     cache: PairCache | None = None,
     up: np.ndarray | None = None,
     symmetry: SymmetryConfig = SymmetryConfig(),
+    repair: RepairConfig = RepairConfig(),
 ) -> CategoryAlignment:
     """Align all ``meshes`` (>= 2) into one frame.
 
@@ -202,7 +225,8 @@ def align_category(
             default: built lazily, only for the pairs ``cache`` does not answer.
         cache: pair results of an earlier (possibly interrupted) run.
         up: (3,) up of the reference's world, for the symmetry estimate; the stage passes the mean
-            image-up of each candidate reference's cameras as {sequence: (3,)}.
+            image-up of each candidate reference's cameras as {sequence: (3,)}. With it, the videos
+            the failure score flags are repaired (``repair``).
     """
     names = [m.sequence for m in meshes]
     if len(names) < 2:
@@ -227,12 +251,21 @@ def align_category(
     _, alpha, tau, ref, scores, pairwise, losses = best
     chosen = transforms_for_reference(pairwise, names, ref, consensus)
     failure = disagreement(pairwise, names, ref, chosen)
-    found, failure_symmetric = None, dict(failure)
+    found, failure_symmetric, repairs, threshold = None, dict(failure), {}, math.inf
     if up is not None:
         others = [s for s in names if s != ref]
         candidates = {s: paths(pairwise, names, ref, s) for s in others}
         found = estimate_symmetry({s: chosen[s] for s in others}, candidates, up[ref] if isinstance(up, Mapping) else up, symmetry)
         failure_symmetric.update(disagreement_modulo_symmetry({s: chosen[s] for s in others}, candidates, found))
+        center = next(m for m in meshes if m.sequence == ref).vertices.mean(0)
+        chosen, repairs, threshold = repair_alignment(chosen, {s: failure_symmetric[s] for s in others}, pairwise, ref,
+                                                      pair_loss_of(solvers, alpha, tau), found.up, center, found.order, repair)
+        changed = [s for s, r in repairs.items() if r.changed]
+        if changed:
+            again = disagreement(pairwise, names, ref, chosen)
+            failure.update({s: again[s] for s in changed})
+            failure_symmetric.update(disagreement_modulo_symmetry({s: chosen[s] for s in changed}, {s: candidates[s] for s in changed},
+                                                                  found))
     return CategoryAlignment(
         reference=ref,
         reference_from_source=chosen,
@@ -246,6 +279,8 @@ def align_category(
         consensus=consensus,
         symmetry=found,
         failure_score_symmetric=failure_symmetric,
+        repairs=repairs,
+        repair_threshold=threshold,
     )
 
 

@@ -268,6 +268,18 @@ class PairSolver:
         self.terms = pair_terms(source, reference, config.vertex_distance)
         self.hypotheses = make_hypotheses(self.terms, config)
 
+    def score(self, reference_from_source: np.ndarray, alpha: float | None = None, tau: float | None = None) -> np.ndarray:
+        """(N,) the weighted loss of any world similarities (N, 4, 4) reference <- source, as
+        :meth:`solve` scores its own hypotheses (the pair's alpha/tau unless given)."""
+        terms = self.terms
+        M = terms.normalise_reference @ np.asarray(reference_from_source, np.float64) @ np.linalg.inv(terms.normalise_source)
+        scale = np.cbrt(np.linalg.det(M[:, :3, :3]))
+        dtype = terms.source.dtype
+        R = torch.as_tensor(M[:, :3, :3] / scale[:, None, None], dtype=dtype)
+        hyps = _neighbours(terms, R, torch.as_tensor(M[:, :3, 3], dtype=dtype), torch.as_tensor(scale, dtype=dtype),
+                           torch.zeros(len(M), dtype=torch.long))
+        return score_hypotheses(terms, hyps, self.config.alpha if alpha is None else alpha, self.config.tau if tau is None else tau).numpy()
+
     def solve(self, alpha: float | None = None, tau: float | None = None, refine_best: bool | None = None) -> PairAlignment:
         changes = {k: v for k, v in (("alpha", alpha), ("tau", tau), ("refine", refine_best)) if v is not None}
         config = replace(self.config, **changes)

@@ -22,6 +22,7 @@ from tqdm import tqdm
 
 from uns_pose.align.category import DEFAULT_VARIANTS, CategoryAlignment, align_category
 from uns_pose.align.config import AlignConfig
+from uns_pose.align.repair import Repair, RepairConfig
 from uns_pose.align.symmetry import SymmetryConfig, SymmetryEstimate
 from uns_pose.data.types import Video
 from uns_pose.errors import UnsPoseError
@@ -63,6 +64,8 @@ class AlignStageConfig(PrepareConfig):
     other videos (robust to a flipped pairwise alignment); off: the direct alignment only."""
     symmetry: SymmetryConfig = field(default_factory=SymmetryConfig)
     """How the category's ambiguity about up is read from the path disagreements."""
+    repair: RepairConfig = field(default_factory=RepairConfig)
+    """Which videos the failure score flags, and when another candidate replaces their transform."""
 
     def prepare_config(self) -> PrepareConfig:
         return PrepareConfig(**{k: getattr(self, k) for k in PrepareConfig.__dataclass_fields__})
@@ -168,6 +171,7 @@ def run_align(config: AlignStageConfig, *, progress: bool = True) -> AlignStageR
         config.auto_variant,
         config.consensus,
         config.symmetry,
+        config.repair,
         reference,
         sorted(failed),
         backbone,
@@ -182,7 +186,7 @@ def run_align(config: AlignStageConfig, *, progress: bool = True) -> AlignStageR
     cache = DiskPairCache(layout, align_config, backbone)
     ups = {m.sequence: camera_up(videos[m.sequence].camera_from_world) for m in meshes}
     result = align_category(meshes, align_config, variants=variants, reference=reference, consensus=config.consensus, progress=progress,
-                            cache=cache, up=ups, symmetry=config.symmetry)
+                            cache=cache, up=ups, symmetry=config.symmetry, repair=config.repair)
     for mesh in meshes:
         T = result.reference_from_source[mesh.sequence]
         atomic_write_json(
@@ -195,6 +199,7 @@ def run_align(config: AlignStageConfig, *, progress: bool = True) -> AlignStageR
                 "failure_score": result.failure_score[mesh.sequence],
                 "failure_score_symmetric": result.failure_score_symmetric[mesh.sequence],
                 "symmetry_order": result.symmetry_order,
+                "repair": None if mesh.sequence not in result.repairs else result.repairs[mesh.sequence].to_json(),
                 "loss": result.loss[mesh.sequence],
                 "status": "reference" if mesh.sequence == result.reference else "aligned",
                 "alpha": result.alpha,
@@ -285,6 +290,8 @@ def summary_payload(result: CategoryAlignment, key: str, backbone: str, failed: 
             "order": result.symmetry.order, "up": result.symmetry.up, "ambiguous": result.symmetry.ambiguous,
             "axis_alignment": result.symmetry.axis_alignment, "on_grid": result.symmetry.on_grid,
             "description": result.symmetry.describe()},
+        "repairs": {s: r.to_json() for s, r in result.repairs.items()},
+        "repair_threshold": result.repair_threshold,
         "loss": result.loss,
         "failed": failed,
         "reference_from_source": result.reference_from_source,
@@ -295,8 +302,8 @@ def summary_payload(result: CategoryAlignment, key: str, backbone: str, failed: 
 def _read_summary(path: Path) -> tuple[str, CategoryAlignment]:
     """(cache key, alignment) of a ``summary.json``; raises when it is malformed or incomplete."""
     summary = read_json(path)
-    if "symmetry" not in summary or "failure_score_symmetric" not in summary:
-        raise KeyError("symmetry (written since the symmetry estimate exists)")
+    if not {"symmetry", "failure_score_symmetric", "repairs"} <= set(summary):
+        raise KeyError("symmetry and repairs (written since they exist)")
     return summary["key"], alignment_from_summary(summary)
 
 
@@ -315,6 +322,9 @@ def alignment_from_summary(summary: dict) -> CategoryAlignment:
         consensus=bool(summary.get("consensus", True)),
         symmetry=_symmetry_from_summary(summary.get("symmetry")),  # absent from summaries older than the estimate
         failure_score_symmetric=summary.get("failure_score_symmetric", summary["failure_score"]),
+        repairs={s: Repair(s, np.asarray(r["before"]), np.asarray(r["after"]), json_float(r["loss_before"]), json_float(r["loss_after"]),
+                           r["candidate"]) for s, r in summary.get("repairs", {}).items()},
+        repair_threshold=json_float(summary.get("repair_threshold", math.inf)),
     )
 
 
@@ -330,13 +340,18 @@ def format_alignment_table(result: AlignStageResult) -> str:
     lines = [
         f"category {result.category}: reference {a.reference} (chosen by cycle consistency), features {result.backbone}, "
         f"alpha={a.alpha:g} tau={a.tau:g}" + (" [cached]" if result.cached else ""),
-        "symmetry: " + ("not estimated" if a.symmetry is None else a.symmetry.describe()),
+        "symmetry: " + ("not estimated" if a.symmetry is None else a.symmetry.describe())
+        + f"; repair flags failure scores modulo symmetry above {a.repair_threshold:.1f} deg (the category's median + 3 MAD)",
         f"{'sequence':<24} {'failure score (deg)':>19} {'modulo symmetry':>15} {'loss':>8}  status"
         "  (failure score: median disagreement with the paths through other videos)",
     ]
     rows = sorted(a.failure_score, key=lambda s: -a.failure_score[s])
     for s in rows:
         status = "reference" if s == a.reference else "aligned"
+        repair = a.repairs.get(s)
+        if repair is not None:
+            status += (f", flagged, repaired ({repair.candidate}; category loss {repair.loss_before:.3f} -> {repair.loss_after:.3f})"
+                       if repair.changed else f", flagged, kept (no candidate lowers the category loss {repair.loss_before:.3f})")
         lines.append(f"{s:<24} {a.failure_score[s]:19.1f} {a.failure_score_symmetric.get(s, a.failure_score[s]):15.1f} "
                      f"{a.loss[s]:8.4f}  {status}")
     for s, reason in result.failed.items():

@@ -67,8 +67,8 @@ class SymmetryEstimate:
         """One line for tables and the viewer."""
         if self.order == 1:
             return f"not symmetric about up ({100 * self.ambiguous:.0f}% of paths disagree by > 30 deg)"
-        fold = "any-angle" if math.isinf(self.order) else f"{self.order:g}-fold"
-        return f"symmetric: pose ambiguous about up by {fold} ({100 * self.ambiguous:.0f}% of paths disagree, turns about up)"
+        fold = "at any angle" if math.isinf(self.order) else f"by {self.order:g}-fold"
+        return f"symmetric: pose ambiguous about up {fold} ({100 * self.ambiguous:.0f}% of paths disagree, turns about up)"
 
 
 def turns_about(up: np.ndarray, order: float, steps: int = 360) -> np.ndarray:
