@@ -30,6 +30,7 @@ import torch
 from uns_pose.align.category import DEFAULT_VARIANTS, align_category, build_solvers, choose_reference, pairwise_transforms
 from uns_pose.align.config import AlignConfig
 from uns_pose.align.peers import open3d_fpfh_ransac_icp, principal_axes_icp
+from uns_pose.align.repair import RepairConfig
 from uns_pose.align.stage import AlignStageConfig, load_neural_meshes, variant_rule
 from uns_pose.data.co3d import read_category, write_annotations
 from uns_pose.data.filters import FilterConfig, filter_video
@@ -132,6 +133,14 @@ def bench_category(category, args):
     )
     auto, every = accuracy(ours.pairwise, names, labels, ours.reference, consensus=False)
     print(row("ours without the consensus of paths (direct pairs)", auto, every, build, ours.reference))
+    unrepaired = align_category(meshes, align_config, variants=candidates, solvers=solvers, progress=False, up=ups,
+                                repair=RepairConfig(enabled=False))
+    before = AccuracyReport.from_errors(alignment_errors(unrepaired.reference_from_source, unrepaired.reference, labels).values())
+    after = AccuracyReport.from_errors(alignment_errors(ours.reference_from_source, ours.reference, labels).values())
+    print(f"| ours before repair (as transforms) | {before.acc30:.1f} | {before.acc15:.1f} | {before.acc10:.1f} | {before.median:.1f} | "
+          f"| {unrepaired.reference} | |")
+    print(f"| ours after repair (as transforms) | {after.acc30:.1f} | {after.acc15:.1f} | {after.acc10:.1f} | {after.median:.1f} | "
+          f"| {ours.reference} | |")
     t0 = time.perf_counter()
     picked = align_category(meshes, AlignConfig(), variants=DEFAULT_VARIANTS, solvers=solvers, progress=False)
     auto, every = accuracy(picked.pairwise, names, labels, picked.reference)
@@ -199,6 +208,11 @@ def bench_category(category, args):
     scored = {s: e for s, e in errors.items() if s != ours.reference}
     print(f"failure flag quality: AUROC of the failure score against true error > 30 deg = {auroc(ours.failure_score, scored)} "
           f"({sum(e > 30 for e in scored.values())} of {len(scored)} videos > 30 deg)")
+    truth = alignment_errors(ours.reference_from_source, ours.reference, labels)
+    was = {s: alignment_errors({s: r.before}, ours.reference, labels).get(s, math.nan) for s, r in ours.repairs.items()}
+    print(f"repair: threshold {ours.repair_threshold:.1f} deg (median + 3 MAD of the scores modulo symmetry); flagged: "
+          + (", ".join(f"{s} ({'repaired: ' + r.candidate if r.changed else 'kept'}; true error {was[s]:.0f} -> "
+                       f"{truth.get(s, math.nan):.0f} deg)" for s, r in ours.repairs.items()) or "none"))
     symmetric = alignment_errors(ours.reference_from_source, ours.reference, labels, ours.symmetry)
     sym_acc = AccuracyReport.from_errors(symmetric.values())
     print(f"symmetry (label-free): {ours.symmetry.describe()}; symmetry-aware Acc30 {sym_acc.acc30:.1f}, Acc15 {sym_acc.acc15:.1f}, "
