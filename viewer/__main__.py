@@ -29,7 +29,8 @@ class ViewerArgs:
     port: int = 8080
     """Port; if busy, the next free one is used and printed."""
     features: Backbone = "auto"
-    """``dinov2_s``, ``dinov2_b``, ``offline`` or ``auto`` (DINOv2-S when its weights can be had, else offline)."""
+    """``dinov2_s``, ``dinov2_b``, ``dinov2_s_reg``, ``dinov2_b_reg`` (with registers), ``offline`` or ``auto`` (DINOv2-S when
+    its weights can be had, else offline)."""
     images: Path | None = None
     """Test images of the pose view (default: DATA/wild/CATEGORY when it exists)."""
     labels: Path | None = None

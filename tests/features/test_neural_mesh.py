@@ -6,6 +6,7 @@ import trimesh
 from uns_pose.data.co3d import read_video
 from uns_pose.errors import UnsPoseError
 from uns_pose.features.backbone import FeatureConfig, make_extractor
+from uns_pose.features.dinov2 import DinoV2
 from uns_pose.features.neural_mesh import NeuralMesh, NeuralMeshConfig, build_neural_mesh, visible_vertices
 from uns_pose.features.offline import DIM, offline_descriptors
 from uns_pose.geometry.crop import crop_around_mask
@@ -34,6 +35,12 @@ def test_auto_falls_back_to_offline_with_a_notice(monkeypatch, tmp_path):
         make_extractor(FeatureConfig(features="dinov2_s"))
     with pytest.raises(UnsPoseError, match="DINOv2 weights file is missing"):
         make_extractor(FeatureConfig(features="dinov2_s", weights=tmp_path / "nope.pth"))
+    with pytest.raises(UnsPoseError, match="expected dinov2_vits14_reg4_pretrain.pth"):  # the register model's own checkpoint
+        make_extractor(FeatureConfig(features="dinov2_s_reg", weights=tmp_path / "nope.pth"))
+    plain = DinoV2("dinov2_s").state_dict()
+    torch.save(plain, tmp_path / "plain.pth")
+    with pytest.raises(UnsPoseError, match="not an official dinov2_s_reg checkpoint"):  # a checkpoint without registers is refused
+        make_extractor(FeatureConfig(features="dinov2_s_reg", weights=tmp_path / "plain.pth"))
     with pytest.raises(UnsPoseError, match="expected one of"):
         make_extractor(FeatureConfig(features="resnet"))
 

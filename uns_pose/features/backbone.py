@@ -16,7 +16,7 @@ from uns_pose.features.dinov2 import DinoV2, find_weights, load_dinov2, weights_
 from uns_pose.features.offline import DIM as OFFLINE_DIM
 from uns_pose.features.offline import offline_descriptors
 
-Backbone = Literal["auto", "dinov2_s", "dinov2_b", "offline"]
+Backbone = Literal["auto", "dinov2_s", "dinov2_b", "dinov2_s_reg", "dinov2_b_reg", "offline"]
 BACKBONES: tuple[str, ...] = get_args(Backbone)
 
 
@@ -25,9 +25,11 @@ class FeatureConfig:
     """Dense features for neural meshes."""
 
     features: Backbone = "auto"
-    """``dinov2_s``, ``dinov2_b``, ``offline``, or ``auto`` (DINOv2-S if its weights can be had, else offline)."""
+    """``dinov2_s``, ``dinov2_b``, their versions with registers ``dinov2_s_reg``, ``dinov2_b_reg``, ``offline``, or
+    ``auto`` (DINOv2-S if its weights can be had, else offline)."""
     weights: Path | None = None
-    """An official DINOv2 checkpoint (``dinov2_vits14_pretrain.pth``); else the torch hub cache or the official URL."""
+    """An official DINOv2 checkpoint (``dinov2_vits14_pretrain.pth``, ``dinov2_vits14_reg4_pretrain.pth``, ...); else the
+    torch hub cache or the official URL."""
     image_size: int = 448
     """Side of the square crop around the object fed to the backbone (a multiple of 14)."""
     crop_margin: float = 1.2

@@ -1,10 +1,15 @@
-"""DINOv2 ViT-S/14 and ViT-B/14 with the official state-dict key names and semantics.
+"""DINOv2 ViT-S/14 and ViT-B/14, without and with registers, with the official state-dict key
+names and semantics.
 
-The module mirrors the official ``DinoVisionTransformer`` (no registers): patch embedding,
-class token, learned position embedding for the 518 px pre-training grid (37 x 37) resized
-bicubically with the official ``(n + 0.1) / 37`` scale factor, pre-norm blocks with LayerScale,
-and a final LayerNorm. :meth:`DinoV2.patch_features` returns the normalised patch tokens
-(``x_norm_patchtokens``) as a (B, D, H/14, W/14) map.
+The module mirrors the official ``DinoVisionTransformer``: patch embedding, class token, learned
+position embedding for the 518 px pre-training grid (37 x 37) resized bicubically — with the
+``(n + 0.1) / 37`` scale factor for the original models, to the exact size with antialiasing for
+the models with registers (the official hub's ``interpolate_offset=0.0``,
+``interpolate_antialias=True``) — then, for those, 4 register tokens without position embedding
+between the class token and the patches, pre-norm blocks with LayerScale, and a final LayerNorm.
+:meth:`DinoV2.patch_features` returns the normalised patch tokens (``x_norm_patchtokens``) as a
+(B, D, H/14, W/14) map. Registers absorb the high-norm artefact tokens the original models put on
+background patches, which is what dense matching wants.
 """
 
 from __future__ import annotations
@@ -21,11 +26,17 @@ from torch import nn
 from uns_pose.errors import UnsPoseError
 from uns_pose.io import load_tensors
 
+_ORIGINAL = {"registers": 0, "interpolate_offset": 0.1, "interpolate_antialias": False}
+_WITH_REGISTERS = {"registers": 4, "interpolate_offset": 0.0, "interpolate_antialias": True}
 ARCHS = {
     "dinov2_s": {"embed_dim": 384, "depth": 12, "num_heads": 6, "file": "dinov2_vits14_pretrain.pth", "url_dir": "dinov2_vits14",
-                 "megabytes": 88},
+                 "megabytes": 88, **_ORIGINAL},
     "dinov2_b": {"embed_dim": 768, "depth": 12, "num_heads": 12, "file": "dinov2_vitb14_pretrain.pth", "url_dir": "dinov2_vitb14",
-                 "megabytes": 346},
+                 "megabytes": 346, **_ORIGINAL},
+    "dinov2_s_reg": {"embed_dim": 384, "depth": 12, "num_heads": 6, "file": "dinov2_vits14_reg4_pretrain.pth", "url_dir": "dinov2_vits14",
+                     "megabytes": 88, **_WITH_REGISTERS},
+    "dinov2_b_reg": {"embed_dim": 768, "depth": 12, "num_heads": 12, "file": "dinov2_vitb14_reg4_pretrain.pth",
+                     "url_dir": "dinov2_vitb14", "megabytes": 347, **_WITH_REGISTERS},
 }
 OFFICIAL_URL = "https://dl.fbaipublicfiles.com/dinov2/{url_dir}/{file}"
 PATCH = 14
@@ -102,9 +113,13 @@ class DinoV2(nn.Module):
         dim = spec["embed_dim"]
         self.arch = arch
         self.embed_dim = dim
+        self.num_registers = spec["registers"]
+        self.interpolate_offset, self.interpolate_antialias = spec["interpolate_offset"], spec["interpolate_antialias"]
         self.patch_embed = PatchEmbed(dim)
         self.cls_token = nn.Parameter(torch.zeros(1, 1, dim))
         self.pos_embed = nn.Parameter(torch.zeros(1, 1 + PRETRAIN_GRID**2, dim))
+        if self.num_registers:
+            self.register_tokens = nn.Parameter(torch.zeros(1, self.num_registers, dim))
         self.mask_token = nn.Parameter(torch.zeros(1, dim))
         self.blocks = nn.ModuleList(Block(dim, spec["num_heads"]) for _ in range(spec["depth"]))
         self.norm = nn.LayerNorm(dim, eps=1e-6)
@@ -115,18 +130,23 @@ class DinoV2(nn.Module):
             return self.pos_embed
         cls_pos, patch_pos = self.pos_embed[:, :1], self.pos_embed[:, 1:]
         grid = patch_pos.reshape(1, PRETRAIN_GRID, PRETRAIN_GRID, -1).permute(0, 3, 1, 2)
-        grid = F.interpolate(grid.float(), mode="bicubic", antialias=False,
-                             scale_factor=((h_patches + 0.1) / PRETRAIN_GRID, (w_patches + 0.1) / PRETRAIN_GRID))
+        offset = self.interpolate_offset
+        size = {"scale_factor": ((h_patches + offset) / PRETRAIN_GRID, (w_patches + offset) / PRETRAIN_GRID)} if offset else {
+            "size": (h_patches, w_patches)}
+        grid = F.interpolate(grid.float(), mode="bicubic", antialias=self.interpolate_antialias, **size)
         assert grid.shape[-2:] == (h_patches, w_patches)
         return torch.cat([cls_pos, grid.permute(0, 2, 3, 1).reshape(1, h_patches * w_patches, -1).to(cls_pos.dtype)], 1)
 
     def forward_tokens(self, images: torch.Tensor) -> torch.Tensor:
-        """Normalised tokens (B, 1 + N, D) of ImageNet-normalised images (B, 3, H, W), H, W multiples of 14."""
+        """Normalised tokens (B, 1 + R + N, D) of ImageNet-normalised images (B, 3, H, W), H, W multiples
+        of 14: the class token, the R registers (none for the original models), the N patches."""
         B, _, H, W = images.shape
         if H % PATCH or W % PATCH:
             raise UnsPoseError(f"image size {H}x{W}: expected multiples of {PATCH}")
         x = self.patch_embed(images)
         x = torch.cat([self.cls_token.expand(B, -1, -1), x], 1) + self.interpolate_pos_encoding(H // PATCH, W // PATCH)
+        if self.num_registers:  # after the position embedding: registers have none
+            x = torch.cat([x[:, :1], self.register_tokens.expand(B, -1, -1), x[:, 1:]], 1)
         for block in self.blocks:
             x = block(x)
         return self.norm(x)
@@ -136,7 +156,7 @@ class DinoV2(nn.Module):
         B, _, H, W = images.shape
         mean = images.new_tensor(IMAGENET_MEAN)[:, None, None]
         std = images.new_tensor(IMAGENET_STD)[:, None, None]
-        tokens = self.forward_tokens((images - mean) / std)[:, 1:]
+        tokens = self.forward_tokens((images - mean) / std)[:, 1 + self.num_registers:]
         return tokens.transpose(1, 2).reshape(B, self.embed_dim, H // PATCH, W // PATCH)
 
 
