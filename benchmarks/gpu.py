@@ -1,0 +1,108 @@
+"""Device benchmark: the backbone, a pair's solve and re-score, on CPU and (when present) CUDA in one
+run, plus the CPU settings that matter for the backbone (threads, batch size, bf16).
+
+    python benchmarks/gpu.py [--data sample_data] [--category car] [--repeats 3]
+
+Weights are random (timings do not depend on them; none are downloaded). Backbone rows: seconds
+per 448x448 crop, median of ``--repeats`` batches after one warm-up. bf16 rows also give the
+largest 1 - cosine similarity between the bf16 and fp32 patch features of the same crops (0 = equal).
+Pair rows: building one pair's solver (terms + 1024 hypotheses) and re-scoring all hypotheses
+for a new alpha/tau, on two of the category's neural meshes (built offline, cached in OUT).
+Stages without a device option run on CPU only; their CUDA cells say so.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from pathlib import Path
+
+import torch
+
+from uns_pose.align.config import AlignConfig
+from uns_pose.align.ransac import PairSolver
+from uns_pose.align.stage import AlignStageConfig, load_neural_meshes
+from uns_pose.features.backbone import FeatureConfig
+from uns_pose.features.dinov2 import DinoV2
+from uns_pose.reconstruct.prepare import kept_videos, prepare_category
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def timed(fn, repeats: int) -> float:
+    """Median seconds of ``fn()`` over ``repeats`` calls after one warm-up (CUDA synchronised)."""
+    fn()
+    times = []
+    for _ in range(repeats):
+        if torch.cuda.is_available():
+            torch.cuda.synchronize()
+        t0 = time.perf_counter()
+        fn()
+        if torch.cuda.is_available():
+            torch.cuda.synchronize()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def backbone_rows(devices: list[str], repeats: int) -> None:
+    print("| backbone (448 px) | device | batch | threads | dtype | s / crop | max 1 - cosine vs fp32 |\n|---|---|---|---|---|---|---|")
+    for arch in ("dinov2_s", "dinov2_b"):
+        torch.manual_seed(0)
+        model = DinoV2(arch).eval()
+        for p in model.parameters():
+            torch.nn.init.normal_(p, std=0.02)
+        for device in devices:
+            net = model.to(device)
+            settings = [(8, torch.get_num_threads(), False), (8, torch.get_num_threads(), True)] if device == "cuda" else [
+                (1, 1, False), (1, torch.get_num_threads(), False), (4, torch.get_num_threads(), False),
+                (8, torch.get_num_threads(), False), (8, torch.get_num_threads(), True)]
+            for batch, threads, bf16 in settings:
+                torch.set_num_threads(threads)
+                x = torch.rand(batch, 3, 448, 448, device=device)
+
+                def run(x=x, bf16=bf16):
+                    with torch.no_grad(), torch.autocast(device, dtype=torch.bfloat16, enabled=bf16):
+                        return net.patch_features(x).float()
+
+                seconds = timed(run, repeats) / batch
+                cosine = "-"
+                if bf16:
+                    with torch.no_grad():
+                        ref = net.patch_features(x)
+                    cosine = f"{float(1 - torch.nn.functional.cosine_similarity(run(), ref, dim=1).min()):.1e}"
+                print(f"| {arch} | {device} | {batch} | {threads if device == 'cpu' else '-'} | {'bf16' if bf16 else 'fp32'} | "
+                      f"{seconds:.3f} | {cosine} |")
+        model.to("cpu")
+
+
+def pair_rows(args, devices: list[str]) -> None:
+    config = AlignStageConfig(category=args.category, data=args.data, out=args.out, features=FeatureConfig(features="offline"))
+    report = prepare_category(config.prepare_config(), progress=False)
+    meshes, _, _ = load_neural_meshes(config, kept_videos(config, report), report.kept[:2], progress=False)
+    print("\n| pair (offline neural meshes) | device | s |\n|---|---|---|")
+    build = timed(lambda: PairSolver(meshes[0], meshes[1], AlignConfig()), args.repeats)
+    solver = PairSolver(meshes[0], meshes[1], AlignConfig())
+    rescore = timed(lambda: solver.solve(alpha=0.3, tau=0.05), args.repeats)
+    print(f"| build the pair's solver ({len(solver.hypotheses.rotation)} hypotheses) | cpu | {build:.3f} |")
+    print(f"| re-score every hypothesis for a new alpha/tau | cpu | {rescore:.4f} |")
+    if "cuda" in devices:
+        print("| build / re-score | cuda | n/a: the alignment runs on CPU (no --device for it yet) |")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", type=Path, default=REPO / "sample_data")
+    parser.add_argument("--out", type=Path, default=Path("/tmp/uns_pose_gpu_bench"))
+    parser.add_argument("--category", default="car")
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+    print(f"devices: {', '.join(devices)}; torch {torch.__version__}, {torch.get_num_threads()} CPU threads"
+          + (f", {torch.cuda.get_device_name()}" if "cuda" in devices else "; no CUDA here: CPU rows only") + "\n")
+    backbone_rows(devices, args.repeats)
+    pair_rows(args, devices)
+
+
+if __name__ == "__main__":
+    main()
