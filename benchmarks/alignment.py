@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from uns_pose.align.category import DEFAULT_VARIANTS, align_category, build_solvers, choose_reference, pairwise_transforms
+from uns_pose.align.category import DEFAULT_VARIANTS, align_category, build_solvers, choose_anchors, choose_reference, pairwise_transforms
 from uns_pose.align.config import AlignConfig
 from uns_pose.align.peers import open3d_fpfh_ransac_icp, principal_axes_icp
 from uns_pose.align.repair import RepairConfig
@@ -109,6 +109,7 @@ def bench_category(category, args):
     videos = kept_videos(config, report)
     meshes, failed, backbone = load_neural_meshes(config, videos, report.kept, progress=False)
     ups = {m.sequence: camera_up(videos[m.sequence].camera_from_world) for m in meshes}
+    report_coverage = {v.sequence: v.rules["viewpoint_coverage"]["value"] for v in report.videos if v.kept}
     names = [m.sequence for m in meshes]
     labels = read_zsp_labels(args.data / "labels")[category]
     print(f"\n## {category}: {len(meshes)} videos, features {backbone}\n")
@@ -133,14 +134,19 @@ def bench_category(category, args):
     )
     auto, every = accuracy(ours.pairwise, names, labels, ours.reference, consensus=False)
     print(row("ours without the consensus of paths (direct pairs)", auto, every, build, ours.reference))
-    unrepaired = align_category(meshes, align_config, variants=candidates, solvers=solvers, progress=False, up=ups,
-                                repair=RepairConfig(enabled=False))
-    before = AccuracyReport.from_errors(alignment_errors(unrepaired.reference_from_source, unrepaired.reference, labels).values())
-    after = AccuracyReport.from_errors(alignment_errors(ours.reference_from_source, ours.reference, labels).values())
-    print(f"| ours before repair (as transforms) | {before.acc30:.1f} | {before.acc15:.1f} | {before.acc10:.1f} | {before.median:.1f} | "
-          f"| {unrepaired.reference} | |")
-    print(f"| ours after repair (as transforms) | {after.acc30:.1f} | {after.acc15:.1f} | {after.acc10:.1f} | {after.median:.1f} | "
-          f"| {ours.reference} | |")
+    adopted = align_category(meshes, align_config, variants=candidates, solvers=solvers, progress=False, up=ups,
+                             repair=RepairConfig(adopt=True))
+    for label, result in (("ours (transforms; repair suggests only, the default)", ours), ("ours with --repair.adopt", adopted)):
+        acc = AccuracyReport.from_errors(alignment_errors(result.reference_from_source, result.reference, labels).values())
+        print(f"| {label} | {acc.acc30:.1f} | {acc.acc15:.1f} | {acc.acc10:.1f} | {acc.median:.1f} | | {result.reference} | |")
+    for anchors in (4, 8):
+        picked = choose_anchors({m.sequence: report_coverage[m.sequence] for m in meshes}, anchors)
+        t0 = time.perf_counter()
+        result = align_category(meshes, align_config, variants=candidates, progress=False, up=ups, anchors=picked)
+        seconds = time.perf_counter() - t0
+        acc = AccuracyReport.from_errors(alignment_errors(result.reference_from_source, result.reference, labels).values())
+        print(f"| ours with --pairs anchors --anchors {anchors} ({len(result.pairwise) // 2} of {len(solvers)} pairs, {seconds:.0f} s) | "
+              f"{acc.acc30:.1f} | {acc.acc15:.1f} | {acc.acc10:.1f} | {acc.median:.1f} | | {result.reference} | |")
     t0 = time.perf_counter()
     picked = align_category(meshes, AlignConfig(), variants=DEFAULT_VARIANTS, solvers=solvers, progress=False)
     auto, every = accuracy(picked.pairwise, names, labels, picked.reference)
@@ -208,11 +214,11 @@ def bench_category(category, args):
     scored = {s: e for s, e in errors.items() if s != ours.reference}
     print(f"failure flag quality: AUROC of the failure score against true error > 30 deg = {auroc(ours.failure_score, scored)} "
           f"({sum(e > 30 for e in scored.values())} of {len(scored)} videos > 30 deg)")
-    truth = alignment_errors(ours.reference_from_source, ours.reference, labels)
     was = {s: alignment_errors({s: r.before}, ours.reference, labels).get(s, math.nan) for s, r in ours.repairs.items()}
+    best = {s: alignment_errors({s: r.after}, ours.reference, labels).get(s, math.nan) for s, r in ours.repairs.items()}
     print(f"repair: threshold {ours.repair_threshold:.1f} deg (median + 3 MAD of the scores modulo symmetry); flagged: "
-          + (", ".join(f"{s} ({'repaired: ' + r.candidate if r.changed else 'kept'}; true error {was[s]:.0f} -> "
-                       f"{truth.get(s, math.nan):.0f} deg)" for s, r in ours.repairs.items()) or "none"))
+          + (", ".join(f"{s} (true error {was[s]:.0f} deg; best candidate {r.candidate}, true error {best[s]:.0f} deg)"
+                       for s, r in ours.repairs.items()) or "none"))
     symmetric = alignment_errors(ours.reference_from_source, ours.reference, labels, ours.symmetry)
     sym_acc = AccuracyReport.from_errors(symmetric.values())
     print(f"symmetry (label-free): {ours.symmetry.describe()}; symmetry-aware Acc30 {sym_acc.acc30:.1f}, Acc15 {sym_acc.acc15:.1f}, "

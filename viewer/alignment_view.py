@@ -92,7 +92,8 @@ def video_table(state: AppState) -> str:
             row += f" {state.gt_error[s]:.1f} |" if s in state.gt_error else " - |"
         if with_repair:
             repair = state.repairs.get(s)
-            row += " - |" if repair is None else f" {'repaired: ' + repair.candidate if repair.changed else 'flagged, kept'} |"
+            row += " - |" if repair is None else (f" repaired: {repair.candidate} |" if repair.changed else
+                                                  f" flagged; suggests {repair.candidate} |" if repair.suggested else " flagged, kept |")
         rows.append(row)
     head = "" if state.symmetry is None else f"**Symmetry**: {state.symmetry.describe()}\n\n"
     return head + "\n".join(rows)

@@ -132,11 +132,14 @@ def repair_note(state: AppState, sequence: str) -> str | None:
     repair = state.repairs.get(sequence)
     if repair is None:
         return None
-    if not repair.changed:
+    if not repair.suggested:
         return f"flagged by its failure score; kept (no candidate lowers the category loss {repair.loss_before:.3f})"
     turn = float(rotation_angle_deg(rotation_of(repair.before), rotation_of(repair.after)))
-    return (f"flagged and repaired: {repair.candidate}, category loss {repair.loss_before:.3f} -> {repair.loss_after:.3f}, "
-            f"{turn:.0f} deg from the transform before repair")
+    loss = f"category loss {repair.loss_before:.3f} -> {repair.loss_after:.3f}"
+    if repair.changed:
+        return f"flagged and repaired: {repair.candidate}, {loss}, {turn:.0f} deg from the transform before repair"
+    return (f"flagged by its failure score; its best candidate ({repair.candidate}, {loss}) is {turn:.0f} deg from this "
+            "transform, not adopted (align --repair.adopt adopts it)")
 
 
 def _solver(state: AppState, source: str) -> PairSolver:

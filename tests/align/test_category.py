@@ -82,3 +82,38 @@ def test_choose_reference_breaks_ties_by_name():
     same = {name: np.eye(4) for name in NAMES}  # every alignment the identity: all scores exactly 0
     reference, scores = choose_reference(_pairwise(same), NAMES)
     assert reference == "v0" and set(scores.values()) == {0.0}
+
+
+def test_anchor_pairs_are_n_k_and_paths_go_through_the_anchors():
+    from scipy.spatial.transform import Rotation
+
+    from uns_pose.align.category import anchor_pairs, choose_anchors, choose_reference, hubs, paths, transforms_for_reference
+    from uns_pose.geometry.transforms import rotation_angle_deg, rotation_of
+
+    rng = np.random.default_rng(0)
+    names = [f"v{i}" for i in range(10)]
+    world = {}
+    for s in names:
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = Rotation.from_rotvec(rng.normal(size=3)).as_matrix(), rng.normal(size=3)
+        world[s] = T  # canonical <- s
+    anchors = choose_anchors({s: float(i % 4) for i, s in enumerate(names)}, 3)
+    assert anchors == ["v3", "v7", "v2"]  # the highest quality, ties by name
+    pairs = anchor_pairs(names, anchors)
+    assert len(pairs) == len(names) * 3 - 3 * 4 // 2
+    pairwise = {}
+    for a, b in pairs:
+        pairwise[(a, b)] = np.linalg.inv(world[a]) @ world[b]
+        pairwise[(b, a)] = np.linalg.inv(pairwise[(a, b)])
+    flip = np.diag([-1.0, -1.0, 1.0, 1.0])
+    pairwise[("v3", "v5")] = pairwise[("v3", "v5")] @ flip  # one wrong direct pair...
+    pairwise[("v5", "v3")] = np.linalg.inv(pairwise[("v3", "v5")])
+    assert sorted(hubs(pairwise, names)) == sorted(anchors)
+    assert len(paths(pairwise, names, "v3", "v5")) == 3  # direct + through the two other anchors
+    assert len(paths(pairwise, names, "v3", "v7")) == 9  # an anchor source: through every video
+    reference, scores = choose_reference(pairwise, names)
+    assert reference in anchors and set(scores) == set(anchors)
+    chosen = transforms_for_reference(pairwise, names, "v3")  # ...outvoted by the two paths through the other anchors
+    for s in names:
+        truth = np.linalg.inv(world["v3"]) @ world[s]
+        assert rotation_angle_deg(rotation_of(chosen[s]), rotation_of(truth)) < 1e-6, s

@@ -50,7 +50,8 @@ def test_a_flagged_video_takes_the_candidate_the_category_loss_prefers():
     truth, pairwise, flip = _category(np.random.default_rng(0))
     chosen = {s: pairwise[("v0", s)] if s != "v0" else np.eye(4) for s in truth}  # v1 comes out flipped
     scores = {s: 5.0 + 0.1 * i for i, s in enumerate(truth) if s != "v0"} | {"v1": 40.0}
-    out, repairs, threshold = repair_alignment(chosen, scores, pairwise, "v0", _angle_loss(truth), UP, np.zeros(3))
+    out, repairs, threshold = repair_alignment(chosen, scores, pairwise, "v0", _angle_loss(truth), UP, np.zeros(3),
+                                               config=RepairConfig(adopt=True))
     assert set(repairs) == {"v1"} and threshold < 40
     fixed = repairs["v1"]
     assert fixed.changed and fixed.candidate == "turn 180 about up" and fixed.loss_after < fixed.loss_before
@@ -61,14 +62,22 @@ def test_a_flagged_video_takes_the_candidate_the_category_loss_prefers():
             np.testing.assert_allclose(out[s], chosen[s])
 
 
-def test_no_gain_keeps_the_transform_and_off_changes_nothing():
+def test_by_default_the_best_candidate_is_reported_not_adopted():
+    truth, pairwise, _ = _category(np.random.default_rng(0))
+    chosen = {s: pairwise[("v0", s)] if s != "v0" else np.eye(4) for s in truth}
+    scores = {s: 5.0 + 0.1 * i for i, s in enumerate(truth) if s != "v0"} | {"v1": 40.0}
+    out, repairs, _ = repair_alignment(chosen, scores, pairwise, "v0", _angle_loss(truth), UP, np.zeros(3))
+    suggestion = repairs["v1"]
+    assert suggestion.suggested and not suggestion.changed and suggestion.candidate == "turn 180 about up"
+    assert rotation_angle_deg(rotation_of(suggestion.after), rotation_of(truth["v1"])) < 1e-6  # the right answer, shown
+    np.testing.assert_allclose(out["v1"], chosen["v1"])  # ...but the alignment keeps its own
+
+
+def test_no_gain_keeps_the_transform():
     truth, pairwise, _ = _category(np.random.default_rng(1))
     chosen = {s: np.linalg.inv(truth["v0"]) @ truth[s] for s in truth}  # every video right
     scores = {s: 5.0 + 0.1 * i for i, s in enumerate(truth) if s != "v0"} | {"v3": 50.0}  # a false alarm
-    out, repairs, _ = repair_alignment(chosen, scores, pairwise, "v0", _angle_loss(truth), UP, np.zeros(3))
-    assert not repairs["v3"].changed and repairs["v3"].candidate == "kept"
+    out, repairs, _ = repair_alignment(chosen, scores, pairwise, "v0", _angle_loss(truth), UP, np.zeros(3),
+                                       config=RepairConfig(adopt=True))
+    assert not repairs["v3"].suggested and repairs["v3"].candidate == "kept"
     np.testing.assert_allclose(out["v3"], chosen["v3"])
-    flipped = dict(chosen, v1=pairwise[("v0", "v1")])
-    out, repairs, _ = repair_alignment(flipped, scores | {"v1": 40.0}, pairwise, "v0", _angle_loss(truth), UP, np.zeros(3),
-                                       config=RepairConfig(enabled=False))
-    assert not repairs["v1"].changed and np.allclose(out["v1"], flipped["v1"])

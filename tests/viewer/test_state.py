@@ -159,9 +159,12 @@ def test_the_page_says_what_the_repair_did(states):
     source = next(s for s in state.order if s != state.reference)
     assert repair_note(state, source) is None and "repair" not in video_table(state)
     half_turn = np.diag([-1.0, -1.0, 1.0, 1.0])
-    repaired = replace(state, repairs={source: Repair(source, np.eye(4), half_turn, 0.8, 0.6, "turn 180 about up")})
+    repaired = replace(state, repairs={source: Repair(source, np.eye(4), half_turn, 0.8, 0.6, "turn 180 about up", adopted=True)})
     assert "repaired: turn 180 about up" in video_table(repaired)
     note = repair_note(repaired, source)
     assert "0.800 -> 0.600" in note and "180 deg from the transform before repair" in note
+    suggested = replace(state, repairs={source: Repair(source, np.eye(4), half_turn, 0.8, 0.6, "turn 180 about up")})
+    assert "flagged; suggests turn 180 about up" in video_table(suggested)
+    assert "is 180 deg from this transform, not adopted" in repair_note(suggested, source)
     kept = replace(state, repairs={source: Repair(source, np.eye(4), np.eye(4), 0.8, 0.8, "kept")})
     assert "flagged, kept" in video_table(kept) and repair_note(kept, source).startswith("flagged by its failure score; kept")

@@ -75,10 +75,31 @@ class CategoryAlignment:
 
 
 def paths(pairwise: dict, names: list[str], reference: str, source: str) -> list[np.ndarray]:
-    """The direct transform reference <- source, then every two-step path reference <- k <- source."""
+    """The direct transform reference <- source, then every two-step path reference <- k <- source
+    that the aligned pairs hold (all of them when every pair was aligned; through the anchors, or
+    any video when source is an anchor, with ``--pairs anchors``)."""
     return [pairwise[(reference, source)]] + [
-        pairwise[(reference, k)] @ pairwise[(k, source)] for k in names if k not in (reference, source)
+        pairwise[(reference, k)] @ pairwise[(k, source)] for k in names
+        if k not in (reference, source) and (reference, k) in pairwise and (k, source) in pairwise
     ]
+
+
+def hubs(pairwise: dict, names: list[str]) -> list[str]:
+    """The videos aligned directly to every other one: every video with all pairs, the anchors with
+    ``--pairs anchors`` (only they can be the reference)."""
+    return [r for r in names if all((r, s) in pairwise for s in names if s != r)]
+
+
+def anchor_pairs(names: list[str], anchors: list[str]) -> list[tuple[str, str]]:
+    """The pairs (names[i], names[j]), i < j, with at least one anchor: N K - K (K + 1) / 2 of them."""
+    chosen = set(anchors)
+    return [(a, b) for a, b in combinations(names, 2) if a in chosen or b in chosen]
+
+
+def choose_anchors(quality: dict[str, float], k: int) -> list[str]:
+    """The ``k`` videos of highest ``quality`` (label-free: e.g. the viewpoint coverage of filter
+    rule c, so the anchors are the best-observed objects); ties by name."""
+    return sorted(quality, key=lambda s: (-quality[s], s))[:k]
 
 
 def cycle_inconsistency(pairwise: dict, names: list[str], reference: str) -> dict[str, float]:
@@ -137,13 +158,15 @@ class PairCache(Protocol):
 
 
 class LazySolvers(Mapping):
-    """{(source, reference): PairSolver} for every pair i < j of ``meshes``, each built on first
-    use (the expensive, alpha/tau-free part): pairs answered by a :class:`PairCache` never build one."""
+    """{(source, reference): PairSolver} for every pair i < j of ``meshes`` (or only those with one
+    of ``anchors``), each built on first use (the expensive, alpha/tau-free part): pairs answered
+    by a :class:`PairCache` never build one."""
 
-    def __init__(self, meshes: list[NeuralMesh], config: AlignConfig):
+    def __init__(self, meshes: list[NeuralMesh], config: AlignConfig, anchors: list[str] | None = None):
         self.meshes = {m.sequence: m for m in meshes}
         self.config = config
-        self.pairs = [(meshes[i].sequence, meshes[j].sequence) for i, j in combinations(range(len(meshes)), 2)]
+        names = [m.sequence for m in meshes]
+        self.pairs = list(combinations(names, 2)) if anchors is None else anchor_pairs(names, anchors)
         self._pair_set = set(self.pairs)
         self.built: dict = {}
 
@@ -195,7 +218,7 @@ def pair_loss_of(solvers: Mapping, alpha: float, tau: float) -> PairLoss:
 def choose_reference(pairwise: dict, names: list[str]) -> tuple[str, dict[str, float]]:
     """The video whose alignments are the most cycle-consistent, and every candidate's mean
     inconsistency (degrees); ties go to the first name in sorted order."""
-    scores = {r: float(np.mean(list(cycle_inconsistency(pairwise, names, r).values()))) for r in names}
+    scores = {r: float(np.mean(list(cycle_inconsistency(pairwise, names, r).values()))) for r in hubs(pairwise, names)}
     return min(scores, key=lambda r: (scores[r], r)), scores
 
 
@@ -209,6 +232,7 @@ def align_category(
     progress: bool = True,
     solvers: Mapping | None = None,
     cache: PairCache | None = None,
+    anchors: list[str] | None = None,
     up: np.ndarray | None = None,
     symmetry: SymmetryConfig = SymmetryConfig(),
     repair: RepairConfig = RepairConfig(),
@@ -224,6 +248,9 @@ def align_category(
         solvers: precomputed {(source, reference): PairSolver} to reuse (the viewer, the benchmark);
             default: built lazily, only for the pairs ``cache`` does not answer.
         cache: pair results of an earlier (possibly interrupted) run.
+        anchors: align every video to these only (N K pairs instead of N (N - 1) / 2); the
+            reference is the most cycle-consistent anchor, each video's paths go through the
+            anchors. A forced ``reference`` joins them.
         up: (3,) up of the reference's world, for the symmetry estimate; the stage passes the mean
             image-up of each candidate reference's cameras as {sequence: (3,)}. With it, the videos
             the failure score flags are repaired (``repair``).
@@ -233,8 +260,12 @@ def align_category(
         raise UnsPoseError(f"{len(names)} video(s) to align; expected at least 2")
     if reference is not None and reference not in names:
         raise UnsPoseError(f"reference {reference!r} is not among the aligned videos: {', '.join(names)}")
+    if anchors is not None:
+        anchors = [a for a in names if a in set(anchors) | ({reference} if reference else set())]
+        if len(anchors) < 1:
+            raise UnsPoseError(f"anchors: none of them is among the aligned videos ({', '.join(names)})")
     if solvers is None:
-        solvers = LazySolvers(meshes, config)
+        solvers = LazySolvers(meshes, config, anchors)
     candidates = [(config.alpha, config.tau)] + [v for v in variants if v != (config.alpha, config.tau)]
     best = None
     variant_scores = {}

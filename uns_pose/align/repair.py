@@ -9,10 +9,11 @@ For each flagged video the candidates are transforms the alignment already has �
 alignment to the reference and every path through another video — and the turns about up that
 the category is ambiguous under (the half turn always: front and back are the usual confusion).
 Each candidate C is scored by the paper's loss summed over the category instead of one pair:
-sum over the trusted videos k (not flagged, or already repaired) of the loss of the pair (k, s)
+sum over the trusted videos k (not flagged, or already repaired; aligned to s) of the loss of the pair (k, s)
 at the transform k <- s that C implies, T_k^-1 C. The best candidate is adopted when it lowers
-that sum by at least ``min_gain`` (a fraction); the search runs ``rounds`` times (the repaired
-videos join the trusted ones for the second).
+that sum by at least ``min_gain`` (a fraction) and ``adopt`` is on; the search then runs ``rounds``
+times (the repaired videos join the trusted ones for the second). Off by default: the best
+candidate is reported beside the transform, which stays (see :class:`RepairConfig`).
 """
 
 from __future__ import annotations
@@ -32,25 +33,32 @@ PairLoss = Callable[[str, str, np.ndarray], np.ndarray]
 class RepairConfig:
     """When a video counts as flagged and when a candidate replaces its transform."""
 
-    enabled: bool = True
-    """Off: report the flags, change nothing."""
+    adopt: bool = False
+    """Replace a flagged video's transform by its best candidate. Off (the default): the candidate
+    is found, scored and reported (table, summary, inspector), the transform is left alone —
+    measured on the sample's car with the offline descriptors, the best candidate was never right:
+    with all pairs it kept a 180-degree flip (no candidate lower), with 4 anchors it would have
+    turned a right video by 180 degrees (category loss 0.270 -> 0.243, over 4 partners)."""
     mad_factor: float = 3.0
     """Flagged above median + this x 1.4826 x MAD of the category's failure scores (modulo symmetry)."""
     min_gain: float = 0.02
     """Adopt a candidate only when it lowers the category loss by at least this fraction."""
     rounds: int = 2
-    """Search passes; later ones trust the videos repaired before."""
+    """Search passes when adopting; later ones trust the videos repaired before."""
 
 
 @dataclass(frozen=True)
 class Repair:
-    """One flagged video: its transform and category loss before and after (equal when kept).
+    """One flagged video: its transform and category loss, and its best candidate's.
 
     Attributes:
         sequence: the video.
-        before, after: (4, 4) reference_from_source.
-        loss_before, loss_after: the loss summed over the trusted videos (module doc).
-        candidate: what was adopted ("kept", "direct", "via <video>", "turn <deg> about up").
+        before: (4, 4) reference_from_source of the alignment.
+        after: (4, 4) the best candidate's (``before`` when none lowers the loss enough).
+        loss_before, loss_after: the loss summed over the trusted videos (module doc) at both.
+        candidate: the best candidate ("kept" when none lowers the loss, "direct", "via <video>",
+            "turn <deg> about up").
+        adopted: whether ``after`` replaced the transform (``RepairConfig.adopt``).
     """
 
     sequence: str
@@ -59,14 +67,21 @@ class Repair:
     loss_before: float
     loss_after: float
     candidate: str
+    adopted: bool = False
 
     @property
     def changed(self) -> bool:
+        """Whether the alignment's transform was replaced."""
+        return self.adopted and self.candidate != "kept"
+
+    @property
+    def suggested(self) -> bool:
+        """Whether a candidate lowers the category loss (adopted or not)."""
         return self.candidate != "kept"
 
     def to_json(self) -> dict:
         return {"before": self.before, "after": self.after, "loss_before": self.loss_before, "loss_after": self.loss_after,
-                "candidate": self.candidate}
+                "candidate": self.candidate, "adopted": self.adopted}
 
 
 def flag_threshold(scores: dict[str, float], mad_factor: float = 3.0) -> float:
@@ -124,27 +139,28 @@ def repair_alignment(chosen: dict, scores: dict, pairwise: dict, reference: str,
         order: the category's symmetry order (its turns become candidates).
 
     Returns:
-        the transforms after repair, {flagged sequence: Repair}, and the flag threshold (degrees).
+        the transforms after repair (the input ones unless ``config.adopt``), {flagged sequence:
+        Repair}, and the flag threshold (degrees).
     """
     threshold = flag_threshold(scores, config.mad_factor)
     flagged = [s for s in sorted(scores, key=lambda s: -scores[s]) if scores[s] > threshold and s != reference]
     out = dict(chosen)
     repairs: dict[str, Repair] = {}
     trusted = [s for s in chosen if s not in flagged]
-    for _ in range(config.rounds if config.enabled else 0):
+    for _ in range(config.rounds if config.adopt else 1):
         for s in flagged:
-            named = candidates_for(s, out, pairwise, reference, trusted, up, center, order)
+            partners = [k for k in trusted if (k, s) in pairwise]  # with --pairs anchors, the anchors
+            named = candidates_for(s, out, pairwise, reference, partners, up, center, order)
             names = list(named)
-            losses = category_loss(s, np.stack([named[n] for n in names]), out, trusted, pair_loss)
+            losses = category_loss(s, np.stack([named[n] for n in names]), out, partners, pair_loss)
             best = int(np.argmin(losses))
             keep = losses[best] > (1.0 - config.min_gain) * losses[0]
             pick = 0 if keep else best
             earlier = repairs.get(s)
             repairs[s] = Repair(s, chosen[s] if earlier is None else earlier.before, named[names[pick]],
                                 float(losses[0]) if earlier is None else earlier.loss_before, float(losses[pick]),
-                                names[pick] if pick else (earlier.candidate if earlier else "kept"))
-            out[s] = named[names[pick]]
+                                names[pick] if pick else (earlier.candidate if earlier else "kept"), config.adopt)
+            if config.adopt:
+                out[s] = named[names[pick]]
         trusted = list(dict.fromkeys(trusted + [s for s in flagged if repairs[s].changed]))
-    for s in flagged:
-        repairs.setdefault(s, Repair(s, chosen[s], chosen[s], math.nan, math.nan, "kept"))
     return out, repairs, threshold

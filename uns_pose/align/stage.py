@@ -15,12 +15,13 @@ import json
 import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import tyro
 from tqdm import tqdm
 
-from uns_pose.align.category import DEFAULT_VARIANTS, CategoryAlignment, align_category
+from uns_pose.align.category import DEFAULT_VARIANTS, CategoryAlignment, align_category, choose_anchors, hubs
 from uns_pose.align.config import AlignConfig
 from uns_pose.align.repair import Repair, RepairConfig
 from uns_pose.align.symmetry import SymmetryConfig, SymmetryEstimate
@@ -66,6 +67,14 @@ class AlignStageConfig(PrepareConfig):
     """How the category's ambiguity about up is read from the path disagreements."""
     repair: RepairConfig = field(default_factory=RepairConfig)
     """Which videos the failure score flags, and when another candidate replaces their transform."""
+    pairs: Literal["auto", "all", "anchors"] = "auto"
+    """Which pairs to align: ``all`` N (N - 1) / 2, ``anchors`` each video to ``--anchors`` anchor videos
+    only (N K), ``auto`` all up to ``--all-pairs-up-to`` videos, anchors above."""
+    anchors: int = 8
+    """K, the number of anchors: the videos with the widest viewpoint coverage (filter rule c)."""
+    all_pairs_up_to: int = 40
+    """``auto`` aligns all pairs up to this many videos: at 0.2-0.4 s per fresh pair on a 2-core CPU,
+    40 videos are 780 pairs (3-5 min); K = 8 anchors keep 100 videos to 764 pairs instead of 4950."""
 
     def prepare_config(self) -> PrepareConfig:
         return PrepareConfig(**{k: getattr(self, k) for k in PrepareConfig.__dataclass_fields__})
@@ -166,7 +175,14 @@ def run_align(config: AlignStageConfig, *, progress: bool = True) -> AlignStageR
         raise UnsPoseError(
             f"reference {reference!r}: not among the aligned videos of {config.category} ({', '.join(m.sequence for m in meshes)})"
         )
+    anchors = None
+    if config.pairs == "anchors" or (config.pairs == "auto" and len(meshes) > config.all_pairs_up_to):
+        coverage = {v.sequence: v.rules["viewpoint_coverage"]["value"] for v in report.videos if v.sequence in {m.sequence for m in meshes}}
+        anchors = choose_anchors(coverage, config.anchors)
+    elif config.pairs not in ("auto", "all"):
+        raise UnsPoseError(f"pairs {config.pairs!r}: expected auto, all or anchors")
     key = config_key(
+        anchors,
         config.align,
         config.auto_variant,
         config.consensus,
@@ -186,7 +202,8 @@ def run_align(config: AlignStageConfig, *, progress: bool = True) -> AlignStageR
     cache = DiskPairCache(layout, align_config, backbone)
     ups = {m.sequence: camera_up(videos[m.sequence].camera_from_world) for m in meshes}
     result = align_category(meshes, align_config, variants=variants, reference=reference, consensus=config.consensus, progress=progress,
-                            cache=cache, up=ups, symmetry=config.symmetry, repair=config.repair)
+                            cache=cache, anchors=anchors, up=ups, symmetry=config.symmetry,
+                            repair=config.repair)
     for mesh in meshes:
         T = result.reference_from_source[mesh.sequence]
         atomic_write_json(
@@ -323,7 +340,7 @@ def alignment_from_summary(summary: dict) -> CategoryAlignment:
         symmetry=_symmetry_from_summary(summary.get("symmetry")),  # absent from summaries older than the estimate
         failure_score_symmetric=summary.get("failure_score_symmetric", summary["failure_score"]),
         repairs={s: Repair(s, np.asarray(r["before"]), np.asarray(r["after"]), json_float(r["loss_before"]), json_float(r["loss_after"]),
-                           r["candidate"]) for s, r in summary.get("repairs", {}).items()},
+                           r["candidate"], bool(r["adopted"])) for s, r in summary.get("repairs", {}).items()},
         repair_threshold=json_float(summary.get("repair_threshold", math.inf)),
     )
 
@@ -337,9 +354,12 @@ def _symmetry_from_summary(record: dict | None) -> SymmetryEstimate | None:
 
 def format_alignment_table(result: AlignStageResult) -> str:
     a = result.alignment
+    anchors = hubs(a.pairwise, list(a.reference_from_source))  # every video when all pairs were aligned
     lines = [
         f"category {result.category}: reference {a.reference} (chosen by cycle consistency), features {result.backbone}, "
         f"alpha={a.alpha:g} tau={a.tau:g}" + (" [cached]" if result.cached else ""),
+        f"pairs: {len(a.pairwise) // 2} aligned" + ("" if len(anchors) == len(a.reference_from_source) else
+                                                     f", every video to the anchors {', '.join(anchors)}"),
         "symmetry: " + ("not estimated" if a.symmetry is None else a.symmetry.describe())
         + f"; repair flags failure scores modulo symmetry above {a.repair_threshold:.1f} deg (the category's median + 3 MAD)",
         f"{'sequence':<24} {'failure score (deg)':>19} {'modulo symmetry':>15} {'loss':>8}  status"
@@ -350,8 +370,10 @@ def format_alignment_table(result: AlignStageResult) -> str:
         status = "reference" if s == a.reference else "aligned"
         repair = a.repairs.get(s)
         if repair is not None:
-            status += (f", flagged, repaired ({repair.candidate}; category loss {repair.loss_before:.3f} -> {repair.loss_after:.3f})"
-                       if repair.changed else f", flagged, kept (no candidate lowers the category loss {repair.loss_before:.3f})")
+            loss = f"category loss {repair.loss_before:.3f} -> {repair.loss_after:.3f}"
+            status += (f", flagged, repaired ({repair.candidate}; {loss})" if repair.changed else
+                       f", flagged; best candidate {repair.candidate} ({loss}), not adopted (--repair.adopt)" if repair.suggested else
+                       f", flagged, kept (no candidate lowers the category loss {repair.loss_before:.3f})")
         lines.append(f"{s:<24} {a.failure_score[s]:19.1f} {a.failure_score_symmetric.get(s, a.failure_score[s]):15.1f} "
                      f"{a.loss[s]:8.4f}  {status}")
     for s, reason in result.failed.items():

@@ -140,7 +140,7 @@ class Evaluate:
             results.append(
                 evaluate_category_alignment(
                     category, alignment.reference, alignment.pairwise, labels[category], self.references, self.seed, alignment.consensus,
-                    alignment.symmetry,
+                    alignment.symmetry, alignment.reference_from_source,
                 )
             )
         print(format_evaluation(results))

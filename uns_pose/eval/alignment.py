@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from uns_pose.align.category import transforms_for_reference
+from uns_pose.align.category import hubs, transforms_for_reference
 from uns_pose.align.symmetry import SymmetryEstimate, angle_modulo_symmetry
 from uns_pose.data.labels import SequenceLabel
 from uns_pose.geometry.transforms import rotation_angle_deg, rotation_of
@@ -81,19 +81,21 @@ class CategoryEvaluation:
 
 def evaluate_category_alignment(category: str, reference: str, pairwise: dict, labels: dict[str, SequenceLabel],
                                 n_random: int = 5, seed: int = 0, consensus: bool = True,
-                                symmetry: SymmetryEstimate | None = None) -> CategoryEvaluation:
+                                symmetry: SymmetryEstimate | None = None, transforms: dict | None = None) -> CategoryEvaluation:
     """Accuracy with the chosen ``reference`` and with ``n_random`` other random references (from
     the cached pairwise transforms, so no re-alignment is needed); with the alignment's
-    ``symmetry``, also the chosen reference's symmetry-aware accuracy."""
+    ``symmetry``, also the chosen reference's symmetry-aware accuracy. ``transforms`` are the
+    alignment's own {sequence: reference_from_source} (after its repair); without them the chosen
+    reference's are recomputed from the pairs like the random references'."""
     names = sorted({s for _, s in pairwise} | {t for t, _ in pairwise})
-    errors = errors_for_reference(pairwise, names, reference, labels, consensus)
+    chosen = transforms if transforms is not None else transforms_for_reference(pairwise, names, reference, consensus)
+    errors = alignment_errors(chosen, reference, labels)
     rng = np.random.default_rng(seed)
-    labelled = [n for n in names if n in labels]
+    labelled = [n for n in hubs(pairwise, names) if n in labels]  # a reference needs a pair with every video
     others = list(rng.choice(labelled, size=min(n_random, len(labelled)), replace=False)) if labelled else []
     random = tuple(AccuracyReport.from_errors(errors_for_reference(pairwise, names, r, labels, consensus).values()) for r in others)
     symmetric = None
     if symmetry is not None:
-        chosen = transforms_for_reference(pairwise, names, reference, consensus)
         symmetric = AccuracyReport.from_errors(alignment_errors(chosen, reference, labels, symmetry).values())
     return CategoryEvaluation(category, reference, AccuracyReport.from_errors(errors.values()), tuple(others), random, errors, symmetric,
                               1 if symmetry is None else symmetry.order)
