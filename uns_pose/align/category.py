@@ -284,19 +284,10 @@ def align_category(
     failure = disagreement(pairwise, names, ref, chosen)
     found, failure_symmetric, repairs, threshold = None, dict(failure), {}, math.inf
     if up is not None:
-        others = [s for s in names if s != ref]
-        candidates = {s: paths(pairwise, names, ref, s) for s in others}
-        found = estimate_symmetry({s: chosen[s] for s in others}, candidates, up[ref] if isinstance(up, Mapping) else up, symmetry)
-        failure_symmetric.update(disagreement_modulo_symmetry({s: chosen[s] for s in others}, candidates, found))
-        center = next(m for m in meshes if m.sequence == ref).vertices.mean(0)
-        chosen, repairs, threshold = repair_alignment(chosen, {s: failure_symmetric[s] for s in others}, pairwise, ref,
-                                                      pair_loss_of(solvers, alpha, tau), found.up, center, found.order, repair)
-        changed = [s for s, r in repairs.items() if r.changed]
-        if changed:
-            again = disagreement(pairwise, names, ref, chosen)
-            failure.update({s: again[s] for s in changed})
-            failure_symmetric.update(disagreement_modulo_symmetry({s: chosen[s] for s in changed}, {s: candidates[s] for s in changed},
-                                                                  found))
+        reference_mesh = next(m for m in meshes if m.sequence == ref)
+        found, chosen, failure_symmetric, repairs, threshold = _symmetry_and_repair(
+            pairwise, names, ref, chosen, failure, up[ref] if isinstance(up, Mapping) else up, reference_mesh.vertices.mean(0),
+            pair_loss_of(solvers, alpha, tau), symmetry, repair)
     return CategoryAlignment(
         reference=ref,
         reference_from_source=chosen,
@@ -313,6 +304,25 @@ def align_category(
         repairs=repairs,
         repair_threshold=threshold,
     )
+
+
+def _symmetry_and_repair(pairwise: dict, names: list[str], reference: str, chosen: dict, failure: dict, up: np.ndarray,
+                         center: np.ndarray, pair_loss: PairLoss, symmetry: SymmetryConfig, repair: RepairConfig):
+    """The symmetry estimate, the failure scores modulo it, and the repair of the flagged videos
+    (``failure`` is updated in place for the videos whose transform the repair replaced)."""
+    others = [s for s in names if s != reference]
+    source_paths = {s: paths(pairwise, names, reference, s) for s in others}
+    found = estimate_symmetry({s: chosen[s] for s in others}, source_paths, up, symmetry)
+    failure_symmetric = {reference: 0.0} | disagreement_modulo_symmetry({s: chosen[s] for s in others}, source_paths, found)
+    chosen, repairs, threshold = repair_alignment(chosen, {s: failure_symmetric[s] for s in others}, pairwise, reference, pair_loss,
+                                                  found.up, center, found.order, repair)
+    changed = [s for s, r in repairs.items() if r.changed]
+    if changed:
+        again = disagreement(pairwise, names, reference, chosen)
+        failure.update({s: again[s] for s in changed})
+        failure_symmetric.update(disagreement_modulo_symmetry({s: chosen[s] for s in changed}, {s: source_paths[s] for s in changed},
+                                                              found))
+    return found, chosen, failure_symmetric, repairs, threshold
 
 
 def build_solvers(meshes: list[NeuralMesh], config: AlignConfig, *, progress: bool = True) -> dict:
