@@ -1,10 +1,11 @@
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from uns_pose.align.stage import AlignStageConfig, alignment_from_summary, run_align, write_overrides
+from uns_pose.align.stage import AlignStageConfig, alignment_from_summary, format_alignment_table, run_align, write_overrides
 from uns_pose.cli import main as cli_main
 from uns_pose.data.labels import read_zsp_labels
 from uns_pose.errors import UnsPoseError
@@ -30,6 +31,12 @@ def test_align_stage_on_the_tiny_sample(tiny_sample, tmp_path, capsys):
     summary = alignment_from_summary(json.loads((align_dir / "summary.json").read_text()))
     assert summary.reference == result.alignment.reference and summary.symmetry.order == 1
     assert summary.repairs == {} and math.isinf(summary.repair_threshold)  # two videos: no outlier can be told
+    # Anchors: the stage picks them from the filter's viewpoint coverage; a new key, one pair here.
+    anchored = run_align(replace(config, pairs="anchors", anchors=1), progress=False)
+    assert not anchored.cached and len(anchored.alignment.pairwise) == 2
+    assert "pairs: 1 aligned" in format_alignment_table(anchored)
+    with pytest.raises(UnsPoseError, match="pairs 'some'"):
+        run_align(replace(config, pairs="some"), progress=False)
     # A forced reference and a video marked failed come from overrides.json.
     other = next(n for n in names if n != result.alignment.reference)
     write_overrides(config.layout, other, [])
