@@ -8,6 +8,11 @@ lowest mean inconsistency is chosen (no hand-picked reference), and each video's
 under it is its failure score (degrees; high = suspicious). Each video's final transform is the
 consensus of the direct alignment and the two-step paths through the other videos. The same criterion picks the loss
 variant (alpha, tau) among a few candidates, because which one works depends on the features.
+
+With ``anchors`` only the pairs with an anchor are aligned (N K instead of N (N - 1) / 2): the
+reference is an anchor and the paths go through the anchors. Given the reference world's up, the
+category's symmetry about it is estimated (:mod:`uns_pose.align.symmetry`) and the videos whose
+failure score is an outlier are offered a repair (:mod:`uns_pose.align.repair`).
 """
 
 from __future__ import annotations
