@@ -27,17 +27,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from uns_pose.align.category import DEFAULT_VARIANTS, align_category, build_solvers, choose_anchors, choose_reference, pairwise_transforms
+from uns_pose.align.category import DEFAULT_VARIANTS, align_category, build_solvers, choose_reference, pairwise_transforms
 from uns_pose.align.config import AlignConfig
 from uns_pose.align.peers import open3d_fpfh_ransac_icp, principal_axes_icp
 from uns_pose.align.repair import RepairConfig
-from uns_pose.align.stage import AlignStageConfig, load_neural_meshes, variant_rule
+from uns_pose.align.stage import AlignStageConfig, anchors_by_coverage, load_neural_meshes, up_axes, variant_rule
 from uns_pose.data.co3d import read_category, write_annotations
 from uns_pose.data.filters import FilterConfig, filter_video
 from uns_pose.data.labels import read_zsp_labels
 from uns_pose.eval.alignment import AccuracyReport, alignment_errors, errors_for_reference
 from uns_pose.features.backbone import FeatureConfig
-from uns_pose.geometry.transforms import camera_up
 from uns_pose.reconstruct.prepare import kept_videos, prepare_category
 
 REPO = Path(__file__).resolve().parents[1]
@@ -108,8 +107,7 @@ def bench_category(category, args):
     report = prepare_category(config.prepare_config(), progress=False)
     videos = kept_videos(config, report)
     meshes, failed, backbone = load_neural_meshes(config, videos, report.kept, progress=False)
-    ups = {m.sequence: camera_up(videos[m.sequence].camera_from_world) for m in meshes}
-    report_coverage = {v.sequence: v.rules["viewpoint_coverage"]["value"] for v in report.videos if v.kept}
+    ups = up_axes(videos, meshes)
     names = [m.sequence for m in meshes]
     labels = read_zsp_labels(args.data / "labels")[category]
     print(f"\n## {category}: {len(meshes)} videos, features {backbone}\n")
@@ -140,7 +138,7 @@ def bench_category(category, args):
         acc = AccuracyReport.from_errors(alignment_errors(result.reference_from_source, result.reference, labels).values())
         print(f"| {label} | {acc.acc30:.1f} | {acc.acc15:.1f} | {acc.acc10:.1f} | {acc.median:.1f} | | {result.reference} | |")
     for anchors in (4, 8):
-        picked = choose_anchors({m.sequence: report_coverage[m.sequence] for m in meshes}, anchors)
+        picked = anchors_by_coverage(report, meshes, anchors)
         t0 = time.perf_counter()
         result = align_category(meshes, align_config, variants=candidates, progress=False, up=ups, anchors=picked)
         seconds = time.perf_counter() - t0

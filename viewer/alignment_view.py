@@ -159,7 +159,7 @@ def draw_alignment(server: viser.ViserServer, state: AppState, panel: AlignmentP
         else:
             server.scene.remove_by_name("/alignment/correspondences")
         _draw_cameras(server, state, panel, state.selected, "source", (200, 120, 40), 0.08 * d, show_cameras)
-        gt = current_gt_error(state)
+        gt, note = current_gt_error(state), repair_note(state, state.selected)
         panel.loss.content = (
             f"**{state.selected}** -> {state.reference}  \nloss {result.loss:.4f} (alpha {state.alpha:g}, tau {state.tau:g}, "
             f"{state.num_hypotheses} RANSAC + {len(result.losses) - state.num_hypotheses} geometric hypotheses, seed {state.seed}, "
@@ -168,7 +168,7 @@ def draw_alignment(server: viser.ViserServer, state: AppState, panel: AlignmentP
             + (f" ({state.failure_score_symmetric[state.selected]:.1f} modulo symmetry)" if symmetric(state) else "")
             + ("" if gt is None else f" | GT error of this transform {gt:.1f} deg")
             + (f"  \n{state.symmetry.describe()}" if symmetric(state) else "")
-            + (f"  \n{repair_note(state, state.selected)}" if repair_note(state, state.selected) else "")
+            + (f"  \n{note}" if note else "")
         )
         panel.warning.content = plausibility_warning(state) or ""
 

@@ -266,7 +266,8 @@ def align_category(
     if reference is not None and reference not in names:
         raise UnsPoseError(f"reference {reference!r} is not among the aligned videos: {', '.join(names)}")
     if anchors is not None:
-        anchors = [a for a in names if a in set(anchors) | ({reference} if reference else set())]
+        wanted = set(anchors) | ({reference} if reference else set())
+        anchors = [a for a in names if a in wanted]
         if len(anchors) < 1:
             raise UnsPoseError(f"anchors: none of them is among the aligned videos ({', '.join(names)})")
     if solvers is None:

@@ -83,6 +83,12 @@ class Repair:
         return {"before": self.before, "after": self.after, "loss_before": self.loss_before, "loss_after": self.loss_after,
                 "candidate": self.candidate, "adopted": self.adopted}
 
+    @staticmethod
+    def from_json(sequence: str, record: dict) -> "Repair":
+        """The repair :meth:`to_json` wrote for ``sequence``."""
+        return Repair(sequence, np.asarray(record["before"], float), np.asarray(record["after"], float), float(record["loss_before"]),
+                      float(record["loss_after"]), record["candidate"], bool(record["adopted"]))
+
 
 def flag_threshold(scores: dict[str, float], mad_factor: float = 3.0) -> float:
     """median + mad_factor x 1.4826 x MAD of the scores (degrees); inf for fewer than 3 scores."""

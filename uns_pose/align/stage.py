@@ -175,12 +175,11 @@ def run_align(config: AlignStageConfig, *, progress: bool = True) -> AlignStageR
         raise UnsPoseError(
             f"reference {reference!r}: not among the aligned videos of {config.category} ({', '.join(m.sequence for m in meshes)})"
         )
+    if config.pairs not in ("auto", "all", "anchors"):
+        raise UnsPoseError(f"pairs {config.pairs!r}: expected auto, all or anchors")
     anchors = None
     if config.pairs == "anchors" or (config.pairs == "auto" and len(meshes) > config.all_pairs_up_to):
-        coverage = {v.sequence: v.rules["viewpoint_coverage"]["value"] for v in report.videos if v.sequence in {m.sequence for m in meshes}}
-        anchors = choose_anchors(coverage, config.anchors)
-    elif config.pairs not in ("auto", "all"):
-        raise UnsPoseError(f"pairs {config.pairs!r}: expected auto, all or anchors")
+        anchors = anchors_by_coverage(report, meshes, config.anchors)
     key = config_key(
         anchors,
         config.align,
@@ -200,9 +199,8 @@ def run_align(config: AlignStageConfig, *, progress: bool = True) -> AlignStageR
                                 skipped)
     align_config, variants = variant_rule(config.align, backbone, config.auto_variant)
     cache = DiskPairCache(layout, align_config, backbone)
-    ups = {m.sequence: camera_up(videos[m.sequence].camera_from_world) for m in meshes}
     result = align_category(meshes, align_config, variants=variants, reference=reference, consensus=config.consensus, progress=progress,
-                            cache=cache, anchors=anchors, up=ups, symmetry=config.symmetry,
+                            cache=cache, anchors=anchors, up=up_axes(videos, meshes), symmetry=config.symmetry,
                             repair=config.repair)
     for mesh in meshes:
         T = result.reference_from_source[mesh.sequence]
@@ -233,6 +231,17 @@ def run_align(config: AlignStageConfig, *, progress: bool = True) -> AlignStageR
     remove_stale_records(layout, {m.sequence for m in meshes} | set(failed))
     atomic_write_json(summary_path, summary_payload(result, key, backbone, failed))
     return AlignStageResult(config.category, layout.root, result, failed, backbone, False, meshes, key, aligned_videos, rejected, skipped)
+
+
+def anchors_by_coverage(report, meshes: list[NeuralMesh], k: int) -> list[str]:
+    """The ``k`` aligned videos whose cameras cover the most viewpoints (filter rule c's value in ``report``)."""
+    coverage = {v.sequence: v.rules["viewpoint_coverage"]["value"] for v in report.videos if v.kept}
+    return choose_anchors({m.sequence: coverage[m.sequence] for m in meshes}, k)
+
+
+def up_axes(videos: dict[str, Video], meshes: list[NeuralMesh]) -> dict[str, np.ndarray]:
+    """{sequence: (3,) the mean image-up of its cameras}: each candidate reference's world up, for the symmetry estimate."""
+    return {m.sequence: camera_up(videos[m.sequence].camera_from_world) for m in meshes}
 
 
 class DiskPairCache:
@@ -303,10 +312,7 @@ def summary_payload(result: CategoryAlignment, key: str, backbone: str, failed: 
         "failure_score": result.failure_score,
         "failure_score_symmetric": result.failure_score_symmetric,
         "symmetry_order": result.symmetry_order,
-        "symmetry": None if result.symmetry is None else {
-            "order": result.symmetry.order, "up": result.symmetry.up, "ambiguous": result.symmetry.ambiguous,
-            "axis_alignment": result.symmetry.axis_alignment, "on_grid": result.symmetry.on_grid,
-            "description": result.symmetry.describe()},
+        "symmetry": None if result.symmetry is None else result.symmetry.to_json(),
         "repairs": {s: r.to_json() for s, r in result.repairs.items()},
         "repair_threshold": result.repair_threshold,
         "loss": result.loss,
@@ -337,19 +343,11 @@ def alignment_from_summary(summary: dict) -> CategoryAlignment:
         variant_scores={(float(a), json_float(t)): s for a, t, s in summary["variant_scores"]},
         pairwise={(t, s): np.asarray(T) for t, s, T in summary["pairwise"]},
         consensus=bool(summary.get("consensus", True)),
-        symmetry=_symmetry_from_summary(summary.get("symmetry")),  # absent from summaries older than the estimate
+        symmetry=None if summary.get("symmetry") is None else SymmetryEstimate.from_json(summary["symmetry"]),  # absent: older summaries
         failure_score_symmetric=summary.get("failure_score_symmetric", summary["failure_score"]),
-        repairs={s: Repair(s, np.asarray(r["before"]), np.asarray(r["after"]), json_float(r["loss_before"]), json_float(r["loss_after"]),
-                           r["candidate"], bool(r["adopted"])) for s, r in summary.get("repairs", {}).items()},
+        repairs={s: Repair.from_json(s, r) for s, r in summary.get("repairs", {}).items()},
         repair_threshold=json_float(summary.get("repair_threshold", math.inf)),
     )
-
-
-def _symmetry_from_summary(record: dict | None) -> SymmetryEstimate | None:
-    if record is None:
-        return None
-    return SymmetryEstimate(json_float(record["order"]), np.asarray(record["up"], float), float(record["ambiguous"]),
-                            json_float(record["axis_alignment"]), {int(k): float(v) for k, v in record["on_grid"].items()})
 
 
 def format_alignment_table(result: AlignStageResult) -> str:

@@ -67,8 +67,22 @@ class SymmetryEstimate:
         """One line for tables and the viewer."""
         if self.order == 1:
             return f"not symmetric about up ({100 * self.ambiguous:.0f}% of paths disagree by > 30 deg)"
-        fold = "at any angle" if math.isinf(self.order) else f"by {self.order:g}-fold"
-        return f"symmetric: pose ambiguous about up {fold} ({100 * self.ambiguous:.0f}% of paths disagree, turns about up)"
+        return f"symmetric: pose ambiguous about up {fold_name(self.order)} ({100 * self.ambiguous:.0f}% of paths disagree, turns about up)"
+
+    def to_json(self) -> dict:
+        return {"order": self.order, "up": self.up, "ambiguous": self.ambiguous, "axis_alignment": self.axis_alignment,
+                "on_grid": self.on_grid, "description": self.describe()}
+
+    @staticmethod
+    def from_json(record: dict) -> "SymmetryEstimate":
+        """The estimate :meth:`to_json` wrote (``"inf"`` and ``"nan"`` as strict JSON writes them)."""
+        return SymmetryEstimate(float(record["order"]), np.asarray(record["up"], float), float(record["ambiguous"]),
+                                float(record["axis_alignment"]), {int(k): float(v) for k, v in record["on_grid"].items()})
+
+
+def fold_name(order: float) -> str:
+    """How an order reads in text: "none", "by 2-fold", "at any angle"."""
+    return "none" if order == 1 else ("at any angle" if math.isinf(order) else f"by {order:g}-fold")
 
 
 def turns_about(up: np.ndarray, order: float, steps: int = 360) -> np.ndarray:

@@ -3,13 +3,12 @@ the reference, Acc@30/15/10 and the median, per category and averaged over categ
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from uns_pose.align.category import hubs, transforms_for_reference
-from uns_pose.align.symmetry import SymmetryEstimate, angle_modulo_symmetry
+from uns_pose.align.symmetry import SymmetryEstimate, angle_modulo_symmetry, fold_name
 from uns_pose.data.labels import SequenceLabel
 from uns_pose.geometry.transforms import rotation_angle_deg, rotation_of
 
@@ -117,8 +116,7 @@ def format_evaluation(results: list[CategoryEvaluation]) -> str:
                      f"{rmean('acc30'):.1f} | {rmean('acc15'):.1f} | {rmean('acc10'):.1f} | {rmean('median'):.1f} |")
     for r in results:
         if r.symmetric is not None:
-            fold = "none" if r.symmetry_order == 1 else ("any angle" if math.isinf(r.symmetry_order) else f"{r.symmetry_order:g}-fold")
             s = r.symmetric
-            lines.append(f"{r.category}: symmetry about up {fold}; modulo it, Acc30 {s.acc30:.1f}, Acc15 {s.acc15:.1f}, "
-                         f"Acc10 {s.acc10:.1f}, median {s.median:.1f} deg (plain: Acc30 {r.automatic.acc30:.1f})")
+            lines.append(f"{r.category}: symmetry about up {fold_name(r.symmetry_order)}; modulo it, Acc30 {s.acc30:.1f}, "
+                         f"Acc15 {s.acc15:.1f}, Acc10 {s.acc10:.1f}, median {s.median:.1f} deg (plain: Acc30 {r.automatic.acc30:.1f})")
     return "\n".join(lines)
