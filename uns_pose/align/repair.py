@@ -85,9 +85,10 @@ class Repair:
 
     @staticmethod
     def from_json(sequence: str, record: dict) -> "Repair":
-        """The repair :meth:`to_json` wrote for ``sequence``."""
+        """The repair :meth:`to_json` wrote for ``sequence`` (records from before ``adopted`` existed
+        were written when every best candidate was adopted)."""
         return Repair(sequence, np.asarray(record["before"], float), np.asarray(record["after"], float), float(record["loss_before"]),
-                      float(record["loss_after"]), record["candidate"], bool(record["adopted"]))
+                      float(record["loss_after"]), record["candidate"], bool(record.get("adopted", record["candidate"] != "kept")))
 
 
 def flag_threshold(scores: dict[str, float], mad_factor: float = 3.0) -> float:
