@@ -209,6 +209,35 @@ def pairwise_transforms(solvers: Mapping, alpha: float, tau: float, refine: bool
     return transforms, losses
 
 
+def anchors_with_reference(names: list[str], anchors: list[str] | None, reference: str | None) -> list[str] | None:
+    """The anchors among ``names`` (in their order), a forced ``reference`` joining them; None: all pairs."""
+    if anchors is None:
+        return None
+    wanted = set(anchors) | ({reference} if reference else set())
+    kept = [a for a in names if a in wanted]
+    if not kept:
+        raise UnsPoseError(f"anchors: none of them is among the aligned videos ({', '.join(names)})")
+    return kept
+
+
+def variant_candidates(config: AlignConfig, variants) -> list[tuple[float, float]]:
+    """The (alpha, tau) variants a category is aligned with: config's first, then ``variants``."""
+    return [(config.alpha, config.tau)] + [v for v in variants if v != (config.alpha, config.tau)]
+
+
+def solve_pairs(meshes: Mapping, pairs: list[tuple[str, str]], config: AlignConfig, candidates: list[tuple[float, float]]) -> list[tuple]:
+    """Each pair (source, reference) solved at every (alpha, tau) of ``candidates``, its solver built
+    once: [(source, reference, alpha, tau, reference_from_source (4, 4), loss)], as
+    :func:`pairwise_transforms` would compute them (the same seed, the same transforms)."""
+    out = []
+    for src, ref in pairs:
+        solver = PairSolver(meshes[src], meshes[ref], config)
+        for alpha, tau in candidates:
+            result = solver.solve(alpha=alpha, tau=tau, refine_best=config.refine)
+            out.append((src, ref, alpha, tau, result.reference_from_source, float(result.loss)))
+    return out
+
+
 def pair_loss_of(solvers: Mapping, alpha: float, tau: float) -> PairLoss:
     """The :data:`uns_pose.align.repair.PairLoss` of the pairs' solvers (i < j; the other way round is inverted)."""
 
@@ -265,14 +294,10 @@ def align_category(
         raise UnsPoseError(f"{len(names)} video(s) to align; expected at least 2")
     if reference is not None and reference not in names:
         raise UnsPoseError(f"reference {reference!r} is not among the aligned videos: {', '.join(names)}")
-    if anchors is not None:
-        wanted = set(anchors) | ({reference} if reference else set())
-        anchors = [a for a in names if a in wanted]
-        if len(anchors) < 1:
-            raise UnsPoseError(f"anchors: none of them is among the aligned videos ({', '.join(names)})")
+    anchors = anchors_with_reference(names, anchors, reference)
     if solvers is None:
         solvers = LazySolvers(meshes, config, anchors)
-    candidates = [(config.alpha, config.tau)] + [v for v in variants if v != (config.alpha, config.tau)]
+    candidates = variant_candidates(config, variants)
     best = None
     variant_scores = {}
     for alpha, tau in candidates:

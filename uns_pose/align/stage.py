@@ -19,14 +19,24 @@ from typing import Literal
 
 import numpy as np
 import tyro
-from tqdm import tqdm
 
-from uns_pose.align.category import DEFAULT_VARIANTS, CategoryAlignment, align_category, choose_anchors, hubs
+from uns_pose.align.category import (
+    DEFAULT_VARIANTS,
+    CategoryAlignment,
+    LazySolvers,
+    align_category,
+    anchors_with_reference,
+    choose_anchors,
+    hubs,
+    solve_pairs,
+    variant_candidates,
+)
 from uns_pose.align.config import AlignConfig
 from uns_pose.align.repair import Repair, RepairConfig
 from uns_pose.align.symmetry import SymmetryConfig, SymmetryEstimate
 from uns_pose.data.types import Video
 from uns_pose.errors import UnsPoseError
+from uns_pose.execution import make_executor
 from uns_pose.features.backbone import FeatureConfig, make_extractor
 from uns_pose.features.neural_mesh import NeuralMesh, NeuralMeshConfig, build_neural_mesh
 from uns_pose.geometry.transforms import camera_up, transform_points
@@ -121,36 +131,54 @@ def write_overrides(layout: CategoryLayout, reference: str | None, failed: list[
 def load_neural_meshes(config: AlignStageConfig, videos: dict[str, Video], sequences: list[str], *,
                        progress: bool = True) -> tuple[list[NeuralMesh], dict, str]:
     """Neural meshes of ``sequences`` (cached in ``OUT/<category>/<seq>/neural_mesh.npz``) from
-    ``videos`` (:func:`uns_pose.reconstruct.prepare.kept_videos`).
+    ``videos`` (:func:`uns_pose.reconstruct.prepare.kept_videos`), one task per video on the
+    configured executor (a GPU task where Ray has GPUs).
 
-    Returns the meshes, {sequence: error} for the videos that failed, and the backbone name."""
+    Returns the meshes (in the order of ``sequences``), {sequence: error} for the videos that failed,
+    and the backbone name."""
+    meshes, failed = {}, {}
+    executor = make_executor(config.execution)
+    tasks = [(seq, videos.get(seq), config) for seq in sequences]
+    for index, result in executor.map(neural_mesh_of, tasks, sequences, desc=f"neural meshes {config.category}", unit="video",
+                                      progress=progress, gpu=True):
+        if isinstance(result, UnsPoseError):
+            failed[sequences[index]] = str(result)
+        else:
+            meshes[sequences[index]] = result
+    ordered = [meshes[s] for s in sequences if s in meshes]
+    backbone = ordered[0].backbone if ordered else config.features.features
+    return ordered, failed, backbone
+
+
+def neural_mesh_of(seq: str, video: Video | None, config: AlignStageConfig) -> NeuralMesh:
+    """One video's neural mesh: the cache when its key (features, neural-mesh settings, backbone,
+    mesh file) matches, else built from ``video`` and written (atomically) to the cache."""
     layout = config.layout
-    extractor = None
-    meshes, failed = [], {}
+    if video is None:
+        raise UnsPoseError(f"sequence {seq}: no longer readable in {config.data}")
+    extractor = _extractor(config.features)
     features_key = {k: v for k, v in config.features.__dict__.items() if k not in ("batch_size", "device")}
-    for seq in tqdm(sequences, desc=f"neural meshes {config.category}", unit="video", disable=not progress):
-        cache, key_path = layout.neural_mesh(seq), layout.neural_mesh_key(seq)
-        try:
-            if seq not in videos:
-                raise UnsPoseError(f"sequence {seq}: no longer readable in {config.data}")
-            if extractor is None:
-                extractor = make_extractor(config.features)
-            key = config_key(features_key, config.neural, extractor.name, file_stamp(layout.mesh(seq)))
-            cached = None
-            if not config.force and read_cache(key_path, Path.read_text) == key:
-                cached = read_cache(cache, NeuralMesh.load)
-            if cached is not None:
-                meshes.append(cached)
-                continue
-            vertices, faces = read_mesh(layout.mesh(seq))
-            neural = build_neural_mesh(videos[seq], vertices, faces, extractor, config.neural)
-            neural.save(cache)
-            atomic_write_bytes(key_path, key.encode())
-            meshes.append(neural)
-        except UnsPoseError as exc:
-            failed[seq] = str(exc)
-    backbone = meshes[0].backbone if meshes else (extractor.name if extractor else config.features.features)
-    return meshes, failed, backbone
+    cache, key_path = layout.neural_mesh(seq), layout.neural_mesh_key(seq)
+    key = config_key(features_key, config.neural, extractor.name, file_stamp(layout.mesh(seq)))
+    if not config.force and read_cache(key_path, Path.read_text) == key:
+        cached = read_cache(cache, NeuralMesh.load)
+        if cached is not None:
+            return cached
+    vertices, faces = read_mesh(layout.mesh(seq))
+    neural = build_neural_mesh(video, vertices, faces, extractor, config.neural)
+    neural.save(cache)
+    atomic_write_bytes(key_path, key.encode())
+    return neural
+
+
+_EXTRACTORS: dict = {}
+
+
+def _extractor(features: FeatureConfig):
+    """One backbone per process and feature config (a Ray worker loads its weights once, not per video)."""
+    if features not in _EXTRACTORS:
+        _EXTRACTORS[features] = make_extractor(features)
+    return _EXTRACTORS[features]
 
 
 def run_align(config: AlignStageConfig, *, progress: bool = True) -> AlignStageResult:
@@ -199,6 +227,10 @@ def run_align(config: AlignStageConfig, *, progress: bool = True) -> AlignStageR
                                 skipped)
     align_config, variants = variant_rule(config.align, backbone, config.auto_variant)
     cache = DiskPairCache(layout, align_config, backbone)
+    if config.execution.executor != "local":
+        names = [m.sequence for m in meshes]
+        pairs = LazySolvers(meshes, align_config, anchors_with_reference(names, anchors, reference)).pairs
+        solve_missing_pairs(config, pairs, variant_candidates(align_config, variants), cache, progress=progress)
     result = align_category(meshes, align_config, variants=variants, reference=reference, consensus=config.consensus, progress=progress,
                             cache=cache, anchors=anchors, up=up_axes(videos, meshes), symmetry=config.symmetry,
                             repair=config.repair)
@@ -233,6 +265,36 @@ def run_align(config: AlignStageConfig, *, progress: bool = True) -> AlignStageR
     return AlignStageResult(config.category, layout.root, result, failed, backbone, False, meshes, key, aligned_videos, rejected, skipped)
 
 
+def solve_missing_pairs(config: AlignStageConfig, pairs: list[tuple[str, str]],
+                        candidates: list[tuple[float, float]], cache: "DiskPairCache", *, progress: bool = True) -> int:
+    """Every pair the cache does not answer at every (alpha, tau) of ``candidates``, solved as
+    executor tasks of ``--pairs-per-task`` pairs (each worker reads the neural meshes from their
+    caches) and written to the cache as each task finishes. Returns the number of pairs solved."""
+    missing = [p for p in pairs if any(cache.get(*p, a, t) is None for a, t in candidates)]
+    chunk = max(1, config.execution.pairs_per_task)
+    chunks = [missing[i : i + chunk] for i in range(0, len(missing), chunk)]
+    executor = make_executor(config.execution)
+    tasks = [(config, c, cache.config, candidates) for c in chunks]
+    names = [f"pairs {c[0][0]}..{c[-1][1]}" for c in chunks]
+    for index, result in executor.map(_solve_chunk, tasks, names, desc=f"align pairs {config.category}", unit="chunk", progress=progress):
+        if isinstance(result, UnsPoseError):
+            raise result
+        for src, ref, alpha, tau, T, loss in result:
+            cache.put(src, ref, alpha, tau, T, loss)
+    return len(missing)
+
+
+def _solve_chunk(config: AlignStageConfig, pairs: list[tuple[str, str]], align: AlignConfig, candidates) -> list[tuple]:
+    """A Ray task: the chunk's pairs from the neural meshes cached under ``config.out``."""
+    meshes = {}
+    for seq in {s for pair in pairs for s in pair}:
+        mesh = read_cache(config.layout.neural_mesh(seq), NeuralMesh.load)
+        if mesh is None:
+            raise UnsPoseError(f"{config.layout.neural_mesh(seq)}: no readable neural mesh for the pair task")
+        meshes[seq] = mesh
+    return solve_pairs(meshes, pairs, align, candidates)
+
+
 def anchors_by_coverage(report, meshes: list[NeuralMesh], k: int) -> list[str]:
     """The ``k`` aligned videos whose cameras cover the most viewpoints (filter rule c's value in ``report``)."""
     coverage = {v.sequence: v.rules["viewpoint_coverage"]["value"] for v in report.videos if v.kept}
@@ -251,6 +313,7 @@ class DiskPairCache:
 
     def __init__(self, layout: CategoryLayout, config: AlignConfig, backbone: str):
         self.layout = layout
+        self.config = config
         self.settings = config_key(replace(config, alpha=0.0, tau=0.0), backbone)  # (alpha, tau) index the results instead
         self._keys: dict = {}
 

@@ -11,6 +11,7 @@ import numpy as np
 from uns_pose.align.stage import AlignStageConfig, AlignStageResult, run_align
 from uns_pose.data.images import read_rgb, write_png
 from uns_pose.errors import UnsPoseError
+from uns_pose.execution import ExecutorConfig
 from uns_pose.features.backbone import FeatureConfig, make_extractor
 from uns_pose.geometry.cameras import default_intrinsics
 from uns_pose.io import atomic_write_json, config_key, load_tensors, read_cache, read_json, save_tensors, to_jsonable
@@ -75,7 +76,8 @@ def prepare_training(config: TrainStageConfig, *, aligned: AlignStageResult | No
 def train_key(config: TrainStageConfig, alignment_key: str) -> str:
     """Cache key of a trained model: the training config and the alignment it was trained from."""
     # Resolved paths: `sample_data` and `/abs/sample_data` are the same training run.
-    same = replace(config, data=Path(config.data).resolve(), out=Path(config.out).resolve(), force=False, rerun_out=None)
+    same = replace(config, data=Path(config.data).resolve(), out=Path(config.out).resolve(), force=False, rerun_out=None,
+                   execution=ExecutorConfig())
     return config_key(same, alignment_key)
 
 

@@ -15,13 +15,14 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from tqdm import tqdm
+import tyro
 
 from uns_pose.data.co3d import read_category
 from uns_pose.data.filters import FilterConfig, filter_video
 from uns_pose.data.images import write_point_cloud
 from uns_pose.data.types import Video
 from uns_pose.errors import UnsPoseError
+from uns_pose.execution import ExecutorConfig, make_executor
 from uns_pose.io import atomic_write_json, config_key, file_stamp, read_cache, read_json, write_mesh
 from uns_pose.layout import CategoryLayout
 from uns_pose.reconstruct.config import ReconstructConfig
@@ -47,6 +48,8 @@ class PrepareConfig:
     min_frames: int = 5
     """A video with fewer readable frames is rejected (damaged frames are skipped and reported);
     whether the rest still sees the object from enough sides is filter rule c's call."""
+    execution: tyro.conf.OmitArgPrefixes[ExecutorConfig] = field(default_factory=ExecutorConfig)
+    """Where the per-video (and per-pair) work runs; no cache key depends on it."""
 
     @property
     def layout(self) -> CategoryLayout:
@@ -204,13 +207,12 @@ def prepare_category(config: PrepareConfig, *, progress: bool = True) -> Prepare
             "videos": {name: reports[name].to_json() for name in sorted(reports)},
         })
 
-    bar = tqdm(category.videos, desc=f"prepare {config.category}", unit="video", disable=not progress)
-    for video in bar:
-        bar.set_postfix_str(video.sequence)
-        try:
-            reports[video.sequence] = prepare_video(video, config)
-        except UnsPoseError as exc:
-            reports[video.sequence] = VideoReport(video.sequence, False, f"error: {exc}", error=str(exc))
+    videos = category.videos
+    executor = make_executor(config.execution)
+    for index, result in executor.map(prepare_video, [(v, config) for v in videos], [v.sequence for v in videos],
+                                      desc=f"prepare {config.category}", unit="video", progress=progress):
+        name = videos[index].sequence
+        reports[name] = VideoReport(name, False, f"error: {result}", error=str(result)) if isinstance(result, UnsPoseError) else result
         save()
     save()
     return PrepareReport(config.category, layout.root, tuple(reports[n] for n in sorted(reports)))

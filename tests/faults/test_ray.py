@@ -1,0 +1,106 @@
+"""The per-video and per-pair stages on Ray (a local Ray of 2 CPUs on 127.0.0.1, started here):
+the same alignment as ``local``, an interrupted run that resumes from its solved pairs, a video
+whose task fails skipped by name, a task that raises stopping the run by name, and an address
+where no Ray answers refused in one line before anything is written."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from tests.faults.conftest import stamps
+from uns_pose.align.stage import DiskPairCache
+from uns_pose.cli import main as cli_main
+from uns_pose.errors import UnsPoseError
+from uns_pose.execution import ExecutorConfig, TaskError, make_executor
+
+ray = pytest.importorskip("ray")
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    ray.init(num_cpus=2, include_dashboard=False, configure_logging=False, _node_ip_address="127.0.0.1")
+    yield
+    ray.shutdown()
+
+
+def ray_align(data, out, *extra) -> int:
+    return cli_main(["align", "--category", "car", "--data", str(data), "--out", str(out), "--features", "offline", "--executor", "ray",
+                     *extra])
+
+
+def transforms(out) -> dict:
+    return json.loads((out / "car" / "alignment" / "summary.json").read_text())["reference_from_source"]
+
+
+def test_ray_aligns_a_category_exactly_as_local(three_cars, tmp_path, local_ray):
+    data, local_out = three_cars
+    assert ray_align(data, tmp_path / "out") == 0  # prepare, neural meshes and pairs all as Ray tasks
+    expected, got = transforms(local_out), transforms(tmp_path / "out")
+    assert sorted(got) == sorted(expected)
+    for seq, T in expected.items():
+        np.testing.assert_array_equal(np.asarray(got[seq]), np.asarray(T), err_msg=seq)
+
+
+def test_an_interrupted_ray_align_resumes_without_solving_its_pairs_again(damaged, monkeypatch, local_ray):
+    data, out = damaged
+    alignment = out / "car" / "alignment"
+    expected = transforms(out)
+    shutil.rmtree(alignment)
+    put = DiskPairCache.put
+
+    def stop_after_the_first(self, *args):
+        put(self, *args)
+        raise KeyboardInterrupt  # as Ctrl-C in the driver, with tasks still running
+
+    monkeypatch.setattr(DiskPairCache, "put", stop_after_the_first)
+    with pytest.raises(KeyboardInterrupt):
+        ray_align(data, out, "--pairs-per-task", "1")
+    solved = stamps(alignment / "pairs", "*.json")
+    assert len(solved) == 1 and not (alignment / "summary.json").exists()
+
+    monkeypatch.setattr(DiskPairCache, "put", put)
+    assert ray_align(data, out, "--pairs-per-task", "1") == 0
+    after = stamps(alignment / "pairs", "*.json")
+    assert len(after) == 3 and all(after[name] == mtime for name, mtime in solved.items())  # reused, not solved again
+    for seq, T in expected.items():
+        np.testing.assert_array_equal(np.asarray(transforms(out)[seq]), np.asarray(T), err_msg=seq)
+
+
+def test_a_video_whose_ray_task_fails_is_reported_and_skipped(damaged, capsys, local_ray):
+    data, out = damaged
+    (data / "car" / "car_000" / "pointcloud.ply").write_bytes(b"")
+    assert ray_align(data, out) == 0
+    table = [line for line in capsys.readouterr().out.splitlines() if line.startswith("car_000 ")]
+    assert table and "pointcloud.ply" in table[-1], table
+    assert "car_000" not in transforms(out) and len(transforms(out)) == 2
+
+
+def _task(name: str) -> str:
+    if name == "bad input":
+        raise UnsPoseError("bad input: expected something else")
+    if name == "bug":
+        raise ValueError("a bug")
+    return name.upper()
+
+
+def test_a_ray_task_that_raises_names_its_item_and_stops(local_ray):
+    executor = make_executor(ExecutorConfig(executor="ray"))
+    names = ["a", "bad input", "b"]
+    results = dict(executor.map(_task, [(n,) for n in names], names, desc="test", progress=False))
+    assert results[0] == "A" and results[2] == "B" and isinstance(results[1], UnsPoseError)  # bad input comes back as data
+    with pytest.raises(TaskError, match="test: bug failed: ValueError: a bug") as failure:
+        list(executor.map(_task, [(n,) for n in ["a", "bug", "b"]], ["a", "bug", "b"], desc="test", progress=False))
+    assert failure.value.name == "bug"
+
+
+def test_a_ray_address_that_does_not_answer_is_one_line_and_writes_nothing(damaged, capsys):
+    data, out = damaged
+    before = stamps(out, "*")
+    assert ray_align(data, out, "--ray-address", "127.0.0.1:1") == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [err[-1]] and "ray address '127.0.0.1:1': no Ray cluster answers there" in err[-1], err
+    assert stamps(out, "*") == before

@@ -1,0 +1,149 @@
+"""Where the per-video and per-pair work runs: in this process (``local``) or as Ray tasks (``ray``).
+
+Both executors run the same pure functions and hand back results in the order they finish, each
+tagged with its item's index; the caller writes every result to its atomic, config-keyed cache as
+it arrives, so a run that is stopped resumes from what was written and a rerun recomputes nothing.
+A task that raises is handed back as its exception (the caller reports and skips that video), the
+others go on. With Ray the workers write to the same ``--out`` folder: on a cluster it must be a
+shared filesystem.
+
+    executor = make_executor(ExecutorConfig(executor="ray"))   # a local Ray on this machine
+    for index, result in executor.map(prepare_video, [(v, config) for v in videos], [v.sequence for v in videos], desc="prepare"):
+        ...
+"""
+
+from __future__ import annotations
+
+import socket
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+from tqdm import tqdm
+
+from uns_pose.errors import UnsPoseError
+
+
+@dataclass(frozen=True)
+class ExecutorConfig:
+    """The execution engine of the per-video and per-pair stages."""
+
+    executor: Literal["local", "ray"] = "local"
+    """``local``: one process, in order; ``ray``: Ray tasks (pip install 'uns-pose[scale]')."""
+    ray_address: str | None = None
+    """Ray only. None: start a Ray on this machine (stopped at exit); ``auto`` or ``HOST:PORT``: join a running cluster."""
+    num_cpus: int | None = None
+    """Ray only, for the Ray started here: CPUs it may use (None: all)."""
+    pairs_per_task: int = 4
+    """Pairs one task solves (their neural meshes are read once per task)."""
+    max_in_flight: int = 0
+    """Ray only: tasks submitted at a time (0: twice the cluster's CPUs), which bounds the results
+    waiting in the driver's memory."""
+
+
+class LocalExecutor:
+    """Every task in this process, in order."""
+
+    name = "local"
+
+    def map(self, fn: Callable, args: Sequence[tuple], names: Sequence[str], *, desc: str, unit: str = "task",
+            progress: bool = True, gpu: bool = False) -> Iterator[tuple[int, object]]:
+        """(index, ``fn(*args[index])`` or the :class:`UnsPoseError` it raised), in order; any other
+        exception stops the run as a :class:`TaskError` naming ``names[index]``."""
+        for index, item in enumerate(tqdm(args, desc=desc, unit=unit, disable=not progress)):
+            try:
+                yield index, fn(*item)
+            except UnsPoseError as exc:
+                yield index, exc
+            except Exception as exc:
+                raise TaskError(desc, names[index], exc) from exc
+
+
+class RayExecutor:
+    """Every task a Ray task (``num_gpus=1`` for GPU work when the cluster has GPUs), at most
+    ``max_in_flight`` at a time, handed back as they finish."""
+
+    name = "ray"
+
+    def __init__(self, config: ExecutorConfig):
+        try:
+            import ray
+        except ImportError as exc:
+            raise UnsPoseError("executor ray: Ray is not installed; pip install 'uns-pose[scale]' (or pip install ray)") from exc
+        self.ray = ray
+        if config.ray_address not in (None, "auto"):
+            _check_answers(config.ray_address)
+        if not ray.is_initialized():
+            try:
+                if config.ray_address is None:
+                    # This machine only: bound to the loopback, no dashboard.
+                    ray.init(num_cpus=config.num_cpus, include_dashboard=False, configure_logging=False, _node_ip_address="127.0.0.1")
+                else:
+                    ray.init(address=config.ray_address, configure_logging=False)
+            except Exception as exc:  # Ray raises ConnectionError, RuntimeError or its own types here
+                raise UnsPoseError(f"ray address {config.ray_address!r}: no Ray cluster answers there "
+                                   f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else 'no detail'})") from exc
+        resources = ray.cluster_resources()
+        self.gpus = int(resources.get("GPU", 0))
+        self.max_in_flight = config.max_in_flight or max(2, 2 * int(resources.get("CPU", 1)))
+
+    def map(self, fn: Callable, args: Sequence[tuple], names: Sequence[str], *, desc: str, unit: str = "task",
+            progress: bool = True, gpu: bool = False) -> Iterator[tuple[int, object]]:
+        """As :meth:`LocalExecutor.map`, handed back as they finish. On a :class:`TaskError` the
+        tasks still running are cancelled; what finished before was handed back (and cached)."""
+        ray = self.ray
+        remote = ray.remote(_call).options(num_gpus=1 if gpu and self.gpus else 0, max_retries=0)
+        pending: dict = {}
+        queue = list(enumerate(args))[::-1]
+        with tqdm(total=len(args), desc=desc, unit=unit, disable=not progress) as bar:
+            try:
+                while queue or pending:
+                    while queue and len(pending) < self.max_in_flight:
+                        index, item = queue.pop()
+                        pending[remote.remote(fn, item)] = index
+                    done, _ = ray.wait(list(pending), num_returns=1)
+                    index = pending.pop(done[0])
+                    ok, value = ray.get(done[0])
+                    bar.update(1)
+                    if not ok and not isinstance(value, UnsPoseError):
+                        raise TaskError(desc, names[index], value) from value
+                    yield index, value
+            finally:
+                for ref in pending:
+                    ray.cancel(ref, force=True)
+
+
+def _check_answers(address: str, timeout: float = 5.0) -> None:
+    """Raise at once when nothing listens at ``HOST:PORT`` (Ray itself retries for minutes)."""
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit():
+        raise UnsPoseError(f"ray address {address!r}: expected auto or HOST:PORT")
+    try:
+        socket.create_connection((host.removeprefix("ray://"), int(port)), timeout=timeout).close()
+    except OSError as exc:
+        raise UnsPoseError(f"ray address {address!r}: no Ray cluster answers there ({exc.strerror or exc})") from exc
+
+
+class TaskError(RuntimeError):
+    """A task failed with something other than bad input (a bug, a worker lost): the run stops."""
+
+    def __init__(self, desc: str, name: str, cause: BaseException):
+        super().__init__(f"{desc}: {name} failed: {type(cause).__name__}: {cause}")
+        self.name = name
+
+
+def _call(fn: Callable, item: tuple) -> tuple[bool, object]:
+    """Runs on a Ray worker: (True, result) or (False, the exception), so a task's error comes back as data."""
+    try:
+        return True, fn(*item)
+    except Exception as exc:  # handed to the driver, which decides (bad input is skipped, a bug stops the run)
+        return False, exc
+
+
+def make_executor(config: ExecutorConfig = ExecutorConfig()) -> LocalExecutor | RayExecutor:
+    """The executor ``config`` names."""
+    if config.executor == "local":
+        return LocalExecutor()
+    if config.executor == "ray":
+        return RayExecutor(config)
+    raise UnsPoseError(f"executor {config.executor!r}: expected local or ray")
