@@ -13,8 +13,10 @@ up to ``--all-up-to`` videos (above that they would take hours here; the fitted 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import shutil
+import subprocess
 import sys
 import tempfile
 import threading
@@ -36,17 +38,24 @@ from uns_pose.synthetic.generate import SampleConfig, make_sample
 
 
 class PeakMemory:
-    """Peak resident memory (bytes) of this process and all its descendants, sampled every 0.2 s."""
+    """Peak resident memory (bytes) of process ``pid`` and all its descendants, sampled every 0.2 s."""
 
-    def __init__(self):
-        self.peak, self._stop = 0, threading.Event()
+    def __init__(self, pid: int):
+        self.pid, self.peak, self._stop = pid, 0, threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
 
     def _run(self):
-        me = psutil.Process()
+        try:
+            root = psutil.Process(self.pid)
+        except psutil.Error:
+            return
         while not self._stop.is_set():
             total = 0
-            for p in [me] + me.children(recursive=True):
+            try:
+                tree = [root] + root.children(recursive=True)
+            except psutil.Error:
+                tree = []
+            for p in tree:
                 try:
                     total += p.memory_info().rss
                 except psutil.Error:
@@ -72,8 +81,8 @@ class Run:
     meshes_s: float
     align_s: float
     pairs_solved: int
-    peak_gb: float
     acc30: float
+    peak_gb: float
 
     @property
     def total_s(self) -> float:
@@ -81,29 +90,37 @@ class Run:
 
 
 def run_once(data: Path, out: Path, n: int, executor: ExecutorConfig, pairs: str, anchors: int) -> Run:
-    """Prepare, neural meshes and align of ``data``'s car category into an empty ``out``."""
+    """Prepare, neural meshes and align of ``data``'s car category into an empty ``out``, in a fresh
+    process (so one configuration's memory is not another's), its process tree's peak memory sampled."""
     shutil.rmtree(out, ignore_errors=True)
-    config = AlignStageConfig(category="car", data=data, out=out, features=FeatureConfig(features="offline"), execution=executor,
-                              pairs=pairs, anchors=anchors)
     label = executor.executor + ("" if executor.executor == "local" else f" ({executor.num_cpus} CPU)")
     print(f"[{n} videos] {label}, pairs {pairs} ...", file=sys.stderr, flush=True)
-    if executor.executor == "ray":
-        import ray
+    cmd = [sys.executable, __file__, "--one", str(data), str(out), executor.executor, str(executor.num_cpus or 0), pairs, str(anchors)]
+    child = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
+    with PeakMemory(child.pid) as memory:
+        stdout, _ = child.communicate()
+    if child.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd)}: exit status {child.returncode}")
+    times = json.loads(stdout.strip().splitlines()[-1])
+    return Run(n, label, pairs, *times, memory.peak / 1e9)
 
-        ray.shutdown()  # a fresh Ray of this many CPUs, started by the executor
-    with PeakMemory() as memory:
-        t0 = time.perf_counter()
-        report = prepare_category(config.prepare_config(), progress=False)
-        t1 = time.perf_counter()
-        load_neural_meshes(config, kept_videos(config, report), list(report.kept), progress=False)
-        t2 = time.perf_counter()
-        result = run_align(config, progress=False)  # prepare and meshes cached now: the pairs and the category
-        t3 = time.perf_counter()
+
+def one_configuration(data: Path, out: Path, executor: ExecutorConfig, pairs: str, anchors: int) -> list:
+    """(prepare s, meshes s, align s, pairs solved, Acc30) of one run (the ``--one`` child process)."""
+    torch.set_num_threads(min(2, os.cpu_count() or 1))
+    config = AlignStageConfig(category="car", data=data, out=out, features=FeatureConfig(features="offline"), execution=executor,
+                              pairs=pairs, anchors=anchors)
+    t0 = time.perf_counter()
+    report = prepare_category(config.prepare_config(), progress=False)
+    t1 = time.perf_counter()
+    load_neural_meshes(config, kept_videos(config, report), list(report.kept), progress=False)
+    t2 = time.perf_counter()
+    result = run_align(config, progress=False)  # prepare and meshes cached now: the pairs and the category
+    t3 = time.perf_counter()
     sequences, _ = read_sample_labels(data / "labels", "car")
     errors = alignment_errors(result.alignment.reference_from_source, result.alignment.reference, sequences)
     solved = len(list((out / "car" / "alignment" / "pairs").glob("*.json")))
-    acc30 = 100 * float(np.mean([e < 30 for e in errors.values()]))
-    return Run(n, label, pairs, t1 - t0, t2 - t1, t3 - t2, solved, memory.peak / 1e9, acc30)
+    return [t1 - t0, t2 - t1, t3 - t2, solved, 100 * float(np.mean([e < 30 for e in errors.values()]))]
 
 
 def fit_cost_model(runs: list[Run]) -> tuple[str, float, float, float]:
@@ -126,8 +143,13 @@ def main():
     parser.add_argument("--frames", type=int, default=8, help="frames per generated video")
     parser.add_argument("--ray-cpus", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--work", type=Path, default=None, help="where the data and outputs go (default: a temporary folder)")
+    parser.add_argument("--one", nargs=6, metavar=("DATA", "OUT", "EXECUTOR", "CPUS", "PAIRS", "ANCHORS"), help=argparse.SUPPRESS)
     args = parser.parse_args()
-    torch.set_num_threads(min(2, os.cpu_count() or 1))
+    if args.one:
+        data, out, executor, cpus, pairs, anchors = args.one
+        config = ExecutorConfig(executor=executor, num_cpus=int(cpus) or None)
+        print(json.dumps(one_configuration(Path(data), Path(out), config, pairs, int(anchors))))
+        return
     work = args.work or Path(tempfile.mkdtemp(prefix="uns_pose_scale_"))
     runs: list[Run] = []
     for n in args.sizes:
@@ -139,7 +161,7 @@ def main():
             print(f"[{n} videos] generated in {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
         configs = [(ExecutorConfig(), "anchors")] + [(ExecutorConfig(executor="ray", num_cpus=c), "anchors") for c in args.ray_cpus]
         if n <= args.all_up_to:
-            configs.insert(0, (ExecutorConfig(), "all"))
+            configs.append((ExecutorConfig(), "all"))
         for executor, pairs in configs:
             runs.append(run_once(data, work / "out", n, executor, pairs, args.anchors))
             r = runs[-1]

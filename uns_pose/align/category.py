@@ -18,6 +18,7 @@ failure score is an outlier are offered a repair (:mod:`uns_pose.align.repair`).
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from itertools import combinations
@@ -165,15 +166,18 @@ class PairCache(Protocol):
 class LazySolvers(Mapping):
     """{(source, reference): PairSolver} for every pair i < j of ``meshes`` (or only those with one
     of ``anchors``), each built on first use (the expensive, alpha/tau-free part): pairs answered
-    by a :class:`PairCache` never build one."""
+    by a :class:`PairCache` never build one. At most ``keep`` solvers are held (the most recently
+    used; about 9 MB each for 500-face meshes), so memory stays bounded however many pairs there are;
+    one asked for again after that is rebuilt (the same seed: the same solver)."""
 
-    def __init__(self, meshes: list[NeuralMesh], config: AlignConfig, anchors: list[str] | None = None):
+    def __init__(self, meshes: list[NeuralMesh], config: AlignConfig, anchors: list[str] | None = None, keep: int = 64):
         self.meshes = {m.sequence: m for m in meshes}
         self.config = config
         names = [m.sequence for m in meshes]
         self.pairs = list(combinations(names, 2)) if anchors is None else anchor_pairs(names, anchors)
         self._pair_set = set(self.pairs)
-        self.built: dict = {}
+        self.keep = keep
+        self.built: OrderedDict = OrderedDict()
 
     def __contains__(self, pair) -> bool:  # only the pairs i < j: the Mapping default would build any key
         return pair in self._pair_set
@@ -181,8 +185,12 @@ class LazySolvers(Mapping):
     def __getitem__(self, pair):
         if pair not in self._pair_set:
             raise KeyError(pair)
-        if pair not in self.built:
+        if pair in self.built:
+            self.built.move_to_end(pair)
+        else:
             self.built[pair] = PairSolver(self.meshes[pair[0]], self.meshes[pair[1]], self.config)
+            while len(self.built) > self.keep:
+                self.built.popitem(last=False)
         return self.built[pair]
 
     def __iter__(self):
@@ -192,21 +200,31 @@ class LazySolvers(Mapping):
         return len(self.pairs)
 
 
+def variant_pairwise(solvers: Mapping, candidates: list[tuple[float, float]], refine: bool, *, cache: PairCache | None = None,
+                     progress: bool = False) -> dict[tuple[float, float], tuple[dict, dict]]:
+    """For every (alpha, tau) of ``candidates``, all ordered-pair transforms and losses from the
+    solvers of pairs (i, j), i < j (or the cache): {(alpha, tau): (transforms, losses)}. Pair by
+    pair, every variant from one solver, so each is built once even when only a few are held."""
+    out = {v: ({}, {}) for v in candidates}
+    for src, ref in tqdm(list(solvers), desc=f"align pairs ({len(candidates)} variant(s))", unit="pair", disable=not progress):
+        for alpha, tau in candidates:
+            hit = None if cache is None else cache.get(src, ref, alpha, tau)
+            if hit is None:
+                result = solvers[(src, ref)].solve(alpha=alpha, tau=tau, refine_best=refine)
+                hit = result.reference_from_source, float(result.loss)
+                if cache is not None:
+                    cache.put(src, ref, alpha, tau, *hit)
+            transforms, losses = out[(alpha, tau)]
+            transforms[(ref, src)] = hit[0]
+            transforms[(src, ref)] = np.linalg.inv(hit[0])
+            losses[(ref, src)] = losses[(src, ref)] = hit[1]
+    return out
+
+
 def pairwise_transforms(solvers: Mapping, alpha: float, tau: float, refine: bool, *, cache: PairCache | None = None,
                         progress: bool = False) -> tuple[dict, dict]:
-    """All ordered-pair transforms and losses from the solvers of pairs (i, j), i < j (or the cache)."""
-    transforms, losses = {}, {}
-    for src, ref in tqdm(list(solvers), desc=f"align pairs (alpha {alpha:g}, tau {tau:g})", unit="pair", disable=not progress):
-        hit = None if cache is None else cache.get(src, ref, alpha, tau)
-        if hit is None:
-            result = solvers[(src, ref)].solve(alpha=alpha, tau=tau, refine_best=refine)
-            hit = result.reference_from_source, float(result.loss)
-            if cache is not None:
-                cache.put(src, ref, alpha, tau, *hit)
-        transforms[(ref, src)] = hit[0]
-        transforms[(src, ref)] = np.linalg.inv(hit[0])
-        losses[(ref, src)] = losses[(src, ref)] = hit[1]
-    return transforms, losses
+    """All ordered-pair transforms and losses at one (alpha, tau) (:func:`variant_pairwise`)."""
+    return variant_pairwise(solvers, [(alpha, tau)], refine, cache=cache, progress=progress)[(alpha, tau)]
 
 
 def anchors_with_reference(names: list[str], anchors: list[str] | None, reference: str | None) -> list[str] | None:
@@ -298,10 +316,11 @@ def align_category(
     if solvers is None:
         solvers = LazySolvers(meshes, config, anchors)
     candidates = variant_candidates(config, variants)
+    by_variant = variant_pairwise(solvers, candidates, config.refine, cache=cache, progress=progress)
     best = None
     variant_scores = {}
     for alpha, tau in candidates:
-        pairwise, losses = pairwise_transforms(solvers, alpha, tau, config.refine, cache=cache, progress=progress)
+        pairwise, losses = by_variant[(alpha, tau)]
         ref, scores = (
             (reference, {reference: float(np.mean(list(cycle_inconsistency(pairwise, names, reference).values())))})
             if reference is not None

@@ -95,8 +95,9 @@ def pair_terms(source: NeuralMesh, reference: NeuralMesh, mode: str = "mean_min"
     Ns, Nr = normaliser(source.vertices), normaliser(reference.vertices)
     vs = torch.tensor(source.vertices @ Ns[:3, :3].T + Ns[:3, 3], dtype=torch.float32)
     vr = torch.tensor(reference.vertices @ Nr[:3, :3].T + Nr[:3, 3], dtype=torch.float32)
-    dist = vertex_feature_distances(torch.from_numpy(source.features.astype(np.float32)), torch.from_numpy(source.valid),
-                                    torch.from_numpy(reference.features.astype(np.float32)), torch.from_numpy(reference.valid), mode)
+    # torch.tensor copies: a mesh handed back by a Ray task holds read-only arrays of the object store.
+    dist = vertex_feature_distances(torch.from_numpy(source.features.astype(np.float32)), torch.tensor(source.valid),
+                                    torch.from_numpy(reference.features.astype(np.float32)), torch.tensor(reference.valid), mode)
     finite = torch.isfinite(dist)
     if not finite.any():
         raise UnsPoseError(f"pair {source.sequence} -> {reference.sequence}: no overlap (no vertex pair has features on both sides)")
