@@ -141,7 +141,7 @@ def main():
     parser.add_argument("--all-up-to", type=int, default=48, help="time --pairs all only up to this many videos")
     parser.add_argument("--anchors", type=int, default=8)
     parser.add_argument("--frames", type=int, default=8, help="frames per generated video")
-    parser.add_argument("--ray-cpus", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--ray-cpus", type=int, nargs="*", default=[1, 2])
     parser.add_argument("--work", type=Path, default=None, help="where the data and outputs go (default: a temporary folder)")
     parser.add_argument("--one", nargs=6, metavar=("DATA", "OUT", "EXECUTOR", "CPUS", "PAIRS", "ANCHORS"), help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -180,7 +180,7 @@ def main():
     print(f"\nCost model (least squares over the {label} runs): {per_video:.2f} s per video (prepare + neural meshes), "
           f"{per_pair:.3f} s per pair, {constant:.1f} s per category in the driver.\n")
     print("Projection for a 300-video category at that rate per core, the videos and pairs spread evenly over the cores "
-          "(Ray's per-task overhead and the driver's constant not divided):\n")
+          "(the rate fitted to Ray tasks, their overhead included; the driver's constant not divided):\n")
     print("| pairs | pairs solved | 1 core (h) | one 16-core host (min) | 8 hosts x 16 cores (min) |")
     print("|---|---|---|---|---|")
     k = args.anchors

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from tests.faults.conftest import stamps
-from uns_pose.align.stage import DiskPairCache
+from uns_pose.align.pairs import DiskPairCache
 from uns_pose.cli import main as cli_main
 from uns_pose.errors import UnsPoseError
 from uns_pose.execution import ExecutorConfig, TaskError, make_executor

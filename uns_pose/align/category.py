@@ -18,7 +18,6 @@ failure score is an outlier are offered a repair (:mod:`uns_pose.align.repair`).
 from __future__ import annotations
 
 import math
-from collections import OrderedDict
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from itertools import combinations
@@ -166,18 +165,17 @@ class PairCache(Protocol):
 class LazySolvers(Mapping):
     """{(source, reference): PairSolver} for every pair i < j of ``meshes`` (or only those with one
     of ``anchors``), each built on first use (the expensive, alpha/tau-free part): pairs answered
-    by a :class:`PairCache` never build one. At most ``keep`` solvers are held (the most recently
-    used; about 9 MB each for 500-face meshes), so memory stays bounded however many pairs there are;
-    one asked for again after that is rebuilt (the same seed: the same solver)."""
+    by a :class:`PairCache` never build one. :meth:`release` drops a solver's hypotheses once its
+    variants are solved, so memory grows by the pair terms only (about 0.3 MB a pair for 500-face
+    meshes) while the repair's category loss can still score any transform with them."""
 
-    def __init__(self, meshes: list[NeuralMesh], config: AlignConfig, anchors: list[str] | None = None, keep: int = 64):
+    def __init__(self, meshes: list[NeuralMesh], config: AlignConfig, anchors: list[str] | None = None):
         self.meshes = {m.sequence: m for m in meshes}
         self.config = config
         names = [m.sequence for m in meshes]
         self.pairs = list(combinations(names, 2)) if anchors is None else anchor_pairs(names, anchors)
         self._pair_set = set(self.pairs)
-        self.keep = keep
-        self.built: OrderedDict = OrderedDict()
+        self.built: dict = {}
 
     def __contains__(self, pair) -> bool:  # only the pairs i < j: the Mapping default would build any key
         return pair in self._pair_set
@@ -185,13 +183,14 @@ class LazySolvers(Mapping):
     def __getitem__(self, pair):
         if pair not in self._pair_set:
             raise KeyError(pair)
-        if pair in self.built:
-            self.built.move_to_end(pair)
-        else:
+        if pair not in self.built:
             self.built[pair] = PairSolver(self.meshes[pair[0]], self.meshes[pair[1]], self.config)
-            while len(self.built) > self.keep:
-                self.built.popitem(last=False)
         return self.built[pair]
+
+    def release(self, pair) -> None:
+        """Drop the hypotheses of ``pair``'s solver, if one was built."""
+        if pair in self.built:
+            self.built[pair].release()
 
     def __iter__(self):
         return iter(self.pairs)
@@ -204,7 +203,7 @@ def variant_pairwise(solvers: Mapping, candidates: list[tuple[float, float]], re
                      progress: bool = False) -> dict[tuple[float, float], tuple[dict, dict]]:
     """For every (alpha, tau) of ``candidates``, all ordered-pair transforms and losses from the
     solvers of pairs (i, j), i < j (or the cache): {(alpha, tau): (transforms, losses)}. Pair by
-    pair, every variant from one solver, so each is built once even when only a few are held."""
+    pair, every variant from one solver, whose hypotheses a :class:`LazySolvers` then drops."""
     out = {v: ({}, {}) for v in candidates}
     for src, ref in tqdm(list(solvers), desc=f"align pairs ({len(candidates)} variant(s))", unit="pair", disable=not progress):
         for alpha, tau in candidates:
@@ -218,6 +217,8 @@ def variant_pairwise(solvers: Mapping, candidates: list[tuple[float, float]], re
             transforms[(ref, src)] = hit[0]
             transforms[(src, ref)] = np.linalg.inv(hit[0])
             losses[(ref, src)] = losses[(src, ref)] = hit[1]
+        if isinstance(solvers, LazySolvers):
+            solvers.release((src, ref))
     return out
 
 

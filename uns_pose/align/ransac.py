@@ -266,7 +266,20 @@ class PairSolver:
     def __init__(self, source: NeuralMesh, reference: NeuralMesh, config: AlignConfig = AlignConfig()):
         self.source, self.reference, self.config = source.sequence, reference.sequence, config
         self.terms = pair_terms(source, reference, config.vertex_distance)
-        self.hypotheses = make_hypotheses(self.terms, config)
+        self._hypotheses: Hypotheses | None = make_hypotheses(self.terms, config)
+
+    @property
+    def hypotheses(self) -> Hypotheses:
+        """The RANSAC and geometric hypotheses with their neighbours (built again after :meth:`release`)."""
+        if self._hypotheses is None:
+            self._hypotheses = make_hypotheses(self.terms, self.config)
+        return self._hypotheses
+
+    def release(self) -> None:
+        """Drop the hypotheses, most of the solver's memory (about 9 MB of 1024 hypotheses for
+        500-face meshes, against 0.3 MB of pair terms); :meth:`score` does not need them, a later
+        :meth:`solve` rebuilds them (the same seed: the same hypotheses)."""
+        self._hypotheses = None
 
     def score(self, reference_from_source: np.ndarray, alpha: float | None = None, tau: float | None = None) -> np.ndarray:
         """(N,) the weighted loss of any world similarities (N, 4, 4) reference <- source, as

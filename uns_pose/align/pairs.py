@@ -1,0 +1,87 @@
+"""The pairs of a category on disk and on the executor: :class:`DiskPairCache`, one atomic file
+per solved pair, and :func:`solve_missing_pairs`, the pairs it lacks as executor tasks."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from uns_pose.align.category import solve_pairs
+from uns_pose.align.config import AlignConfig
+from uns_pose.errors import UnsPoseError
+from uns_pose.execution import make_executor
+from uns_pose.features.neural_mesh import NeuralMesh
+from uns_pose.io import atomic_write_json, config_key, file_stamp, read_cache, read_json, to_jsonable
+from uns_pose.layout import CategoryLayout
+
+if TYPE_CHECKING:
+    from uns_pose.align.stage import AlignStageConfig
+
+
+class DiskPairCache:
+    """:class:`uns_pose.align.category.PairCache` in ``alignment/pairs/<source>__<reference>.json``,
+    one atomic file per pair, keyed by the pair solver's settings and both neural meshes' files: a
+    run stopped (killed, out of memory) after some pairs resumes from the next one."""
+
+    def __init__(self, layout: CategoryLayout, config: AlignConfig, backbone: str):
+        self.layout = layout
+        self.config = config
+        self.settings = config_key(replace(config, alpha=0.0, tau=0.0), backbone)  # (alpha, tau) index the results instead
+        self._keys: dict = {}
+
+    def _key(self, source: str, reference: str) -> str:
+        """The pair's key, from the neural meshes as they were when first asked (one stat per file and run)."""
+        if (source, reference) not in self._keys:
+            stamps = file_stamp(self.layout.neural_mesh(source)), file_stamp(self.layout.neural_mesh(reference))
+            self._keys[(source, reference)] = config_key(self.settings, *stamps)
+        return self._keys[(source, reference)]
+
+    @staticmethod
+    def _variant(alpha: float, tau: float) -> str:
+        return json.dumps([alpha, to_jsonable(tau)])
+
+    def _results(self, source: str, reference: str) -> dict:
+        record = read_cache(self.layout.pair_record(source, reference), read_json)
+        ok = isinstance(record, dict) and record.get("key") == self._key(source, reference) and isinstance(record.get("results"), dict)
+        return record["results"] if ok else {}
+
+    def get(self, source: str, reference: str, alpha: float, tau: float):
+        hit = self._results(source, reference).get(self._variant(alpha, tau))
+        return None if hit is None else (np.asarray(hit[0], np.float64), float(hit[1]))
+
+    def put(self, source: str, reference: str, alpha: float, tau: float, reference_from_source: np.ndarray, loss: float) -> None:
+        results = {**self._results(source, reference), self._variant(alpha, tau): [reference_from_source, loss]}
+        atomic_write_json(self.layout.pair_record(source, reference), {"key": self._key(source, reference), "results": results})
+
+
+def solve_missing_pairs(config: AlignStageConfig, pairs: list[tuple[str, str]],
+                        candidates: list[tuple[float, float]], cache: DiskPairCache, *, progress: bool = True) -> int:
+    """Every pair the cache does not answer at every (alpha, tau) of ``candidates``, solved as
+    executor tasks of ``--pairs-per-task`` pairs (each worker reads the neural meshes from their
+    caches) and written to the cache as each task finishes. Returns the number of pairs solved."""
+    missing = [p for p in pairs if any(cache.get(*p, a, t) is None for a, t in candidates)]
+    chunk = max(1, config.execution.pairs_per_task)
+    chunks = [missing[i : i + chunk] for i in range(0, len(missing), chunk)]
+    executor = make_executor(config.execution)
+    tasks = [(config, c, cache.config, candidates) for c in chunks]
+    names = [f"pairs {c[0][0]}..{c[-1][1]}" for c in chunks]
+    for index, result in executor.map(_solve_chunk, tasks, names, desc=f"align pairs {config.category}", unit="chunk", progress=progress):
+        if isinstance(result, UnsPoseError):
+            raise result
+        for src, ref, alpha, tau, T, loss in result:
+            cache.put(src, ref, alpha, tau, T, loss)
+    return len(missing)
+
+
+def _solve_chunk(config: AlignStageConfig, pairs: list[tuple[str, str]], align: AlignConfig, candidates) -> list[tuple]:
+    """A Ray task: the chunk's pairs from the neural meshes cached under ``config.out``."""
+    meshes = {}
+    for seq in {s for pair in pairs for s in pair}:
+        mesh = read_cache(config.layout.neural_mesh(seq), NeuralMesh.load)
+        if mesh is None:
+            raise UnsPoseError(f"{config.layout.neural_mesh(seq)}: no readable neural mesh for the pair task")
+        meshes[seq] = mesh
+    return solve_pairs(meshes, pairs, align, candidates)
