@@ -1,11 +1,12 @@
 """Where the per-video and per-pair work runs: in this process (``local``) or as Ray tasks (``ray``).
 
-Both executors run the same pure functions and hand back results in the order they finish, each
-tagged with its item's index; the caller writes every result to its atomic, config-keyed cache as
-it arrives, so a run that is stopped resumes from what was written and a rerun recomputes nothing.
-A task that raises is handed back as its exception (the caller reports and skips that video), the
-others go on. With Ray the workers write to the same ``--out`` folder: on a cluster it must be a
-shared filesystem.
+Both executors run the same pure functions and hand back results as they finish, each tagged
+with its item's index; the caller writes every result to its atomic, config-keyed cache as it
+arrives, so a run that is stopped resumes from what was written and a rerun recomputes nothing.
+A task that fails on bad input (:class:`UnsPoseError`) is handed back as that error — the caller
+reports and skips the video, the others go on; any other error stops the run with the item's
+name (:class:`TaskError`). With Ray the workers write to the same ``--out`` folder: on a cluster
+it must be a shared filesystem.
 
     executor = make_executor(ExecutorConfig(executor="ray"))   # a local Ray on this machine
     for index, result in executor.map(prepare_video, [(v, config) for v in videos], [v.sequence for v in videos], desc="prepare"):
@@ -35,7 +36,7 @@ class ExecutorConfig:
     num_cpus: int | None = None
     """Ray only, for the Ray started here: CPUs it may use (None: all)."""
     pairs_per_task: int = 4
-    """Pairs one task solves (their neural meshes are read once per task)."""
+    """Ray only: pairs one task solves (their neural meshes are read once per task)."""
     max_in_flight: int = 0
     """Ray only: tasks submitted at a time (0: twice the cluster's CPUs), which bounds the results
     waiting in the driver's memory."""
@@ -43,8 +44,6 @@ class ExecutorConfig:
 
 class LocalExecutor:
     """Every task in this process, in order."""
-
-    name = "local"
 
     def map(self, fn: Callable, args: Sequence[tuple], names: Sequence[str], *, desc: str, unit: str = "task",
             progress: bool = True, gpu: bool = False) -> Iterator[tuple[int, object]]:
@@ -62,8 +61,6 @@ class LocalExecutor:
 class RayExecutor:
     """Every task a Ray task (``num_gpus=1`` for GPU work when the cluster has GPUs), at most
     ``max_in_flight`` at a time, handed back as they finish."""
-
-    name = "ray"
 
     def __init__(self, config: ExecutorConfig):
         try:
