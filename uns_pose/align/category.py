@@ -101,6 +101,11 @@ def anchor_pairs(names: list[str], anchors: list[str]) -> list[tuple[str, str]]:
     return [(a, b) for a, b in combinations(names, 2) if a in chosen or b in chosen]
 
 
+def aligned_pairs(names: list[str], anchors: list[str] | None) -> list[tuple[str, str]]:
+    """The pairs a category aligns: every (names[i], names[j]), i < j, or those with an anchor."""
+    return list(combinations(names, 2)) if anchors is None else anchor_pairs(names, anchors)
+
+
 def choose_anchors(quality: dict[str, float], k: int) -> list[str]:
     """The ``k`` videos of highest ``quality`` (label-free: e.g. the viewpoint coverage of filter
     rule c, so the anchors are the best-observed objects); ties by name."""
@@ -172,8 +177,7 @@ class LazySolvers(Mapping):
     def __init__(self, meshes: list[NeuralMesh], config: AlignConfig, anchors: list[str] | None = None):
         self.meshes = {m.sequence: m for m in meshes}
         self.config = config
-        names = [m.sequence for m in meshes]
-        self.pairs = list(combinations(names, 2)) if anchors is None else anchor_pairs(names, anchors)
+        self.pairs = aligned_pairs([m.sequence for m in meshes], anchors)
         self._pair_set = set(self.pairs)
         self.built: dict = {}
 
@@ -199,26 +203,37 @@ class LazySolvers(Mapping):
         return len(self.pairs)
 
 
+def solve_variants(solver: PairSolver, candidates: list[tuple[float, float]], refine: bool) -> list[tuple[float, float, np.ndarray, float]]:
+    """[(alpha, tau, reference_from_source (4, 4), loss)] of one pair's solver at every variant."""
+    out = []
+    for alpha, tau in candidates:
+        result = solver.solve(alpha=alpha, tau=tau, refine_best=refine)
+        out.append((alpha, tau, result.reference_from_source, float(result.loss)))
+    return out
+
+
 def variant_pairwise(solvers: Mapping, candidates: list[tuple[float, float]], refine: bool, *, cache: PairCache | None = None,
-                     progress: bool = False) -> dict[tuple[float, float], tuple[dict, dict]]:
+                     progress: bool = False, release: bool = False) -> dict[tuple[float, float], tuple[dict, dict]]:
     """For every (alpha, tau) of ``candidates``, all ordered-pair transforms and losses from the
     solvers of pairs (i, j), i < j (or the cache): {(alpha, tau): (transforms, losses)}. Pair by
-    pair, every variant from one solver, whose hypotheses a :class:`LazySolvers` then drops."""
+    pair, every variant the cache lacks from one solver; with ``release`` (a :class:`LazySolvers`
+    built for this run) its hypotheses are dropped afterwards."""
     out = {v: ({}, {}) for v in candidates}
     for src, ref in tqdm(list(solvers), desc=f"align pairs ({len(candidates)} variant(s))", unit="pair", disable=not progress):
-        for alpha, tau in candidates:
-            hit = None if cache is None else cache.get(src, ref, alpha, tau)
-            if hit is None:
-                result = solvers[(src, ref)].solve(alpha=alpha, tau=tau, refine_best=refine)
-                hit = result.reference_from_source, float(result.loss)
+        hits = {v: None if cache is None else cache.get(src, ref, *v) for v in candidates}
+        missing = [v for v, hit in hits.items() if hit is None]
+        if missing:
+            for alpha, tau, T, loss in solve_variants(solvers[(src, ref)], missing, refine):
+                hits[(alpha, tau)] = T, loss
                 if cache is not None:
-                    cache.put(src, ref, alpha, tau, *hit)
-            transforms, losses = out[(alpha, tau)]
-            transforms[(ref, src)] = hit[0]
-            transforms[(src, ref)] = np.linalg.inv(hit[0])
-            losses[(ref, src)] = losses[(src, ref)] = hit[1]
-        if isinstance(solvers, LazySolvers):
-            solvers.release((src, ref))
+                    cache.put(src, ref, alpha, tau, T, loss)
+            if release:
+                solvers.release((src, ref))
+        for v, (T, loss) in hits.items():
+            transforms, losses = out[v]
+            transforms[(ref, src)] = T
+            transforms[(src, ref)] = np.linalg.inv(T)
+            losses[(ref, src)] = losses[(src, ref)] = loss
     return out
 
 
@@ -247,14 +262,9 @@ def variant_candidates(config: AlignConfig, variants) -> list[tuple[float, float
 def solve_pairs(meshes: Mapping, pairs: list[tuple[str, str]], config: AlignConfig, candidates: list[tuple[float, float]]) -> list[tuple]:
     """Each pair (source, reference) solved at every (alpha, tau) of ``candidates``, its solver built
     once: [(source, reference, alpha, tau, reference_from_source (4, 4), loss)], as
-    :func:`pairwise_transforms` would compute them (the same seed, the same transforms)."""
-    out = []
-    for src, ref in pairs:
-        solver = PairSolver(meshes[src], meshes[ref], config)
-        for alpha, tau in candidates:
-            result = solver.solve(alpha=alpha, tau=tau, refine_best=config.refine)
-            out.append((src, ref, alpha, tau, result.reference_from_source, float(result.loss)))
-    return out
+    :func:`variant_pairwise` would compute them (the same seed, the same transforms)."""
+    return [(src, ref, *row) for src, ref in pairs for row in solve_variants(PairSolver(meshes[src], meshes[ref], config), candidates,
+                                                                            config.refine)]
 
 
 def pair_loss_of(solvers: Mapping, alpha: float, tau: float) -> PairLoss:
@@ -314,10 +324,11 @@ def align_category(
     if reference is not None and reference not in names:
         raise UnsPoseError(f"reference {reference!r} is not among the aligned videos: {', '.join(names)}")
     anchors = anchors_with_reference(names, anchors, reference)
-    if solvers is None:
+    built_here = solvers is None
+    if built_here:
         solvers = LazySolvers(meshes, config, anchors)
     candidates = variant_candidates(config, variants)
-    by_variant = variant_pairwise(solvers, candidates, config.refine, cache=cache, progress=progress)
+    by_variant = variant_pairwise(solvers, candidates, config.refine, cache=cache, progress=progress, release=built_here)
     best = None
     variant_scores = {}
     for alpha, tau in candidates:

@@ -31,6 +31,7 @@ class DiskPairCache:
         self.config = config
         self.settings = config_key(replace(config, alpha=0.0, tau=0.0), backbone)  # (alpha, tau) index the results instead
         self._keys: dict = {}
+        self._records: dict = {}  # {(source, reference): results} as read or written in this run: one read per pair file
 
     def _key(self, source: str, reference: str) -> str:
         """The pair's key, from the neural meshes as they were when first asked (one stat per file and run)."""
@@ -44,9 +45,11 @@ class DiskPairCache:
         return json.dumps([alpha, to_jsonable(tau)])
 
     def _results(self, source: str, reference: str) -> dict:
-        record = read_cache(self.layout.pair_record(source, reference), read_json)
-        ok = isinstance(record, dict) and record.get("key") == self._key(source, reference) and isinstance(record.get("results"), dict)
-        return record["results"] if ok else {}
+        if (source, reference) not in self._records:
+            record = read_cache(self.layout.pair_record(source, reference), read_json)
+            ok = isinstance(record, dict) and record.get("key") == self._key(source, reference) and isinstance(record.get("results"), dict)
+            self._records[(source, reference)] = record["results"] if ok else {}
+        return self._records[(source, reference)]
 
     def get(self, source: str, reference: str, alpha: float, tau: float):
         hit = self._results(source, reference).get(self._variant(alpha, tau))
@@ -55,13 +58,14 @@ class DiskPairCache:
     def put(self, source: str, reference: str, alpha: float, tau: float, reference_from_source: np.ndarray, loss: float) -> None:
         results = {**self._results(source, reference), self._variant(alpha, tau): [reference_from_source, loss]}
         atomic_write_json(self.layout.pair_record(source, reference), {"key": self._key(source, reference), "results": results})
+        self._records[(source, reference)] = to_jsonable(results)  # as a later read would give it
 
 
 def solve_missing_pairs(config: AlignStageConfig, pairs: list[tuple[str, str]],
-                        candidates: list[tuple[float, float]], cache: DiskPairCache, *, progress: bool = True) -> int:
+                        candidates: list[tuple[float, float]], cache: DiskPairCache, *, progress: bool = True) -> None:
     """Every pair the cache does not answer at every (alpha, tau) of ``candidates``, solved as
     executor tasks of ``--pairs-per-task`` pairs (each worker reads the neural meshes from their
-    caches) and written to the cache as each task finishes. Returns the number of pairs solved."""
+    caches) and written to the cache as each task finishes."""
     missing = [p for p in pairs if any(cache.get(*p, a, t) is None for a, t in candidates)]
     chunk = max(1, config.execution.pairs_per_task)
     chunks = [missing[i : i + chunk] for i in range(0, len(missing), chunk)]
@@ -73,7 +77,6 @@ def solve_missing_pairs(config: AlignStageConfig, pairs: list[tuple[str, str]],
             raise result
         for src, ref, alpha, tau, T, loss in result:
             cache.put(src, ref, alpha, tau, T, loss)
-    return len(missing)
 
 
 def _solve_chunk(config: AlignStageConfig, pairs: list[tuple[str, str]], align: AlignConfig, candidates) -> list[tuple]:

@@ -23,8 +23,8 @@ import tyro
 from uns_pose.align.category import (
     DEFAULT_VARIANTS,
     CategoryAlignment,
-    LazySolvers,
     align_category,
+    aligned_pairs,
     anchors_with_reference,
     choose_anchors,
     hubs,
@@ -227,8 +227,10 @@ def run_align(config: AlignStageConfig, *, progress: bool = True) -> AlignStageR
     align_config, variants = variant_rule(config.align, backbone, config.auto_variant)
     cache = DiskPairCache(layout, align_config, backbone)
     if config.execution.executor != "local":
+        # Ray solves the pairs into the cache first; a local run solves them inside align_category,
+        # whose solvers keep their pair terms for the repair's category loss instead of rebuilding them.
         names = [m.sequence for m in meshes]
-        pairs = LazySolvers(meshes, align_config, anchors_with_reference(names, anchors, reference)).pairs
+        pairs = aligned_pairs(names, anchors_with_reference(names, anchors, reference))
         solve_missing_pairs(config, pairs, variant_candidates(align_config, variants), cache, progress=progress)
     result = align_category(meshes, align_config, variants=variants, reference=reference, consensus=config.consensus, progress=progress,
                             cache=cache, anchors=anchors, up=up_axes(videos, meshes), symmetry=config.symmetry,
