@@ -29,7 +29,9 @@ import torch
 
 from uns_pose.align.category import DEFAULT_VARIANTS, align_category, build_solvers, choose_reference, pairwise_transforms
 from uns_pose.align.config import AlignConfig
+from uns_pose.align.distances import pair_terms
 from uns_pose.align.peers import open3d_fpfh_ransac_icp, principal_axes_icp
+from uns_pose.align.ransac import PairSolver, correspondence_logits, make_hypotheses, score_hypotheses, weighted_loss
 from uns_pose.align.repair import RepairConfig
 from uns_pose.align.stage import AlignStageConfig, anchors_by_coverage, load_neural_meshes, up_axes, variant_rule
 from uns_pose.data.co3d import read_category, write_annotations
@@ -37,6 +39,7 @@ from uns_pose.data.filters import FilterConfig, filter_video
 from uns_pose.data.labels import read_zsp_labels
 from uns_pose.eval.alignment import AccuracyReport, alignment_errors, errors_for_reference
 from uns_pose.features.backbone import FeatureConfig
+from uns_pose.geometry.nearest import nearest_by_cdist, nearest_under_similarities
 from uns_pose.reconstruct.prepare import kept_videos, prepare_category
 
 REPO = Path(__file__).resolve().parents[1]
@@ -183,26 +186,18 @@ def bench_category(category, args):
         result = align_category(meshes, cfg, variants=candidates, progress=False)
         auto, every = accuracy(result.pairwise, names, labels, result.reference)
         print(row(label, auto, every, (time.perf_counter() - t0) / len(solvers), result.reference))
+    peer_ms = {}
     for label, fn in (("peer: principal axes + ICP", principal_axes_icp), ("peer: Open3D FPFH + RANSAC + ICP", open3d_fpfh_ransac_icp)):
         try:
             pairwise, per_pair = peer_pairwise(meshes, fn)
         except ImportError:
             print(f"| {label} | not installed (pip install -e '.[bench]') | | | | | | |")
             continue
+        peer_ms[label] = 1000 * per_pair
         ref, _ = choose_reference(pairwise, names)
         auto, every = accuracy(pairwise, names, labels, ref)
         print(row(label, auto, every, per_pair, ref))
-    # Live re-run after an alpha/tau change, features and hypotheses cached.
-    solver = next(iter(solvers.values()))
-    times = []
-    for i in range(20):
-        t0 = time.perf_counter()
-        solver.solve(alpha=0.1 + 0.01 * i, tau=0.05 + 0.01 * i)
-        times.append(time.perf_counter() - t0)
-    print(
-        f"\nre-run after an alpha/tau change ({len(solver.hypotheses.rotation)} hypotheses, cached features): "
-        f"median of 20 = {1000 * np.median(times):.1f} ms; building a pair's solver: {1000 * build:.0f} ms"
-    )
+    pair_cost_table(meshes, solvers, peer_ms)
     flagged = sorted(ours.failure_score, key=lambda s: -ours.failure_score[s])[:3]
     errors = errors_for_reference(ours.pairwise, names, ours.reference, labels)
     print(
@@ -224,6 +219,55 @@ def bench_category(category, args):
           f"{auroc(ours.failure_score_symmetric, symmetric)}; highest scores modulo symmetry / symmetry-aware errors: "
           + ", ".join(f"{s}: {ours.failure_score_symmetric[s]:.0f} / {symmetric[s]:.0f}"
                       for s in sorted(symmetric, key=lambda s: -ours.failure_score_symmetric[s])[:3]))
+
+
+def _median_ms(fn, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return 1000 * float(np.median(times))
+
+
+def pair_cost_table(meshes, solvers, peer_ms: dict, pairs: int = 10) -> None:
+    """A fresh pair's cost split, the kernel beside the torch.cdist way, and the cached alpha/tau
+    re-score beside the bare gather + weighted sum it cannot beat, on the first ``pairs`` pairs."""
+    by_name = {m.sequence: m for m in meshes}
+    chosen = list(solvers)[:pairs]
+    print(f"\npair cost, median over {len(chosen)} pairs (ms; 1 and 2 threads, this run):\n")
+    print("| step | 1 thread | 2 threads |\n|---|---|---|")
+    rows = {}
+    for threads in (1, 2):
+        torch.set_num_threads(threads)
+        cost = {k: [] for k in ("pair terms", "hypotheses (sample, Umeyama, seeds, neighbours)", "neighbours: numba kernel",
+                                "neighbours: torch.cdist + min (before)", "fresh pair in all", "re-score 1024 hypotheses (alpha, tau)",
+                                "re-score: full softmax (before)", "bare gather + weighted sum (floor)")}
+        for source, reference in chosen:
+            solver = solvers[(source, reference)]
+            terms, hyps = solver.terms, solver.hypotheses
+            cost["pair terms"].append(_median_ms(lambda: pair_terms(by_name[source], by_name[reference]), 3))
+            cost["hypotheses (sample, Umeyama, seeds, neighbours)"].append(_median_ms(lambda: make_hypotheses(terms, solver.config), 3))
+            moved = (hyps.rotation, hyps.translation, hyps.scale, terms.source, terms.reference)
+            psi = (terms.psi_source.clamp(min=0), terms.psi_reference.clamp(min=0))
+            cost["neighbours: numba kernel"].append(_median_ms(lambda: nearest_under_similarities(*moved, *psi), 3))
+            cost["neighbours: torch.cdist + min (before)"].append(_median_ms(lambda: nearest_by_cdist(*moved, *psi), 3))
+            cost["fresh pair in all"].append(_median_ms(lambda: PairSolver(by_name[source], by_name[reference], solver.config), 3))
+            cost["re-score 1024 hypotheses (alpha, tau)"].append(_median_ms(lambda: score_hypotheses(terms, hyps, 0.2, 0.01), 20))
+            geo = torch.cat([hyps.dist_source, hyps.dist_reference], 1)
+            app = torch.cat([hyps.app_source, hyps.app_reference], 1)
+            cost["re-score: full softmax (before)"].append(_median_ms(
+                lambda: weighted_loss(terms, correspondence_logits(terms, hyps.nn_source, hyps.nn_reference, 0.01), geo, app, 0.2), 20))
+            cs, cr = terms.cyclic_source, terms.cyclic_reference
+            cost["bare gather + weighted sum (floor)"].append(_median_ms(
+                lambda: (cr[hyps.nn_source] * hyps.dist_source).sum(1) + (cs[hyps.nn_reference] * hyps.dist_reference).sum(1), 20))
+        for key, values in cost.items():
+            rows.setdefault(key, []).append(float(np.median(values)))
+    torch.set_num_threads(2)
+    for key, (one, two) in rows.items():
+        print(f"| {key} | {one:.1f} | {two:.1f} |")
+    for label, ms in peer_ms.items():
+        print(f"| {label} (whole pair, its own threads) | | {ms:.1f} |")
 
 
 def main():

@@ -89,3 +89,43 @@ def test_bad_pairs():
     bad[0, 0, 0] = np.nan
     with pytest.raises(UnsPoseError, match="NaN"):
         pair_terms(NeuralMesh("nan", mesh.vertices, mesh.faces, bad, mesh.valid, mesh.view_ids, "test"), mesh)
+
+
+def _naive_feature_distances(fa, va, fb, vb, mode):
+    out = torch.full((len(fa), len(fb)), float("inf"))
+    for i in range(len(fa)):
+        for j in range(len(fb)):
+            A, B = fa[i][va[i]].float(), fb[j][vb[j]].float()
+            if len(A) and len(B):
+                d = torch.cdist(A, B)
+                out[i, j] = d.min() if mode == "min_min" else 0.5 * (d.min(1).values.mean() + d.min(0).values.mean())
+    return out
+
+
+@pytest.mark.parametrize("mode", ["mean_min", "min_min"])
+def test_feature_distances_ignore_views_without_features(mode):
+    gen = torch.Generator().manual_seed(0)
+    fa, fb = torch.randn(9, 5, 6, generator=gen), torch.randn(7, 4, 6, generator=gen)
+    va, vb = torch.rand(9, 5, generator=gen) > 0.4, torch.rand(7, 4, generator=gen) > 0.4
+    va[0], vb[1] = False, False  # vertices never seen
+    got = vertex_feature_distances(fa, va, fb, vb, mode)
+    want = _naive_feature_distances(fa, va, fb, vb, mode)
+    assert torch.equal(torch.isinf(got), torch.isinf(want))
+    assert torch.allclose(got[torch.isfinite(want)], want[torch.isfinite(want)], atol=1e-5)
+
+
+@pytest.mark.parametrize("tau", [0.001, 0.01, 0.1, math.inf])
+def test_factorised_rescore_equals_the_softmax_over_all_correspondences(tau):
+    from uns_pose.align.ransac import correspondence_logits, score_hypotheses, weighted_loss
+
+    # unrelated features: cyclic distances spread over the mesh, so tau = 0.001 takes the stabilised path
+    solver = PairSolver(_mesh("a", seed=1), _mesh("b", seed=2), AlignConfig(num_hypotheses=64))
+    terms, hyps = solver.terms, solver.hypotheses
+    spread = torch.cat([terms.cyclic_source, terms.cyclic_reference])
+    spread = spread[torch.isfinite(spread)]
+    assert float(spread.max() - spread.min()) / (4 * 0.001) > 40
+    for alpha in (0.0, 0.2, 1.0):
+        logits = correspondence_logits(terms, hyps.nn_source, hyps.nn_reference, tau)
+        want = weighted_loss(terms, logits, torch.cat([hyps.dist_source, hyps.dist_reference], 1),
+                             torch.cat([hyps.app_source, hyps.app_reference], 1), alpha)
+        assert torch.allclose(score_hypotheses(terms, hyps, alpha, tau), want, rtol=1e-5, atol=1e-7)

@@ -30,24 +30,26 @@ def vertex_feature_distances(features_a: torch.Tensor, valid_a: torch.Tensor, fe
     """
     Va, M, D = features_a.shape
     Vb, N, _ = features_b.shape
-    fa = features_a.reshape(Va * M, D).float()
-    fb = features_b.reshape(Vb * N, D).float()
-    d = torch.cdist(fa, fb).reshape(Va, M, Vb, N)
-    inf = torch.tensor(float("inf"))
-    d = torch.where(valid_a[:, :, None, None] & valid_b[None, None, :, :], d, inf)
-    if mode == "min_min":
-        return d.amin(dim=(1, 3))
-    if mode != "mean_min":
+    if mode not in ("mean_min", "min_min"):
         raise UnsPoseError(f"vertex_distance {mode!r}: expected 'mean_min' or 'min_min'")
-    a_to_b = d.amin(3)  # (Va, M, Vb): nearest b-view for each a-view
-    b_to_a = d.amin(1)  # (Va, Vb, N)
+    # Views without a feature are moved far away (a's and b's to opposite corners) so no minimum
+    # picks them, instead of masking the (Va, M, N, Vb) matrix; b is laid out view-major so both
+    # minima reduce over an outer axis (a strided reduction over the innermost 16 views is 6x slower).
+    far = 1e4
+    fa = torch.where(valid_a[..., None], features_a.float(), far).reshape(Va * M, D)
+    fb = torch.where(valid_b[..., None], features_b.float(), -far).transpose(0, 1).reshape(N * Vb, D)
+    d = torch.cdist(fa, fb).reshape(Va, M, N, Vb)
+    seen = valid_a.any(1)[:, None] & valid_b.any(1)[None, :]
+    inf = torch.tensor(float("inf"))
+    if mode == "min_min":
+        return torch.where(seen, d.amin(dim=(1, 2)), inf)
+    a_to_b = d.amin(2)  # (Va, M, Vb): nearest b-view for each a-view
+    b_to_a = d.amin(1)  # (Va, N, Vb)
     count_a = valid_a.sum(1).clamp(min=1).float()[:, None]
     count_b = valid_b.sum(1).clamp(min=1).float()[None, :]
     mean_a = torch.where(valid_a[:, :, None], a_to_b, 0.0).sum(1) / count_a
-    mean_b = torch.where(valid_b[None, :, :], b_to_a, 0.0).sum(2) / count_b
-    out = 0.5 * (mean_a + mean_b)
-    seen = valid_a.any(1)[:, None] & valid_b.any(1)[None, :]
-    return torch.where(seen, out, inf)
+    mean_b = torch.where(valid_b.T[None, :, :], b_to_a, 0.0).sum(1) / count_b
+    return torch.where(seen, 0.5 * (mean_a + mean_b), inf)
 
 
 @dataclass(frozen=True)

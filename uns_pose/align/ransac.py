@@ -19,6 +19,7 @@ from uns_pose.align.config import AlignConfig
 from uns_pose.align.distances import PairTerms, pair_terms, validity
 from uns_pose.errors import UnsPoseError
 from uns_pose.features.neural_mesh import NeuralMesh
+from uns_pose.geometry.nearest import nearest_under_similarities
 from uns_pose.geometry.transforms import octahedral_rotations
 
 ORIGINS = ("appearance", "geometric", "refined")
@@ -101,18 +102,6 @@ class CorrespondenceWeights:
         return CorrespondenceWeights(*parts)
 
 
-def _nearest(points: torch.Tensor, targets: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """points (H, P, 3), targets (H, Q, 3) or (Q, 3) -> nearest index (H, P) and distance (H, P)."""
-    d = torch.cdist(points, targets.expand(points.shape[0], -1, -1) if targets.ndim == 2 else targets)
-    dist, idx = d.min(-1)
-    return idx, dist
-
-
-def _transform(R: torch.Tensor, t: torch.Tensor, s: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-    """s R x + t for hypotheses (H, ...) and points (P, 3) -> (H, P, 3)."""
-    return s[:, None, None] * torch.einsum("hij,pj->hpi", R, x) + t[:, None, :]
-
-
 def principal_axes_seeds(
     source: torch.Tensor, reference: torch.Tensor, icp_steps: int = 15, mode: str = "flips"
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -140,8 +129,7 @@ def principal_axes_seeds(
     s = (rr / rs).expand(n).clone()
     t = cr - s[:, None] * torch.einsum("hij,j->hi", R, cs)
     for _ in range(icp_steps):
-        moved = _transform(R, t, s, source)
-        idx, _ = _nearest(moved, reference)
+        idx = nearest_under_similarities(R, t, s, source, reference)[0]
         R, t, s = roma.rigid_points_registration(source.expand(n, -1, -1), reference[idx], compute_scaling=True)
     return R, t, s
 
@@ -175,20 +163,10 @@ def make_hypotheses(terms: PairTerms, config: AlignConfig) -> Hypotheses:
     return _neighbours(terms, R, t, s, origin)
 
 
-def _neighbours(terms: PairTerms, R, t, s, origin, chunk: int = 256) -> Hypotheses:
-    out = {k: [] for k in ("nn_s", "d_s", "nn_r", "d_r", "a_s", "a_r")}
+def _neighbours(terms: PairTerms, R, t, s, origin) -> Hypotheses:
     psi_s, psi_r = terms.psi_source.clamp(min=0), terms.psi_reference.clamp(min=0)
-    for k in range(0, len(R), chunk):
-        sl = slice(k, k + chunk)
-        moved = _transform(R[sl], t[sl], s[sl], terms.source)  # (h, Vs, 3) in the reference frame
-        d = torch.cdist(moved, terms.reference.expand(moved.shape[0], -1, -1))  # (h, Vs, Vr), both directions at once
-        d_s, nn_s = d.min(2)
-        d_r, nn_r = d.min(1)
-        out["nn_s"].append(nn_s), out["d_s"].append(d_s), out["nn_r"].append(nn_r), out["d_r"].append(d_r)
-        out["a_s"].append((moved - terms.reference[psi_s][None]).norm(dim=-1))
-        out["a_r"].append((moved[:, psi_r] - terms.reference[None]).norm(dim=-1))
-    cat = {k: torch.cat(v) if v else torch.zeros(0) for k, v in out.items()}
-    return Hypotheses(R, t, s, origin, cat["nn_s"], cat["d_s"], cat["nn_r"], cat["d_r"], cat["a_s"], cat["a_r"])
+    found = nearest_under_similarities(R, t, s, terms.source, terms.reference, psi_s, psi_r)
+    return Hypotheses(R, t, s, origin, *found)
 
 
 def correspondence_logits(terms: PairTerms, nn_source: torch.Tensor, nn_reference: torch.Tensor, tau: float) -> torch.Tensor:
@@ -211,12 +189,36 @@ def weighted_loss(terms: PairTerms, logits: torch.Tensor, geo: torch.Tensor, app
     return (1 - alpha) * (w[:, :n_geo] * geo).sum(1) + alpha * (w[:, n_geo:] * app).sum(1)
 
 
+def _log_factors(cyclic: torch.Tensor, tau: float) -> torch.Tensor:
+    """(V,) each vertex's share of the validity rho(i, j) = f(i) + f(j): -d_cyc / (4 tau), 0 for
+    uniform weights (tau = inf), -inf where unseen (see :func:`validity`)."""
+    share = torch.zeros_like(cyclic) if np.isinf(tau) else -cyclic / (2.0 * tau * 2.0)
+    return torch.where(torch.isfinite(cyclic), share, -float("inf"))
+
+
 def score_hypotheses(terms: PairTerms, hyps: Hypotheses, alpha: float, tau: float) -> torch.Tensor:
-    """(H,) weighted losses; cheap: no transform is applied."""
-    logits = correspondence_logits(terms, hyps.nn_source, hyps.nn_reference, tau)
-    geo = torch.cat([hyps.dist_source, hyps.dist_reference], 1)
-    app = torch.cat([hyps.app_source, hyps.app_reference], 1)
-    return weighted_loss(terms, logits, geo, app, alpha)
+    """(H,) weighted losses (:func:`weighted_loss` of :func:`correspondence_logits`); cheap: no
+    transform is applied, and no (H, 2 Vs + 2 Vr) softmax is formed.
+
+    Every validity is a sum rho(i, j) = f(i) + f(j) of per-vertex terms, so every softmax weight is
+    a product u_i v_j of two vectors (up to a factor common to all, which cancels) and the
+    appearance correspondences, the same for every hypothesis, reduce to one dot product each.
+    Where the terms span more than float32's exponent range (tau far below the defaults), the
+    softmax is stabilised per hypothesis instead."""
+    f_s, f_r = _log_factors(terms.cyclic_source, tau), _log_factors(terms.cyclic_reference, tau)
+    seen_s, seen_r = torch.isfinite(f_s), torch.isfinite(f_r)
+    finite = torch.cat([f_s[seen_s], f_r[seen_r]])
+    if not (seen_s.any() and seen_r.any()) or float(finite.max() - finite.min()) > 40.0:
+        logits = correspondence_logits(terms, hyps.nn_source, hyps.nn_reference, tau)
+        geo = torch.cat([hyps.dist_source, hyps.dist_reference], 1)
+        return weighted_loss(terms, logits, geo, torch.cat([hyps.app_source, hyps.app_reference], 1), alpha)
+    u_s, u_r = torch.exp(f_s - f_s.max()), torch.exp(f_r - f_r.max())  # (Vs,), (Vr,); 0 where unseen
+    w_s, w_r = u_s[None] * u_r[hyps.nn_source], u_r[None] * u_s[hyps.nn_reference]  # (H, Vs), (H, Vr)
+    a_s, a_r = u_s * u_r[terms.psi_source.clamp(min=0)], u_r * u_s[terms.psi_reference.clamp(min=0)]  # (Vs,), (Vr,)
+    geo = (w_s * hyps.dist_source).sum(1) + (w_r * hyps.dist_reference).sum(1)
+    app = hyps.app_source @ a_s + hyps.app_reference @ a_r
+    total = w_s.sum(1) + w_r.sum(1) + (a_s.sum() + a_r.sum())
+    return ((1 - alpha) * geo + alpha * app) / total
 
 
 def refine(
