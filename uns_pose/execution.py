@@ -10,7 +10,7 @@ it must be a shared filesystem.
 
     executor = make_executor(ExecutorConfig(executor="ray"))   # a local Ray on this machine
     for index, result in executor.map(prepare_video, [(v, config) for v in videos], [v.sequence for v in videos], desc="prepare"):
-        ...
+        ...   # the caller ticks its progress bar (uns_pose.progress) per result
 """
 
 from __future__ import annotations
@@ -19,8 +19,6 @@ import socket
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Literal
-
-from tqdm import tqdm
 
 from uns_pose.errors import UnsPoseError
 
@@ -45,11 +43,11 @@ class ExecutorConfig:
 class LocalExecutor:
     """Every task in this process, in order."""
 
-    def map(self, fn: Callable, args: Sequence[tuple], names: Sequence[str], *, desc: str, unit: str = "task",
-            progress: bool = True, gpu: bool = False) -> Iterator[tuple[int, object]]:
+    def map(self, fn: Callable, args: Sequence[tuple], names: Sequence[str], *, desc: str,
+            gpu: bool = False) -> Iterator[tuple[int, object]]:
         """(index, ``fn(*args[index])`` or the :class:`UnsPoseError` it raised), in order; any other
-        exception stops the run as a :class:`TaskError` naming ``names[index]``."""
-        for index, item in enumerate(tqdm(args, desc=desc, unit=unit, disable=not progress)):
+        exception stops the run as a :class:`TaskError` naming ``desc`` and ``names[index]``."""
+        for index, item in enumerate(args):
             try:
                 yield index, fn(*item)
             except UnsPoseError as exc:
@@ -84,30 +82,28 @@ class RayExecutor:
         self.gpus = int(resources.get("GPU", 0))
         self.max_in_flight = config.max_in_flight or max(2, 2 * int(resources.get("CPU", 1)))
 
-    def map(self, fn: Callable, args: Sequence[tuple], names: Sequence[str], *, desc: str, unit: str = "task",
-            progress: bool = True, gpu: bool = False) -> Iterator[tuple[int, object]]:
+    def map(self, fn: Callable, args: Sequence[tuple], names: Sequence[str], *, desc: str,
+            gpu: bool = False) -> Iterator[tuple[int, object]]:
         """As :meth:`LocalExecutor.map`, handed back as they finish. On a :class:`TaskError` the
         tasks still running are cancelled; what finished before was handed back (and cached)."""
         ray = self.ray
         remote = ray.remote(_call).options(num_gpus=1 if gpu and self.gpus else 0, max_retries=0)
         pending: dict = {}
         queue = list(enumerate(args))[::-1]
-        with tqdm(total=len(args), desc=desc, unit=unit, disable=not progress) as bar:
-            try:
-                while queue or pending:
-                    while queue and len(pending) < self.max_in_flight:
-                        index, item = queue.pop()
-                        pending[remote.remote(fn, item)] = index
-                    done, _ = ray.wait(list(pending), num_returns=1)
-                    index = pending.pop(done[0])
-                    ok, value = ray.get(done[0])
-                    bar.update(1)
-                    if not ok and not isinstance(value, UnsPoseError):
-                        raise TaskError(desc, names[index], value) from value
-                    yield index, value
-            finally:
-                for ref in pending:
-                    ray.cancel(ref, force=True)
+        try:
+            while queue or pending:
+                while queue and len(pending) < self.max_in_flight:
+                    index, item = queue.pop()
+                    pending[remote.remote(fn, item)] = index
+                done, _ = ray.wait(list(pending), num_returns=1)
+                index = pending.pop(done[0])
+                ok, value = ray.get(done[0])
+                if not ok and not isinstance(value, UnsPoseError):
+                    raise TaskError(desc, names[index], value) from value
+                yield index, value
+        finally:
+            for ref in pending:
+                ray.cancel(ref, force=True)
 
 
 def _check_answers(address: str, timeout: float = 5.0) -> None:

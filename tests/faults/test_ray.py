@@ -90,10 +90,10 @@ def _task(name: str) -> str:
 def test_a_ray_task_that_raises_names_its_item_and_stops(local_ray):
     executor = make_executor(ExecutorConfig(executor="ray"))
     names = ["a", "bad input", "b"]
-    results = dict(executor.map(_task, [(n,) for n in names], names, desc="test", progress=False))
+    results = dict(executor.map(_task, [(n,) for n in names], names, desc="test"))
     assert results[0] == "A" and results[2] == "B" and isinstance(results[1], UnsPoseError)  # bad input comes back as data
     with pytest.raises(TaskError, match="test: bug failed: ValueError: a bug") as failure:
-        list(executor.map(_task, [(n,) for n in ["a", "bug", "b"]], ["a", "bug", "b"], desc="test", progress=False))
+        list(executor.map(_task, [(n,) for n in ["a", "bug", "b"]], ["a", "bug", "b"], desc="test"))
     assert failure.value.name == "bug"
 
 

@@ -33,6 +33,7 @@ from uns_pose.align.symmetry import SymmetryConfig, SymmetryEstimate, disagreeme
 from uns_pose.errors import UnsPoseError
 from uns_pose.features.neural_mesh import NeuralMesh
 from uns_pose.geometry.transforms import rotation_angle_deg, rotation_of
+from uns_pose.progress import RunProgress, run_progress
 
 DEFAULT_VARIANTS = ((0.2, 0.01), (0.2, 0.1), (0.2, math.inf))
 """(alpha, tau) candidates for the automatic choice: the paper's weighting, a softer one, uniform weights.
@@ -213,32 +214,36 @@ def solve_variants(solver: PairSolver, candidates: list[tuple[float, float]], re
 
 
 def variant_pairwise(solvers: Mapping, candidates: list[tuple[float, float]], refine: bool, *, cache: PairCache | None = None,
-                     progress: bool = False, release: bool = False) -> dict[tuple[float, float], tuple[dict, dict]]:
+                     progress: bool | RunProgress = False, release: bool = False) -> dict[tuple[float, float], tuple[dict, dict]]:
     """For every (alpha, tau) of ``candidates``, all ordered-pair transforms and losses from the
     solvers of pairs (i, j), i < j (or the cache): {(alpha, tau): (transforms, losses)}. Pair by
     pair, every variant the cache lacks from one solver; with ``release`` (a :class:`LazySolvers`
     built for this run) its hypotheses are dropped afterwards."""
     out = {v: ({}, {}) for v in candidates}
-    for src, ref in tqdm(list(solvers), desc=f"align pairs ({len(candidates)} variant(s))", unit="pair", disable=not progress):
-        hits = {v: None if cache is None else cache.get(src, ref, *v) for v in candidates}
-        missing = [v for v, hit in hits.items() if hit is None]
-        if missing:
-            for alpha, tau, T, loss in solve_variants(solvers[(src, ref)], missing, refine):
-                hits[(alpha, tau)] = T, loss
-                if cache is not None:
-                    cache.put(src, ref, alpha, tau, T, loss)
-            if release:
-                solvers.release((src, ref))
-        for v, (T, loss) in hits.items():
-            transforms, losses = out[v]
-            transforms[(ref, src)] = T
-            transforms[(src, ref)] = np.linalg.inv(T)
-            losses[(ref, src)] = losses[(src, ref)] = loss
+    pairs = list(solvers)
+    with run_progress(progress, f"align pairs ({len(candidates)} variant(s))") as bar:
+        bar.stage("pairs", len(pairs))
+        for src, ref in pairs:
+            hits = {v: None if cache is None else cache.get(src, ref, *v) for v in candidates}
+            missing = [v for v, hit in hits.items() if hit is None]
+            if missing:
+                for alpha, tau, T, loss in solve_variants(solvers[(src, ref)], missing, refine):
+                    hits[(alpha, tau)] = T, loss
+                    if cache is not None:
+                        cache.put(src, ref, alpha, tau, T, loss)
+                if release:
+                    solvers.release((src, ref))
+            for v, (T, loss) in hits.items():
+                transforms, losses = out[v]
+                transforms[(ref, src)] = T
+                transforms[(src, ref)] = np.linalg.inv(T)
+                losses[(ref, src)] = losses[(src, ref)] = loss
+            bar.tick("pairs")
     return out
 
 
 def pairwise_transforms(solvers: Mapping, alpha: float, tau: float, refine: bool, *, cache: PairCache | None = None,
-                        progress: bool = False) -> tuple[dict, dict]:
+                        progress: bool | RunProgress = False) -> tuple[dict, dict]:
     """All ordered-pair transforms and losses at one (alpha, tau) (:func:`variant_pairwise`)."""
     return variant_pairwise(solvers, [(alpha, tau)], refine, cache=cache, progress=progress)[(alpha, tau)]
 
@@ -292,7 +297,7 @@ def align_category(
     variants=DEFAULT_VARIANTS,
     reference: str | None = None,
     consensus: bool = True,
-    progress: bool = True,
+    progress: bool | RunProgress = True,
     solvers: Mapping | None = None,
     cache: PairCache | None = None,
     anchors: list[str] | None = None,

@@ -16,6 +16,7 @@ from uns_pose.execution import make_executor
 from uns_pose.features.neural_mesh import NeuralMesh
 from uns_pose.io import atomic_write_json, config_key, file_stamp, read_cache, read_json, to_jsonable
 from uns_pose.layout import CategoryLayout
+from uns_pose.progress import RunProgress, run_progress
 
 if TYPE_CHECKING:
     from uns_pose.align.stage import AlignStageConfig
@@ -62,7 +63,7 @@ class DiskPairCache:
 
 
 def solve_missing_pairs(config: AlignStageConfig, pairs: list[tuple[str, str]],
-                        candidates: list[tuple[float, float]], cache: DiskPairCache, *, progress: bool = True) -> None:
+                        candidates: list[tuple[float, float]], cache: DiskPairCache, *, progress: bool | RunProgress = True) -> None:
     """Every pair the cache does not answer at every (alpha, tau) of ``candidates``, solved as
     executor tasks of ``--pairs-per-task`` pairs (each worker reads the neural meshes from their
     caches) and written to the cache as each task finishes."""
@@ -72,11 +73,14 @@ def solve_missing_pairs(config: AlignStageConfig, pairs: list[tuple[str, str]],
     executor = make_executor(config.execution)
     tasks = [(config, c, cache.config, candidates) for c in chunks]
     names = [f"pairs {c[0][0]}..{c[-1][1]}" for c in chunks]
-    for index, result in executor.map(_solve_chunk, tasks, names, desc=f"align pairs {config.category}", unit="chunk", progress=progress):
-        if isinstance(result, UnsPoseError):
-            raise result
-        for src, ref, alpha, tau, T, loss in result:
-            cache.put(src, ref, alpha, tau, T, loss)
+    with run_progress(progress, f"align pairs {config.category}") as bar:
+        bar.stage("pairs solved", len(missing))
+        for index, result in executor.map(_solve_chunk, tasks, names, desc=f"align pairs {config.category}"):
+            if isinstance(result, UnsPoseError):
+                raise result
+            for src, ref, alpha, tau, T, loss in result:
+                cache.put(src, ref, alpha, tau, T, loss)
+            bar.tick("pairs solved", len(chunks[index]))
 
 
 def _solve_chunk(config: AlignStageConfig, pairs: list[tuple[str, str]], align: AlignConfig, candidates) -> list[tuple]:

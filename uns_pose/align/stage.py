@@ -52,6 +52,7 @@ from uns_pose.io import (
     write_mesh,
 )
 from uns_pose.layout import CategoryLayout
+from uns_pose.progress import RunProgress, run_progress
 from uns_pose.reconstruct.prepare import PrepareConfig, kept_videos, prepare_category, skipped_frame_lines
 
 
@@ -128,7 +129,7 @@ def write_overrides(layout: CategoryLayout, reference: str | None, failed: list[
 
 
 def load_neural_meshes(config: AlignStageConfig, videos: dict[str, Video], sequences: list[str], *,
-                       progress: bool = True) -> tuple[list[NeuralMesh], dict, str]:
+                       progress: bool | RunProgress = True) -> tuple[list[NeuralMesh], dict, str]:
     """Neural meshes of ``sequences`` (cached in ``OUT/<category>/<seq>/neural_mesh.npz``) from
     ``videos`` (:func:`uns_pose.reconstruct.prepare.kept_videos`), one task per video on the
     configured executor (a GPU task where Ray has GPUs).
@@ -138,12 +139,14 @@ def load_neural_meshes(config: AlignStageConfig, videos: dict[str, Video], seque
     meshes, failed = {}, {}
     executor = make_executor(config.execution)
     tasks = [(seq, videos.get(seq), config) for seq in sequences]
-    for index, result in executor.map(neural_mesh_of, tasks, sequences, desc=f"neural meshes {config.category}", unit="video",
-                                      progress=progress, gpu=True):
-        if isinstance(result, UnsPoseError):
-            failed[sequences[index]] = str(result)
-        else:
-            meshes[sequences[index]] = result
+    with run_progress(progress, f"neural meshes {config.category}") as bar:
+        bar.stage("neural meshes", len(tasks))
+        for index, result in executor.map(neural_mesh_of, tasks, sequences, desc=f"neural meshes {config.category}", gpu=True):
+            if isinstance(result, UnsPoseError):
+                failed[sequences[index]] = str(result)
+            else:
+                meshes[sequences[index]] = result
+            bar.tick("neural meshes")
     ordered = [meshes[s] for s in sequences if s in meshes]
     backbone = ordered[0].backbone if ordered else config.features.features
     return ordered, failed, backbone
@@ -180,8 +183,14 @@ def _extractor(features: FeatureConfig):
     return _EXTRACTORS[features]
 
 
-def run_align(config: AlignStageConfig, *, progress: bool = True) -> AlignStageResult:
-    """Prepare if needed, build neural meshes, align, write ``OUT/<category>/alignment/``."""
+def run_align(config: AlignStageConfig, *, progress: bool | RunProgress = True) -> AlignStageResult:
+    """Prepare if needed, build neural meshes, align, write ``OUT/<category>/alignment/``; one
+    progress bar for all of it (videos prepared, neural meshes, pairs)."""
+    with run_progress(progress, f"align {config.category}") as bar:
+        return _run_align(config, bar)
+
+
+def _run_align(config: AlignStageConfig, progress: RunProgress) -> AlignStageResult:
     report = prepare_category(config.prepare_config(), progress=progress)
     layout = config.layout
     overrides = read_overrides(layout)

@@ -25,6 +25,7 @@ from uns_pose.errors import UnsPoseError
 from uns_pose.execution import ExecutorConfig, make_executor
 from uns_pose.io import atomic_write_json, config_key, file_stamp, read_cache, read_json, write_mesh
 from uns_pose.layout import CategoryLayout
+from uns_pose.progress import RunProgress, run_progress
 from uns_pose.reconstruct.config import ReconstructConfig
 from uns_pose.reconstruct.mesh import reconstruct_mesh
 
@@ -189,10 +190,10 @@ def _filter_and_reconstruct(video: Video, config: PrepareConfig) -> VideoReport:
                        timings={k: round(v, 4) for k, v in mesh.timings.items()})
 
 
-def prepare_category(config: PrepareConfig, *, progress: bool = True) -> PrepareReport:
+def prepare_category(config: PrepareConfig, *, progress: bool | RunProgress = True) -> PrepareReport:
     """Run ``prepare`` on every video of ``config.category``; a video that fails is reported with
     its error and the others go on. Writes ``filter.json`` after every video, so nothing computed
-    is lost if the run stops."""
+    is lost if the run stops. ``progress``: a bar of its own, none, or a stage of the caller's."""
     layout = config.layout
     category = read_category(Path(config.data), config.category)
     reports: dict[str, VideoReport] = {
@@ -209,11 +210,14 @@ def prepare_category(config: PrepareConfig, *, progress: bool = True) -> Prepare
 
     videos = category.videos
     executor = make_executor(config.execution)
-    for index, result in executor.map(prepare_video, [(v, config) for v in videos], [v.sequence for v in videos],
-                                      desc=f"prepare {config.category}", unit="video", progress=progress):
-        name = videos[index].sequence
-        reports[name] = VideoReport(name, False, f"error: {result}", error=str(result)) if isinstance(result, UnsPoseError) else result
-        save()
+    with run_progress(progress, f"prepare {config.category}") as bar:
+        bar.stage("prepare", len(videos))
+        for index, result in executor.map(prepare_video, [(v, config) for v in videos], [v.sequence for v in videos],
+                                          desc=f"prepare {config.category}"):
+            name = videos[index].sequence
+            reports[name] = VideoReport(name, False, f"error: {result}", error=str(result)) if isinstance(result, UnsPoseError) else result
+            save()
+            bar.tick("prepare")
     save()
     return PrepareReport(config.category, layout.root, tuple(reports[n] for n in sorted(reports)))
 
