@@ -145,8 +145,11 @@ def bench_category(category, args):
         t0 = time.perf_counter()
         result = align_category(meshes, align_config, variants=candidates, progress=False, up=ups, anchors=picked)
         seconds = time.perf_counter() - t0
-        acc = AccuracyReport.from_errors(alignment_errors(result.reference_from_source, result.reference, labels).values())
-        print(f"| ours with --pairs anchors --anchors {anchors} ({len(result.pairwise) // 2} of {len(solvers)} pairs, {seconds:.0f} s) | "
+        chosen = result.reference_from_source
+        acc = AccuracyReport.from_errors(alignment_errors(chosen, result.reference, labels).values())
+        symmetric = AccuracyReport.from_errors(alignment_errors(chosen, result.reference, labels, result.symmetry).values())
+        print(f"| ours with --pairs anchors --anchors {anchors} ({len(result.pairwise) // 2} of {len(solvers)} pairs, {seconds:.0f} s; "
+              f"symmetry-aware Acc30 {symmetric.acc30:.1f}) | "
               f"{acc.acc30:.1f} | {acc.acc15:.1f} | {acc.acc10:.1f} | {acc.median:.1f} | | {result.reference} | |")
     t0 = time.perf_counter()
     picked = align_category(meshes, AlignConfig(), variants=DEFAULT_VARIANTS, solvers=solvers, progress=False)
