@@ -8,7 +8,9 @@ per 448x448 crop, median of ``--repeats`` batches after one warm-up. bf16 rows a
 largest 1 - cosine similarity between the bf16 and fp32 patch features of the same crops (0 = equal).
 Pair rows: building one pair's solver (terms + 1024 hypotheses) and re-scoring all hypotheses
 for a new alpha/tau, on two of the category's neural meshes (built offline, cached in OUT).
-Stages without a device option run on CPU only; their CUDA cells say so.
+Pose rows: one epoch of the learned network on ``--pose-frames`` aligned frames, and one image's
+pose from the image alone on the category's wild images (the model of that epoch: a timing, not
+an accuracy).
 """
 
 from __future__ import annotations
@@ -18,13 +20,20 @@ import statistics
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from uns_pose.align.config import AlignConfig
 from uns_pose.align.ransac import PairSolver
 from uns_pose.align.stage import AlignStageConfig, load_neural_meshes
+from uns_pose.data.images import read_rgb
+from uns_pose.data.labels import read_sample_labels
 from uns_pose.features.backbone import FeatureConfig
 from uns_pose.features.dinov2 import DinoV2
+from uns_pose.pose.config import LearnedNetworkConfig, PoseTrainConfig
+from uns_pose.pose.inference import PoseEstimator
+from uns_pose.pose.stage import TrainStageConfig, prepare_training
+from uns_pose.pose.train import train_learned_model
 from uns_pose.reconstruct.prepare import kept_videos, prepare_category
 
 REPO = Path(__file__).resolve().parents[1]
@@ -81,13 +90,35 @@ def pair_rows(args, devices: list[str]) -> None:
     report = prepare_category(config.prepare_config(), progress=False)
     meshes, _, _ = load_neural_meshes(config, kept_videos(config, report), report.kept[:2], progress=False)
     print("\n| pair (offline neural meshes) | device | s |\n|---|---|---|")
-    build = timed(lambda: PairSolver(meshes[0], meshes[1], AlignConfig()), args.repeats)
-    solver = PairSolver(meshes[0], meshes[1], AlignConfig())
-    rescore = timed(lambda: solver.solve(alpha=0.3, tau=0.05), args.repeats)
-    print(f"| build the pair's solver ({len(solver.hypotheses.rotation)} hypotheses) | cpu | {build:.3f} |")
-    print(f"| re-score every hypothesis for a new alpha/tau | cpu | {rescore:.4f} |")
-    if "cuda" in devices:
-        print("| build / re-score | cuda | n/a: the alignment runs on CPU (no --device for it yet) |")
+    for device in devices:
+        build = timed(lambda: PairSolver(meshes[0], meshes[1], AlignConfig(), device), args.repeats)
+        solver = PairSolver(meshes[0], meshes[1], AlignConfig(), device)
+        rescore = timed(lambda: solver.solve(alpha=0.3, tau=0.05), args.repeats)
+        print(f"| build the pair's solver ({len(solver.hypotheses.rotation)} hypotheses) | {device} | {build:.3f} |")
+        print(f"| re-score every hypothesis for a new alpha/tau | {device} | {rescore:.4f} |")
+
+
+def pose_rows(args, devices: list[str]) -> None:
+    """One epoch of the learned network on ``--pose-frames`` of the category's aligned frames, and
+    the per-image estimate (image in, pose out) on its wild images, per device."""
+    learned = LearnedNetworkConfig(epochs=1, holdout=False)
+    config = TrainStageConfig(category=args.category, data=args.data, out=args.out, features=FeatureConfig(features="offline"),
+                              train=PoseTrainConfig(network="learned", learned=learned))
+    frames, template, _ = prepare_training(config, progress=False)
+    frames = frames.select(np.arange(min(args.pose_frames, len(frames))))
+    _, wild = read_sample_labels(args.data / "labels", args.category)
+    images = [(read_rgb(w.image_path), w.K) for w in wild[:5]]
+    print(f"\n| pose model (learned network, {learned.image_size} px) | device | s |\n|---|---|---|")
+    for device in devices:
+        t0 = time.perf_counter()
+        model = train_learned_model(frames, template, config.train, progress=False, device=device)
+        if device == "cuda":
+            torch.cuda.synchronize()
+        epoch = time.perf_counter() - t0
+        estimator = PoseEstimator(model, template, None, False, image_size=learned.image_size, device=device)
+        per_image = timed(lambda: [estimator.estimate(image, K) for image, K in images], args.repeats) / len(images)
+        print(f"| one training epoch over {len(frames)} frames | {device} | {epoch:.1f} |")
+        print(f"| one image's pose, end to end (detect, features, grid, refine) | {device} | {per_image:.3f} |")
 
 
 def main() -> None:
@@ -96,12 +127,14 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("/tmp/uns_pose_gpu_bench"))
     parser.add_argument("--category", default="car")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--pose-frames", type=int, default=64, help="aligned frames in the timed training epoch")
     args = parser.parse_args()
     devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
     print(f"devices: {', '.join(devices)}; torch {torch.__version__}, {torch.get_num_threads()} CPU threads"
           + (f", {torch.cuda.get_device_name()}" if "cuda" in devices else "; no CUDA here: CPU rows only") + "\n")
     backbone_rows(devices, args.repeats)
     pair_rows(args, devices)
+    pose_rows(args, devices)
 
 
 if __name__ == "__main__":

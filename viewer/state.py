@@ -17,6 +17,7 @@ from uns_pose.align.stage import AlignStageConfig, AlignStageResult, read_overri
 from uns_pose.align.symmetry import SymmetryEstimate
 from uns_pose.data.labels import SequenceLabel, read_zsp_labels
 from uns_pose.data.types import Video
+from uns_pose.devices import resolve_device
 from uns_pose.errors import UnsPoseError
 from uns_pose.eval.alignment import alignment_errors
 from uns_pose.features.pca import pca_colors
@@ -147,7 +148,8 @@ def _solver(state: AppState, source: str) -> PairSolver:
     if key not in state.solvers:
         # The stage's settings (vertex distance, seeds, sample size...) with the page's sampling.
         cfg = replace(state.config.align, num_hypotheses=state.num_hypotheses, seed=state.seed)
-        state.solvers[key] = PairSolver(state.meshes[source], state.meshes[state.reference], cfg)
+        device = resolve_device(state.config.features.device)
+        state.solvers[key] = PairSolver(state.meshes[source], state.meshes[state.reference], cfg, device)
     return state.solvers[key]
 
 

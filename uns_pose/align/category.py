@@ -24,6 +24,7 @@ from itertools import combinations
 from typing import Protocol
 
 import numpy as np
+import torch
 from tqdm import tqdm
 
 from uns_pose.align.config import AlignConfig
@@ -175,9 +176,9 @@ class LazySolvers(Mapping):
     variants are solved, so memory grows by the pair terms only (about 0.3 MB a pair for 500-face
     meshes) while the repair's category loss can still score any transform with them."""
 
-    def __init__(self, meshes: list[NeuralMesh], config: AlignConfig, anchors: list[str] | None = None):
+    def __init__(self, meshes: list[NeuralMesh], config: AlignConfig, anchors: list[str] | None = None, device: torch.device | str = "cpu"):
         self.meshes = {m.sequence: m for m in meshes}
-        self.config = config
+        self.config, self.device = config, device
         self.pairs = aligned_pairs([m.sequence for m in meshes], anchors)
         self._pair_set = set(self.pairs)
         self.built: dict = {}
@@ -189,7 +190,7 @@ class LazySolvers(Mapping):
         if pair not in self._pair_set:
             raise KeyError(pair)
         if pair not in self.built:
-            self.built[pair] = PairSolver(self.meshes[pair[0]], self.meshes[pair[1]], self.config)
+            self.built[pair] = PairSolver(self.meshes[pair[0]], self.meshes[pair[1]], self.config, self.device)
         return self.built[pair]
 
     def release(self, pair) -> None:
@@ -264,12 +265,13 @@ def variant_candidates(config: AlignConfig, variants) -> list[tuple[float, float
     return [(config.alpha, config.tau)] + [v for v in variants if v != (config.alpha, config.tau)]
 
 
-def solve_pairs(meshes: Mapping, pairs: list[tuple[str, str]], config: AlignConfig, candidates: list[tuple[float, float]]) -> list[tuple]:
+def solve_pairs(meshes: Mapping, pairs: list[tuple[str, str]], config: AlignConfig, candidates: list[tuple[float, float]],
+                device: torch.device | str = "cpu") -> list[tuple]:
     """Each pair (source, reference) solved at every (alpha, tau) of ``candidates``, its solver built
     once: [(source, reference, alpha, tau, reference_from_source (4, 4), loss)], as
     :func:`variant_pairwise` would compute them (the same seed, the same transforms)."""
-    return [(src, ref, *row) for src, ref in pairs for row in solve_variants(PairSolver(meshes[src], meshes[ref], config), candidates,
-                                                                            config.refine)]
+    return [(src, ref, *row) for src, ref in pairs
+            for row in solve_variants(PairSolver(meshes[src], meshes[ref], config, device), candidates, config.refine)]
 
 
 def pair_loss_of(solvers: Mapping, alpha: float, tau: float) -> PairLoss:
@@ -304,6 +306,7 @@ def align_category(
     up: np.ndarray | None = None,
     symmetry: SymmetryConfig = SymmetryConfig(),
     repair: RepairConfig = RepairConfig(),
+    device: torch.device | str = "cpu",
 ) -> CategoryAlignment:
     """Align all ``meshes`` (>= 2) into one frame.
 
@@ -322,6 +325,7 @@ def align_category(
         up: (3,) up of the reference's world, for the symmetry estimate; the stage passes the mean
             image-up of each candidate reference's cameras as {sequence: (3,)}. With it, the videos
             the failure score flags are repaired (``repair``).
+        device: where the solvers built here keep their tensors (:func:`uns_pose.devices.resolve_device`).
     """
     names = [m.sequence for m in meshes]
     if len(names) < 2:
@@ -331,7 +335,7 @@ def align_category(
     anchors = anchors_with_reference(names, anchors, reference)
     built_here = solvers is None
     if built_here:
-        solvers = LazySolvers(meshes, config, anchors)
+        solvers = LazySolvers(meshes, config, anchors, device)
     candidates = variant_candidates(config, variants)
     by_variant = variant_pairwise(solvers, candidates, config.refine, cache=cache, progress=progress, release=built_here)
     best = None
@@ -392,8 +396,8 @@ def _symmetry_and_repair(pairwise: dict, names: list[str], reference: str, chose
     return found, chosen, failure_symmetric, repairs, threshold
 
 
-def build_solvers(meshes: list[NeuralMesh], config: AlignConfig, *, progress: bool = True) -> dict:
+def build_solvers(meshes: list[NeuralMesh], config: AlignConfig, *, progress: bool = True, device: torch.device | str = "cpu") -> dict:
     """{(source, reference): PairSolver} for every pair i < j (the expensive, alpha/tau-free part).
     A pair that cannot be aligned (no overlap) raises UnsPoseError naming both videos."""
-    lazy = LazySolvers(meshes, config)
+    lazy = LazySolvers(meshes, config, device=device)
     return {pair: lazy[pair] for pair in tqdm(lazy, desc="pair solvers", unit="pair", disable=not progress)}

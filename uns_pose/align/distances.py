@@ -40,7 +40,7 @@ def vertex_feature_distances(features_a: torch.Tensor, valid_a: torch.Tensor, fe
     fb = torch.where(valid_b[..., None], features_b.float(), -far).transpose(0, 1).reshape(N * Vb, D)
     d = torch.cdist(fa, fb).reshape(Va, M, N, Vb)
     seen = valid_a.any(1)[:, None] & valid_b.any(1)[None, :]
-    inf = torch.tensor(float("inf"))
+    inf = torch.tensor(float("inf"), device=d.device)
     if mode == "min_min":
         return torch.where(seen, d.amin(dim=(1, 2)), inf)
     a_to_b = d.amin(2)  # (Va, M, Vb): nearest b-view for each a-view
@@ -85,8 +85,8 @@ def normaliser(vertices: np.ndarray) -> np.ndarray:
     return N
 
 
-def pair_terms(source: NeuralMesh, reference: NeuralMesh, mode: str = "mean_min") -> PairTerms:
-    """Compute the transform-independent terms of aligning ``source`` onto ``reference``."""
+def pair_terms(source: NeuralMesh, reference: NeuralMesh, mode: str = "mean_min", device: torch.device | str = "cpu") -> PairTerms:
+    """Compute the transform-independent terms of aligning ``source`` onto ``reference`` (tensors on ``device``)."""
     for mesh in (source, reference):
         if len(mesh.vertices) < 4:
             raise UnsPoseError(f"sequence {mesh.sequence}: mesh has {len(mesh.vertices)} vertices, expected at least 4")
@@ -95,18 +95,19 @@ def pair_terms(source: NeuralMesh, reference: NeuralMesh, mode: str = "mean_min"
         if not np.isfinite(mesh.features[mesh.valid].astype(np.float32)).all():
             raise UnsPoseError(f"sequence {mesh.sequence}: NaN or inf in the vertex features")
     Ns, Nr = normaliser(source.vertices), normaliser(reference.vertices)
-    vs = torch.tensor(source.vertices @ Ns[:3, :3].T + Ns[:3, 3], dtype=torch.float32)
-    vr = torch.tensor(reference.vertices @ Nr[:3, :3].T + Nr[:3, 3], dtype=torch.float32)
+    vs = torch.tensor(source.vertices @ Ns[:3, :3].T + Ns[:3, 3], dtype=torch.float32, device=device)
+    vr = torch.tensor(reference.vertices @ Nr[:3, :3].T + Nr[:3, 3], dtype=torch.float32, device=device)
     # torch.tensor copies: a mesh handed back by a Ray task holds read-only arrays of the object store.
-    dist = vertex_feature_distances(torch.from_numpy(source.features.astype(np.float32)), torch.tensor(source.valid),
-                                    torch.from_numpy(reference.features.astype(np.float32)), torch.tensor(reference.valid), mode)
+    arrays = ((source.features, torch.float32), (source.valid, torch.bool),
+              (reference.features, torch.float32), (reference.valid, torch.bool))
+    dist = vertex_feature_distances(*(torch.tensor(a, dtype=dtype, device=device) for a, dtype in arrays), mode)
     finite = torch.isfinite(dist)
     if not finite.any():
         raise UnsPoseError(f"pair {source.sequence} -> {reference.sequence}: no overlap (no vertex pair has features on both sides)")
-    psi_s = torch.where(finite.any(1), dist.argmin(1), torch.tensor(-1))
-    psi_r = torch.where(finite.any(0), dist.argmin(0), torch.tensor(-1))
+    psi_s = torch.where(finite.any(1), dist.argmin(1), -1)
+    psi_r = torch.where(finite.any(0), dist.argmin(0), -1)
     # Cyclic distance: i -> psi(i) = j -> psi(j) = i'; |v_i - v_i'| measured in i's own mesh.
-    inf = torch.tensor(float("inf"))
+    inf = torch.tensor(float("inf"), device=device)
     back_s = psi_r[psi_s.clamp(min=0)]
     cyc_s = torch.where((psi_s >= 0) & (back_s >= 0), (vs - vs[back_s.clamp(min=0)]).norm(dim=1), inf)
     back_r = psi_s[psi_r.clamp(min=0)]

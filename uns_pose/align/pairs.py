@@ -11,6 +11,7 @@ import numpy as np
 
 from uns_pose.align.category import solve_pairs
 from uns_pose.align.config import AlignConfig
+from uns_pose.devices import resolve_device
 from uns_pose.errors import UnsPoseError
 from uns_pose.execution import make_executor
 from uns_pose.features.neural_mesh import NeuralMesh
@@ -91,4 +92,4 @@ def _solve_chunk(config: AlignStageConfig, pairs: list[tuple[str, str]], align: 
         if mesh is None:
             raise UnsPoseError(f"{config.layout.neural_mesh(seq)}: no readable neural mesh for the pair task")
         meshes[seq] = mesh
-    return solve_pairs(meshes, pairs, align, candidates)
+    return solve_pairs(meshes, pairs, align, candidates, resolve_device(config.features.device))

@@ -121,9 +121,10 @@ def principal_axes_seeds(
     cs, Es, rs = axes(source)
     cr, Er, rr = axes(reference)
     if mode == "octahedral":
-        middle = torch.tensor(octahedral_rotations(), dtype=source.dtype)
+        middle = torch.tensor(octahedral_rotations(), dtype=source.dtype, device=source.device)
     else:
-        middle = torch.stack([torch.diag(torch.tensor(f, dtype=source.dtype)) for f in ([1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1])])
+        flips = torch.tensor([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], dtype=source.dtype, device=source.device)
+        middle = torch.diag_embed(flips)
     R = Er[None] @ middle @ Es.T[None]
     n = len(R)
     s = (rr / rs).expand(n).clone()
@@ -138,26 +139,27 @@ def make_hypotheses(terms: PairTerms, config: AlignConfig) -> Hypotheses:
     """Sample, estimate (Umeyama with scale) and precompute the nearest neighbours of every hypothesis."""
     if config.geometric_hypotheses not in ("none", "flips", "octahedral"):
         raise UnsPoseError(f"geometric_hypotheses {config.geometric_hypotheses!r}: expected 'none', 'flips' or 'octahedral'")
+    # The samples are drawn on the CPU whatever the device: the same seed, the same hypotheses everywhere.
     gen = torch.Generator().manual_seed(config.seed)
-    usable = torch.nonzero(terms.psi_source >= 0).squeeze(1)
+    usable = torch.nonzero(terms.psi_source.cpu() >= 0).squeeze(1)
     H = config.num_hypotheses
     picks = (
         torch.stack([usable[torch.randperm(len(usable), generator=gen)[: config.sample_size]] for _ in range(H)])
         if len(usable) >= config.sample_size
         else torch.zeros(0, config.sample_size, dtype=torch.long)
-    )
+    ).to(terms.source.device)
     x = terms.source[picks]
     y = terms.reference[terms.psi_source[picks]]
     R, t, s = (
         roma.rigid_points_registration(x, y, compute_scaling=True)
         if len(picks)
-        else (torch.zeros(0, 3, 3), torch.zeros(0, 3), torch.zeros(0))
+        else tuple(terms.source.new_zeros(shape) for shape in ((0, 3, 3), (0, 3), (0,)))
     )
-    origin = torch.zeros(len(R), dtype=torch.long)
+    origin = torch.zeros(len(R), dtype=torch.long, device=R.device)
     if config.geometric_hypotheses != "none":
         Rg, tg, sg = principal_axes_seeds(terms.source, terms.reference, mode=config.geometric_hypotheses)
         R, t, s = torch.cat([R, Rg]), torch.cat([t, tg]), torch.cat([s, sg])
-        origin = torch.cat([origin, torch.ones(len(Rg), dtype=torch.long)])
+        origin = torch.cat([origin, torch.ones(len(Rg), dtype=torch.long, device=R.device)])
     ok = torch.isfinite(R).all(-1).all(-1) & torch.isfinite(t).all(-1) & (s > 1e-3) & (s < 1e3)
     R, t, s, origin = R[ok], t[ok], s[ok], origin[ok]
     return _neighbours(terms, R, t, s, origin)
@@ -226,9 +228,9 @@ def refine(
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, float]:
     """Adam on (rotation vector, translation, log scale) through the weighted loss, nearest
     neighbours re-found at every step. R (3, 3), t (3,), s () -> refined R, t, s and loss."""
-    omega = torch.zeros(3, requires_grad=True)
-    dt = torch.zeros(3, requires_grad=True)
-    log_s = torch.zeros((), requires_grad=True)
+    omega = R.new_zeros(3, requires_grad=True)
+    dt = R.new_zeros(3, requires_grad=True)
+    log_s = R.new_zeros((), requires_grad=True)
     opt = torch.optim.Adam([omega, dt, log_s], lr=config.refine_lr)
     psi_s, psi_r = terms.psi_source.clamp(min=0), terms.psi_reference.clamp(min=0)
 
@@ -257,17 +259,18 @@ def refine(
 def to_world(terms: PairTerms, R: torch.Tensor, t: torch.Tensor, s: torch.Tensor) -> np.ndarray:
     """(4, 4) world reference_from_source from a normalised-frame similarity."""
     T = np.eye(4)
-    T[:3, :3] = float(s) * R.double().numpy()
-    T[:3, 3] = t.double().numpy()
+    T[:3, :3] = float(s) * R.double().cpu().numpy()
+    T[:3, 3] = t.double().cpu().numpy()
     return np.linalg.inv(terms.normalise_reference) @ T @ terms.normalise_source
 
 
 class PairSolver:
-    """Cached terms and hypotheses of one pair; :meth:`solve` re-scores for any alpha/tau."""
+    """Cached terms and hypotheses of one pair, their tensors on ``device``; :meth:`solve`
+    re-scores for any alpha/tau and hands its result back as CPU arrays."""
 
-    def __init__(self, source: NeuralMesh, reference: NeuralMesh, config: AlignConfig = AlignConfig()):
+    def __init__(self, source: NeuralMesh, reference: NeuralMesh, config: AlignConfig = AlignConfig(), device: torch.device | str = "cpu"):
         self.source, self.reference, self.config = source.sequence, reference.sequence, config
-        self.terms = pair_terms(source, reference, config.vertex_distance)
+        self.terms = pair_terms(source, reference, config.vertex_distance, device)
         self._hypotheses: Hypotheses | None = make_hypotheses(self.terms, config)
 
     @property
@@ -290,10 +293,11 @@ class PairSolver:
         M = terms.normalise_reference @ np.asarray(reference_from_source, np.float64) @ np.linalg.inv(terms.normalise_source)
         scale = np.cbrt(np.linalg.det(M[:, :3, :3]))
         dtype = terms.source.dtype
-        R = torch.as_tensor(M[:, :3, :3] / scale[:, None, None], dtype=dtype)
-        hyps = _neighbours(terms, R, torch.as_tensor(M[:, :3, 3], dtype=dtype), torch.as_tensor(scale, dtype=dtype),
-                           torch.zeros(len(M), dtype=torch.long))
-        return score_hypotheses(terms, hyps, self.config.alpha if alpha is None else alpha, self.config.tau if tau is None else tau).numpy()
+        device = terms.source.device
+        R, t, s = (torch.as_tensor(a, dtype=dtype, device=device) for a in (M[:, :3, :3] / scale[:, None, None], M[:, :3, 3], scale))
+        hyps = _neighbours(terms, R, t, s, torch.zeros(len(M), dtype=torch.long, device=device))
+        alpha, tau = self.config.alpha if alpha is None else alpha, self.config.tau if tau is None else tau
+        return score_hypotheses(terms, hyps, alpha, tau).cpu().numpy()
 
     def solve(self, alpha: float | None = None, tau: float | None = None, refine_best: bool | None = None) -> PairAlignment:
         changes = {k: v for k, v in (("alpha", alpha), ("tau", tau), ("refine", refine_best)) if v is not None}
@@ -311,25 +315,31 @@ class PairSolver:
         Vs, Vr = len(terms.source), len(terms.reference)
         w = CorrespondenceWeights.split(torch.nan_to_num(torch.softmax(logits, 0), nan=0.0), Vs, Vr)
         count = (Vs + Vr) * 2  # correspondences in all: a weight x count is 1 on average
-        pairs = torch.cat([torch.stack([torch.arange(Vs), terms.psi_source], 1), torch.stack([terms.psi_reference, torch.arange(Vr)], 1)])
+        index_s, index_r = torch.arange(Vs, device=losses.device), torch.arange(Vr, device=losses.device)
+        pairs = torch.cat([torch.stack([index_s, terms.psi_source], 1), torch.stack([terms.psi_reference, index_r], 1)])
         pair_w = torch.cat([w.appearance_source, w.appearance_reference])
         keep = (pairs >= 0).all(1)
+
+        def cpu(x: torch.Tensor) -> np.ndarray:
+            return x.cpu().numpy()
+
         return PairAlignment(
             source=self.source,
             reference=self.reference,
             reference_from_source=to_world(terms, R, t, s),
             loss=loss,
             origin=origin,
-            losses=losses.numpy(),
-            correspondences=pairs[keep].numpy(),
-            correspondence_weights=pair_w[keep].numpy(),
-            weights_source=(w.appearance_source * count).numpy(),
-            weights_reference=(w.appearance_reference * count).numpy(),
-            geometric_weights_source=(w.geometric_source * count).numpy(),
-            geometric_weights_reference=(w.geometric_reference * count).numpy(),
+            losses=cpu(losses),
+            correspondences=cpu(pairs[keep]),
+            correspondence_weights=cpu(pair_w[keep]),
+            weights_source=cpu(w.appearance_source * count),
+            weights_reference=cpu(w.appearance_reference * count),
+            geometric_weights_source=cpu(w.geometric_source * count),
+            geometric_weights_reference=cpu(w.geometric_reference * count),
         )
 
 
-def align_pair(source: NeuralMesh, reference: NeuralMesh, config: AlignConfig = AlignConfig()) -> PairAlignment:
+def align_pair(source: NeuralMesh, reference: NeuralMesh, config: AlignConfig = AlignConfig(),
+               device: torch.device | str = "cpu") -> PairAlignment:
     """Align ``source`` onto ``reference``: the transform, its loss, weights and correspondences."""
-    return PairSolver(source, reference, config).solve()
+    return PairSolver(source, reference, config, device).solve()

@@ -35,6 +35,7 @@ from uns_pose.align.pairs import DiskPairCache, solve_missing_pairs
 from uns_pose.align.repair import Repair, RepairConfig
 from uns_pose.align.symmetry import SymmetryConfig, SymmetryEstimate
 from uns_pose.data.types import Video
+from uns_pose.devices import resolve_device
 from uns_pose.errors import UnsPoseError
 from uns_pose.execution import make_executor
 from uns_pose.features.backbone import FeatureConfig, make_extractor
@@ -186,6 +187,7 @@ def _extractor(features: FeatureConfig):
 def run_align(config: AlignStageConfig, *, progress: bool | RunProgress = True) -> AlignStageResult:
     """Prepare if needed, build neural meshes, align, write ``OUT/<category>/alignment/``; one
     progress bar for all of it (videos prepared, neural meshes, pairs)."""
+    resolve_device(config.features.device)  # --device cuda without a GPU: refused before any work
     with run_progress(progress, f"align {config.category}") as bar:
         return _run_align(config, bar)
 
@@ -243,7 +245,7 @@ def _run_align(config: AlignStageConfig, progress: RunProgress) -> AlignStageRes
         solve_missing_pairs(config, pairs, variant_candidates(align_config, variants), cache, progress=progress)
     result = align_category(meshes, align_config, variants=variants, reference=reference, consensus=config.consensus, progress=progress,
                             cache=cache, anchors=anchors, up=up_axes(videos, meshes), symmetry=config.symmetry,
-                            repair=config.repair)
+                            repair=config.repair, device=resolve_device(config.features.device))
     for mesh in meshes:
         T = result.reference_from_source[mesh.sequence]
         atomic_write_json(

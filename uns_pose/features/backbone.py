@@ -11,6 +11,7 @@ from typing import Literal, get_args
 import numpy as np
 import torch
 
+from uns_pose.devices import DeviceName, resolve_device
 from uns_pose.errors import UnsPoseError
 from uns_pose.features.dinov2 import DinoV2, find_weights, load_dinov2, weights_sources
 from uns_pose.features.offline import DIM as OFFLINE_DIM
@@ -38,8 +39,9 @@ class FeatureConfig:
     """Frames per backbone batch."""
     bf16: bool = False
     """bfloat16 autocast on CPU (faster on recent CPUs, slightly different numbers)."""
-    device: Literal["auto", "cpu", "cuda"] = "auto"
-    """``cpu``, ``cuda`` or ``auto`` (CUDA when present)."""
+    device: DeviceName = "auto"
+    """Where every stage's tensors live — the backbone, the pair solving, pose training and inference:
+    ``cpu``, ``cuda`` or ``auto`` (CUDA when present; ``cuda`` without one is refused)."""
 
 
 class FeatureExtractor:
@@ -49,8 +51,7 @@ class FeatureExtractor:
         self.name = name
         self.model = model
         self.config = config
-        self.device = torch.device("cuda" if config.device == "auto" and torch.cuda.is_available() else
-                                   ("cpu" if config.device == "auto" else config.device))
+        self.device = resolve_device(config.device)
         if model is not None:
             self.model = model.to(self.device)
         self.dim = model.embed_dim if model is not None else OFFLINE_DIM

@@ -99,7 +99,7 @@ def visible_vertices(vertices_cam: torch.Tensor, faces: torch.Tensor, K: torch.T
     uv, z = screen[:, :2], screen[:, 2]
     frags = rasterize(screen, faces, (grid, grid))
     winners = frags.face_index[frags.mask]
-    visible = torch.zeros(len(vertices_cam), dtype=torch.bool)
+    visible = torch.zeros(len(vertices_cam), dtype=torch.bool, device=vertices_cam.device)
     visible[faces[winners].reshape(-1)] = True
     inside = (uv[:, 0] >= 0) & (uv[:, 0] < grid) & (uv[:, 1] >= 0) & (uv[:, 1] < grid) & (z > 0)
     return visible & inside, uv

@@ -136,5 +136,5 @@ def grid_intrinsics(K, image_size: int, grid: int):
     feature map (a cell is a pixel): ``diag(g/S, g/S, 1) @ K``. Torch or numpy, like ``K``."""
     scale = grid / image_size
     if isinstance(K, torch.Tensor):
-        return torch.diag(torch.tensor([scale, scale, 1.0], dtype=K.dtype)) @ K
+        return torch.diag(torch.tensor([scale, scale, 1.0], dtype=K.dtype, device=K.device)) @ K
     return np.diag([scale, scale, 1.0]) @ K

@@ -33,7 +33,7 @@ def save_checkpoint(path: Path, ckpt: PoseCheckpoint) -> None:
     t = ckpt.template
     payload = {
         "format": FORMAT,
-        "state_dict": ckpt.model.state_dict(),
+        "state_dict": {k: v.detach().cpu() for k, v in ckpt.model.state_dict().items()},  # loads on any machine
         "template": {"vertices": torch.tensor(t.vertices), "faces": torch.tensor(t.faces), "up": torch.tensor(t.up),
                      "center": torch.tensor(t.center), "diameter": float(t.diameter), "reference": t.reference},
         "backbone": ckpt.backbone, "backbone_dim": int(ckpt.backbone_dim), "use_stem": bool(ckpt.use_stem),

@@ -90,7 +90,7 @@ def rendered_similarity(template_vertices: torch.Tensor, faces: torch.Tensor, si
     b = frags.bary.reshape(-1, 3)[hit]
     num = (b * similarity[corners, hit[:, None]]).sum(1)
     norm2 = torch.einsum("hj,hjk,hk->h", b, gram[corners[:, :, None], corners[:, None, :]], b)
-    return torch.zeros(cover.shape[0], dtype=num.dtype).index_put((hit,), num / norm2.clamp_min(1e-12).sqrt()), cover
+    return num.new_zeros(cover.shape[0]).index_put((hit,), num / norm2.clamp_min(1e-12).sqrt()), cover
 
 
 def pose_scores(F_map: torch.Tensor, rendered: torch.Tensor, coverage: torch.Tensor, background: torch.Tensor) -> torch.Tensor:
@@ -111,25 +111,32 @@ class PoseEstimator:
     """A trained model + template + backbone, with the pose grid rendered once."""
 
     def __init__(self, model: NeuralMeshPoseModel, template: Template, extractor: FeatureExtractor | None, use_stem: bool,
-                 config: PoseInferenceConfig = PoseInferenceConfig(), *, image_size: int | None = None):
-        """``extractor``: the frozen backbone, None for a learned network (then ``image_size`` is its input side)."""
+                 config: PoseInferenceConfig = PoseInferenceConfig(), *, image_size: int | None = None,
+                 device: torch.device | str | None = None):
+        """``extractor``: the frozen backbone, None for a learned network (then ``image_size`` is its input side).
+        ``device``: where the model (moved there), the rendered pose grid and the refinement live;
+        None: where the model is. Images come in and poses go out on the CPU."""
+        self.device = next(model.parameters()).device if device is None else torch.device(device)
         self.model, self.template, self.extractor, self.use_stem, self.config = model.eval(), template, extractor, use_stem, config
+        model.to(self.device)
         self.size = image_size if extractor is None else extractor.config.image_size
-        self.verts = torch.tensor(template.vertices - template.center, dtype=torch.float32)
-        self.faces = torch.tensor(template.faces, dtype=torch.long)
+        self.verts = torch.tensor(template.vertices - template.center, dtype=torch.float32, device=self.device)
+        self.faces = torch.tensor(template.faces, dtype=torch.long, device=self.device)
         with torch.no_grad():
             self.vertex_f, self.background_f = model.normalized_memory()
             self.gram = self.vertex_f @ self.vertex_f.T  # (V, V)
         self.grid = model.output_grid(self.size)
-        self.rotations = grid_rotations(template.up, config)
-        self.grid_angles = rotation_angle_deg(self.rotations[:, None].numpy(), self.rotations[None].numpy())  # (N, N)
+        rotations = grid_rotations(template.up, config)
+        self.grid_angles = rotation_angle_deg(rotations[:, None].numpy(), rotations[None].numpy())  # (N, N)
+        self.rotations = rotations.to(self.device)
         # Nominal crop camera: the template's bounding sphere fills 1 / margin of the crop.
-        self.K_nominal = torch.tensor([[self.grid, 0, self.grid / 2], [0, self.grid, self.grid / 2], [0, 0, 1.0]])
+        self.K_nominal = torch.tensor([[self.grid, 0, self.grid / 2], [0, self.grid, self.grid / 2], [0, 0, 1.0]], device=self.device)
         self.depth_nominal = config.crop_margin * template.diameter
         with torch.no_grad():
             renders = [
                 render_features(
-                    self.verts, self.faces, self.vertex_f, R, torch.tensor([0, 0, self.depth_nominal]), self.K_nominal, self.grid
+                    self.verts, self.faces, self.vertex_f, R, torch.tensor([0, 0, self.depth_nominal], device=self.device), self.K_nominal,
+                    self.grid
                 )
                 for R in self.rotations
             ]
@@ -139,8 +146,9 @@ class PoseEstimator:
     def features(self, crops: np.ndarray, crop_masks: np.ndarray | None = None) -> torch.Tensor:
         """(B, C, G, G) unit features of (B, S, S, 3) uint8 crops (one forward pass for all)."""
         with torch.no_grad():
-            images = torch.from_numpy(crops).permute(0, 3, 1, 2).float() / 255.0 if self.use_stem or self.model.learned else None
-            backbone = None if self.model.learned else self.extractor(crops, crop_masks)
+            pixels = self.use_stem or self.model.learned
+            images = torch.from_numpy(crops).to(self.device).permute(0, 3, 1, 2).float() / 255.0 if pixels else None
+            backbone = None if self.model.learned else self.extractor(crops, crop_masks).to(self.device)
             return self.model(backbone, images)
 
     def foreground(self, F_map: torch.Tensor) -> torch.Tensor:
@@ -203,13 +211,14 @@ class PoseEstimator:
         candidates = distinct_best(scores, self.grid_angles, self.config.refine_candidates)
         timings["template_matching"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        K_grid = torch.tensor(grid_intrinsics(K_crop, self.size, self.grid), dtype=torch.float32)
+        K_grid = torch.tensor(grid_intrinsics(K_crop, self.size, self.grid), dtype=torch.float32, device=self.device)
         score, R, t = self._refine_candidates(F_map, candidates, K_grid, translation)
         timings["refine"] = time.perf_counter() - t0
+        R, t = R.double().cpu().numpy(), t.double().cpu().numpy()
         camera_from_object = np.eye(4)
-        camera_from_object[:3, :3] = R.double().numpy()
+        camera_from_object[:3, :3] = R
         # The template was centred: x_cam = R (x - c) + t.
-        camera_from_object[:3, 3] = t.double().numpy() - R.double().numpy() @ self.template.center
+        camera_from_object[:3, 3] = t - R @ self.template.center
         return PosePrediction(camera_from_object, K, score, tuple(float(v) for v in box), timings)
 
     def locate(self, image: np.ndarray, K: np.ndarray) -> tuple | None:
@@ -241,9 +250,9 @@ class PoseEstimator:
         focal length) unless ``translation`` is given. Returns (score, R (3, 3), t (3,))."""
         if translation is None:
             depth = self.depth_nominal * float(K_grid[0, 0]) / float(self.K_nominal[0, 0])
-            center = torch.linalg.solve(K_grid, torch.tensor([self.grid / 2, self.grid / 2, 1.0])) * depth
+            center = torch.linalg.solve(K_grid, torch.tensor([self.grid / 2, self.grid / 2, 1.0], device=self.device)) * depth
         else:
-            center = torch.tensor(translation, dtype=torch.float32)
+            center = torch.tensor(translation, dtype=torch.float32, device=self.device)
         free = translation is None
         bg = torch.einsum("cij,bc->bij", F_map, self.background_f).amax(0).detach()
         short = max(self.config.refine_steps // 4, 1) if len(candidates) > 1 else 0
@@ -263,7 +272,7 @@ class PoseEstimator:
         boxes = []
         for image, K, (_, _, K_crop), F_map in zip(images, Ks, crops, F_maps):
             h, w = image.shape[:2]
-            margin_map = self.foreground(F_map).numpy().astype(np.float32)
+            margin_map = self.foreground(F_map).cpu().numpy().astype(np.float32)
             A_grid = (grid_intrinsics(K_crop, self.size, self.grid) @ np.linalg.inv(K))[:2]  # image px -> grid cells
             full = cv2.warpAffine(margin_map, cv2.invertAffineTransform(A_grid), (w, h), flags=cv2.INTER_LINEAR, borderValue=-1.0)
             n, _, stats, _ = cv2.connectedComponentsWithStats((full > 0).astype(np.uint8))
@@ -277,8 +286,8 @@ class PoseEstimator:
 
     def _refine(self, F_map, bg, R0, center, K_grid, free_translation: bool, steps: int):
         """Adam on (rotation vector, image-plane shift, log depth) from a pose (R0, center) -> (score, R, t)."""
-        omega = torch.zeros(3, requires_grad=True)
-        shift = torch.zeros(3, requires_grad=free_translation)
+        omega = torch.zeros(3, requires_grad=True, device=self.device)
+        shift = torch.zeros(3, requires_grad=free_translation, device=self.device)
         opt = torch.optim.Adam([omega] + ([shift] if free_translation else []), lr=self.config.refine_lr)
 
         def pose():
@@ -293,7 +302,7 @@ class PoseEstimator:
             if stride == 1
             else (F_map[:, stride // 2 :: stride, stride // 2 :: stride], bg[stride // 2 :: stride, stride // 2 :: stride])
         )
-        K_small = K_grid if stride == 1 else torch.diag(torch.tensor([1 / stride, 1 / stride, 1.0])) @ K_grid
+        K_small = K_grid if stride == 1 else torch.diag(torch.tensor([1 / stride, 1 / stride, 1.0], device=self.device)) @ K_grid
         grid_small = F_small.shape[-1]
 
         bg_flat = bg_small.flatten()

@@ -100,8 +100,8 @@ class NeuralMeshPoseModel(nn.Module):
     def update_memory(self, pixel_features: torch.Tensor, targets: torch.Tensor, background_pixels: torch.Tensor | None) -> None:
         """Momentum update from (P, C) pixel features of vertices ``targets`` (P,) and (Pb, C) clutter."""
         V, C = self.vertex_features.shape
-        sums = torch.zeros(V, C).index_add_(0, targets, pixel_features.detach())
-        counts = torch.zeros(V).index_add_(0, targets, torch.ones(len(targets)))
+        sums = pixel_features.new_zeros(V, C).index_add_(0, targets, pixel_features.detach())
+        counts = pixel_features.new_zeros(V).index_add_(0, targets, pixel_features.new_ones(len(targets)))
         seen = counts > 0
         mean = sums[seen] / counts[seen, None]
         self.vertex_features[seen] = F.normalize(self.momentum * self.vertex_features[seen] + (1 - self.momentum) * mean, dim=1)
@@ -109,8 +109,8 @@ class NeuralMeshPoseModel(nn.Module):
             bg = background_pixels.detach()
             nearest = (bg @ self.background_features.T).argmax(1)
             B = len(self.background_features)
-            sums = torch.zeros(B, C).index_add_(0, nearest, bg)
-            counts = torch.zeros(B).index_add_(0, nearest, torch.ones(len(bg)))
+            sums = bg.new_zeros(B, C).index_add_(0, nearest, bg)
+            counts = bg.new_zeros(B).index_add_(0, nearest, bg.new_ones(len(bg)))
             hit = counts > 0
             self.background_features[hit] = F.normalize(self.momentum * self.background_features[hit]
                                                         + (1 - self.momentum) * sums[hit] / counts[hit, None], dim=1)

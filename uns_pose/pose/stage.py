@@ -10,6 +10,7 @@ import numpy as np
 
 from uns_pose.align.stage import AlignStageConfig, AlignStageResult, run_align
 from uns_pose.data.images import read_rgb, write_png
+from uns_pose.devices import resolve_device
 from uns_pose.errors import UnsPoseError
 from uns_pose.execution import ExecutorConfig
 from uns_pose.features.backbone import FeatureConfig, make_extractor
@@ -95,6 +96,7 @@ def run_train(config: TrainStageConfig, *, logger: TrainLogger | None = None, on
         backbone, dim, use_stem, size = extractor.name, extractor.dim, extractor.name == "offline", extractor.config.image_size
 
     learned = config.train.learned
+    device = resolve_device(config.features.device)
     held_name = heldout_sequence(aligned.alignment) if extractor is None and learned.holdout else None
     frames, held = split_frames(frames, held_name)
     heldout = {}
@@ -103,7 +105,7 @@ def run_train(config: TrainStageConfig, *, logger: TrainLogger | None = None, on
         metrics = {}
         last = epoch + 1 == learned.epochs
         if held is not None and ((epoch + 1) % learned.validate_every == 0 or last):
-            errors = heldout_errors(PoseEstimator(model, template, None, False, image_size=size), held)
+            errors = heldout_errors(PoseEstimator(model, template, None, False, image_size=size, device=device), held)
             heldout.update(sequence=held_name, epoch=epoch + 1, median_deg=float(np.median(errors)),
                            acc30=float((errors < 30).mean() * 100))
             metrics = {"heldout_median_deg": heldout["median_deg"], "heldout_acc30": heldout["acc30"]}
@@ -124,7 +126,7 @@ def run_train(config: TrainStageConfig, *, logger: TrainLogger | None = None, on
         save_tensors(layout.train_state, {**state, "key": key, "heldout": json.dumps(heldout)})
 
     hooks = dict(logger=logger, on_epoch=wrap if on_epoch is not None or held is not None else None, progress=progress,
-                 resume=resume, save_state=save_state)
+                 resume=resume, save_state=save_state, device=device)
     if extractor is None:
         model = train_learned_model(frames, template, config.train, **hooks)
     else:
@@ -147,13 +149,15 @@ def cached_model(config: TrainStageConfig, aligned: AlignStageResult) -> PoseChe
 def make_estimator(
     ckpt: PoseCheckpoint, features: FeatureConfig = FeatureConfig(), config: PoseInferenceConfig = PoseInferenceConfig()
 ) -> PoseEstimator:
-    """The checkpoint's model with the backbone it was trained on (none for the learned network)."""
+    """The checkpoint's model with the backbone it was trained on (none for the learned network), on
+    ``features.device``."""
+    device = resolve_device(features.device)
     if ckpt.backbone == "learned":
-        return PoseEstimator(ckpt.model, ckpt.template, None, False, config, image_size=ckpt.image_size)
+        return PoseEstimator(ckpt.model, ckpt.template, None, False, config, image_size=ckpt.image_size, device=device)
     extractor = make_extractor(replace(features, features=ckpt.backbone, image_size=ckpt.image_size), notify=lambda m: None)
     if extractor.name != ckpt.backbone:
         raise UnsPoseError(f"checkpoint was trained on {ckpt.backbone} features, but {extractor.name} is what loads here")
-    return PoseEstimator(ckpt.model, ckpt.template, extractor, ckpt.use_stem, config)
+    return PoseEstimator(ckpt.model, ckpt.template, extractor, ckpt.use_stem, config, device=device)
 
 
 def predict_images(

@@ -78,6 +78,11 @@ class Batch:
     camera_from_canonical: torch.Tensor  # (B, 4, 4)
     K: torch.Tensor  # (B, 3, 3) at S px, zoom included
 
+    def to(self, device: torch.device) -> "Batch":
+        """The batch on ``device`` (built on the CPU from the frames; one copy per batch)."""
+        return Batch(*(None if x is None else x.to(device, non_blocking=True)
+                       for x in (self.features, self.images, self.masks, self.camera_from_canonical, self.K)))
+
 
 def make_batch(frames: TrainingFrames, index: np.ndarray, rng: np.random.Generator, config: PoseTrainConfig) -> Batch:
     size = frames.images.shape[2]
@@ -104,35 +109,33 @@ def correspondences(template_vertices: torch.Tensor, faces: torch.Tensor, camera
 def train_pose_model(frames: TrainingFrames, template: Template, backbone_dim: int, use_stem: bool,
                      config: PoseTrainConfig = PoseTrainConfig(), *, logger: TrainLogger | None = None,
                      on_epoch: Callable[[int, NeuralMeshPoseModel], dict] | None = None, progress: bool = True,
-                     resume: dict | None = None, save_state: Callable[[dict], None] | None = None) -> NeuralMeshPoseModel:
-    """Train the head, vertex and background features with the vMF loss.
+                     resume: dict | None = None, save_state: Callable[[dict], None] | None = None,
+                     device: torch.device | str = "cpu") -> NeuralMeshPoseModel:
+    """Train the head, vertex and background features with the vMF loss, on ``device``.
 
     ``save_state`` gets a :func:`training_state` after every epoch; pass the last one back as
     ``resume`` to go on from there (the result equals an uninterrupted run's)."""
     logger = logger or NullLogger()
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
-    model = NeuralMeshPoseModel(backbone_dim, len(template.vertices), use_stem=use_stem)
+    model = NeuralMeshPoseModel(backbone_dim, len(template.vertices), use_stem=use_stem).to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-    verts = torch.tensor(template.vertices, dtype=torch.float32)
-    faces = torch.tensor(template.faces, dtype=torch.long)
-    neighbours = torch.from_numpy(template.neighbour_mask(config.neighbour_radius))
-    queue = torch.zeros(0, model.head.out_dim)
+    verts, faces, neighbours, queue = _template_tensors(template, config, model, device)
     size = frames.images.shape[2]
     n = len(frames.K)
     per_epoch = -(-n // config.batch_size)
     first, step, queue = restore_training(resume, model, optimizer, rng, queue)
-    logger.template(step, template.vertices, template.faces, model.normalized_memory()[0].numpy())
+    logger.template(step, template.vertices, template.faces, model.normalized_memory()[0].detach().cpu().numpy())
     for epoch in range(first, config.epochs):
         model.train()
         bar = _epoch_batches(rng, n, config.batch_size, epoch, config.epochs, progress)
         for i, index in enumerate(bar):
-            batch = make_batch(frames, index, rng, config)
+            batch = make_batch(frames, index, rng, config).to(verts.device)
             out = model(batch.features, batch.images if use_stem else None)  # (B, C, G, G)
             terms = pixel_targets(out, batch.camera_from_canonical, batch.K, batch.masks[:, 0], verts, faces, size,
                                   config.background_pixels, on_object_only=False)
             if step % 25 == 0:
-                _log_sample(logger, model, step, (batch.images[0].permute(1, 2, 0).numpy() * 255).astype(np.uint8), terms, size, out)
+                _log_sample(logger, model, step, batch.images[0], terms, size, out)
             queue, stepped = _contrastive_step(model, optimizer, terms, neighbours, queue, config, logger, step, bar)
             step += stepped
             logger.progress(epoch * per_epoch + i + 1, per_epoch * config.epochs, epoch + 1, config.epochs)
@@ -145,9 +148,28 @@ def train_pose_model(frames: TrainingFrames, template: Template, backbone_dim: i
 def training_state(epoch: int, step: int, model: NeuralMeshPoseModel, optimizer, rng: np.random.Generator, queue: torch.Tensor) -> dict:
     """Everything a run needs to go on after ``epoch`` epochs as if it had never stopped: weights
     and memories, optimiser moments, both random generators, the clutter queue, the counters
-    (tensors, numbers and strings only, for ``weights_only`` loading)."""
-    return {"epoch": epoch, "step": step, "model": model.state_dict(), "optimizer": optimizer.state_dict(),
-            "numpy_rng": json.dumps(rng.bit_generator.state), "torch_rng": torch.get_rng_state(), "queue": queue.clone()}
+    (tensors on the CPU, numbers and strings only, for ``weights_only`` loading on any machine)."""
+    return to_cpu({"epoch": epoch, "step": step, "model": model.state_dict(), "optimizer": optimizer.state_dict(),
+                   "numpy_rng": json.dumps(rng.bit_generator.state), "torch_rng": torch.get_rng_state(), "queue": queue.clone()})
+
+
+def to_cpu(value):
+    """``value`` with every tensor in it (nested dicts, lists, tuples) copied to the CPU."""
+    if isinstance(value, torch.Tensor):
+        return value.detach().cpu()
+    if isinstance(value, dict):
+        return {k: to_cpu(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return type(value)(to_cpu(v) for v in value)
+    return value
+
+
+def _template_tensors(template: Template, config: PoseTrainConfig, model: NeuralMeshPoseModel, device) -> tuple:
+    """(vertices (V, 3), faces (F, 3), neighbour mask (V, V), an empty clutter queue (0, C)) on ``device``."""
+    verts = torch.tensor(template.vertices, dtype=torch.float32, device=device)
+    faces = torch.tensor(template.faces, dtype=torch.long, device=device)
+    neighbours = torch.from_numpy(template.neighbour_mask(config.neighbour_radius)).to(device)
+    return verts, faces, neighbours, torch.zeros(0, model.head.out_dim, device=device)
 
 
 def restore_training(state: dict | None, model: NeuralMeshPoseModel, optimizer, rng: np.random.Generator,
@@ -160,7 +182,7 @@ def restore_training(state: dict | None, model: NeuralMeshPoseModel, optimizer, 
     optimizer.load_state_dict(state["optimizer"])
     rng.bit_generator.state = json.loads(state["numpy_rng"])
     torch.set_rng_state(state["torch_rng"])
-    return int(state["epoch"]), int(state["step"]), state["queue"]
+    return int(state["epoch"]), int(state["step"]), state["queue"].to(queue.device)
 
 
 def _epoch_batches(rng: np.random.Generator, n: int, batch_size: int, epoch: int, epochs: int, progress: bool):
@@ -195,19 +217,21 @@ def _contrastive_step(model: NeuralMeshPoseModel, optimizer, terms, neighbours: 
 def _end_epoch(model: NeuralMeshPoseModel, template: Template, logger: TrainLogger, step: int, epoch: int, on_epoch) -> None:
     """The template coloured by its features, then the caller's per-epoch metrics, logged."""
     model.eval()
-    logger.template(step, template.vertices, template.faces, model.normalized_memory()[0].detach().numpy())
+    logger.template(step, template.vertices, template.faces, model.normalized_memory()[0].detach().cpu().numpy())
     if on_epoch is not None:
         for name, value in (on_epoch(epoch, model) or {}).items():
             logger.scalar(f"eval/{name}", epoch, value)
 
 
-def _log_sample(logger: TrainLogger, model: NeuralMeshPoseModel, step: int, image: np.ndarray, terms, size: int, out: torch.Tensor) -> None:
-    """The batch's first image with its target vertices, coloured by the vertex each one's feature
-    matches best (the rerun sample view); ``terms`` as :func:`pixel_targets` returns them."""
+def _log_sample(logger: TrainLogger, model: NeuralMeshPoseModel, step: int, image: torch.Tensor, terms, size: int,
+                out: torch.Tensor) -> None:
+    """The batch's first image (3, S, S) in [0, 1] with its target vertices, coloured by the vertex
+    each one's feature matches best (the rerun sample view); ``terms`` as :func:`pixel_targets` returns them."""
     pix, _, coords, _ = terms
     with torch.no_grad():
         predicted = (pix[0] @ model.normalized_memory()[0].T).argmax(1)
-    logger.sample(step, image, (coords[0] * size / out.shape[-1]).detach().numpy(), predicted.numpy())
+    pixels = (image.permute(1, 2, 0).cpu().numpy() * 255).astype(np.uint8)
+    logger.sample(step, pixels, (coords[0] * size / out.shape[-1]).detach().cpu().numpy(), predicted.cpu().numpy())
 
 
 def pixel_targets(out: torch.Tensor, camera_from_canonical: torch.Tensor, K: torch.Tensor, masks: torch.Tensor, verts: torch.Tensor,
@@ -236,7 +260,8 @@ def pixel_targets(out: torch.Tensor, camera_from_canonical: torch.Tensor, K: tor
         targets.append(ids)
         coords.append(uv[ids])
         free = torch.nonzero(pooled[b].reshape(-1) < 0.05).squeeze(1)
-        pick = free[torch.randperm(free.numel())[:background_pixels]] if free.numel() else free
+        # drawn by the CPU generator whatever the device: the same clutter pixels on every machine
+        pick = free[torch.randperm(free.numel())[:background_pixels].to(free.device)] if free.numel() else free
         clutter.append(out[b].reshape(out.shape[1], -1)[:, pick].T)
     return pix, targets, coords, clutter
 
@@ -268,36 +293,34 @@ def cosine_schedule(step: int, total: int, warmup: int, floor: float = 0.05) -> 
 
 def train_learned_model(frames, template: Template, config: PoseTrainConfig = PoseTrainConfig(), *, logger: TrainLogger | None = None,
                         on_epoch: Callable[[int, NeuralMeshPoseModel], dict] | None = None, progress: bool = True,
-                        resume: dict | None = None, save_state: Callable[[dict], None] | None = None) -> NeuralMeshPoseModel:
+                        resume: dict | None = None, save_state: Callable[[dict], None] | None = None,
+                        device: torch.device | str = "cpu") -> NeuralMeshPoseModel:
     """Train the dense feature network end to end, with the vertex and background memories, on
-    augmented context frames (:class:`uns_pose.pose.augment.ContextFrames`); ``resume`` and
-    ``save_state`` as in :func:`train_pose_model`."""
+    augmented context frames (:class:`uns_pose.pose.augment.ContextFrames`), on ``device``;
+    ``resume`` and ``save_state`` as in :func:`train_pose_model`."""
     learned = config.learned
     logger = logger or NullLogger()
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
-    model = NeuralMeshPoseModel(0, len(template.vertices), use_stem=False, learned=True)
+    model = NeuralMeshPoseModel(0, len(template.vertices), use_stem=False, learned=True).to(device)
     optimizer = torch.optim.AdamW(model.head.parameters(), lr=learned.lr, weight_decay=learned.weight_decay)
-    verts = torch.tensor(template.vertices, dtype=torch.float32)
-    faces = torch.tensor(template.faces, dtype=torch.long)
-    neighbours = torch.from_numpy(template.neighbour_mask(config.neighbour_radius))
-    queue = torch.zeros(0, model.head.out_dim)
+    verts, faces, neighbours, queue = _template_tensors(template, config, model, device)
     size, n = learned.image_size, len(frames)
     per_epoch = -(-n // learned.batch_size)
     total, warmup = per_epoch * learned.epochs, max(1, int(per_epoch * learned.warmup_epochs))
     first, step, queue = restore_training(resume, model, optimizer, rng, queue)
-    logger.template(step, template.vertices, template.faces, model.normalized_memory()[0].numpy())
+    logger.template(step, template.vertices, template.faces, model.normalized_memory()[0].detach().cpu().numpy())
     for epoch in range(first, learned.epochs):
         model.train()
         bar = _epoch_batches(rng, n, learned.batch_size, epoch, learned.epochs, progress)
         for i, index in enumerate(bar):
-            batch = augmented_batch(frames, index, rng, learned)
+            batch = augmented_batch(frames, index, rng, learned).to(verts.device)
             set_lr(optimizer, learned.lr * cosine_schedule(step, total, warmup))
             out = model(None, batch.images)
             terms = pixel_targets(out, batch.camera_from_canonical, batch.K, batch.masks, verts, faces, size, config.background_pixels,
                                   on_object_only=True)
             if step % 25 == 0:
-                _log_sample(logger, model, step, (batch.images[0].permute(1, 2, 0).numpy() * 255).astype(np.uint8), terms, size, out)
+                _log_sample(logger, model, step, batch.images[0], terms, size, out)
             queue, stepped = _contrastive_step(model, optimizer, terms, neighbours, queue, config, logger, step, bar)
             step += stepped
             logger.progress(epoch * per_epoch + i + 1, total, epoch + 1, learned.epochs)
