@@ -28,7 +28,7 @@ from uns_pose.align.ransac import PairSolver
 from uns_pose.align.stage import AlignStageConfig, load_neural_meshes
 from uns_pose.data.images import read_rgb
 from uns_pose.data.labels import read_sample_labels
-from uns_pose.features.backbone import FeatureConfig
+from uns_pose.features.backbone import FeatureConfig, FeatureExtractor
 from uns_pose.features.dinov2 import DinoV2
 from uns_pose.pose.config import LearnedNetworkConfig, PoseTrainConfig
 from uns_pose.pose.inference import PoseEstimator
@@ -65,7 +65,7 @@ def backbone_rows(devices: list[str], repeats: int) -> None:
             net = model.to(device)
             settings = [(8, torch.get_num_threads(), False), (8, torch.get_num_threads(), True)] if device == "cuda" else [
                 (1, 1, False), (1, torch.get_num_threads(), False), (4, torch.get_num_threads(), False),
-                (8, torch.get_num_threads(), False), (8, torch.get_num_threads(), True)]
+                (8, torch.get_num_threads(), False), (1, torch.get_num_threads(), True), (8, torch.get_num_threads(), True)]
             for batch, threads, bf16 in settings:
                 torch.set_num_threads(threads)
                 x = torch.rand(batch, 3, 448, 448, device=device)
@@ -82,7 +82,27 @@ def backbone_rows(devices: list[str], repeats: int) -> None:
                     cosine = f"{float(1 - torch.nn.functional.cosine_similarity(run(), ref, dim=1).min()):.1e}"
                 print(f"| {arch} | {device} | {batch} | {threads if device == 'cpu' else '-'} | {'bf16' if bf16 else 'fp32'} | "
                       f"{seconds:.3f} | {cosine} |")
+            extractor_rows(arch, net, device, repeats)
         model.to("cpu")
+
+
+def extractor_rows(arch: str, net: DinoV2, device: str, repeats: int) -> None:
+    """What a frame costs through the feature extractor (uint8 crops in, CPU float32 features out,
+    bf16 as ``--bf16 auto`` resolves here) beside the bare forward pass at the same settings."""
+    extractor = FeatureExtractor(arch, net, FeatureConfig(features=arch, device=device))
+    for batch in (1, 8):
+        crops = np.random.default_rng(0).integers(0, 256, (batch, 448, 448, 3), dtype=np.uint8)
+        x = torch.from_numpy(crops).to(device).permute(0, 3, 1, 2).float() / 255.0
+
+        def bare(x=x):
+            with torch.no_grad(), torch.autocast(device, dtype=torch.bfloat16, enabled=extractor.bf16):
+                return net.patch_features(x)
+
+        through = timed(lambda crops=crops: extractor(crops, None), repeats) / batch
+        alone = timed(bare, repeats) / batch
+        print(f"| {arch} through the extractor (--bf16 auto: {'bf16' if extractor.bf16 else 'fp32'}) | {device} | {batch} | "
+              f"{torch.get_num_threads() if device == 'cpu' else '-'} | uint8 in | {through:.3f} | overhead vs bare forward "
+              f"{100 * (through / alone - 1):+.0f} % |")
 
 
 def pair_rows(args, devices: list[str]) -> None:

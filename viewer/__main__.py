@@ -10,6 +10,7 @@ from pathlib import Path
 
 import tyro
 
+from uns_pose.devices import DeviceName
 from uns_pose.errors import UnsPoseError
 from uns_pose.features.backbone import Backbone
 from uns_pose.pose.config import PoseTrainConfig
@@ -31,6 +32,8 @@ class ViewerArgs:
     features: Backbone = "auto"
     """``dinov2_s``, ``dinov2_b``, ``dinov2_s_reg``, ``dinov2_b_reg`` (with registers), ``offline`` or ``auto`` (DINOv2-S when
     its weights can be had, else offline)."""
+    device: DeviceName = "auto"
+    """Where the stages' tensors live (the backbone, pair solving, training, the pose view): CUDA when present."""
     images: Path | None = None
     """Test images of the pose view (default: DATA/wild/CATEGORY when it exists)."""
     labels: Path | None = None
@@ -52,8 +55,8 @@ def load(args: ViewerArgs, *, progress: bool = True, background: bool = False):
     from viewer.state import load_state
     from viewer.training import BackgroundTraining
 
-    config = TrainStageConfig(category=args.category, data=args.data, out=args.out, features=FeatureConfig(features=args.features),
-                              train=args.train)
+    features = FeatureConfig(features=args.features, device=args.device)
+    config = TrainStageConfig(category=args.category, data=args.data, out=args.out, features=features, train=args.train)
     labels = args.labels or Path(args.data) / "labels"
     aligned = run_align(config, progress=progress)  # once: the alignment view and the pose model both start from it
     state = load_state(config, labels, aligned=aligned, progress=progress)

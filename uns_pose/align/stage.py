@@ -160,7 +160,8 @@ def neural_mesh_of(seq: str, video: Video | None, config: AlignStageConfig) -> N
     if video is None:
         raise UnsPoseError(f"sequence {seq}: no longer readable in {config.data}")
     extractor = _extractor(config.features)
-    features_key = {k: v for k, v in config.features.__dict__.items() if k not in ("batch_size", "device")}
+    # what changes the numbers: not the batch size or the device, and bf16 as it resolved on this machine
+    features_key = {k: v for k, v in config.features.__dict__.items() if k not in ("batch_size", "device")} | {"bf16": extractor.bf16}
     cache, key_path = layout.neural_mesh(seq), layout.neural_mesh_key(seq)
     key = config_key(features_key, config.neural, extractor.name, file_stamp(layout.mesh(seq)))
     if not config.force and read_cache(key_path, Path.read_text) == key:

@@ -37,11 +37,22 @@ class FeatureConfig:
     """Crop side = this x the larger side of the mask's bounding box."""
     batch_size: int = 8
     """Frames per backbone batch."""
-    bf16: bool = False
-    """bfloat16 autocast on CPU (faster on recent CPUs, slightly different numbers)."""
+    bf16: Literal["auto", "on", "off"] = "auto"
+    """bfloat16 autocast of the backbone on CPU: ``auto`` where the CPU computes bf16 natively (oneDNN
+    reports it: AVX512-BF16 / AMX), where it measured 3.4x faster than fp32 with patch features within
+    4e-6 in cosine (``benchmarks/gpu.py``); on CUDA the backbone always runs in bf16 autocast."""
     device: DeviceName = "auto"
     """Where every stage's tensors live — the backbone, the pair solving, pose training and inference:
     ``cpu``, ``cuda`` or ``auto`` (CUDA when present; ``cuda`` without one is refused)."""
+
+
+def cpu_bf16(setting: str) -> bool:
+    """Whether the backbone runs in bf16 on the CPU for ``--bf16 auto|on|off``."""
+    if setting not in ("auto", "on", "off"):
+        raise UnsPoseError(f"bf16 {setting!r}: expected auto, on or off")
+    if setting == "auto":
+        return bool(torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    return setting == "on"
 
 
 class FeatureExtractor:
@@ -54,6 +65,7 @@ class FeatureExtractor:
         self.device = resolve_device(config.device)
         if model is not None:
             self.model = model.to(self.device)
+        self.bf16 = self.device.type == "cuda" or cpu_bf16(config.bf16)
         self.dim = model.embed_dim if model is not None else OFFLINE_DIM
 
     @torch.no_grad()
@@ -63,8 +75,7 @@ class FeatureExtractor:
             return torch.stack([offline_descriptors(im, None if masks is None else m) for im, m in
                                 zip(images, masks if masks is not None else [None] * len(images))])
         x = torch.from_numpy(np.ascontiguousarray(images)).to(self.device).permute(0, 3, 1, 2).float() / 255.0
-        use_bf16 = self.config.bf16 and self.device.type == "cpu"
-        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=use_bf16 or self.device.type == "cuda"):
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16):
             out = self.model.patch_features(x)
         return out.float().cpu()
 
