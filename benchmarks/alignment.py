@@ -262,8 +262,10 @@ def pair_cost_table(meshes, solvers, peer_ms: dict, pairs: int = 10) -> None:
             cost["re-score: full softmax (before)"].append(_median_ms(
                 lambda: weighted_loss(terms, correspondence_logits(terms, hyps.nn_source, hyps.nn_reference, 0.01), geo, app, 0.2), 20))
             cs, cr = terms.cyclic_source, terms.cyclic_reference
+            flat_s, flat_r = hyps.nn_source.reshape(-1), hyps.nn_reference.reshape(-1)
             cost["bare gather + weighted sum (floor)"].append(_median_ms(
-                lambda: (cr[hyps.nn_source] * hyps.dist_source).sum(1) + (cs[hyps.nn_reference] * hyps.dist_reference).sum(1), 20))
+                lambda: (cr.index_select(0, flat_s).view_as(hyps.dist_source) * hyps.dist_source).sum(1)
+                + (cs.index_select(0, flat_r).view_as(hyps.dist_reference) * hyps.dist_reference).sum(1), 20))
         for key, values in cost.items():
             rows.setdefault(key, []).append(float(np.median(values)))
     torch.set_num_threads(2)

@@ -1,5 +1,5 @@
 """The per-video and per-pair stages on Ray (a local Ray of 2 CPUs on 127.0.0.1, started here):
-the same alignment as ``local``, an interrupted run that resumes from its solved pairs, a video
+the same alignment as ``local``, an interrupted or killed run that resumes from its solved pairs, a video
 whose task fails skipped by name, a task that raises stopping the run by name, and an address
 where no Ray answers refused in one line before anything is written."""
 
@@ -7,6 +7,9 @@ from __future__ import annotations
 
 import json
 import shutil
+import subprocess
+import sys
+import time
 
 import numpy as np
 import pytest
@@ -66,6 +69,34 @@ def test_an_interrupted_ray_align_resumes_without_solving_its_pairs_again(damage
     assert ray_align(data, out, "--pairs-per-task", "1") == 0
     after = stamps(alignment / "pairs", "*.json")
     assert len(after) == 3 and all(after[name] == mtime for name, mtime in solved.items())  # reused, not solved again
+    for seq, T in expected.items():
+        np.testing.assert_array_equal(np.asarray(transforms(out)[seq]), np.asarray(T), err_msg=seq)
+
+
+def test_a_killed_ray_align_process_resumes_without_solving_its_pairs_again(damaged, local_ray):
+    """SIGKILL of the whole driver process (no handler, no atexit runs), as an OOM kill or a lost
+    machine would stop it: the pairs it wrote are kept and reused, the rerun finishes the rest."""
+    data, out = damaged
+    alignment = out / "car" / "alignment"
+    expected = transforms(out)
+    shutil.rmtree(alignment)
+    command = [sys.executable, "-m", "uns_pose", "align", "--category", "car", "--data", str(data), "--out", str(out),
+               "--features", "offline", "--executor", "ray", "--num-cpus", "1", "--pairs-per-task", "1"]
+    driver = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    pairs, deadline = alignment / "pairs", time.monotonic() + 900
+    while not (pairs.is_dir() and any(pairs.glob("*.json"))):  # atomic writes: a .json here is complete
+        assert driver.poll() is None, "align ended before it wrote a pair"
+        assert time.monotonic() < deadline, "no pair written in 15 minutes"
+        time.sleep(0.002)
+    driver.kill()
+    driver.wait()
+    solved = stamps(pairs, "*.json")
+    # Killed within milliseconds of its first pair, while the next ones take ~0.1 s each; on a
+    # stalled machine it may have got further, and the rerun must still reuse whatever it wrote.
+    assert solved
+    assert ray_align(data, out, "--pairs-per-task", "1") == 0
+    after = stamps(pairs, "*.json")
+    assert len(after) == 3 and all(after[name] == mtime for name, mtime in solved.items())
     for seq, T in expected.items():
         np.testing.assert_array_equal(np.asarray(transforms(out)[seq]), np.asarray(T), err_msg=seq)
 
