@@ -4,8 +4,8 @@ inner loop of hypothesis scoring (``align.ransac``).
 For H hypotheses and Vs x Vr points the work is H Vs Vr distances (1024 x 240 x 250 = 61 M for a
 500-face pair). ``torch.cdist`` + ``min`` materialises that matrix (245 MB in float32) and spends
 its time writing and re-reading it; the numba kernel here keeps one row of distances in cache and
-takes both minima in the same pass (4x faster on one core, measured in
-``benchmarks/alignment.py``). Ties go to the lowest index, as ``torch.min`` does.
+takes both minima in the same pass (3.5-3.9x faster on one core: car 86 vs 302 ms, mug 52 vs
+189 ms, ``benchmarks/alignment.py``). Ties go to the lowest index, as ``torch.min`` does.
 """
 
 from __future__ import annotations
