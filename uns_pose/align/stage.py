@@ -83,9 +83,11 @@ class AlignStageConfig(PrepareConfig):
     only (N K), ``auto`` all up to ``--all-pairs-up-to`` videos, anchors above."""
     anchors: int = 8
     """K, the number of anchors: the videos with the widest viewpoint coverage (filter rule c)."""
-    all_pairs_up_to: int = 40
-    """``auto`` aligns all pairs up to this many videos: at 0.2-0.4 s per fresh pair on a 2-core CPU,
-    40 videos are 780 pairs (3-5 min); K = 8 anchors keep 100 videos to 764 pairs instead of 4950."""
+    all_pairs_up_to: int = 80
+    """``auto`` aligns all pairs up to this many videos, as long as they take minutes: at 0.06-0.16 s
+    per fresh pair on a 2-core CPU (``benchmarks/alignment.py``), 80 videos are 3160 pairs (3-8 min),
+    and the anchors lose accuracy (generated 24-video category: Acc30 78 vs 91 with all pairs);
+    K = 8 anchors keep 300 videos to 2364 pairs instead of 44 850."""
 
     def prepare_config(self) -> PrepareConfig:
         return PrepareConfig(**{k: getattr(self, k) for k in PrepareConfig.__dataclass_fields__})
