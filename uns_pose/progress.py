@@ -30,9 +30,10 @@ class RunProgress:
 
     def stage(self, name: str, total: int) -> None:
         """Declare ``total`` items of stage ``name`` (again: its count restarts, the bar's total follows)."""
-        if self._bar is None:
-            self._bar = tqdm(total=0, desc=self.desc, unit="item", disable=not self.enabled, dynamic_ncols=True)
         self.stages[name] = [0, total]
+        if self._bar is None:
+            self._bar = tqdm(total=self.counts[1], initial=self.counts[0], desc=self.desc, unit="item", disable=not self.enabled,
+                             dynamic_ncols=True)
         self._draw()
 
     def tick(self, name: str, count: int = 1) -> None:
