@@ -358,7 +358,7 @@ def align_category(
         reference_mesh = next(m for m in meshes if m.sequence == ref)
         found, chosen, failure_symmetric, repairs, threshold = _symmetry_and_repair(
             pairwise, names, ref, chosen, failure, up[ref] if isinstance(up, Mapping) else up, reference_mesh.vertices.mean(0),
-            pair_loss_of(solvers, alpha, tau), symmetry, repair)
+            pair_loss_of(solvers, alpha if repair.alpha is None else repair.alpha, tau), symmetry, repair)
     return CategoryAlignment(
         reference=ref,
         reference_from_source=chosen,

@@ -35,10 +35,20 @@ class RepairConfig:
 
     adopt: bool = False
     """Replace a flagged video's transform by its best candidate. Off (the default): the candidate
-    is found, scored and reported (table, summary, inspector), the transform is left alone —
-    measured on the sample's car with the offline descriptors, the best candidate was never right:
-    with all pairs it kept a 180-degree flip (no candidate lower), with 4 anchors it would have
-    turned a right video by 180 degrees (category loss 0.270 -> 0.243, over 4 partners)."""
+    is found, scored and reported (table, summary, inspector), the transform is left alone.
+    Measured on the sample's car with the offline descriptors (``benchmarks/alignment.py`` and the
+    anchors): with the appearance-only loss below, adopting fixes one of the two flipped videos with
+    all pairs (Acc30 81.8 -> 90.9) and both with 8 anchors (81.8 -> 100), but with 4 anchors it
+    turns a right video by 180 degrees (90.9 -> 81.8, a flag on a sparse partner set); chair and
+    mug flag nothing. Not yet safe enough to be the default."""
+    alpha: float | None = 1.0
+    """alpha of the loss the candidates are scored with; None: the alignment's. 1 (appearance only):
+    the candidates differ mostly by turns about up, which the Chamfer term of a near-symmetric shape
+    cannot tell apart (the reason geometry alone is no alignment variant), so mixing it in only
+    dilutes the appearance evidence. Measured on the sample's car, the one category with wrong
+    videos: at the alignment's alpha = 0.2 the category loss preferred the flip on both wrong
+    videos; at 1 it prefers the right transform on car_000 (0.954 of the flip's), and on car_011
+    still the flip (1.019), while every right video still prefers its own (>= 1.017)."""
     mad_factor: float = 3.0
     """Flagged above median + this x 1.4826 x MAD of the category's failure scores (modulo symmetry)."""
     min_gain: float = 0.02
