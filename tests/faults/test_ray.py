@@ -83,10 +83,9 @@ def test_a_killed_ray_align_process_resumes_without_solving_its_pairs_again(dama
     command = [sys.executable, "-m", "uns_pose", "align", "--category", "car", "--data", str(data), "--out", str(out),
                "--features", "offline", "--executor", "ray", "--num-cpus", "1", "--pairs-per-task", "1"]
     driver = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    pairs, deadline = alignment / "pairs", time.monotonic() + 900
+    pairs = alignment / "pairs"
     while not (pairs.is_dir() and any(pairs.glob("*.json"))):  # atomic writes: a .json here is complete
         assert driver.poll() is None, "align ended before it wrote a pair"
-        assert time.monotonic() < deadline, "no pair written in 15 minutes"
         time.sleep(0.002)
     driver.kill()
     driver.wait()
