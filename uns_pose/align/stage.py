@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
+import torch
 import tyro
 
 from uns_pose.align.category import (
@@ -190,12 +191,12 @@ def _extractor(features: FeatureConfig):
 def run_align(config: AlignStageConfig, *, progress: bool | RunProgress = True) -> AlignStageResult:
     """Prepare if needed, build neural meshes, align, write ``OUT/<category>/alignment/``; one
     progress bar for all of it (videos prepared, neural meshes, pairs)."""
-    resolve_device(config.features.device)  # --device cuda without a GPU: refused before any work
+    device = resolve_device(config.features.device)  # --device cuda without a GPU: refused before any work
     with run_progress(progress, f"align {config.category}") as bar:
-        return _run_align(config, bar)
+        return _run_align(config, device, bar)
 
 
-def _run_align(config: AlignStageConfig, progress: RunProgress) -> AlignStageResult:
+def _run_align(config: AlignStageConfig, device: torch.device, progress: RunProgress) -> AlignStageResult:
     report = prepare_category(config.prepare_config(), progress=progress)
     layout = config.layout
     overrides = read_overrides(layout)
@@ -248,7 +249,7 @@ def _run_align(config: AlignStageConfig, progress: RunProgress) -> AlignStageRes
         solve_missing_pairs(config, pairs, variant_candidates(align_config, variants), cache, progress=progress)
     result = align_category(meshes, align_config, variants=variants, reference=reference, consensus=config.consensus, progress=progress,
                             cache=cache, anchors=anchors, up=up_axes(videos, meshes), symmetry=config.symmetry,
-                            repair=config.repair, device=resolve_device(config.features.device))
+                            repair=config.repair, device=device)
     for mesh in meshes:
         T = result.reference_from_source[mesh.sequence]
         atomic_write_json(

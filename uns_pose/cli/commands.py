@@ -12,7 +12,7 @@ from typing import Literal
 import tyro
 
 from uns_pose.align.stage import AlignStageConfig, alignment_from_summary, format_alignment_table, run_align
-from uns_pose.devices import DeviceName, resolve_device
+from uns_pose.devices import DeviceName
 from uns_pose.errors import UnsPoseError
 from uns_pose.io import atomic_write_json
 from uns_pose.layout import CategoryLayout
@@ -238,7 +238,6 @@ class Predict:
             raise UnsPoseError("no images given; expected one or more image files")
         K = None if self.K is None else np.array([[self.K[0], 0, self.K[2]], [0, self.K[1], self.K[3]], [0, 0, 1.0]])
         checkpoint = self.checkpoint or CategoryLayout(self.outputs, self.category).pose_model
-        resolve_device(self.device)  # refused before the checkpoint loads
         results = predict_images(list(self.images), checkpoint, self.out, K, FeatureConfig(device=self.device), category=self.category)
         for r in results:
             if "error" in r:

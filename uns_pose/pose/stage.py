@@ -175,6 +175,7 @@ def predict_images(
 
     Each image succeeds or fails on its own: the result per image (in order) is its record, or
     ``{"image": path, "error": message}`` when it cannot be read or is too small."""
+    resolve_device(features.device)  # --device cuda without a GPU: refused before the checkpoint loads
     ckpt = load_checkpoint(checkpoint)
     if category is not None and ckpt.category != category:
         raise UnsPoseError(f"{checkpoint}: a pose model of {ckpt.category!r}, not of {category!r}; pass the {category} checkpoint")
