@@ -117,3 +117,50 @@ def test_anchor_pairs_are_n_k_and_paths_go_through_the_anchors():
     for s in names:
         truth = np.linalg.inv(world["v3"]) @ world[s]
         assert rotation_angle_deg(rotation_of(chosen[s]), rotation_of(truth)) < 1e-6, s
+
+
+def test_synchronisation_lets_a_repaired_anchor_vote_where_the_two_step_paths_are_outvoted():
+    from uns_pose.align.category import anchor_pairs, consensus_transforms, synchronise
+
+    names = [f"v{i}" for i in range(8)]
+    rng = np.random.default_rng(3)
+    world = {s: random_similarity(rng, 1.0) for s in names}  # world <- s
+    anchors = ["v0", "v1", "v2"]
+    pairwise = {}
+    for a, b in anchor_pairs(names, anchors):
+        pairwise[(a, b)] = np.linalg.inv(world[a]) @ world[b]
+        pairwise[(b, a)] = np.linalg.inv(pairwise[(a, b)])
+    for a, b in (("v0", "v1"), ("v0", "v5")):  # the reference's pairs with an anchor and with a video: flipped
+        pairwise[(a, b)] = pairwise[(a, b)] @ FLIP
+        pairwise[(b, a)] = np.linalg.inv(pairwise[(a, b)])
+
+    def error(chosen, s):
+        return float(rotation_angle_deg(rotation_of(chosen[s]), rotation_of(np.linalg.inv(world["v0"]) @ world[s])))
+
+    two_step = consensus_transforms(pairwise, names, "v0")
+    assert error(two_step, "v1") < 1e-6  # the anchor is outvoted back by its paths through the five videos...
+    assert error(two_step, "v5") == pytest.approx(180.0, abs=1e-3)  # ...but v5's paths use the flipped direct v0 <- v1
+    synchronised = synchronise(pairwise, names, "v0", two_step)
+    assert max(error(synchronised, s) for s in names) < 1e-6
+    assert synchronised is not two_step and error(transforms_for_reference(pairwise, names, "v0"), "v5") < 1e-6
+
+
+def test_the_second_round_of_anchors_replaces_an_anchor_whose_alignments_are_wrong():
+    from uns_pose.align.category import anchor_pairs, consistency_through_anchors, second_round_anchors
+
+    names = [f"v{i}" for i in range(9)]
+    rng = np.random.default_rng(5)
+    world = {s: random_similarity(rng, 1.0) for s in names}
+    pairwise = {}
+    for a, b in anchor_pairs(names, ["v0", "v1", "v2", "v3"]):
+        pairwise[(a, b)] = np.linalg.inv(world[a]) @ world[b]
+        if "v3" in (a, b) and b not in ("v4",):  # the anchor v3 aligns wrongly to all but one video
+            pairwise[(a, b)] = pairwise[(a, b)] @ random_similarity(rng, 1.0)
+        pairwise[(b, a)] = np.linalg.inv(pairwise[(a, b)])
+    score = consistency_through_anchors(pairwise, names, ["v0", "v1", "v2", "v3"])
+    assert max(score, key=score.get) == "v3" and all(np.isfinite(list(score.values())))
+    joining = second_round_anchors(pairwise, names, ["v0", "v1", "v2", "v3"])
+    # Four join (an anchor's own score has one path fewer per anchor, so here the videos outrank even the right anchors).
+    assert joining == ["v4", "v5", "v6", "v7"]
+    exact = consistency_through_anchors(pairwise, names, ["v0", "v1", "v2"])  # without v3 as an anchor, its own pairs alone disagree
+    assert exact["v3"] > 30 and max(v for s, v in exact.items() if s != "v3") < 1e-4

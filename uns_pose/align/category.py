@@ -18,7 +18,7 @@ failure score is an outlier are offered a repair (:mod:`uns_pose.align.repair`).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from itertools import combinations
 from typing import Protocol
@@ -114,6 +114,32 @@ def choose_anchors(quality: dict[str, float], k: int) -> list[str]:
     return sorted(quality, key=lambda s: (-quality[s], s))[:k]
 
 
+def consistency_through_anchors(pairwise: dict, names: list[str], anchors: list[str]) -> dict[str, float]:
+    """{video: mean over anchors a of median_b angle(R_{v<-a}, R_{v<-b} R_{b<-a})} (degrees) over
+    the other anchors b: how well each video would serve as an anchor, from the pairs with the
+    anchors alone (inf where fewer than two other anchors give a path)."""
+    out = {}
+    for v in names:
+        per_anchor = []
+        for a in anchors:
+            via = [pairwise[(v, b)] @ pairwise[(b, a)] for b in anchors if b not in (a, v)]
+            if a != v and via:
+                per_anchor.append(np.median(rotation_angle_deg(rotation_of(pairwise[(v, a)])[None], rotation_of(np.stack(via)))))
+        out[v] = float(np.mean(per_anchor)) if len(per_anchor) >= 2 else math.inf
+    return out
+
+
+def second_round_anchors(pairwise: dict, names: list[str], anchors: list[str]) -> list[str]:
+    """The videos that join ``anchors`` in the second round: of the len(anchors) videos most
+    consistent through the first-round anchors (:func:`consistency_through_anchors`, ties by
+    name), those not yet anchors, in ``names`` order. Coverage picks well-observed videos, not
+    well-aligning ones: on a generated 24-video category three of its 8 anchors were among the 4
+    least consistent references, and their pairs outvoted the right transform of 5 videos."""
+    score = consistency_through_anchors(pairwise, names, anchors)
+    best = set(sorted((v for v in names if math.isfinite(score[v])), key=lambda v: (score[v], v))[: len(anchors)])
+    return [v for v in names if v in best and v not in anchors]
+
+
 def cycle_inconsistency(pairwise: dict, names: list[str], reference: str) -> dict[str, float]:
     """{source: median_k angle(R_{r<-s}, R_{r<-k} R_{k<-s})} for every source != reference."""
     out = {}
@@ -141,10 +167,37 @@ def consensus_transforms(pairwise: dict, names: list[str], reference: str, cap_d
     return out
 
 
+def medoid(candidates: list[np.ndarray], cap_deg: float) -> np.ndarray:
+    """The (4, 4) candidate whose rotation is closest to the others' (sum of angles capped at
+    ``cap_deg``); ties go to the first."""
+    R = rotation_of(np.stack(candidates))
+    return candidates[int(np.argmin(np.minimum(rotation_angle_deg(R[:, None], R[None, :]), cap_deg).sum(1)))]
+
+
+def synchronise(pairwise: dict, names: list[str], reference: str, start: dict[str, np.ndarray], cap_deg: float = 60.0,
+                sweeps: int = 10) -> dict[str, np.ndarray]:
+    """{source: reference_from_source} by rotation synchronisation over the whole graph of aligned
+    pairs: every video's transform becomes the medoid of T_u P_{u<-v} over the videos u it was
+    aligned to (the reference's T is the identity), all at once from the previous sweep's
+    transforms, until none changes or ``sweeps`` ran. The two-step paths see a video's pairs with
+    the reference only; this lets every pair vote, which matters when the pairs are sparse
+    (``--pairs anchors``: a video's transform through an anchor whose own transform was repaired)."""
+    neighbours = {v: [u for u in names if u != v and (u, v) in pairwise] for v in names}
+    current = dict(start)
+    for _ in range(sweeps):
+        new = {reference: np.eye(4)} | {
+            v: medoid([current[u] @ pairwise[(u, v)] for u in neighbours[v]], cap_deg) for v in names if v != reference}
+        if all(np.array_equal(new[v], current[v]) for v in names):
+            break
+        current = new
+    return current
+
+
 def transforms_for_reference(pairwise: dict, names: list[str], reference: str, consensus: bool = True) -> dict[str, np.ndarray]:
-    """{source: reference_from_source} for any reference: the consensus of paths, or the direct pairs."""
+    """{source: reference_from_source} for any reference: the consensus of paths refined by
+    synchronisation over all aligned pairs, or the direct pairs."""
     if consensus:
-        return consensus_transforms(pairwise, names, reference)
+        return synchronise(pairwise, names, reference, consensus_transforms(pairwise, names, reference))
     return {s: (np.eye(4) if s == reference else pairwise[(reference, s)]) for s in names}
 
 
@@ -193,6 +246,11 @@ class LazySolvers(Mapping):
             self.built[pair] = PairSolver(self.meshes[pair[0]], self.meshes[pair[1]], self.config, self.device)
         return self.built[pair]
 
+    def extend(self, pairs: list[tuple[str, str]]) -> None:
+        """Allow ``pairs`` too (the second round of anchors); their solvers are built on first use."""
+        self.pairs += [p for p in pairs if p not in self._pair_set]
+        self._pair_set.update(pairs)
+
     def release(self, pair) -> None:
         """Drop the hypotheses of ``pair``'s solver, if one was built."""
         if pair in self.built:
@@ -215,13 +273,14 @@ def solve_variants(solver: PairSolver, candidates: list[tuple[float, float]], re
 
 
 def variant_pairwise(solvers: Mapping, candidates: list[tuple[float, float]], refine: bool, *, cache: PairCache | None = None,
-                     progress: bool | RunProgress = False, release: bool = False) -> dict[tuple[float, float], tuple[dict, dict]]:
+                     progress: bool | RunProgress = False, release: bool = False,
+                     pairs: list[tuple[str, str]] | None = None) -> dict[tuple[float, float], tuple[dict, dict]]:
     """For every (alpha, tau) of ``candidates``, all ordered-pair transforms and losses from the
-    solvers of pairs (i, j), i < j (or the cache): {(alpha, tau): (transforms, losses)}. Pair by
-    pair, every variant the cache lacks from one solver; with ``release`` (a :class:`LazySolvers`
-    built for this run) its hypotheses are dropped afterwards."""
+    solvers of ``pairs`` (i, j), i < j (default: every pair of ``solvers``) or the cache:
+    {(alpha, tau): (transforms, losses)}. Pair by pair, every variant the cache lacks from one
+    solver; with ``release`` (a :class:`LazySolvers` built for this run) its hypotheses are dropped afterwards."""
     out = {v: ({}, {}) for v in candidates}
-    pairs = list(solvers)
+    pairs = list(solvers) if pairs is None else pairs
     with run_progress(progress, f"align pairs ({len(candidates)} variant(s))") as bar:
         bar.stage("pairs", len(pairs))
         for src, ref in pairs:
@@ -307,6 +366,8 @@ def align_category(
     symmetry: SymmetryConfig = SymmetryConfig(),
     repair: RepairConfig = RepairConfig(),
     device: torch.device | str = "cpu",
+    anchor_rounds: int = 2,
+    before_solving: Callable[[list[tuple[str, str]], list[tuple[float, float]]], None] | None = None,
 ) -> CategoryAlignment:
     """Align all ``meshes`` (>= 2) into one frame.
 
@@ -322,6 +383,12 @@ def align_category(
         anchors: align every video to these only (N K pairs instead of N (N - 1) / 2); the
             reference is the most cycle-consistent anchor, each video's paths go through the
             anchors. A forced ``reference`` joins them.
+        anchor_rounds: 2: after the first round has chosen the variant and the reference, the
+            videos most consistent through the anchors join them (:func:`second_round_anchors`;
+            at most N K more pairs, solved at the chosen variant) before the transforms are
+            synchronised; 1: the first round only.
+        before_solving: called with the second round's pairs and its [(alpha, tau)] before they
+            are read (the stage's Ray executor solves them into ``cache`` there).
         up: (3,) up of the reference's world, for the symmetry estimate; the stage passes the mean
             image-up of each candidate reference's cameras as {sequence: (3,)}. With it, the videos
             the failure score flags are repaired (``repair``).
@@ -337,7 +404,8 @@ def align_category(
     if built_here:
         solvers = LazySolvers(meshes, config, anchors, device)
     candidates = variant_candidates(config, variants)
-    by_variant = variant_pairwise(solvers, candidates, config.refine, cache=cache, progress=progress, release=built_here)
+    pairs = aligned_pairs(names, anchors)
+    by_variant = variant_pairwise(solvers, candidates, config.refine, cache=cache, progress=progress, release=built_here, pairs=pairs)
     best = None
     variant_scores = {}
     for alpha, tau in candidates:
@@ -351,6 +419,19 @@ def align_category(
         if best is None or scores[ref] < best[0]:
             best = (scores[ref], alpha, tau, ref, scores, pairwise, losses)
     _, alpha, tau, ref, scores, pairwise, losses = best
+    if anchors is not None and anchor_rounds > 1:
+        joining = second_round_anchors(pairwise, names, anchors)
+        more = [p for p in aligned_pairs(names, anchors + joining) if p not in set(pairs)]
+        if more:
+            if before_solving is not None:
+                before_solving(more, [(alpha, tau)])
+            if built_here:
+                solvers.extend(more)
+            elif not all(p in solvers for p in more):
+                raise UnsPoseError(f"second round of anchors ({', '.join(joining)}): the given solvers lack {len(more)} of its pairs")
+            extra = variant_pairwise(solvers, [(alpha, tau)], config.refine, cache=cache, progress=progress, release=built_here,
+                                     pairs=more)[(alpha, tau)]
+            pairwise, losses = pairwise | extra[0], losses | extra[1]
     chosen = transforms_for_reference(pairwise, names, ref, consensus)
     failure = disagreement(pairwise, names, ref, chosen)
     found, failure_symmetric, repairs, threshold = None, dict(failure), {}, math.inf
