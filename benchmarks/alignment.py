@@ -140,16 +140,15 @@ def bench_category(category, args):
     for label, result in (("ours (transforms; repair suggests only, the default)", ours), ("ours with --repair.adopt", adopted)):
         acc = AccuracyReport.from_errors(alignment_errors(result.reference_from_source, result.reference, labels).values())
         print(f"| {label} | {acc.acc30:.1f} | {acc.acc15:.1f} | {acc.acc10:.1f} | {acc.median:.1f} | | {result.reference} | |")
-    for anchors in (4, 8):
+    for anchors, rounds in ((4, 2), (8, 2), (4, 1), (8, 1)):
         picked = anchors_by_coverage(report, meshes, anchors)
-        t0 = time.perf_counter()
-        result = align_category(meshes, align_config, variants=candidates, progress=False, up=ups, anchors=picked)
-        seconds = time.perf_counter() - t0
+        result = align_category(meshes, align_config, variants=candidates, solvers=solvers, progress=False, up=ups, anchors=picked,
+                                anchor_rounds=rounds)
         chosen = result.reference_from_source
         acc = AccuracyReport.from_errors(alignment_errors(chosen, result.reference, labels).values())
         symmetric = AccuracyReport.from_errors(alignment_errors(chosen, result.reference, labels, result.symmetry).values())
-        print(f"| ours with --pairs anchors --anchors {anchors} ({len(result.pairwise) // 2} of {len(solvers)} pairs, {seconds:.0f} s; "
-              f"symmetry-aware Acc30 {symmetric.acc30:.1f}) | "
+        print(f"| ours with --pairs anchors --anchors {anchors}{' --anchor-rounds 1' if rounds == 1 else ''} "
+              f"({len(result.pairwise) // 2} of {len(solvers)} pairs; symmetry-aware Acc30 {symmetric.acc30:.1f}) | "
               f"{acc.acc30:.1f} | {acc.acc15:.1f} | {acc.acc10:.1f} | {acc.median:.1f} | | {result.reference} | |")
     t0 = time.perf_counter()
     picked = align_category(meshes, AlignConfig(), variants=DEFAULT_VARIANTS, solvers=solvers, progress=False)

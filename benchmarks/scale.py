@@ -184,7 +184,11 @@ def main():
     print("| pairs | pairs solved | 1 core (h) | one 16-core host (min) | 8 hosts x 16 cores (min) |")
     print("|---|---|---|---|---|")
     k = args.anchors
-    for name, count in (("all", 300 * 299 // 2), (f"anchors K = {k}", k * (300 - k) + k * (k - 1) // 2)):
+    def with_anchors(n: int, hubs: int) -> int:  # the pairs with at least one of ``hubs`` anchors among n videos
+        return hubs * (n - hubs) + hubs * (hubs - 1) // 2
+
+    for name, count in (("all", 300 * 299 // 2), (f"anchors K = {k}, one round", with_anchors(300, k)),
+                        (f"anchors K = {k}, two rounds (the default; at most)", with_anchors(300, 2 * k))):
         work_s = 300 * per_video + count * per_pair
         print(f"| {name} | {count} | {(work_s + constant) / 3600:.1f} | {(work_s / 16 + constant) / 60:.1f} | "
               f"{(work_s / 128 + constant) / 60:.1f} |")

@@ -6,11 +6,13 @@ inconsistency* of its alignments: for a source s, the median over the other vide
 angle between the direct rotation r <- s and the composition r <- k <- s. The reference with the
 lowest mean inconsistency is chosen (no hand-picked reference), and each video's inconsistency
 under it is its failure score (degrees; high = suspicious). Each video's final transform is the
-consensus of the direct alignment and the two-step paths through the other videos. The same criterion picks the loss
+consensus of the direct alignment and the two-step paths through the other videos, then
+synchronised over every aligned pair (:func:`synchronise`). The same criterion picks the loss
 variant (alpha, tau) among a few candidates, because which one works depends on the features.
 
 With ``anchors`` only the pairs with an anchor are aligned (N K instead of N (N - 1) / 2): the
-reference is an anchor and the paths go through the anchors. Given the reference world's up, the
+reference is an anchor and the paths go through the anchors; a second round adds the videos most
+consistent through the first anchors as anchors (:func:`second_round_anchors`). Given the reference world's up, the
 category's symmetry about it is estimated (:mod:`uns_pose.align.symmetry`) and the videos whose
 failure score is an outlier are offered a repair (:mod:`uns_pose.align.repair`).
 """
