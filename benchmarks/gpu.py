@@ -108,7 +108,8 @@ def extractor_rows(arch: str, net: DinoV2, device: str, repeats: int) -> None:
 def pair_rows(args, devices: list[str]) -> None:
     config = AlignStageConfig(category=args.category, data=args.data, out=args.out, features=FeatureConfig(features="offline"))
     report = prepare_category(config.prepare_config(), progress=False)
-    meshes, _, _ = load_neural_meshes(config, kept_videos(config, report), report.kept[:2], progress=False)
+    files, _, _ = load_neural_meshes(config, kept_videos(config, report), report.kept[:2], progress=False)
+    meshes = list(files.values())
     print("\n| pair (offline neural meshes) | device | s |\n|---|---|---|")
     for device in devices:
         build = timed(lambda: PairSolver(meshes[0], meshes[1], AlignConfig(), device), args.repeats)

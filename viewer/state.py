@@ -102,7 +102,7 @@ def load_state(config: AlignStageConfig, labels_dir: Path | None = None, *, alig
     the caller passes their result as ``aligned``."""
     aligned = aligned or run_align(config, progress=progress)
     a = aligned.alignment
-    meshes = [m for m in aligned.meshes if m.sequence in a.reference_from_source]
+    meshes = [aligned.meshes[s] for s in aligned.meshes if s in a.reference_from_source]  # the inspector holds them all
     order = sorted((s for s in a.failure_score if s != a.reference), key=lambda s: -a.failure_score[s]) + [a.reference]
     videos = {s: v for s, v in aligned.videos.items() if s in a.reference_from_source}
     labels = read_labels(labels_dir, config.category)

@@ -26,6 +26,8 @@ def test_align_stage_on_the_tiny_sample(tiny_sample, tmp_path, capsys):
         assert data["symmetry_order"] == 1 and data["failure_score_symmetric"] <= data["failure_score"] + 1e-9  # one path: no evidence
         assert (align_dir / f"{name}.ply").is_file()
         assert (tmp_path / "car" / name / "neural_mesh.npz").stat().st_size < 10e6
+    # The driver reads the features from the per-video caches as the pairs need them, never all at once.
+    assert set(result.meshes) == names and result.meshes.reads <= len(names) and result.meshes.capacity < 100
     again = run_align(config, progress=False)
     assert again.cached
     summary = alignment_from_summary(json.loads((align_dir / "summary.json").read_text()))
@@ -37,6 +39,8 @@ def test_align_stage_on_the_tiny_sample(tiny_sample, tmp_path, capsys):
     assert "pairs: 1 aligned" in format_alignment_table(anchored)
     with pytest.raises(UnsPoseError, match="pairs 'some'"):
         run_align(replace(config, pairs="some"), progress=False)
+    with pytest.raises(UnsPoseError, match="anchor_rounds 3"):
+        run_align(replace(config, pairs="anchors", anchor_rounds=3), progress=False)
     # A forced reference and a video marked failed come from overrides.json.
     other = next(n for n in names if n != result.alignment.reference)
     write_overrides(config.layout, other, [])

@@ -88,3 +88,35 @@ def test_neural_mesh_on_a_sample_video(tiny_sample, tmp_path):
     far = mesh.vertices + 1e4
     with pytest.raises(UnsPoseError, match="no mesh vertex is visible"):
         build_neural_mesh(video, far, mesh.faces, extractor)
+
+
+def _small_mesh(sequence: str, seed: int) -> NeuralMesh:
+    rng = np.random.default_rng(seed)
+    valid = rng.random((5, 3)) < 0.7
+    return NeuralMesh(sequence, rng.normal(size=(5, 3)), np.array([[0, 1, 2], [2, 3, 4]]),
+                      (rng.normal(size=(5, 3, 4)) * valid[..., None]).astype(np.float16), valid,
+                      np.where(valid, 0, -1).astype(np.int32), "offline")
+
+
+def test_neural_mesh_files_read_on_access_and_hold_at_most_capacity(tmp_path):
+    from uns_pose.features.neural_mesh import NeuralMeshFiles
+
+    paths = {}
+    for i in range(4):
+        paths[f"s{i}"] = tmp_path / f"s{i}.npz"
+        _small_mesh(f"s{i}", i).save(paths[f"s{i}"])
+    files = NeuralMeshFiles(paths, capacity=2)
+    assert list(files) == ["s0", "s1", "s2", "s3"] and len(files) == 4 and "s2" in files and files.reads == 0
+    assert np.array_equal(files["s1"].features, _small_mesh("s1", 1).features)
+    files["s1"], files["s0"], files["s1"]  # the second s1 is held: no read
+    assert files.reads == 2
+    files["s2"]  # drops s0, the least recently used
+    files["s1"]
+    assert files.reads == 3
+    files["s0"]
+    assert files.reads == 4 and len(files._held) == 2
+    with pytest.raises(KeyError):
+        files["nope"]
+    paths["s3"].write_bytes(b"damaged")
+    with pytest.raises(UnsPoseError, match="s3.npz.*no longer readable"):
+        files["s3"]

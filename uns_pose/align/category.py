@@ -83,6 +83,16 @@ class CategoryAlignment:
         return 1 if self.symmetry is None else self.symmetry.order
 
 
+Meshes = list[NeuralMesh] | Mapping[str, NeuralMesh]
+"""A category's neural meshes: a list, or {sequence: mesh} such as
+:class:`uns_pose.features.neural_mesh.NeuralMeshFiles`, which reads them as the pairs need them."""
+
+
+def by_sequence(meshes: Meshes) -> Mapping[str, NeuralMesh]:
+    """{sequence: mesh} of a list, or the mapping itself (a lazy one stays lazy)."""
+    return meshes if isinstance(meshes, Mapping) else {m.sequence: m for m in meshes}
+
+
 def paths(pairwise: dict, names: list[str], reference: str, source: str) -> list[np.ndarray]:
     """The direct transform reference <- source, then every two-step path reference <- k <- source
     that the aligned pairs hold (all of them when every pair was aligned; through the anchors, or
@@ -231,10 +241,10 @@ class LazySolvers(Mapping):
     variants are solved, so memory grows by the pair terms only (about 0.3 MB a pair for 500-face
     meshes) while the repair's category loss can still score any transform with them."""
 
-    def __init__(self, meshes: list[NeuralMesh], config: AlignConfig, anchors: list[str] | None = None, device: torch.device | str = "cpu"):
-        self.meshes = {m.sequence: m for m in meshes}
+    def __init__(self, meshes: Meshes, config: AlignConfig, anchors: list[str] | None = None, device: torch.device | str = "cpu"):
+        self.meshes = by_sequence(meshes)
         self.config, self.device = config, device
-        self.pairs = aligned_pairs([m.sequence for m in meshes], anchors)
+        self.pairs = aligned_pairs(list(self.meshes), anchors)
         self._pair_set = set(self.pairs)
         self.built: dict = {}
 
@@ -354,7 +364,7 @@ def choose_reference(pairwise: dict, names: list[str]) -> tuple[str, dict[str, f
 
 
 def align_category(
-    meshes: list[NeuralMesh],
+    meshes: Meshes,
     config: AlignConfig = AlignConfig(),
     *,
     variants=DEFAULT_VARIANTS,
@@ -371,7 +381,7 @@ def align_category(
     anchor_rounds: int = 2,
     before_solving: Callable[[list[tuple[str, str]], list[tuple[float, float]]], None] | None = None,
 ) -> CategoryAlignment:
-    """Align all ``meshes`` (>= 2) into one frame.
+    """Align all ``meshes`` (>= 2; a list, or {sequence: mesh} read as the pairs need them) into one frame.
 
     Args:
         config: pairwise settings; its (alpha, tau) is one of the candidates.
@@ -396,7 +406,8 @@ def align_category(
             the failure score flags are repaired (``repair``).
         device: where the solvers built here keep their tensors (:func:`uns_pose.devices.resolve_device`).
     """
-    names = [m.sequence for m in meshes]
+    meshes = by_sequence(meshes)
+    names = list(meshes)
     if len(names) < 2:
         raise UnsPoseError(f"{len(names)} video(s) to align; expected at least 2")
     if reference is not None and reference not in names:
@@ -438,9 +449,8 @@ def align_category(
     failure = disagreement(pairwise, names, ref, chosen)
     found, failure_symmetric, repairs, threshold = None, dict(failure), {}, math.inf
     if up is not None:
-        reference_mesh = next(m for m in meshes if m.sequence == ref)
         found, chosen, failure_symmetric, repairs, threshold = _symmetry_and_repair(
-            pairwise, names, ref, chosen, failure, up[ref] if isinstance(up, Mapping) else up, reference_mesh.vertices.mean(0),
+            pairwise, names, ref, chosen, failure, up[ref] if isinstance(up, Mapping) else up, meshes[ref].vertices.mean(0),
             pair_loss_of(solvers, alpha if repair.alpha is None else repair.alpha, tau), symmetry, repair)
     return CategoryAlignment(
         reference=ref,
@@ -479,7 +489,7 @@ def _symmetry_and_repair(pairwise: dict, names: list[str], reference: str, chose
     return found, chosen, failure_symmetric, repairs, threshold
 
 
-def build_solvers(meshes: list[NeuralMesh], config: AlignConfig, *, progress: bool = True, device: torch.device | str = "cpu") -> dict:
+def build_solvers(meshes: Meshes, config: AlignConfig, *, progress: bool = True, device: torch.device | str = "cpu") -> dict:
     """{(source, reference): PairSolver} for every pair i < j (the expensive, alpha/tau-free part).
     A pair that cannot be aligned (no overlap) raises UnsPoseError naming both videos."""
     lazy = LazySolvers(meshes, config, device=device)

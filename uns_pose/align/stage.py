@@ -40,7 +40,7 @@ from uns_pose.devices import resolve_device
 from uns_pose.errors import UnsPoseError
 from uns_pose.execution import make_executor
 from uns_pose.features.backbone import FeatureConfig, make_extractor
-from uns_pose.features.neural_mesh import NeuralMesh, NeuralMeshConfig, build_neural_mesh
+from uns_pose.features.neural_mesh import NeuralMesh, NeuralMeshConfig, NeuralMeshFiles, build_neural_mesh
 from uns_pose.geometry.transforms import camera_up, transform_points
 from uns_pose.io import (
     atomic_write_bytes,
@@ -111,7 +111,8 @@ class AlignStageResult:
     failed: dict
     backbone: str
     cached: bool
-    meshes: list
+    meshes: NeuralMeshFiles
+    """{sequence: NeuralMesh} of the aligned videos, read from their caches on access."""
     key: str
     videos: dict = field(default_factory=dict)
     """{sequence: Video} of the aligned videos, damaged frames left out (what later stages read)."""
@@ -139,27 +140,33 @@ def write_overrides(layout: CategoryLayout, reference: str | None, failed: list[
 
 
 def load_neural_meshes(config: AlignStageConfig, videos: dict[str, Video], sequences: list[str], *,
-                       progress: bool | RunProgress = True) -> tuple[list[NeuralMesh], dict, str]:
+                       progress: bool | RunProgress = True) -> tuple[NeuralMeshFiles, dict, str]:
     """Neural meshes of ``sequences`` (cached in ``OUT/<category>/<seq>/neural_mesh.npz``) from
     ``videos`` (:func:`uns_pose.reconstruct.prepare.kept_videos`), one task per video on the
-    configured executor (a GPU task where Ray has GPUs).
+    configured executor (a GPU task where Ray has GPUs). Each task writes its mesh to the cache
+    and hands back only its backbone's name, so the features never pass through the driver.
 
-    Returns the meshes (in the order of ``sequences``), {sequence: error} for the videos that failed,
-    and the backbone name."""
-    meshes, failed = {}, {}
+    Returns {sequence: mesh} read from the caches on access (in the order of ``sequences``),
+    {sequence: error} for the videos that failed, and the backbone name."""
+    built, failed = {}, {}
     executor = make_executor(config.execution)
     tasks = [(seq, videos.get(seq), config) for seq in sequences]
     with run_progress(progress, f"neural meshes {config.category}") as bar:
         bar.stage("neural meshes", len(tasks))
-        for index, result in executor.map(neural_mesh_of, tasks, sequences, desc=f"neural meshes {config.category}", gpu=True):
+        for index, result in executor.map(cached_neural_mesh, tasks, sequences, desc=f"neural meshes {config.category}", gpu=True):
             if isinstance(result, UnsPoseError):
                 failed[sequences[index]] = str(result)
             else:
-                meshes[sequences[index]] = result
+                built[sequences[index]] = result
             bar.tick("neural meshes")
-    ordered = [meshes[s] for s in sequences if s in meshes]
-    backbone = ordered[0].backbone if ordered else config.features.features
-    return ordered, failed, backbone
+    meshes = NeuralMeshFiles({s: config.layout.neural_mesh(s) for s in sequences if s in built})
+    backbone = next(iter(built.values())) if built else config.features.features
+    return meshes, failed, backbone
+
+
+def cached_neural_mesh(seq: str, video: Video | None, config: AlignStageConfig) -> str:
+    """:func:`neural_mesh_of` as an executor task: the mesh stays in its cache file; the backbone's name comes back."""
+    return neural_mesh_of(seq, video, config).backbone
 
 
 def neural_mesh_of(seq: str, video: Video | None, config: AlignStageConfig) -> NeuralMesh:
@@ -212,22 +219,22 @@ def _run_align(config: AlignStageConfig, device: torch.device, progress: RunProg
     videos = kept_videos(config, report)
     meshes, mesh_failed, backbone = load_neural_meshes(config, videos, sequences, progress=progress)
     failed.update(mesh_failed)
-    aligned_videos = {m.sequence: videos[m.sequence] for m in meshes}
+    aligned_videos = {s: videos[s] for s in meshes}
     rejected = {v.sequence: v.reason for v in report.videos if not v.kept}
     skipped = {v.sequence: v.skipped_frames for v in report.videos if v.skipped_frames}
     if len(meshes) < 2:
         raise UnsPoseError(
             f"category {config.category}: {len(meshes)} video(s) survived filtering and meshing; at least 2 are needed to align"
         )
-    if reference is not None and reference not in [m.sequence for m in meshes]:
+    if reference is not None and reference not in meshes:
         raise UnsPoseError(
-            f"reference {reference!r}: not among the aligned videos of {config.category} ({', '.join(m.sequence for m in meshes)})"
+            f"reference {reference!r}: not among the aligned videos of {config.category} ({', '.join(meshes)})"
         )
     if config.pairs not in ("auto", "all", "anchors"):
         raise UnsPoseError(f"pairs {config.pairs!r}: expected auto, all or anchors")
     anchors = None
     if config.pairs == "anchors" or (config.pairs == "auto" and len(meshes) > config.all_pairs_up_to):
-        anchors = anchors_by_coverage(report, meshes, config.anchors)
+        anchors = anchors_by_coverage(report, list(meshes), config.anchors)
     if config.anchor_rounds not in (1, 2):
         raise UnsPoseError(f"anchor_rounds {config.anchor_rounds}: expected 1 or 2")
     key = config_key(
@@ -241,7 +248,7 @@ def _run_align(config: AlignStageConfig, device: torch.device, progress: RunProg
         reference,
         sorted(failed),
         backbone,
-        [file_stamp(layout.neural_mesh(m.sequence)) for m in meshes],
+        [file_stamp(layout.neural_mesh(s)) for s in meshes],
     )
     summary_path = layout.alignment_summary
     cached = None if config.force else read_cache(summary_path, _read_summary)
@@ -253,17 +260,18 @@ def _run_align(config: AlignStageConfig, device: torch.device, progress: RunProg
     if config.execution.executor != "local":
         # Ray solves the pairs into the cache first; a local run solves them inside align_category,
         # whose solvers keep their pair terms for the repair's category loss instead of rebuilding them.
-        names = [m.sequence for m in meshes]
+        names = list(meshes)
         pairs = aligned_pairs(names, anchors_with_reference(names, anchors, reference))
         solve_missing_pairs(config, pairs, variant_candidates(align_config, variants), cache, progress=progress)
     def solve_on_executor(pairs, candidates):
         solve_missing_pairs(config, pairs, candidates, cache, progress=progress)
 
     result = align_category(meshes, align_config, variants=variants, reference=reference, consensus=config.consensus, progress=progress,
-                            cache=cache, anchors=anchors, up=up_axes(videos, meshes), symmetry=config.symmetry,
+                            cache=cache, anchors=anchors, up=up_axes(videos, list(meshes)), symmetry=config.symmetry,
                             repair=config.repair, device=device, anchor_rounds=config.anchor_rounds,
                             before_solving=None if config.execution.executor == "local" else solve_on_executor)
-    for mesh in meshes:
+    for seq in meshes:
+        mesh = meshes[seq]
         T = result.reference_from_source[mesh.sequence]
         atomic_write_json(
             layout.alignment_record(mesh.sequence),
@@ -289,20 +297,20 @@ def _run_align(config: AlignStageConfig, device: torch.device, progress: RunProg
             layout.alignment_record(seq),
             {"trans": None, "seq": seq, "reference_seq": result.reference, "failure_score": None, "status": "failed", "reason": reason},
         )
-    remove_stale_records(layout, {m.sequence for m in meshes} | set(failed))
+    remove_stale_records(layout, set(meshes) | set(failed))
     atomic_write_json(summary_path, summary_payload(result, key, backbone, failed))
     return AlignStageResult(config.category, layout.root, result, failed, backbone, False, meshes, key, aligned_videos, rejected, skipped)
 
 
-def anchors_by_coverage(report, meshes: list[NeuralMesh], k: int) -> list[str]:
-    """The ``k`` aligned videos whose cameras cover the most viewpoints (filter rule c's value in ``report``)."""
+def anchors_by_coverage(report, sequences: list[str], k: int) -> list[str]:
+    """The ``k`` of ``sequences`` whose cameras cover the most viewpoints (filter rule c's value in ``report``)."""
     coverage = {v.sequence: v.rules["viewpoint_coverage"]["value"] for v in report.videos if v.kept}
-    return choose_anchors({m.sequence: coverage[m.sequence] for m in meshes}, k)
+    return choose_anchors({s: coverage[s] for s in sequences}, k)
 
 
-def up_axes(videos: dict[str, Video], meshes: list[NeuralMesh]) -> dict[str, np.ndarray]:
+def up_axes(videos: dict[str, Video], sequences: list[str]) -> dict[str, np.ndarray]:
     """{sequence: (3,) the mean image-up of its cameras}: each candidate reference's world up, for the symmetry estimate."""
-    return {m.sequence: camera_up(videos[m.sequence].camera_from_world) for m in meshes}
+    return {s: camera_up(videos[s].camera_from_world) for s in sequences}
 
 
 def remove_stale_records(layout: CategoryLayout, current: set[str]) -> list[Path]:

@@ -10,6 +10,8 @@ sampled feature at its projection.
 from __future__ import annotations
 
 import io
+from collections import OrderedDict
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,7 +26,7 @@ from uns_pose.features.backbone import FeatureExtractor
 from uns_pose.geometry.crop import crop_around_mask
 from uns_pose.geometry.rasterizer import rasterize
 from uns_pose.geometry.transforms import grid_intrinsics, to_screen
-from uns_pose.io import atomic_write_bytes
+from uns_pose.io import atomic_write_bytes, read_cache
 
 
 @dataclass(frozen=True)
@@ -85,6 +87,45 @@ class NeuralMesh:
             raise UnsPoseError(f"{path}: inconsistent neural mesh arrays (vertices {mesh.vertices.shape}, faces {mesh.faces.shape}, "
                                f"features {mesh.features.shape}, valid {mesh.valid.shape})")
         return mesh
+
+
+class NeuralMeshFiles(Mapping):
+    """{sequence: NeuralMesh} read from the per-video cache files on access, at most ``capacity``
+    held at once (least recently used dropped first), so a category's features are never all in
+    the driver's memory: a 900-video category with DINOv2-S features would hold about 3 GB.
+    Iterating gives the sequences, in the order of ``paths``."""
+
+    def __init__(self, paths: Mapping[str, Path], capacity: int = 64):
+        if capacity < 1:
+            raise ValueError(f"capacity {capacity}: expected at least 1")
+        self.paths = dict(paths)
+        self.capacity = capacity
+        self._held: OrderedDict[str, NeuralMesh] = OrderedDict()
+        self.reads = 0
+        """Files read so far (a measure of the cache's hit rate)."""
+
+    def __getitem__(self, sequence: str) -> NeuralMesh:
+        if sequence in self._held:
+            self._held.move_to_end(sequence)
+            return self._held[sequence]
+        path = self.paths[sequence]  # KeyError for a sequence outside the store, as a dict
+        mesh = read_cache(path, NeuralMesh.load)
+        if mesh is None:
+            raise UnsPoseError(f"{path}: the neural mesh of {sequence} is no longer readable; run align again to rebuild it")
+        self.reads += 1
+        self._held[sequence] = mesh
+        while len(self._held) > self.capacity:
+            self._held.popitem(last=False)
+        return mesh
+
+    def __iter__(self):
+        return iter(self.paths)
+
+    def __len__(self) -> int:
+        return len(self.paths)
+
+    def __contains__(self, sequence) -> bool:  # without reading the file, as the Mapping default would
+        return sequence in self.paths
 
 
 def visible_vertices(vertices_cam: torch.Tensor, faces: torch.Tensor, K: torch.Tensor, grid: int) -> tuple[torch.Tensor, torch.Tensor]:
