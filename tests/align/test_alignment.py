@@ -114,6 +114,22 @@ def test_feature_distances_ignore_views_without_features(mode):
     assert torch.allclose(got[torch.isfinite(want)], want[torch.isfinite(want)], atol=1e-5)
 
 
+@pytest.mark.parametrize("mode", ["mean_min", "min_min"])
+def test_feature_distances_in_blocks_are_bit_for_bit_those_of_one_cdist(mode):
+    gen = torch.Generator().manual_seed(1)
+    fa, fb = torch.randn(40, 16, 8, generator=gen), torch.randn(300, 16, 8, generator=gen)  # 7 blocks of 6 a-vertices
+    va, vb = torch.rand(40, 16, generator=gen) > 0.3, torch.rand(300, 16, generator=gen) > 0.3
+    d = torch.cdist(torch.where(va[..., None], fa, 1e4).reshape(-1, 8),
+                    torch.where(vb[..., None], fb, -1e4).transpose(0, 1).reshape(-1, 8)).view(40, 16, 16, 300)
+    if mode == "min_min":
+        want = d.amin(dim=(1, 2))
+    else:
+        mean_a = torch.where(va[:, :, None], d.amin(2), 0.0).sum(1) / va.sum(1).clamp(min=1)[:, None]
+        mean_b = torch.where(vb.T[None], d.amin(1), 0.0).sum(1) / vb.sum(1).clamp(min=1)[None, :]
+        want = 0.5 * (mean_a + mean_b)
+    assert torch.equal(vertex_feature_distances(fa, va, fb, vb, mode), want)
+
+
 @pytest.mark.parametrize("tau", [0.001, 0.01, 0.1, math.inf])
 def test_factorised_rescore_equals_the_softmax_over_all_correspondences(tau):
     from uns_pose.align.ransac import correspondence_logits, score_hypotheses, weighted_loss

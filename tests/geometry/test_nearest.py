@@ -4,7 +4,7 @@ import pytest
 import roma
 import torch
 
-from uns_pose.geometry.nearest import nearest_by_cdist, nearest_under_similarities
+from uns_pose.geometry.nearest import nearest_by_cdist, nearest_reference_points, nearest_under_similarities
 
 
 def _problem(H=37, Vs=53, Vr=61, seed=0):
@@ -77,3 +77,9 @@ def test_calls_from_several_python_threads():
         w.join()
     assert not errors and len(results) == 15
     assert all(torch.equal(r[0], want[0]) and torch.equal(r[2], want[2]) for r in results)
+
+
+def test_the_one_way_kernel_equals_the_first_output_of_both_ways():
+    R, t, s, source, reference, *_ = _problem(H=24, Vs=140, Vr=90, seed=3)
+    assert torch.equal(nearest_reference_points(R, t, s, source, reference), nearest_under_similarities(R, t, s, source, reference)[0])
+    assert nearest_reference_points(R[:0], t[:0], s[:0], source, reference).shape == (0, 140)

@@ -38,13 +38,28 @@ def vertex_feature_distances(features_a: torch.Tensor, valid_a: torch.Tensor, fe
     far = 1e4
     fa = torch.where(valid_a[..., None], features_a.float(), far).reshape(Va * M, D)
     fb = torch.where(valid_b[..., None], features_b.float(), -far).transpose(0, 1).reshape(N * Vb, D)
-    d = torch.cdist(fa, fb).reshape(Va, M, N, Vb)
+    # torch.cdist's own expansion |a|^2 + |b|^2 - 2 a.b as one product of padded vectors, so every
+    # squared distance is bit for bit cdist's; blocks of a-vertices that stay in cache are reduced
+    # as they come (the whole matrix is 65 MB for 250 x 250 vertices of 16 views), and the square
+    # root is taken of the minima only (monotone and correctly rounded: the same values).
+    norm_a, norm_b = fa.pow(2).sum(-1, keepdim=True), fb.pow(2).sum(-1, keepdim=True)
+    left = torch.cat([fa.mul(-2), norm_a, torch.ones_like(norm_a)], -1)
+    right = torch.cat([fb, torch.ones_like(norm_b), norm_b], -1).T.contiguous()
+    step = max(1, (1 << 19) // (M * N * Vb))  # a-vertices per block: about 2 MB of float32, an L2's worth
     seen = valid_a.any(1)[:, None] & valid_b.any(1)[None, :]
-    inf = torch.tensor(float("inf"), device=d.device)
+    inf = torch.tensor(float("inf"), device=fa.device)
     if mode == "min_min":
-        return torch.where(seen, d.amin(dim=(1, 2)), inf)
-    a_to_b = d.amin(2)  # (Va, M, Vb): nearest b-view for each a-view
-    b_to_a = d.amin(1)  # (Va, N, Vb)
+        nearest = torch.cat([(left[i * M : (i + step) * M] @ right).view(-1, M, N, Vb).amin(dim=(1, 2))
+                             for i in range(0, Va, step)]).clamp_min_(0).sqrt_()
+        return torch.where(seen, nearest, inf)
+    a_to_b = fa.new_empty(Va, M, Vb)  # nearest b-view for each a-view (squared, then the distance)
+    b_to_a = fa.new_empty(Va, N, Vb)
+    for i in range(0, Va, step):
+        block = (left[i * M : (i + step) * M] @ right).view(-1, M, N, Vb)
+        torch.amin(block, 2, out=a_to_b[i : i + step])
+        torch.amin(block, 1, out=b_to_a[i : i + step])
+    a_to_b.clamp_min_(0).sqrt_()
+    b_to_a.clamp_min_(0).sqrt_()
     count_a = valid_a.sum(1).clamp(min=1).float()[:, None]
     count_b = valid_b.sum(1).clamp(min=1).float()[None, :]
     mean_a = torch.where(valid_a[:, :, None], a_to_b, 0.0).sum(1) / count_a

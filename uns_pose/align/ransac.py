@@ -19,7 +19,7 @@ from uns_pose.align.config import AlignConfig
 from uns_pose.align.distances import PairTerms, pair_terms, validity
 from uns_pose.errors import UnsPoseError
 from uns_pose.features.neural_mesh import NeuralMesh
-from uns_pose.geometry.nearest import nearest_under_similarities
+from uns_pose.geometry.nearest import nearest_reference_points, nearest_under_similarities
 from uns_pose.geometry.transforms import octahedral_rotations
 
 ORIGINS = ("appearance", "geometric", "refined")
@@ -130,7 +130,7 @@ def principal_axes_seeds(
     s = (rr / rs).expand(n).clone()
     t = cr - s[:, None] * torch.einsum("hij,j->hi", R, cs)
     for _ in range(icp_steps):
-        idx = nearest_under_similarities(R, t, s, source, reference)[0]
+        idx = nearest_reference_points(R, t, s, source, reference)
         R, t, s = roma.rigid_points_registration(source.expand(n, -1, -1), reference[idx], compute_scaling=True)
     return R, t, s
 

@@ -22,7 +22,7 @@ _KERNEL = None
 
 
 def _compiled():
-    """The numba kernel, compiled on first use (about 2 s, then cached on disk beside this file)."""
+    """The numba kernels (both ways with matches; one way), compiled on first use (about 2 s, then cached on disk beside this file)."""
     global _KERNEL
     if _KERNEL is None:
         from numba import njit, prange
@@ -66,8 +66,65 @@ def _compiled():
                     m_r[h, j] = np.sqrt((moved[k, 0] - r0[j]) ** 2 + (moved[k, 1] - r1[j]) ** 2 + (moved[k, 2] - r2[j]) ** 2)
             return nn_s, d_s, nn_r, d_r, m_s, m_r
 
-        _KERNEL = nearest_both
+        @njit(parallel=True, fastmath=True, cache=True)
+        def nearest_one_way(M, source, r0, r1, r2):  # pragma: no cover - compiled
+            H, Vs, Vr = M.shape[0], source.shape[0], r0.shape[0]
+            nn_s = np.empty((H, Vs), np.int64)
+            for h in prange(H):
+                d = np.empty(Vr, np.float32)
+                for i in range(Vs):
+                    p0, p1, p2 = source[i, 0], source[i, 1], source[i, 2]
+                    x0 = M[h, 0, 0] * p0 + M[h, 0, 1] * p1 + M[h, 0, 2] * p2 + M[h, 0, 3]
+                    x1 = M[h, 1, 0] * p0 + M[h, 1, 1] * p1 + M[h, 1, 2] * p2 + M[h, 1, 3]
+                    x2 = M[h, 2, 0] * p0 + M[h, 2, 1] * p1 + M[h, 2, 2] * p2 + M[h, 2, 3]
+                    for j in range(Vr):
+                        e0, e1, e2 = x0 - r0[j], x1 - r1[j], x2 - r2[j]
+                        d[j] = e0 * e0 + e1 * e1 + e2 * e2
+                    best, arg = np.inf, 0
+                    for j in range(Vr):
+                        if d[j] < best:
+                            best, arg = d[j], j
+                    nn_s[h, i] = arg
+            return nn_s
+
+        _KERNEL = nearest_both, nearest_one_way
     return _KERNEL
+
+
+def _launch(kernel, *arrays):
+    """Run a numba kernel on as many threads as torch may use (1 inside a Ray task of one CPU),
+    never more than numba has, one launch at a time."""
+    from numba import get_num_threads, set_num_threads
+
+    with _LAUNCH:
+        previous = get_num_threads()
+        set_num_threads(max(1, min(torch.get_num_threads(), previous)))
+        try:
+            return kernel(*arrays)
+        finally:
+            set_num_threads(previous)
+
+
+def _similarities(rotation: torch.Tensor, translation: torch.Tensor, scale: torch.Tensor) -> np.ndarray:
+    """(H, 3, 4) float32 [s R | t]."""
+    return torch.cat([scale[:, None, None] * rotation, translation[:, :, None]], 2).to(torch.float32).contiguous().numpy()
+
+
+def _columns(points: torch.Tensor) -> list[np.ndarray]:
+    """(V, 3) -> three contiguous float32 (V,) columns (the kernels' inner loop runs along them)."""
+    p = points.to(torch.float32).numpy()
+    return [np.ascontiguousarray(p[:, k]) for k in range(3)]
+
+
+def nearest_reference_points(rotation: torch.Tensor, translation: torch.Tensor, scale: torch.Tensor, source: torch.Tensor,
+                             reference: torch.Tensor) -> torch.Tensor:
+    """(H, Vs) int64: the nearest reference point of each ``s R source + t`` — the first output of
+    :func:`nearest_under_similarities` alone (what ICP needs; about half its work)."""
+    if rotation.device.type != "cpu" or len(rotation) == 0:
+        return nearest_under_similarities(rotation, translation, scale, source, reference)[0]
+    out = _launch(_compiled()[1], _similarities(rotation, translation, scale), source.to(torch.float32).contiguous().numpy(),
+                  *_columns(reference))
+    return torch.from_numpy(out)
 
 
 def nearest_under_similarities(
@@ -98,19 +155,8 @@ def nearest_under_similarities(
                                                                        (Vr, torch.float32), (Vs, torch.float32), (Vr, torch.float32)))
     if rotation.device.type != "cpu":
         return nearest_by_cdist(rotation, translation, scale, source, reference, match_source, match_reference)
-    M = torch.cat([scale[:, None, None] * rotation, translation[:, :, None]], 2).to(torch.float32).contiguous().numpy()
-    ref = reference.to(torch.float32).numpy()
-    from numba import get_num_threads, set_num_threads
-
-    with _LAUNCH:
-        # as many threads as torch may use (1 inside a Ray task of one CPU), never more than numba has
-        previous = get_num_threads()
-        set_num_threads(max(1, min(torch.get_num_threads(), previous)))
-        try:
-            out = _compiled()(M, source.to(torch.float32).contiguous().numpy(), *(np.ascontiguousarray(ref[:, k]) for k in range(3)),
-                              match_source.contiguous().numpy(), match_reference.contiguous().numpy())
-        finally:
-            set_num_threads(previous)
+    out = _launch(_compiled()[0], _similarities(rotation, translation, scale), source.to(torch.float32).contiguous().numpy(),
+                  *_columns(reference), match_source.contiguous().numpy(), match_reference.contiguous().numpy())
     return tuple(torch.from_numpy(a) for a in out)
 
 
