@@ -134,3 +134,22 @@ def test_a_ray_address_that_does_not_answer_is_one_line_and_writes_nothing(damag
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [err[-1]] and "ray address '127.0.0.1:1': no Ray cluster answers there" in err[-1], err
     assert stamps(out, "*") == before
+
+
+def test_two_rounds_of_anchors_on_ray_solve_the_second_round_as_tasks_and_equal_local(tmp_path, local_ray):
+    from uns_pose.synthetic.generate import SampleConfig, make_sample
+
+    data = tmp_path / "data"
+    make_sample(SampleConfig(out=data, categories=("car",), videos_per_category=4, frames_per_video=8, wild_per_category=1,
+                             failing_videos=False, image_sizes=((96, 128),)))
+    anchors = ["--pairs", "anchors", "--anchors", "2"]
+    assert cli_main(["align", "--category", "car", "--data", str(data), "--out", str(tmp_path / "local"), "--features", "offline",
+                     *anchors]) == 0
+    assert ray_align(data, tmp_path / "ray", *anchors) == 0
+    expected, got = transforms(tmp_path / "local"), transforms(tmp_path / "ray")
+    assert sorted(got) == sorted(expected) and len(got) == 4
+    for seq, T in expected.items():
+        np.testing.assert_array_equal(np.asarray(got[seq]), np.asarray(T), err_msg=seq)
+    # 2 anchors align 5 of the 6 pairs; with 2 anchors no anchor can be scored, so both other videos join and the 6th is solved
+    for out in ("local", "ray"):
+        assert len(list((tmp_path / out / "car" / "alignment" / "pairs").glob("*.json"))) == 6, out
