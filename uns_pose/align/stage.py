@@ -263,7 +263,8 @@ def _run_align(config: AlignStageConfig, device: torch.device, progress: RunProg
         names = list(meshes)
         pairs = aligned_pairs(names, anchors_with_reference(names, anchors, reference))
         solve_missing_pairs(config, pairs, variant_candidates(align_config, variants), cache, progress=progress)
-    def solve_on_executor(pairs, candidates):
+
+    def solve_on_executor(pairs, candidates):  # the second round of anchors: its pairs as tasks too
         solve_missing_pairs(config, pairs, candidates, cache, progress=progress)
 
     result = align_category(meshes, align_config, variants=variants, reference=reference, consensus=config.consensus, progress=progress,
