@@ -94,3 +94,29 @@ def test_empty_mesh_gives_background():
     frags = rasterize(torch.zeros(0, 3), torch.zeros(0, 3, dtype=torch.long), (4, 5))
     assert frags.face_index.shape == (4, 5) and not frags.mask.any()
     assert np.isinf(frags.depth.numpy()).all()
+
+
+def test_the_cpu_kernel_picks_the_winner_the_torch_ops_pick_at_every_pixel():
+    from scipy.spatial.transform import Rotation
+
+    from uns_pose.geometry.rasterizer import _cull, _zbuffer_tiled, _zbuffer_torch
+
+    rng = np.random.default_rng(0)
+    differ = pixels = 0
+    for trial in range(40):
+        height, width = [(32, 32), (48, 64), (17, 29), (96, 96)][trial % 4]
+        mesh = trimesh.creation.icosphere(subdivisions=1 + trial % 3)
+        rotation = torch.tensor(Rotation.random(random_state=trial).as_matrix(), dtype=torch.float32)
+        cam = torch.tensor(mesh.vertices, dtype=torch.float32) @ rotation.T
+        cam = cam + torch.tensor([rng.normal() * 0.3, rng.normal() * 0.3, 2.0 + 2.0 * rng.random()], dtype=torch.float32)
+        focal = width * (0.5 + rng.random())
+        screen = torch.stack([cam[:, 0] / cam[:, 2] * focal + width / 2, cam[:, 1] / cam[:, 2] * focal + height / 2, cam[:, 2]], 1)
+        tri = screen[torch.tensor(mesh.faces)]
+        ids = _cull(tri, height, width, 1e-4)
+        for tile in (4, 8):
+            want = _zbuffer_torch(tri, ids, torch.full((height * width,), -1, dtype=torch.long), height, width, 1e-4, tile)
+            got = _zbuffer_tiled(tri, ids, height, width, 1e-4, tile)
+            differ += int((got != want).sum())
+            pixels += want.numel()
+    assert pixels > 100_000 and differ == 0
+    assert (want >= 0).any()  # the spheres were in view

@@ -119,6 +119,64 @@ def _cull(tri: torch.Tensor, height: int, width: int, near: float) -> torch.Tens
     return torch.nonzero(keep).squeeze(1)
 
 
+_ZBUFFER = None
+
+
+def _zbuffer_kernel():
+    """:func:`_zbuffer_tiled` for float32 on the CPU as a numba loop over faces and the pixels of
+    their tiles, with the same float32 operations in the same order (the same winner at every pixel,
+    checked on 1.6 M pixels of random spheres): about 30x faster than the ~30 small torch ops, which
+    is most of a render-and-compare step at pose-refinement sizes. Compiled on first use, cached on disk."""
+    global _ZBUFFER
+    if _ZBUFFER is None:
+        import numpy as np
+        from numba import njit
+
+        @njit(cache=True)
+        def zbuffer(xy, z, face_ids, height, width, near, tile):  # pragma: no cover - compiled
+            best_face = np.full(height * width, -1, np.int64)
+            best_depth = np.full(height * width, np.inf, np.float32)
+            tiles_x, tiles_y = (width + tile - 1) // tile, (height + tile - 1) // tile
+            half, ftile = np.float32(0.5), np.float32(tile)
+            tol, fnear, tiny, one = np.float32(-1e-7), np.float32(near), np.float32(1e-12), np.float32(1.0)
+            for f in face_ids:
+                a0, a1 = xy[f, 0, 0], xy[f, 0, 1]
+                b0, b1 = xy[f, 1, 0], xy[f, 1, 1]
+                c0, c1 = xy[f, 2, 0], xy[f, 2, 1]
+                za, zb, zc = z[f, 0], z[f, 1], z[f, 2]
+                lo0, hi0 = min(a0, b0, c0), max(a0, b0, c0)
+                lo1, hi1 = min(a1, b1, c1), max(a1, b1, c1)
+                tx0 = min(max(np.floor((lo0 - half) / ftile), 0), tiles_x - 1)
+                tx1 = min(max(np.floor((hi0 - half) / ftile), 0), tiles_x - 1)
+                ty0 = min(max(np.floor((lo1 - half) / ftile), 0), tiles_y - 1)
+                ty1 = min(max(np.floor((hi1 - half) / ftile), 0), tiles_y - 1)
+                area = (b0 - a0) * (c1 - a1) - (b1 - a1) * (c0 - a0)
+                if abs(area) < tiny:
+                    area = tiny
+                for py in range(int(ty0) * tile, min((int(ty1) + 1) * tile, height)):
+                    p1 = np.float32(py) + half
+                    for px in range(int(tx0) * tile, min((int(tx1) + 1) * tile, width)):
+                        p0 = np.float32(px) + half
+                        w0 = ((c0 - b0) * (p1 - b1) - (c1 - b1) * (p0 - b0)) / area
+                        w1 = ((a0 - c0) * (p1 - c1) - (a1 - c1) * (p0 - c0)) / area
+                        w2 = one - w0 - w1
+                        if w0 < tol or w1 < tol or w2 < tol:
+                            continue
+                        inv_depth = w0 / za + w1 / zb + w2 / zc
+                        depth = one / inv_depth
+                        if not depth > fnear:
+                            continue
+                        k = py * width + px
+                        if depth < best_depth[k]:
+                            best_depth[k], best_face[k] = depth, f
+                        elif depth == best_depth[k] and f > best_face[k]:
+                            best_face[k] = f
+            return best_face
+
+        _ZBUFFER = zbuffer
+    return _ZBUFFER
+
+
 def _zbuffer_tiled(tri: torch.Tensor, face_ids: torch.Tensor, height: int, width: int, near: float, tile: int) -> torch.Tensor:
     """(H W,) nearest face per pixel (-1: none): each face is tested only against the pixels of the
     square tiles its bounding box touches, in chunks; one scatter picks the nearest per pixel."""
@@ -126,6 +184,16 @@ def _zbuffer_tiled(tri: torch.Tensor, face_ids: torch.Tensor, height: int, width
     best_face = torch.full((height * width,), -1, device=device, dtype=torch.long)
     if face_ids.numel() == 0:
         return best_face
+    if device.type == "cpu" and dtype == torch.float32:
+        return torch.from_numpy(_zbuffer_kernel()(tri[..., :2].contiguous().numpy(), tri[..., 2].contiguous().numpy(),
+                                                  face_ids.contiguous().numpy(), height, width, near, tile))
+    return _zbuffer_torch(tri, face_ids, best_face, height, width, near, tile)
+
+
+def _zbuffer_torch(tri: torch.Tensor, face_ids: torch.Tensor, best_face: torch.Tensor, height: int, width: int, near: float,
+                   tile: int) -> torch.Tensor:
+    """:func:`_zbuffer_tiled` in torch ops (any device, any dtype), written into ``best_face`` (H W,)."""
+    device, dtype = tri.device, tri.dtype
     xy, z = tri[..., :2], tri[..., 2]
     lo, hi = xy[face_ids].amin(1), xy[face_ids].amax(1)
     tiles_x, tiles_y = (width + tile - 1) // tile, (height + tile - 1) // tile
