@@ -43,6 +43,11 @@ def differing(a: np.ndarray, b: np.ndarray) -> float:
     return float((np.abs(a.astype(int) - b.astype(int)).sum(-1) > 60).mean())
 
 
+def settled(shots: list[np.ndarray], frames: int = 3) -> bool:
+    """Whether the last ``frames`` screenshots are the same scene (the page has finished redrawing)."""
+    return len(shots) >= frames and all(differing(shots[-1], s) < 0.001 for s in shots[-frames:-1])
+
+
 def drawn(shot: np.ndarray, fraction: float = 0.01) -> bool:
     """Whether more than ``fraction`` of an (H, W, 3) scene screenshot is not background (its median colour)."""
     return differing(shot, np.median(shot.reshape(-1, 3), 0)) > fraction
@@ -56,9 +61,9 @@ def test_page_shows_meshes_and_reacts_to_alpha_and_video(served, browser):
     assert wait_for(lambda: shots.append(scene_pixels(page)) or drawn(shots[-1]))
     shown = shots[-1]
     show_view(page, "Pose")  # the scene follows the view: the alignment's meshes and cameras go, its controls too
-    assert wait_for(lambda: shots.append(scene_pixels(page)) or differing(shown, shots[-1]) > 0.005)
-    away = differing(shown, shots[-1])
     assert wait_for(lambda: page.get_by_text("Upload an image").is_visible() and not page.get_by_text("Use as reference").is_visible())
+    assert wait_for(lambda: shots.append(scene_pixels(page)) or (differing(shown, shots[-1]) > 0.005 and settled(shots)))
+    away = differing(shown, shots[-1])  # measured once the pose scene stopped changing, not mid-way through the switch
     show_view(page, "Alignment")  # and back: much closer to the alignment scene than the pose view was (same camera)
     assert wait_for(lambda: page.get_by_text("Use as reference").is_visible() and differing(shown, scene_pixels(page)) < away / 2)
 
