@@ -111,8 +111,8 @@ def bench_category(category, args):
     videos = kept_videos(config, report)
     files, failed, backbone = load_neural_meshes(config, videos, report.kept, progress=False)
     meshes = list(files.values())
-    ups = up_axes(videos, [m.sequence for m in meshes])
     names = [m.sequence for m in meshes]
+    ups = up_axes(videos, names)
     labels = read_zsp_labels(args.data / "labels")[category]
     print(f"\n## {category}: {len(meshes)} videos, features {backbone}\n")
     print("| method | Acc30 | Acc15 | Acc10 | median (deg) | Acc30 all refs | reference | ms / pair |")
@@ -142,7 +142,7 @@ def bench_category(category, args):
         acc = AccuracyReport.from_errors(alignment_errors(result.reference_from_source, result.reference, labels).values())
         print(f"| {label} | {acc.acc30:.1f} | {acc.acc15:.1f} | {acc.acc10:.1f} | {acc.median:.1f} | | {result.reference} | |")
     for anchors, rounds in ((4, 2), (8, 2), (4, 1), (8, 1)):
-        picked = anchors_by_coverage(report, [m.sequence for m in meshes], anchors)
+        picked = anchors_by_coverage(report, names, anchors)
         result = align_category(meshes, align_config, variants=candidates, solvers=solvers, progress=False, up=ups, anchors=picked,
                                 anchor_rounds=rounds)
         chosen = result.reference_from_source

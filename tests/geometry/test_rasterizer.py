@@ -114,7 +114,7 @@ def test_the_cpu_kernel_picks_the_winner_the_torch_ops_pick_at_every_pixel():
         tri = screen[torch.tensor(mesh.faces)]
         ids = _cull(tri, height, width, 1e-4)
         for tile in (4, 8):
-            want = _zbuffer_torch(tri, ids, torch.full((height * width,), -1, dtype=torch.long), height, width, 1e-4, tile)
+            want = _zbuffer_torch(tri, ids, height, width, 1e-4, tile)
             got = _zbuffer_tiled(tri, ids, height, width, 1e-4, tile)
             differ += int((got != want).sum())
             pixels += want.numel()

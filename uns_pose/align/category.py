@@ -434,7 +434,8 @@ def align_category(
     _, alpha, tau, ref, scores, pairwise, losses = best
     if anchors is not None and anchor_rounds > 1:
         joining = second_round_anchors(pairwise, names, anchors)
-        more = [p for p in aligned_pairs(names, anchors + joining) if p not in set(pairs)]
+        first = set(pairs)
+        more = [p for p in aligned_pairs(names, anchors + joining) if p not in first]
         if more:
             if before_solving is not None:
                 before_solving(more, [(alpha, tau)])

@@ -218,8 +218,9 @@ def _run_align(config: AlignStageConfig, device: torch.device, progress: RunProg
     failed = {s: "marked failed by the user" for s in overrides["failed"] if s in report.kept}
     videos = kept_videos(config, report)
     meshes, mesh_failed, backbone = load_neural_meshes(config, videos, sequences, progress=progress)
+    names = list(meshes)
     failed.update(mesh_failed)
-    aligned_videos = {s: videos[s] for s in meshes}
+    aligned_videos = {s: videos[s] for s in names}
     rejected = {v.sequence: v.reason for v in report.videos if not v.kept}
     skipped = {v.sequence: v.skipped_frames for v in report.videos if v.skipped_frames}
     if len(meshes) < 2:
@@ -234,7 +235,7 @@ def _run_align(config: AlignStageConfig, device: torch.device, progress: RunProg
         raise UnsPoseError(f"pairs {config.pairs!r}: expected auto, all or anchors")
     anchors = None
     if config.pairs == "anchors" or (config.pairs == "auto" and len(meshes) > config.all_pairs_up_to):
-        anchors = anchors_by_coverage(report, list(meshes), config.anchors)
+        anchors = anchors_by_coverage(report, names, config.anchors)
     if config.anchor_rounds not in (1, 2):
         raise UnsPoseError(f"anchor_rounds {config.anchor_rounds}: expected 1 or 2")
     key = config_key(
@@ -248,7 +249,7 @@ def _run_align(config: AlignStageConfig, device: torch.device, progress: RunProg
         reference,
         sorted(failed),
         backbone,
-        [file_stamp(layout.neural_mesh(s)) for s in meshes],
+        [file_stamp(layout.neural_mesh(s)) for s in names],
     )
     summary_path = layout.alignment_summary
     cached = None if config.force else read_cache(summary_path, _read_summary)
@@ -260,7 +261,6 @@ def _run_align(config: AlignStageConfig, device: torch.device, progress: RunProg
     if config.execution.executor != "local":
         # Ray solves the pairs into the cache first; a local run solves them inside align_category,
         # whose solvers keep their pair terms for the repair's category loss instead of rebuilding them.
-        names = list(meshes)
         pairs = aligned_pairs(names, anchors_with_reference(names, anchors, reference))
         solve_missing_pairs(config, pairs, variant_candidates(align_config, variants), cache, progress=progress)
 
@@ -268,7 +268,7 @@ def _run_align(config: AlignStageConfig, device: torch.device, progress: RunProg
         solve_missing_pairs(config, pairs, candidates, cache, progress=progress)
 
     result = align_category(meshes, align_config, variants=variants, reference=reference, consensus=config.consensus, progress=progress,
-                            cache=cache, anchors=anchors, up=up_axes(videos, list(meshes)), symmetry=config.symmetry,
+                            cache=cache, anchors=anchors, up=up_axes(videos, names), symmetry=config.symmetry,
                             repair=config.repair, device=device, anchor_rounds=config.anchor_rounds,
                             before_solving=None if config.execution.executor == "local" else solve_on_executor)
     for seq in meshes:
@@ -298,7 +298,7 @@ def _run_align(config: AlignStageConfig, device: torch.device, progress: RunProg
             layout.alignment_record(seq),
             {"trans": None, "seq": seq, "reference_seq": result.reference, "failure_score": None, "status": "failed", "reason": reason},
         )
-    remove_stale_records(layout, set(meshes) | set(failed))
+    remove_stale_records(layout, set(names) | set(failed))
     atomic_write_json(summary_path, summary_payload(result, key, backbone, failed))
     return AlignStageResult(config.category, layout.root, result, failed, backbone, False, meshes, key, aligned_videos, rejected, skipped)
 

@@ -21,11 +21,38 @@ _LAUNCH = threading.Lock()
 _KERNEL = None
 
 
+def _moved_point(M, h, source, i):  # pragma: no cover - compiled
+    """s R x + t of source point i under similarity h (M: (H, 3, 4)); compiled by :func:`_compiled`."""
+    p0, p1, p2 = source[i, 0], source[i, 1], source[i, 2]
+    return (M[h, 0, 0] * p0 + M[h, 0, 1] * p1 + M[h, 0, 2] * p2 + M[h, 0, 3],
+            M[h, 1, 0] * p0 + M[h, 1, 1] * p1 + M[h, 1, 2] * p2 + M[h, 1, 3],
+            M[h, 2, 0] * p0 + M[h, 2, 1] * p1 + M[h, 2, 2] * p2 + M[h, 2, 3])
+
+
+def _nearest_of(x0, x1, x2, r0, r1, r2, d):  # pragma: no cover - compiled
+    """(index, squared distance) of the reference point nearest to x (the lowest index among ties);
+    d (Vr,) receives every squared distance, for the caller's other direction. Compiled by :func:`_compiled`."""
+    for j in range(r0.shape[0]):  # vectorised: no branch
+        e0, e1, e2 = x0 - r0[j], x1 - r1[j], x2 - r2[j]
+        d[j] = e0 * e0 + e1 * e1 + e2 * e2
+    best, arg = np.inf, 0
+    for j in range(r0.shape[0]):
+        if d[j] < best:
+            best, arg = d[j], j
+    return arg, best
+
+
 def _compiled():
     """The numba kernels (both ways with matches; one way), compiled on first use (about 2 s, then cached on disk beside this file)."""
     global _KERNEL
     if _KERNEL is None:
         from numba import njit, prange
+
+        # The shared steps are module globals, not closures: numba caches a kernel that calls
+        # global functions, but recompiles one that calls closure variables (4 s in every process).
+        global moved_point, nearest_of
+        moved_point = njit(inline="always", fastmath=True, cache=True)(_moved_point)
+        nearest_of = njit(inline="always", fastmath=True, cache=True)(_nearest_of)
 
         @njit(parallel=True, fastmath=True, cache=True)
         def nearest_both(M, source, r0, r1, r2, match_source, match_reference):  # pragma: no cover - compiled
@@ -42,20 +69,11 @@ def _compiled():
                 d = np.empty(Vr, np.float32)
                 moved = np.empty((Vs, 3), np.float32)
                 for i in range(Vs):
-                    p0, p1, p2 = source[i, 0], source[i, 1], source[i, 2]
-                    x0 = M[h, 0, 0] * p0 + M[h, 0, 1] * p1 + M[h, 0, 2] * p2 + M[h, 0, 3]
-                    x1 = M[h, 1, 0] * p0 + M[h, 1, 1] * p1 + M[h, 1, 2] * p2 + M[h, 1, 3]
-                    x2 = M[h, 2, 0] * p0 + M[h, 2, 1] * p1 + M[h, 2, 2] * p2 + M[h, 2, 3]
+                    x0, x1, x2 = moved_point(M, h, source, i)
                     moved[i, 0], moved[i, 1], moved[i, 2] = x0, x1, x2
                     k = match_source[i]
                     m_s[h, i] = np.sqrt((x0 - r0[k]) ** 2 + (x1 - r1[k]) ** 2 + (x2 - r2[k]) ** 2)
-                    for j in range(Vr):  # vectorised: no branch
-                        e0, e1, e2 = x0 - r0[j], x1 - r1[j], x2 - r2[j]
-                        d[j] = e0 * e0 + e1 * e1 + e2 * e2
-                    best, arg = np.inf, 0
-                    for j in range(Vr):
-                        if d[j] < best:
-                            best, arg = d[j], j
+                    arg, best = nearest_of(x0, x1, x2, r0, r1, r2, d)
                     nn_s[h, i], d_s[h, i] = arg, np.sqrt(best)
                     for j in range(Vr):
                         if d[j] < best_r[j]:
@@ -73,18 +91,8 @@ def _compiled():
             for h in prange(H):
                 d = np.empty(Vr, np.float32)
                 for i in range(Vs):
-                    p0, p1, p2 = source[i, 0], source[i, 1], source[i, 2]
-                    x0 = M[h, 0, 0] * p0 + M[h, 0, 1] * p1 + M[h, 0, 2] * p2 + M[h, 0, 3]
-                    x1 = M[h, 1, 0] * p0 + M[h, 1, 1] * p1 + M[h, 1, 2] * p2 + M[h, 1, 3]
-                    x2 = M[h, 2, 0] * p0 + M[h, 2, 1] * p1 + M[h, 2, 2] * p2 + M[h, 2, 3]
-                    for j in range(Vr):
-                        e0, e1, e2 = x0 - r0[j], x1 - r1[j], x2 - r2[j]
-                        d[j] = e0 * e0 + e1 * e1 + e2 * e2
-                    best, arg = np.inf, 0
-                    for j in range(Vr):
-                        if d[j] < best:
-                            best, arg = d[j], j
-                    nn_s[h, i] = arg
+                    x0, x1, x2 = moved_point(M, h, source, i)
+                    nn_s[h, i] = nearest_of(x0, x1, x2, r0, r1, r2, d)[0]
             return nn_s
 
         _KERNEL = nearest_both, nearest_one_way

@@ -180,20 +180,18 @@ def _zbuffer_kernel():
 def _zbuffer_tiled(tri: torch.Tensor, face_ids: torch.Tensor, height: int, width: int, near: float, tile: int) -> torch.Tensor:
     """(H W,) nearest face per pixel (-1: none): each face is tested only against the pixels of the
     square tiles its bounding box touches, in chunks; one scatter picks the nearest per pixel."""
+    if tri.device.type == "cpu" and tri.dtype == torch.float32:
+        return torch.from_numpy(_zbuffer_kernel()(tri[..., :2].contiguous().numpy(), tri[..., 2].contiguous().numpy(),
+                                                  face_ids.contiguous().numpy(), height, width, near, tile))
+    return _zbuffer_torch(tri, face_ids, height, width, near, tile)
+
+
+def _zbuffer_torch(tri: torch.Tensor, face_ids: torch.Tensor, height: int, width: int, near: float, tile: int) -> torch.Tensor:
+    """:func:`_zbuffer_tiled` in torch ops (any device, any dtype)."""
     device, dtype = tri.device, tri.dtype
     best_face = torch.full((height * width,), -1, device=device, dtype=torch.long)
     if face_ids.numel() == 0:
         return best_face
-    if device.type == "cpu" and dtype == torch.float32:
-        return torch.from_numpy(_zbuffer_kernel()(tri[..., :2].contiguous().numpy(), tri[..., 2].contiguous().numpy(),
-                                                  face_ids.contiguous().numpy(), height, width, near, tile))
-    return _zbuffer_torch(tri, face_ids, best_face, height, width, near, tile)
-
-
-def _zbuffer_torch(tri: torch.Tensor, face_ids: torch.Tensor, best_face: torch.Tensor, height: int, width: int, near: float,
-                   tile: int) -> torch.Tensor:
-    """:func:`_zbuffer_tiled` in torch ops (any device, any dtype), written into ``best_face`` (H W,)."""
-    device, dtype = tri.device, tri.dtype
     xy, z = tri[..., :2], tri[..., 2]
     lo, hi = xy[face_ids].amin(1), xy[face_ids].amax(1)
     tiles_x, tiles_y = (width + tile - 1) // tile, (height + tile - 1) // tile
