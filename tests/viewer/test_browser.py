@@ -57,8 +57,9 @@ def test_page_shows_meshes_and_reacts_to_alpha_and_video(served, browser):
     _, app, state, _, url = served
     page = open_page(browser, url)
     shots = []
-    # The GLBs have arrived and rendered: >1 % of the view is not background.
-    assert wait_for(lambda: shots.append(scene_pixels(page)) or drawn(shots[-1]))
+    # The GLBs have arrived and rendered: >1 % of the view is not background, and the view has stopped
+    # changing (the first drawn frame may hold only the meshes that came first).
+    assert wait_for(lambda: shots.append(scene_pixels(page)) or (drawn(shots[-1]) and settled(shots)))
     shown = shots[-1]
     show_view(page, "Pose")  # the scene follows the view: the alignment's meshes and cameras go, its controls too
     assert wait_for(lambda: page.get_by_text("Upload an image").is_visible() and not page.get_by_text("Use as reference").is_visible())
