@@ -76,10 +76,11 @@ def test_object_free_removes_the_object():
 def test_dense_network_shapes_unit_features_and_gradients():
     net = DenseFeatureNet()
     x = torch.rand(2, 3, 64, 96)
-    out = net(x)
-    assert out.shape == (2, 128, 16, 24) and output_grid(64) == 16
+    out, logits = net.features_and_viewpoint(x)
+    assert out.shape == (2, 128, 16, 24) and output_grid(64) == 16 and logits.shape == (2, 12)
     torch.testing.assert_close(out.norm(dim=1), torch.ones(2, 16, 24))
-    out[:, 0].sum().backward()
+    torch.testing.assert_close(net(x), out)
+    (out[:, 0].sum() + logits.sum()).backward()
     assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in net.parameters())
     with pytest.raises(ValueError, match="multiples of 16"):
         net(torch.rand(1, 3, 60, 60))

@@ -22,6 +22,14 @@ class LearnedNetworkConfig:
     weight_decay: float = 1e-4
     image_size: int = 128
     """Side of the square training and inference crops (a multiple of 16); features at a quarter of it."""
+    dense_targets: bool = False
+    """Every object cell of the output grid a target (the vertex of its visible face nearest the cell
+    centre), not only the cells where vertices project."""
+    viewpoint_weight: float = 1.0
+    """Weight of the viewpoint head's loss (cross-entropy of the camera's azimuth about up against
+    a von Mises spread over the bins); 0 turns the head's training off."""
+    viewpoint_spread_deg: float = 20.0
+    """Angular spread (1 / sqrt(kappa)) of the soft azimuth target."""
     holdout: bool = True
     """Hold the most consistent non-reference video out of training and report the pose error on its
     frames against its alignment cameras (label-free model selection; needs >= 3 aligned videos)."""
@@ -80,5 +88,8 @@ class PoseInferenceConfig:
     """Crop side = this x the detected object's bounding box."""
     temperature: float = 0.07
     """vMF temperature of the foreground likelihood (as in training)."""
+    viewpoint_weight: float = 0.02
+    """Weight of the learned network's azimuth log-probability added to the render-and-compare score
+    when ranking grid poses and refined candidates (0: the score alone)."""
     min_foreground: float = 0.002
     """Below this foreground share of the image the object counts as absent (score -1)."""

@@ -26,7 +26,7 @@ from uns_pose.geometry.rasterizer import interpolate, rasterize
 from uns_pose.geometry.transforms import grid_intrinsics, look_at, rotation_angle_deg, to_screen
 from uns_pose.pose.config import PoseInferenceConfig
 from uns_pose.pose.model import NeuralMeshPoseModel
-from uns_pose.pose.template import Template
+from uns_pose.pose.template import Template, horizontal_axes
 
 
 @dataclass(frozen=True)
@@ -51,9 +51,7 @@ class PosePrediction:
 def grid_rotations(up: np.ndarray, config: PoseInferenceConfig) -> torch.Tensor:
     """(N, 3, 3) camera_from_canonical rotations of the pose grid (camera looking at the origin)."""
     up = up / np.linalg.norm(up)
-    x = np.cross(up, [1.0, 0, 0]) if abs(up[0]) < 0.9 else np.cross(up, [0, 1.0, 0])
-    x /= np.linalg.norm(x)
-    y = np.cross(up, x)
+    x, y = horizontal_axes(up)
     out = []
     for e in np.deg2rad(config.elevations):
         for a in np.linspace(0, 2 * np.pi, config.azimuths, endpoint=False):
@@ -142,14 +140,41 @@ class PoseEstimator:
             ]
         self.rendered = torch.stack([r[0] for r in renders])
         self.coverage = torch.stack([r[1] for r in renders])
+        self.axes = horizontal_axes(template.up)
+        nominal = torch.tensor([0, 0, self.depth_nominal], device=self.device)
+        self.grid_azimuths = torch.stack([self.azimuth(R, nominal) for R in self.rotations])  # (N,) radians
+
+    def azimuth(self, R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """() radians: where a camera at (R (3, 3), t (3,)), centred template -> camera, stands about up."""
+        centre = -(R.T @ t)
+        x, y = (torch.tensor(a, dtype=centre.dtype, device=centre.device) for a in self.axes)
+        return torch.atan2(centre @ y, centre @ x)
+
+    def viewpoint_prior(self, log_probs: torch.Tensor | None, azimuths: torch.Tensor) -> torch.Tensor:
+        """``viewpoint_weight`` x the viewpoint head's log-probability (circularly interpolated between
+        its bins) at ``azimuths`` (N,) radians -> (N,); zeros without a head or with weight 0."""
+        if log_probs is None or self.config.viewpoint_weight == 0:
+            return azimuths.new_zeros(azimuths.shape)
+        bins = len(log_probs)
+        position = torch.remainder(azimuths, 2 * np.pi) / (2 * np.pi) * bins
+        low = position.floor().long() % bins
+        frac = position - position.floor()
+        return self.config.viewpoint_weight * ((1 - frac) * log_probs[low] + frac * log_probs[(low + 1) % bins])
 
     def features(self, crops: np.ndarray, crop_masks: np.ndarray | None = None) -> torch.Tensor:
         """(B, C, G, G) unit features of (B, S, S, 3) uint8 crops (one forward pass for all)."""
+        return self.features_and_viewpoint(crops, crop_masks)[0]
+
+    def features_and_viewpoint(self, crops: np.ndarray, crop_masks: np.ndarray | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """:meth:`features` and the (B, bins) azimuth log-probabilities of the learned network's
+        viewpoint head (None for the frozen backbone + head)."""
         with torch.no_grad():
             pixels = self.use_stem or self.model.learned
             images = torch.from_numpy(crops).to(self.device).permute(0, 3, 1, 2).float() / 255.0 if pixels else None
-            backbone = None if self.model.learned else self.extractor(crops, crop_masks).to(self.device)
-            return self.model(backbone, images)
+            if self.model.learned:
+                features, logits = self.model.features_and_viewpoint(images)
+                return features, F.log_softmax(logits, 1)
+            return self.model(self.extractor(crops, crop_masks).to(self.device), images), None
 
     def foreground(self, F_map: torch.Tensor) -> torch.Tensor:
         """(G, G) log-odds of object vs clutter under the model's vMF mixture (the quantity the
@@ -196,23 +221,27 @@ class PoseEstimator:
         t0 = time.perf_counter()
         crops = [crop_around_mask(images[i], box_mask(boxes[i], *images[i].shape[:2]), Ks[i], self.size, self.config.crop_margin)
                  for i in found]
-        F_maps = self.features(np.stack([c[0] for c in crops]))
+        F_maps, log_probs = self.features_and_viewpoint(np.stack([c[0] for c in crops]))
         timings = {"detect": detect, "features": (time.perf_counter() - t0) / len(found)}
         for j, i in enumerate(found):
-            results[i] = self._solve(F_maps[j], crops[j][2], Ks[i], boxes[i], translations[i], dict(timings))
+            results[i] = self._solve(F_maps[j], None if log_probs is None else log_probs[j], crops[j][2], Ks[i], boxes[i],
+                                     translations[i], dict(timings))
         return results
 
-    def _solve(self, F_map: torch.Tensor, K_crop: np.ndarray, K: np.ndarray, box: tuple, translation: np.ndarray | None,
-               timings: dict) -> PosePrediction:
-        """Template matching and refinement on one crop's features (C, G, G); K_crop (3, 3) at S px."""
+    def _solve(self, F_map: torch.Tensor, log_probs: torch.Tensor | None, K_crop: np.ndarray, K: np.ndarray, box: tuple,
+               translation: np.ndarray | None, timings: dict) -> PosePrediction:
+        """Template matching and refinement on one crop's features (C, G, G) and azimuth
+        log-probabilities (bins,) (or None); K_crop (3, 3) at S px. Candidates are ranked by the
+        render-and-compare score plus the viewpoint prior; the reported score is the former alone."""
         t0 = time.perf_counter()
         with torch.no_grad():
             scores = pose_scores(F_map, self.rendered, self.coverage, self.background_f)
-        candidates = distinct_best(scores, self.grid_angles, self.config.refine_candidates)
+            ranked = scores + self.viewpoint_prior(log_probs, self.grid_azimuths)
+        candidates = distinct_best(ranked, self.grid_angles, self.config.refine_candidates)
         timings["template_matching"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         K_grid = torch.tensor(grid_intrinsics(K_crop, self.size, self.grid), dtype=torch.float32, device=self.device)
-        score, R, t = self._refine_candidates(F_map, candidates, K_grid, translation)
+        score, R, t = self._refine_candidates(F_map, candidates, K_grid, translation, log_probs)
         timings["refine"] = time.perf_counter() - t0
         R, t = R.double().cpu().numpy(), t.double().cpu().numpy()
         camera_from_object = np.eye(4)
@@ -243,7 +272,8 @@ class PoseEstimator:
         return boxes
 
     def _refine_candidates(
-        self, F_map: torch.Tensor, candidates: list[int], K_grid: torch.Tensor, translation: np.ndarray | None
+        self, F_map: torch.Tensor, candidates: list[int], K_grid: torch.Tensor, translation: np.ndarray | None,
+        log_probs: torch.Tensor | None = None,
     ) -> tuple[float, torch.Tensor, torch.Tensor]:
         """Coarse to fine: a few Adam steps from each candidate grid pose, the rest from the best of
         them. The start position is the crop centre at the nominal depth (rescaled to this crop's
@@ -261,7 +291,7 @@ class PoseEstimator:
             if short
             else [(0.0, self.rotations[candidates[0]], center)]
         )
-        _, R, t = max(results, key=lambda r: r[0])
+        _, R, t = max(results, key=lambda r: r[0] + float(self.viewpoint_prior(log_probs, self.azimuth(r[1], r[2])[None])[0]))
         return self._refine(F_map, bg, R, t, K_grid, free, self.config.refine_steps - short)
 
     def _detect(self, images: list, Ks: list, regions: list, margin: float) -> list[tuple | None]:

@@ -120,6 +120,13 @@ class NeuralMeshPoseModel(nn.Module):
         in [0, 1]], or from the images alone when the network is ``learned``."""
         return self.head(images) if self.learned else self.head(features, images)
 
+    def features_and_viewpoint(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, C, G, G) unit features of images (B, 3, S, S) in [0, 1] and (B, bins) azimuth logits
+        (learned network only: the frozen head has no viewpoint output)."""
+        if not self.learned:
+            raise ValueError("features_and_viewpoint: only the learned network has a viewpoint head")
+        return self.head.features_and_viewpoint(images)
+
     def output_grid(self, image_size: int) -> int:
         """G for a square input of ``image_size`` px: S / 4 (learned) or 2 S / 14 (backbone + head)."""
         return output_grid(image_size) if self.learned else 2 * image_size // 14

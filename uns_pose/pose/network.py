@@ -15,6 +15,9 @@ from torch import nn
 STRIDE = 4
 """Input pixels per output cell."""
 
+VIEWPOINT_BINS = 12
+"""Azimuth bins of the viewpoint head (30 degrees each)."""
+
 _MEAN = (0.485, 0.456, 0.406)
 _STD = (0.229, 0.224, 0.225)
 
@@ -66,9 +69,11 @@ class DenseFeatureNet(nn.Module):
     The context block was measured on the sample (30 epochs, seed 0, image only): Acc30 car 55 vs
     50 without it, chair 20 vs 15, score AUROC on car 0.80 vs 0.67, at the same training time."""
 
-    def __init__(self, out_dim: int = 128, widths: tuple[int, int, int] = (48, 96, 192), stem: int = 32, context: bool = True):
+    def __init__(self, out_dim: int = 128, widths: tuple[int, int, int] = (48, 96, 192), stem: int = 32, context: bool = True,
+                 viewpoint_bins: int = VIEWPOINT_BINS):
         super().__init__()
         self.context = GlobalContext(widths[2]) if context else nn.Identity()
+        self.viewpoint = nn.Linear(widths[2], viewpoint_bins)
         self.stem = nn.Sequential(nn.Conv2d(3, stem, 3, stride=2, padding=1, bias=False), nn.BatchNorm2d(stem), nn.ReLU())
         self.stage1 = nn.Sequential(BasicBlock(stem, widths[0], 2), BasicBlock(widths[0], widths[0]))
         self.stage2 = nn.Sequential(BasicBlock(widths[0], widths[1], 2), BasicBlock(widths[1], widths[1]))
@@ -82,6 +87,11 @@ class DenseFeatureNet(nn.Module):
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """images (B, 3, S, S) in [0, 1], S a multiple of 16 -> (B, out_dim, S/4, S/4) unit features."""
+        return self.features_and_viewpoint(images)[0]
+
+    def features_and_viewpoint(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """images (B, 3, S, S) -> ((B, out_dim, S/4, S/4) unit features, (B, bins) azimuth logits:
+        where the camera stands about the object's up, bin i centred at 2 pi i / bins)."""
         if images.ndim != 4 or images.shape[1] != 3 or images.shape[-1] % 16 or images.shape[-2] % 16:
             raise ValueError(f"images: expected (B, 3, H, W) with H, W multiples of 16, got {tuple(images.shape)}")
         c1 = self.stage1(self.stem((images - self.mean) / self.std))
@@ -90,7 +100,7 @@ class DenseFeatureNet(nn.Module):
         x = self.lateral[2](c3)
         x = F.interpolate(x, size=c2.shape[-2:], mode="bilinear", align_corners=False) + self.lateral[1](c2)
         x = F.interpolate(x, size=c1.shape[-2:], mode="bilinear", align_corners=False) + self.lateral[0](c1)
-        return F.normalize(self.smooth(x), dim=1)
+        return F.normalize(self.smooth(x), dim=1), self.viewpoint(c3.mean((2, 3)))
 
 
 def output_grid(image_size: int) -> int:

@@ -17,6 +17,14 @@ from uns_pose.io import read_mesh
 from uns_pose.layout import CategoryLayout
 
 
+def horizontal_axes(up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit axes (3,), (3,) spanning the plane normal to ``up`` (3,): azimuth 0 and 90 degrees."""
+    up = up / np.linalg.norm(up)
+    x = np.cross(up, [1.0, 0, 0]) if abs(up[0]) < 0.9 else np.cross(up, [0, 1.0, 0])
+    x /= np.linalg.norm(x)
+    return x, np.cross(up, x)
+
+
 @dataclass(frozen=True)
 class Template:
     """Attributes: vertices (V, 3) and faces (F, 3) in the canonical frame; up (3,) unit;
@@ -28,6 +36,14 @@ class Template:
     center: np.ndarray
     diameter: float
     reference: str
+
+    def camera_azimuths(self, camera_from_canonical: np.ndarray) -> np.ndarray:
+        """(N,) radians in [-pi, pi): where each camera (N, 4, 4) similarity canonical -> camera
+        stands around the template's centre, about ``up``, from :func:`horizontal_axes`' first axis."""
+        A, t = camera_from_canonical[:, :3, :3], camera_from_canonical[:, :3, 3]
+        centres = -np.linalg.solve(A, t[..., None])[..., 0] - self.center
+        x, y = horizontal_axes(self.up)
+        return np.arctan2(centres @ y, centres @ x)
 
     def neighbour_mask(self, radius: float) -> np.ndarray:
         """(V, V) True where two different vertices are closer than ``radius`` x diameter."""

@@ -13,7 +13,8 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from uns_pose.features.neural_mesh import sample_grid, visible_vertices
-from uns_pose.geometry.transforms import grid_intrinsics
+from uns_pose.geometry.rasterizer import rasterize
+from uns_pose.geometry.transforms import grid_intrinsics, to_screen
 from uns_pose.pose.config import PoseTrainConfig
 from uns_pose.pose.data import TrainingFrames, warp, zoom_matrix
 from uns_pose.pose.model import NeuralMeshPoseModel, vmf_loss
@@ -192,8 +193,22 @@ def _epoch_batches(rng: np.random.Generator, n: int, batch_size: int, epoch: int
     return tqdm(batches, desc=f"epoch {epoch + 1}/{epochs}", unit="batch", disable=not progress, leave=False)
 
 
+def azimuth_targets(azimuths: torch.Tensor, bins: int, spread_deg: float) -> torch.Tensor:
+    """(B, bins) soft targets: a von Mises over the bin centres 2 pi i / bins around ``azimuths``
+    (B,) radians, with kappa = 1 / spread^2."""
+    centres = torch.arange(bins, dtype=azimuths.dtype, device=azimuths.device) * (2 * math.pi / bins)
+    kappa = 1.0 / math.radians(spread_deg) ** 2
+    return torch.softmax(kappa * torch.cos(azimuths[:, None] - centres), 1)
+
+
+def viewpoint_loss(logits: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+    """Cross-entropy of (B, bins) logits against (B, bins) soft targets."""
+    return -(targets * F.log_softmax(logits, 1)).sum(1).mean()
+
+
 def _contrastive_step(model: NeuralMeshPoseModel, optimizer, terms, neighbours: torch.Tensor, queue: torch.Tensor,
-                      config: PoseTrainConfig, logger: TrainLogger, step: int, bar) -> tuple[torch.Tensor, bool]:
+                      config: PoseTrainConfig, logger: TrainLogger, step: int, bar,
+                      extra: torch.Tensor | None = None) -> tuple[torch.Tensor, bool]:
     """One optimiser step on the vMF loss over a batch's :func:`pixel_targets`, the memories' momentum
     update and the clutter queue. Returns the queue (newest first) and whether a step was taken (no
     step when no vertex is visible in the batch)."""
@@ -202,6 +217,9 @@ def _contrastive_step(model: NeuralMeshPoseModel, optimizer, terms, neighbours: 
         return queue, False
     vertex_f, background_f = model.normalized_memory()
     loss = vmf_loss(pix, targets, vertex_f, background_f, neighbours, queue, bg_pixels, config.temperature)
+    if extra is not None:
+        logger.scalar("train/viewpoint_loss", step, float(extra.detach()))
+        loss = loss + extra
     optimizer.zero_grad()
     loss.backward()
     optimizer.step()
@@ -234,8 +252,27 @@ def _log_sample(logger: TrainLogger, model: NeuralMeshPoseModel, step: int, imag
     logger.sample(step, pixels, (coords[0] * size / out.shape[-1]).detach().cpu().numpy(), predicted.cpu().numpy())
 
 
+def dense_targets(feature_map: torch.Tensor, cam_vertices: torch.Tensor, faces: torch.Tensor, K_grid: torch.Tensor,
+                  keep: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Every grid cell the template covers as a target: the vertex of the visible face nearest the
+    cell centre (its largest barycentric weight).
+
+    feature_map (C, G, G); cam_vertices (V, 3) camera coordinates; K_grid (3, 3) at the grid;
+    keep (G, G) bool cells allowed (e.g. the unoccluded object) or None.
+    Returns (P, C) features, (P,) vertex ids, (P, 2) cell-centre grid coordinates."""
+    grid = feature_map.shape[-1]
+    frags = rasterize(to_screen(cam_vertices, K_grid), faces, (grid, grid))
+    on = frags.mask if keep is None else frags.mask & keep
+    cells = torch.nonzero(on.reshape(-1)).squeeze(1)
+    corner = frags.bary.detach().reshape(-1, 3)[cells].argmax(1)
+    ids = faces[frags.face_index.reshape(-1)[cells], corner]
+    uv = torch.stack([cells % grid, cells // grid], 1).to(feature_map.dtype) + 0.5
+    return feature_map.reshape(feature_map.shape[0], -1)[:, cells].T, ids, uv
+
+
 def pixel_targets(out: torch.Tensor, camera_from_canonical: torch.Tensor, K: torch.Tensor, masks: torch.Tensor, verts: torch.Tensor,
-                  faces: torch.Tensor, image_size: int, background_pixels: int, *, on_object_only: bool) -> tuple[list, list, list, list]:
+                  faces: torch.Tensor, image_size: int, background_pixels: int, *, on_object_only: bool,
+                  dense: bool = False) -> tuple[list, list, list, list]:
     """What the contrastive loss compares, per image of a batch.
 
     Args:
@@ -251,14 +288,22 @@ def pixel_targets(out: torch.Tensor, camera_from_canonical: torch.Tensor, K: tor
     pooled = F.adaptive_avg_pool2d(masks[:, None], grid)[:, 0]  # (B, G, G)
     pix, targets, coords, clutter = [], [], [], []
     for b in range(len(out)):
-        seen, uv = correspondences(verts, faces, camera_from_canonical[b], K[b], image_size, grid)
-        ids = torch.nonzero(seen).squeeze(1)
-        if on_object_only and ids.numel():
-            cells = uv[ids].long().clamp(0, grid - 1)
-            ids = ids[pooled[b, cells[:, 1], cells[:, 0]] >= 0.5]
-        pix.append(sample_grid(out[b], uv[ids]))
-        targets.append(ids)
-        coords.append(uv[ids])
+        if dense:
+            cam = verts @ camera_from_canonical[b, :3, :3].T + camera_from_canonical[b, :3, 3]
+            f, ids, uv = dense_targets(out[b], cam, faces, grid_intrinsics(K[b], image_size, grid),
+                                       pooled[b] >= 0.5 if on_object_only else None)
+            pix.append(f)
+            targets.append(ids)
+            coords.append(uv)
+        else:
+            seen, uv = correspondences(verts, faces, camera_from_canonical[b], K[b], image_size, grid)
+            ids = torch.nonzero(seen).squeeze(1)
+            if on_object_only and ids.numel():
+                cells = uv[ids].long().clamp(0, grid - 1)
+                ids = ids[pooled[b, cells[:, 1], cells[:, 0]] >= 0.5]
+            pix.append(sample_grid(out[b], uv[ids]))
+            targets.append(ids)
+            coords.append(uv[ids])
         free = torch.nonzero(pooled[b].reshape(-1) < 0.05).squeeze(1)
         # drawn by the CPU generator whatever the device: the same clutter pixels on every machine
         pick = free[torch.randperm(free.numel())[:background_pixels].to(free.device)] if free.numel() else free
@@ -316,12 +361,18 @@ def train_learned_model(frames, template: Template, config: PoseTrainConfig = Po
         for i, index in enumerate(bar):
             batch = augmented_batch(frames, index, rng, learned).to(verts.device)
             set_lr(optimizer, learned.lr * cosine_schedule(step, total, warmup))
-            out = model(None, batch.images)
+            out, logits = model.features_and_viewpoint(batch.images)
             terms = pixel_targets(out, batch.camera_from_canonical, batch.K, batch.masks, verts, faces, size, config.background_pixels,
-                                  on_object_only=True)
+                                  on_object_only=True, dense=learned.dense_targets)
             if step % 25 == 0:
                 _log_sample(logger, model, step, batch.images[0], terms, size, out)
-            queue, stepped = _contrastive_step(model, optimizer, terms, neighbours, queue, config, logger, step, bar)
+            extra = None
+            if learned.viewpoint_weight > 0:
+                azimuths = torch.tensor(template.camera_azimuths(batch.camera_from_canonical.double().cpu().numpy()),
+                                        dtype=torch.float32, device=logits.device)
+                extra = learned.viewpoint_weight * viewpoint_loss(logits, azimuth_targets(azimuths, logits.shape[1],
+                                                                                          learned.viewpoint_spread_deg))
+            queue, stepped = _contrastive_step(model, optimizer, terms, neighbours, queue, config, logger, step, bar, extra)
             step += stepped
             logger.progress(epoch * per_epoch + i + 1, total, epoch + 1, learned.epochs)
         _end_epoch(model, template, logger, step, epoch, on_epoch)

@@ -1,0 +1,91 @@
+"""The viewpoint head's geometry: where a camera stands about up, its soft targets, the prior at
+inference, and the dense per-cell vertex targets of training."""
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+from scipy.spatial.distance import pdist
+
+from uns_pose.geometry.rasterizer import rasterize
+from uns_pose.geometry.transforms import look_at, to_screen
+from uns_pose.pose.config import PoseInferenceConfig
+from uns_pose.pose.inference import PoseEstimator
+from uns_pose.pose.model import NeuralMeshPoseModel
+from uns_pose.pose.template import Template, horizontal_axes
+from uns_pose.pose.train import azimuth_targets, dense_targets, viewpoint_loss
+
+
+def _box_template(up=(0.0, 0.0, 1.0)) -> Template:
+    m = trimesh.creation.box(extents=[1.0, 0.6, 0.4]).subdivide()
+    v = np.asarray(m.vertices) + [0.3, -0.2, 0.1]  # off the origin: azimuths are about the centre
+    return Template(v, np.asarray(m.faces), np.asarray(up), v.mean(0), float(pdist(v).max()), "ref")
+
+
+@pytest.mark.parametrize("up", [(0.0, 0.0, 1.0), (0.0, 1.0, 0.0), (1.0, 1.0, 1.0)])
+def test_camera_azimuths_recover_where_cameras_stand_about_up(up):
+    template = _box_template(up)
+    x, y = horizontal_axes(template.up)
+    u = template.up / np.linalg.norm(template.up)
+    assert abs(x @ y) < 1e-12 and abs(x @ u) < 1e-12 and abs(y @ u) < 1e-12
+    truth = np.array([-3.0, -1.0, 0.0, 0.5, 2.0, 3.1])
+    cams = []
+    for a, e, s in zip(truth, [0.1, 0.5, -0.2, 0.8, 0.3, 0.0], [1.0, 0.5, 2.0, 1.0, 3.0, 1.0]):
+        eye = template.center + 4 * (np.cos(e) * (np.cos(a) * x + np.sin(a) * y) + np.sin(e) * u)
+        cam = look_at(eye, template.center, up=u)
+        cam[:3] *= s  # a similarity, as the alignment's cameras are
+        cams.append(cam)
+    np.testing.assert_allclose(template.camera_azimuths(np.stack(cams)), truth, atol=1e-9)
+
+
+def test_azimuth_targets_peak_at_the_nearest_bin_and_wrap_around():
+    t = azimuth_targets(torch.tensor([0.0, np.pi / 2, 2 * np.pi - 0.05, np.pi / 6 * 4.4]), 12, 20.0)
+    torch.testing.assert_close(t.sum(1), torch.ones(4))
+    assert t.argmax(1).tolist() == [0, 3, 0, 4]
+    assert float(t[0, 1]) == pytest.approx(float(t[0, 11]), rel=1e-5) and t[0, 1] < t[0, 0] and t[0, 6] < 1e-6
+    right = viewpoint_loss(torch.log(t[:1] + 1e-9), t[:1])
+    wrong = viewpoint_loss(torch.log(t[1:2] + 1e-9), t[:1])
+    assert right < wrong
+
+
+def test_the_prior_follows_the_grid_azimuths_and_interpolates_between_bins():
+    template = _box_template()
+    config = PoseInferenceConfig(refine_steps=2)
+    torch.manual_seed(0)
+    estimator = PoseEstimator(NeuralMeshPoseModel(0, len(template.vertices), use_stem=False, learned=True), template, None, False,
+                              config, image_size=64)
+    # the grid runs over elevations, then azimuths, then rolls; each pose's camera at its azimuth
+    expected = np.tile(np.repeat(np.linspace(0, 2 * np.pi, config.azimuths, endpoint=False), len(config.in_plane)),
+                       len(config.elevations))
+    got = estimator.grid_azimuths.numpy()
+    np.testing.assert_allclose(np.angle(np.exp(1j * (got - expected))), 0, atol=1e-4)
+    log_probs = torch.full((12,), -10.0)
+    log_probs[3] = 0.0
+    prior = estimator.viewpoint_prior(log_probs, estimator.grid_azimuths)
+    best = torch.nonzero(prior == prior.max()).squeeze(1).numpy()
+    np.testing.assert_allclose(np.angle(np.exp(1j * (got[best] - np.pi / 2))), 0, atol=1e-4)
+    halfway = estimator.viewpoint_prior(log_probs, torch.tensor([np.pi / 2 + np.pi / 12]))
+    assert halfway.item() == pytest.approx(config.viewpoint_weight * -5.0, abs=1e-4)
+    assert not estimator.viewpoint_prior(None, estimator.grid_azimuths).any()
+
+
+def test_dense_targets_give_every_covered_cell_a_vertex_of_its_visible_face():
+    template = _box_template()
+    verts = torch.tensor(template.vertices - template.center, dtype=torch.float32)
+    faces = torch.tensor(template.faces)
+    cam = verts @ torch.tensor(look_at(np.array([2.0, 1.5, 1.0]), np.zeros(3))[:3, :3].T, dtype=torch.float32)
+    cam = cam + torch.tensor([0.0, 0.0, 3.0])
+    K = torch.tensor([[60.0, 0, 16], [0, 60.0, 16], [0, 0, 1]])
+    feature_map = torch.randn(8, 32, 32)
+    keep = torch.zeros(32, 32, dtype=torch.bool)
+    keep[:, :20] = True
+    features, ids, uv = dense_targets(feature_map, cam, faces, K, keep)
+    frags = rasterize(to_screen(cam, K), faces, (32, 32))
+    covered = frags.mask & keep
+    assert len(ids) == int(covered.sum()) > 50
+    cells = (uv - 0.5).long()
+    assert covered[cells[:, 1], cells[:, 0]].all()
+    face = frags.face_index[cells[:, 1], cells[:, 0]]
+    corner = frags.bary[cells[:, 1], cells[:, 0]].argmax(1)
+    assert (faces[face, corner] == ids).all()  # the corner of the face seen there that weighs most
+    torch.testing.assert_close(features, feature_map[:, cells[:, 1], cells[:, 0]].T)
