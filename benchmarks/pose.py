@@ -1,7 +1,8 @@
-"""Pose benchmark: accuracy on sample_data's in-the-wild images — the learned dense network, the
-frozen backbone + head (the paper's design) and the regression baseline, under our protocol (image
-+ intrinsics only) and the paper's (ground-truth box and translation) — training time and the
-per-image time split (backbone / head / template matching / refinement, and end to end) at batch 1 and 8.
+"""Pose benchmark: accuracy on sample_data's in-the-wild images — the learned dense network (with
+and without its viewpoint prior at inference), the frozen backbone + head (the paper's design) and
+the regression baseline, under our protocol (image + intrinsics only) and the paper's (ground-truth
+box and translation) — training time and the per-image time split (backbone / head / template
+matching / refinement, and end to end) at batch 1 and 8.
 
     python benchmarks/pose.py [--categories car chair mug] [--epochs 10] [--learned-epochs 30] [--out outputs]
 """
@@ -26,7 +27,7 @@ from uns_pose.features.backbone import FeatureConfig
 from uns_pose.geometry.cameras import default_intrinsics
 from uns_pose.geometry.crop import box_mask, crop_around_mask
 from uns_pose.pose.checkpoint import PoseCheckpoint, save_checkpoint
-from uns_pose.pose.config import LearnedNetworkConfig, PoseTrainConfig
+from uns_pose.pose.config import LearnedNetworkConfig, PoseInferenceConfig, PoseTrainConfig
 from uns_pose.pose.inference import PoseEstimator
 from uns_pose.pose.regression import LearnedRotationRegressor, train_learned_regressor, train_regressor
 from uns_pose.pose.stage import TrainStageConfig, prepare_training
@@ -125,7 +126,10 @@ def main():
         ref_label = sequences[template.reference]
 
         input_name = f"{extractor.name} features" + (" + trainable CNN stem on the image" if use_stem else "")
+        no_prior = PoseEstimator(learned_model, template, None, False, PoseInferenceConfig(viewpoint_weight=0.0),
+                                 image_size=train.learned.image_size)
         methods = (("learned dense network (neural mesh, render-and-compare)", as_predict(learned), learned_s, "the image"),
+                   ("learned dense network, viewpoint prior off (ablation)", as_predict(no_prior), learned_s, "the image"),
                    ("frozen backbone + head (neural mesh, render-and-compare)", as_predict(estimator), train_s, input_name),
                    ("regression baseline (6D head)", regression_predict(regressor, estimator), reg_s, input_name),
                    ("regression baseline (6D head on the learned network)", regression_predict(learned_regressor, learned), learned_reg_s,

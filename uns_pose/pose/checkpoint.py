@@ -13,8 +13,8 @@ from uns_pose.io import load_tensors, save_tensors
 from uns_pose.pose.model import NeuralMeshPoseModel
 from uns_pose.pose.template import Template
 
-FORMAT = "uns_pose.pose/2"
-"""/2: the learned network has a global-context block."""
+FORMAT = "uns_pose.pose/3"
+"""/2: the learned network has a global-context block; /3: and a viewpoint head."""
 
 
 @dataclass(frozen=True)
