@@ -90,6 +90,10 @@ class PoseInferenceConfig:
     """vMF temperature of the foreground likelihood (as in training)."""
     viewpoint_weight: float = 0.02
     """Weight of the learned network's azimuth log-probability added to the render-and-compare score
-    when ranking grid poses and refined candidates (0: the score alone)."""
+    when ranking grid poses and refined candidates (0: the score alone). Scores of a pose and its
+    front-back mirror differ by about 0.02 where the features cannot tell them apart, a confident
+    head's log-probabilities by 2-5, so 0.02 lets a confident head decide and an unsure one not.
+    Measured on the sample's car with one model (30 epochs): 0 / 0.02 / 0.05 / 0.2 gave held-out-video
+    Acc30 92 / 100 / 100 / 100 and training-frame Acc30 88 / 100 / 96 / 92 (label-free checks)."""
     min_foreground: float = 0.002
     """Below this foreground share of the image the object counts as absent (score -1)."""
