@@ -77,7 +77,7 @@ def test_dense_network_shapes_unit_features_and_gradients():
     net = DenseFeatureNet()
     x = torch.rand(2, 3, 64, 96)
     out, logits = net.features_and_viewpoint(x)
-    assert out.shape == (2, 128, 16, 24) and output_grid(64) == 16 and logits.shape == (2, 12)
+    assert out.shape == (2, 128, 16, 24) and output_grid(64) == 16 and logits.shape == (2, 25)
     torch.testing.assert_close(out.norm(dim=1), torch.ones(2, 16, 24))
     torch.testing.assert_close(net(x), out)
     (out[:, 0].sum() + logits.sum()).backward()

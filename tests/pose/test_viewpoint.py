@@ -13,7 +13,7 @@ from uns_pose.pose.config import PoseInferenceConfig
 from uns_pose.pose.inference import PoseEstimator
 from uns_pose.pose.model import NeuralMeshPoseModel
 from uns_pose.pose.template import Template, horizontal_axes
-from uns_pose.pose.train import azimuth_targets, dense_targets, viewpoint_loss
+from uns_pose.pose.train import azimuth_targets, dense_targets, elevation_targets, viewpoint_loss
 
 
 def _box_template(up=(0.0, 0.0, 1.0)) -> Template:
@@ -23,22 +23,25 @@ def _box_template(up=(0.0, 0.0, 1.0)) -> Template:
 
 
 @pytest.mark.parametrize("up", [(0.0, 0.0, 1.0), (0.0, 1.0, 0.0), (1.0, 1.0, 1.0)])
-def test_camera_azimuths_recover_where_cameras_stand_about_up(up):
+def test_camera_viewpoints_recover_where_cameras_stand_about_up(up):
     template = _box_template(up)
     x, y = horizontal_axes(template.up)
     u = template.up / np.linalg.norm(template.up)
     assert abs(x @ y) < 1e-12 and abs(x @ u) < 1e-12 and abs(y @ u) < 1e-12
     truth = np.array([-3.0, -1.0, 0.0, 0.5, 2.0, 3.1])
+    heights = np.array([0.1, 0.5, -0.2, 0.8, 0.3, 0.0])
     cams = []
-    for a, e, s in zip(truth, [0.1, 0.5, -0.2, 0.8, 0.3, 0.0], [1.0, 0.5, 2.0, 1.0, 3.0, 1.0]):
+    for a, e, s in zip(truth, heights, [1.0, 0.5, 2.0, 1.0, 3.0, 1.0]):
         eye = template.center + 4 * (np.cos(e) * (np.cos(a) * x + np.sin(a) * y) + np.sin(e) * u)
         cam = look_at(eye, template.center, up=u)
         cam[:3] *= s  # a similarity, as the alignment's cameras are
         cams.append(cam)
-    np.testing.assert_allclose(template.camera_azimuths(np.stack(cams)), truth, atol=1e-9)
+    azimuths, elevations = template.camera_viewpoints(np.stack(cams))
+    np.testing.assert_allclose(azimuths, truth, atol=1e-9)
+    np.testing.assert_allclose(elevations, heights, atol=1e-9)
 
 
-def test_azimuth_targets_peak_at_the_nearest_bin_and_wrap_around():
+def test_viewpoint_targets_peak_at_the_nearest_bin_and_azimuth_wraps_around():
     t = azimuth_targets(torch.tensor([0.0, np.pi / 2, 2 * np.pi - 0.05, np.pi / 6 * 4.4]), 12, 20.0)
     torch.testing.assert_close(t.sum(1), torch.ones(4))
     assert t.argmax(1).tolist() == [0, 3, 0, 4]
@@ -46,6 +49,9 @@ def test_azimuth_targets_peak_at_the_nearest_bin_and_wrap_around():
     right = viewpoint_loss(torch.log(t[:1] + 1e-9), t[:1])
     wrong = viewpoint_loss(torch.log(t[1:2] + 1e-9), t[:1])
     assert right < wrong
+    e = elevation_targets(torch.tensor([-np.pi / 2, 0.0, np.radians(40.0)], dtype=torch.float32), 13, 20.0)
+    torch.testing.assert_close(e.sum(1), torch.ones(3))
+    assert e.argmax(1).tolist() == [0, 6, 9]  # bins at -90, -75, ..., 90 degrees; 40 is nearest 45
 
 
 def test_the_prior_follows_the_grid_azimuths_and_interpolates_between_bins():
@@ -57,16 +63,22 @@ def test_the_prior_follows_the_grid_azimuths_and_interpolates_between_bins():
     # the grid runs over elevations, then azimuths, then rolls; each pose's camera at its azimuth
     expected = np.tile(np.repeat(np.linspace(0, 2 * np.pi, config.azimuths, endpoint=False), len(config.in_plane)),
                        len(config.elevations))
-    got = estimator.grid_azimuths.numpy()
-    np.testing.assert_allclose(np.angle(np.exp(1j * (got - expected))), 0, atol=1e-4)
-    log_probs = torch.full((12,), -10.0)
-    log_probs[3] = 0.0
-    prior = estimator.viewpoint_prior(log_probs, estimator.grid_azimuths)
+    got = estimator.grid_viewpoints.numpy()
+    np.testing.assert_allclose(np.angle(np.exp(1j * (got[:, 0] - expected))), 0, atol=1e-4)
+    np.testing.assert_allclose(got[:, 1], np.repeat(np.radians(config.elevations), config.azimuths * len(config.in_plane)), atol=1e-4)
+    log_probs = torch.full((25,), -10.0)
+    log_probs[3] = 0.0  # azimuth 90 degrees
+    log_probs[12 + 8] = 0.0  # elevation 30 degrees
+    prior = estimator.viewpoint_prior(log_probs, estimator.grid_viewpoints)
     best = torch.nonzero(prior == prior.max()).squeeze(1).numpy()
-    np.testing.assert_allclose(np.angle(np.exp(1j * (got[best] - np.pi / 2))), 0, atol=1e-4)
-    halfway = estimator.viewpoint_prior(log_probs, torch.tensor([np.pi / 2 + np.pi / 12]))
+    assert len(best) == len(config.in_plane)  # one azimuth, one elevation, every roll
+    np.testing.assert_allclose(np.angle(np.exp(1j * (got[best, 0] - np.pi / 2))), 0, atol=1e-4)
+    np.testing.assert_allclose(got[best, 1], np.radians(30.0), atol=1e-4)
+    halfway = estimator.viewpoint_prior(log_probs, torch.tensor([[np.pi / 2 + np.pi / 12, np.radians(30.0)]]))
     assert halfway.item() == pytest.approx(config.viewpoint_weight * -5.0, abs=1e-4)
-    assert not estimator.viewpoint_prior(None, estimator.grid_azimuths).any()
+    straight_up = estimator.viewpoint_prior(log_probs, torch.tensor([[np.pi / 2, np.pi / 2]]))  # the last bin, no wrap
+    assert straight_up.item() == pytest.approx(config.viewpoint_weight * -10.0, abs=1e-4)
+    assert not estimator.viewpoint_prior(None, estimator.grid_viewpoints).any()
 
 
 def test_dense_targets_give_every_covered_cell_a_vertex_of_its_visible_face():

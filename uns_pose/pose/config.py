@@ -26,10 +26,10 @@ class LearnedNetworkConfig:
     """Every object cell of the output grid a target (the vertex of its visible face nearest the cell
     centre), not only the cells where vertices project."""
     viewpoint_weight: float = 1.0
-    """Weight of the viewpoint head's loss (cross-entropy of the camera's azimuth about up against
-    a von Mises spread over the bins); 0 turns the head's training off."""
+    """Weight of the viewpoint head's loss (cross-entropy of the camera's azimuth about up against a
+    von Mises over its bins, plus that of its elevation against a Gaussian); 0 turns it off."""
     viewpoint_spread_deg: float = 20.0
-    """Angular spread (1 / sqrt(kappa)) of the soft azimuth target."""
+    """Angular spread of the soft targets (the von Mises' 1 / sqrt(kappa), the Gaussian's sigma)."""
     holdout: bool = True
     """Hold the most consistent non-reference video out of training and report the pose error on its
     frames against its alignment cameras (label-free model selection; needs >= 3 aligned videos)."""
@@ -93,7 +93,9 @@ class PoseInferenceConfig:
     when ranking grid poses and refined candidates (0: the score alone). Scores of a pose and its
     front-back mirror differ by about 0.02 where the features cannot tell them apart, a confident
     head's log-probabilities by 2-5, so 0.02 lets a confident head decide and an unsure one not.
-    Measured on the sample's car with one model (30 epochs): 0 / 0.02 / 0.05 / 0.2 gave held-out-video
-    Acc30 92 / 100 / 100 / 100 and training-frame Acc30 88 / 100 / 96 / 92 (label-free checks)."""
+    Measured on the sample's car with one model (azimuth head only, 30 epochs): 0 / 0.02 / 0.05 / 0.2
+    gave held-out-video Acc30 92 / 100 / 100 / 100 and training-frame Acc30 88 / 100 / 96 / 92
+    (label-free checks); with the elevation bins, chair 0 / 0.02 / 0.05: held-out 17 / 42 / 42,
+    training frames 62 / 88 / 92."""
     min_foreground: float = 0.002
     """Below this foreground share of the image the object counts as absent (score -1)."""

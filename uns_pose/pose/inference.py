@@ -26,6 +26,7 @@ from uns_pose.geometry.rasterizer import interpolate, rasterize
 from uns_pose.geometry.transforms import grid_intrinsics, look_at, rotation_angle_deg, to_screen
 from uns_pose.pose.config import PoseInferenceConfig
 from uns_pose.pose.model import NeuralMeshPoseModel
+from uns_pose.pose.network import AZIMUTH_BINS, ELEVATION_BINS, split_viewpoint
 from uns_pose.pose.template import Template, horizontal_axes
 
 
@@ -140,40 +141,42 @@ class PoseEstimator:
             ]
         self.rendered = torch.stack([r[0] for r in renders])
         self.coverage = torch.stack([r[1] for r in renders])
-        self.axes = horizontal_axes(template.up)
+        x, y = horizontal_axes(template.up)
+        self.axes = torch.tensor(np.stack([x, y, template.up / np.linalg.norm(template.up)]), dtype=torch.float32, device=self.device)
         nominal = torch.tensor([0, 0, self.depth_nominal], device=self.device)
-        self.grid_azimuths = torch.stack([self.azimuth(R, nominal) for R in self.rotations])  # (N,) radians
+        self.grid_viewpoints = torch.stack([self.viewpoint(R, nominal) for R in self.rotations])  # (N, 2) radians
 
-    def azimuth(self, R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-        """() radians: where a camera at (R (3, 3), t (3,)), centred template -> camera, stands about up."""
-        centre = -(R.T @ t)
-        x, y = (torch.tensor(a, dtype=centre.dtype, device=centre.device) for a in self.axes)
-        return torch.atan2(centre @ y, centre @ x)
+    def viewpoint(self, R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """(2,) radians, azimuth about up and elevation: where a camera at (R (3, 3), t (3,)), centred
+        template -> camera, stands (as :meth:`Template.camera_viewpoints`)."""
+        x, y, z = self.axes @ -(R.T @ t)
+        return torch.stack([torch.atan2(y, x), torch.atan2(z, torch.hypot(x, y))])
 
-    def viewpoint_prior(self, log_probs: torch.Tensor | None, azimuths: torch.Tensor) -> torch.Tensor:
-        """``viewpoint_weight`` x the viewpoint head's log-probability (circularly interpolated between
-        its bins) at ``azimuths`` (N,) radians -> (N,); zeros without a head or with weight 0."""
+    def viewpoint_prior(self, log_probs: torch.Tensor | None, viewpoints: torch.Tensor) -> torch.Tensor:
+        """``viewpoint_weight`` x the viewpoint head's log-probability of azimuth plus that of
+        elevation, each interpolated linearly between its bins (azimuth circularly), at
+        ``viewpoints`` (N, 2) radians -> (N,); zeros without a head or with weight 0.
+        ``log_probs``: (AZIMUTH_BINS + ELEVATION_BINS,), each part log-softmaxed."""
         if log_probs is None or self.config.viewpoint_weight == 0:
-            return azimuths.new_zeros(azimuths.shape)
-        bins = len(log_probs)
-        position = torch.remainder(azimuths, 2 * np.pi) / (2 * np.pi) * bins
-        low = position.floor().long() % bins
-        frac = position - position.floor()
-        return self.config.viewpoint_weight * ((1 - frac) * log_probs[low] + frac * log_probs[(low + 1) % bins])
+            return viewpoints.new_zeros(len(viewpoints))
+        azimuth, elevation = split_viewpoint(log_probs[None])
+        a = torch.remainder(viewpoints[:, 0], 2 * np.pi) / (2 * np.pi) * AZIMUTH_BINS
+        e = ((viewpoints[:, 1] + np.pi / 2) / np.pi * (ELEVATION_BINS - 1)).clamp(0, ELEVATION_BINS - 1)
+        return self.config.viewpoint_weight * (_interpolate(azimuth[0], a, circular=True) + _interpolate(elevation[0], e, circular=False))
 
     def features(self, crops: np.ndarray, crop_masks: np.ndarray | None = None) -> torch.Tensor:
         """(B, C, G, G) unit features of (B, S, S, 3) uint8 crops (one forward pass for all)."""
         return self.features_and_viewpoint(crops, crop_masks)[0]
 
     def features_and_viewpoint(self, crops: np.ndarray, crop_masks: np.ndarray | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """:meth:`features` and the (B, bins) azimuth log-probabilities of the learned network's
-        viewpoint head (None for the frozen backbone + head)."""
+        """:meth:`features` and the (B, AZIMUTH_BINS + ELEVATION_BINS) log-probabilities of the learned
+        network's viewpoint head, azimuth and elevation each normalised (None for the frozen backbone + head)."""
         with torch.no_grad():
             pixels = self.use_stem or self.model.learned
             images = torch.from_numpy(crops).to(self.device).permute(0, 3, 1, 2).float() / 255.0 if pixels else None
             if self.model.learned:
                 features, logits = self.model.features_and_viewpoint(images)
-                return features, F.log_softmax(logits, 1)
+                return features, torch.cat([F.log_softmax(part, 1) for part in split_viewpoint(logits)], 1)
             return self.model(self.extractor(crops, crop_masks).to(self.device), images), None
 
     def foreground(self, F_map: torch.Tensor) -> torch.Tensor:
@@ -230,13 +233,13 @@ class PoseEstimator:
 
     def _solve(self, F_map: torch.Tensor, log_probs: torch.Tensor | None, K_crop: np.ndarray, K: np.ndarray, box: tuple,
                translation: np.ndarray | None, timings: dict) -> PosePrediction:
-        """Template matching and refinement on one crop's features (C, G, G) and azimuth
+        """Template matching and refinement on one crop's features (C, G, G) and viewpoint
         log-probabilities (bins,) (or None); K_crop (3, 3) at S px. Candidates are ranked by the
         render-and-compare score plus the viewpoint prior; the reported score is the former alone."""
         t0 = time.perf_counter()
         with torch.no_grad():
             scores = pose_scores(F_map, self.rendered, self.coverage, self.background_f)
-            ranked = scores + self.viewpoint_prior(log_probs, self.grid_azimuths)
+            ranked = scores + self.viewpoint_prior(log_probs, self.grid_viewpoints)
         candidates = distinct_best(ranked, self.grid_angles, self.config.refine_candidates)
         timings["template_matching"] = time.perf_counter() - t0
         t0 = time.perf_counter()
@@ -291,7 +294,7 @@ class PoseEstimator:
             if short
             else [(0.0, self.rotations[candidates[0]], center)]
         )
-        _, R, t = max(results, key=lambda r: r[0] + float(self.viewpoint_prior(log_probs, self.azimuth(r[1], r[2])[None])[0]))
+        _, R, t = max(results, key=lambda r: r[0] + float(self.viewpoint_prior(log_probs, self.viewpoint(r[1], r[2])[None])[0]))
         return self._refine(F_map, bg, R, t, K_grid, free, self.config.refine_steps - short)
 
     def _detect(self, images: list, Ks: list, regions: list, margin: float) -> list[tuple | None]:
@@ -352,6 +355,15 @@ class PoseEstimator:
         with torch.no_grad():
             R, t = pose()
             return float(score_at(R, t)), R, t
+
+
+def _interpolate(values: torch.Tensor, position: torch.Tensor, *, circular: bool) -> torch.Tensor:
+    """``values`` (n,) read at fractional ``position`` (N,) in [0, n) (circular) or [0, n - 1]."""
+    n = len(values)
+    low = position.floor().long().clamp(0, n - 1)
+    frac = position - low
+    high = (low + 1) % n if circular else (low + 1).clamp(max=n - 1)
+    return (1 - frac) * values[low] + frac * values[high]
 
 
 def distinct_best(scores: torch.Tensor, angles_deg: np.ndarray, k: int, min_angle: float = 45.0) -> list[int]:

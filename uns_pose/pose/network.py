@@ -15,8 +15,16 @@ from torch import nn
 STRIDE = 4
 """Input pixels per output cell."""
 
-VIEWPOINT_BINS = 12
-"""Azimuth bins of the viewpoint head (30 degrees each)."""
+AZIMUTH_BINS = 12
+"""Azimuth bins of the viewpoint head, centred at 2 pi i / 12 (30 degrees apart)."""
+
+ELEVATION_BINS = 13
+"""Elevation bins of the viewpoint head, centred at -90 + 15 i degrees (i = 0 .. 12)."""
+
+
+def split_viewpoint(logits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(B, AZIMUTH_BINS + ELEVATION_BINS) viewpoint logits -> (B, AZIMUTH_BINS), (B, ELEVATION_BINS)."""
+    return logits[:, :AZIMUTH_BINS], logits[:, AZIMUTH_BINS:]
 
 _MEAN = (0.485, 0.456, 0.406)
 _STD = (0.229, 0.224, 0.225)
@@ -70,7 +78,7 @@ class DenseFeatureNet(nn.Module):
     50 without it, chair 20 vs 15, score AUROC on car 0.80 vs 0.67, at the same training time."""
 
     def __init__(self, out_dim: int = 128, widths: tuple[int, int, int] = (48, 96, 192), stem: int = 32, context: bool = True,
-                 viewpoint_bins: int = VIEWPOINT_BINS):
+                 viewpoint_bins: int = AZIMUTH_BINS + ELEVATION_BINS):
         super().__init__()
         self.context = GlobalContext(widths[2]) if context else nn.Identity()
         self.viewpoint = nn.Linear(widths[2], viewpoint_bins)
@@ -90,8 +98,8 @@ class DenseFeatureNet(nn.Module):
         return self.features_and_viewpoint(images)[0]
 
     def features_and_viewpoint(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """images (B, 3, S, S) -> ((B, out_dim, S/4, S/4) unit features, (B, bins) azimuth logits:
-        where the camera stands about the object's up, bin i centred at 2 pi i / bins)."""
+        """images (B, 3, S, S) -> ((B, out_dim, S/4, S/4) unit features, (B, bins) viewpoint logits:
+        where the camera stands about the object's up, azimuth and elevation bins (:func:`split_viewpoint`))."""
         if images.ndim != 4 or images.shape[1] != 3 or images.shape[-1] % 16 or images.shape[-2] % 16:
             raise ValueError(f"images: expected (B, 3, H, W) with H, W multiples of 16, got {tuple(images.shape)}")
         c1 = self.stage1(self.stem((images - self.mean) / self.std))

@@ -37,13 +37,16 @@ class Template:
     diameter: float
     reference: str
 
-    def camera_azimuths(self, camera_from_canonical: np.ndarray) -> np.ndarray:
-        """(N,) radians in [-pi, pi): where each camera (N, 4, 4) similarity canonical -> camera
-        stands around the template's centre, about ``up``, from :func:`horizontal_axes`' first axis."""
+    def camera_viewpoints(self, camera_from_canonical: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Where each camera (N, 4, 4) similarity canonical -> camera stands around the template's
+        centre: (N,) azimuths in [-pi, pi) about ``up`` from :func:`horizontal_axes`' first axis, and
+        (N,) elevations in [-pi/2, pi/2] above the horizontal plane, radians."""
         A, t = camera_from_canonical[:, :3, :3], camera_from_canonical[:, :3, 3]
         centres = -np.linalg.solve(A, t[..., None])[..., 0] - self.center
         x, y = horizontal_axes(self.up)
-        return np.arctan2(centres @ y, centres @ x)
+        up = self.up / np.linalg.norm(self.up)
+        elevations = np.arcsin(np.clip(centres @ up / np.linalg.norm(centres, axis=1), -1, 1))
+        return np.arctan2(centres @ y, centres @ x), elevations
 
     def neighbour_mask(self, radius: float) -> np.ndarray:
         """(V, V) True where two different vertices are closer than ``radius`` x diameter."""

@@ -18,6 +18,7 @@ from uns_pose.geometry.transforms import grid_intrinsics, to_screen
 from uns_pose.pose.config import PoseTrainConfig
 from uns_pose.pose.data import TrainingFrames, warp, zoom_matrix
 from uns_pose.pose.model import NeuralMeshPoseModel, vmf_loss
+from uns_pose.pose.network import AZIMUTH_BINS, ELEVATION_BINS, split_viewpoint
 from uns_pose.pose.template import Template
 
 
@@ -201,9 +202,26 @@ def azimuth_targets(azimuths: torch.Tensor, bins: int, spread_deg: float) -> tor
     return torch.softmax(kappa * torch.cos(azimuths[:, None] - centres), 1)
 
 
+def elevation_targets(elevations: torch.Tensor, bins: int, spread_deg: float) -> torch.Tensor:
+    """(B, bins) soft targets: a Gaussian of width ``spread_deg`` over the bin centres
+    -pi/2 + pi i / (bins - 1) around ``elevations`` (B,) radians."""
+    centres = torch.linspace(-math.pi / 2, math.pi / 2, bins, dtype=elevations.dtype, device=elevations.device)
+    return torch.softmax(-0.5 * ((elevations[:, None] - centres) / math.radians(spread_deg)) ** 2, 1)
+
+
+def viewpoint_targets(template: Template, camera_from_canonical: torch.Tensor, spread_deg: float) -> torch.Tensor:
+    """(B, AZIMUTH_BINS + ELEVATION_BINS) soft targets of the viewpoint head for cameras (B, 4, 4)."""
+    azimuths, elevations = (torch.tensor(a, dtype=torch.float32, device=camera_from_canonical.device)
+                            for a in template.camera_viewpoints(camera_from_canonical.double().cpu().numpy()))
+    return torch.cat([azimuth_targets(azimuths, AZIMUTH_BINS, spread_deg), elevation_targets(elevations, ELEVATION_BINS, spread_deg)], 1)
+
+
 def viewpoint_loss(logits: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
-    """Cross-entropy of (B, bins) logits against (B, bins) soft targets."""
-    return -(targets * F.log_softmax(logits, 1)).sum(1).mean()
+    """Cross-entropy of (B, bins) logits against (B, bins) soft targets, summed over the azimuth and
+    elevation parts when given both (``AZIMUTH_BINS + ELEVATION_BINS`` columns), else one softmax."""
+    if logits.shape[1] != AZIMUTH_BINS + ELEVATION_BINS:
+        return -(targets * F.log_softmax(logits, 1)).sum(1).mean()
+    return sum(viewpoint_loss(a, b) for a, b in zip(split_viewpoint(logits), split_viewpoint(targets)))
 
 
 def _contrastive_step(model: NeuralMeshPoseModel, optimizer, terms, neighbours: torch.Tensor, queue: torch.Tensor,
@@ -368,10 +386,8 @@ def train_learned_model(frames, template: Template, config: PoseTrainConfig = Po
                 _log_sample(logger, model, step, batch.images[0], terms, size, out)
             extra = None
             if learned.viewpoint_weight > 0:
-                azimuths = torch.tensor(template.camera_azimuths(batch.camera_from_canonical.double().cpu().numpy()),
-                                        dtype=torch.float32, device=logits.device)
-                extra = learned.viewpoint_weight * viewpoint_loss(logits, azimuth_targets(azimuths, logits.shape[1],
-                                                                                          learned.viewpoint_spread_deg))
+                extra = learned.viewpoint_weight * viewpoint_loss(
+                    logits, viewpoint_targets(template, batch.camera_from_canonical, learned.viewpoint_spread_deg))
             queue, stepped = _contrastive_step(model, optimizer, terms, neighbours, queue, config, logger, step, bar, extra)
             step += stepped
             logger.progress(epoch * per_epoch + i + 1, total, epoch + 1, learned.epochs)
