@@ -29,6 +29,7 @@ def test_the_learned_network_trains_saves_and_predicts(tiny_sample, tmp_path):
                      "--rerun-out", str(rrd)]) == 0
     ckpt = load_checkpoint(tmp_path / "car" / "pose" / "model.pt")
     assert ckpt.backbone == "learned" and ckpt.image_size == 64 and not ckpt.use_stem and ckpt.model.learned
+    assert bool(ckpt.model.viewpoint_trained)  # the viewpoint head was fitted and is saved as such
     image = sorted((tiny_sample / "wild" / "car").glob("*.jpg"))[0]
     assert cli_main(["predict", str(image), "--category", "car", "--outputs", str(tmp_path), "--out", str(tmp_path / "pred")]) == 0
     record = json.loads((tmp_path / "pred" / f"{image.stem}.json").read_text())

@@ -101,3 +101,18 @@ def test_dense_targets_give_every_covered_cell_a_vertex_of_its_visible_face():
     corner = frags.bary[cells[:, 1], cells[:, 0]].argmax(1)
     assert (faces[face, corner] == ids).all()  # the corner of the face seen there that weighs most
     torch.testing.assert_close(features, feature_map[:, cells[:, 1], cells[:, 0]].T)
+
+
+def test_an_untrained_viewpoint_head_is_no_prior():
+    template = _box_template()
+    torch.manual_seed(0)
+    model = NeuralMeshPoseModel(0, len(template.vertices), use_stem=False, learned=True)
+    estimator = PoseEstimator(model, template, None, False, PoseInferenceConfig(refine_steps=2), image_size=64)
+    crops = (np.random.default_rng(0).random((2, 64, 64, 3)) * 255).astype(np.uint8)
+    assert estimator.features_and_viewpoint(crops)[1] is None  # a model built but not trained with the head
+    model.viewpoint_trained.fill_(True)
+    features, log_probs = estimator.features_and_viewpoint(crops)
+    assert log_probs.shape == (2, 25)
+    torch.testing.assert_close(log_probs[:, :12].exp().sum(1), torch.ones(2))
+    torch.testing.assert_close(log_probs[:, 12:].exp().sum(1), torch.ones(2))
+    torch.testing.assert_close(features, estimator.features(crops))

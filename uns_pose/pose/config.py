@@ -24,7 +24,8 @@ class LearnedNetworkConfig:
     """Side of the square training and inference crops (a multiple of 16); features at a quarter of it."""
     dense_targets: bool = False
     """Every object cell of the output grid a target (the vertex of its visible face nearest the cell
-    centre), not only the cells where vertices project."""
+    centre), not only the cells where vertices project. Off: on the sample's car (30 epochs, before
+    the viewpoint head) it gave wild Acc30 35 against 45, held-out video 67 against 33 — no clear gain."""
     viewpoint_weight: float = 1.0
     """Weight of the viewpoint head's loss (cross-entropy of the camera's azimuth about up against a
     von Mises over its bins, plus that of its elevation against a Gaussian); 0 turns it off."""

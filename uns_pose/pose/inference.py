@@ -170,14 +170,16 @@ class PoseEstimator:
 
     def features_and_viewpoint(self, crops: np.ndarray, crop_masks: np.ndarray | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
         """:meth:`features` and the (B, AZIMUTH_BINS + ELEVATION_BINS) log-probabilities of the learned
-        network's viewpoint head, azimuth and elevation each normalised (None for the frozen backbone + head)."""
+        network's viewpoint head, azimuth and elevation each normalised (None for the frozen backbone
+        + head, and for a learned network trained without the head)."""
         with torch.no_grad():
             pixels = self.use_stem or self.model.learned
             images = torch.from_numpy(crops).to(self.device).permute(0, 3, 1, 2).float() / 255.0 if pixels else None
-            if self.model.learned:
+            if self.model.learned and bool(self.model.viewpoint_trained):
                 features, logits = self.model.features_and_viewpoint(images)
                 return features, torch.cat([F.log_softmax(part, 1) for part in split_viewpoint(logits)], 1)
-            return self.model(self.extractor(crops, crop_masks).to(self.device), images), None
+            backbone = None if self.model.learned else self.extractor(crops, crop_masks).to(self.device)
+            return self.model(backbone, images), None
 
     def foreground(self, F_map: torch.Tensor) -> torch.Tensor:
         """(G, G) log-odds of object vs clutter under the model's vMF mixture (the quantity the

@@ -87,6 +87,8 @@ class NeuralMeshPoseModel(nn.Module):
         self.momentum = momentum
         self.register_buffer("vertex_features", F.normalize(torch.randn(num_vertices, self.head.out_dim), dim=1))
         self.register_buffer("background_features", F.normalize(torch.randn(num_background, self.head.out_dim), dim=1))
+        # Whether training fitted the learned network's viewpoint head (an untrained one is no prior).
+        self.register_buffer("viewpoint_trained", torch.tensor(False))
 
     @property
     def learned(self) -> bool:

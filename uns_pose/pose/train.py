@@ -366,6 +366,7 @@ def train_learned_model(frames, template: Template, config: PoseTrainConfig = Po
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     model = NeuralMeshPoseModel(0, len(template.vertices), use_stem=False, learned=True).to(device)
+    model.viewpoint_trained.fill_(learned.viewpoint_weight > 0)
     optimizer = torch.optim.AdamW(model.head.parameters(), lr=learned.lr, weight_decay=learned.weight_decay)
     verts, faces, neighbours, queue = _template_tensors(template, config, model, device)
     size, n = learned.image_size, len(frames)
