@@ -150,4 +150,9 @@ def describe(item: PoseImage) -> str:
         text += f", GT rotation error {item.error_deg:.1f} deg"
     elif item.label is None:
         text += " (no label)"
-    return text + f", {sum(p.timings.values()):.2f} s"
+    text += f", {sum(p.timings.values()):.2f} s"
+    if p.viewpoint is not None:
+        v = p.viewpoint
+        text += (f"; camera at azimuth {v['azimuth']:.0f}, elevation {v['elevation']:.0f} deg — the viewpoint head says "
+                 f"{v['head_azimuth']:.0f} (p {v['head_azimuth_p']:.2f}), {v['head_elevation']:.0f}")
+    return text

@@ -34,6 +34,10 @@ def test_the_learned_network_trains_saves_and_predicts(tiny_sample, tmp_path):
     assert cli_main(["predict", str(image), "--category", "car", "--outputs", str(tmp_path), "--out", str(tmp_path / "pred")]) == 0
     record = json.loads((tmp_path / "pred" / f"{image.stem}.json").read_text())
     assert -1.0 <= record["score"] <= 1.0 and np.asarray(record["R"]).shape == (3, 3)
+    if record["score"] > -1:  # an object was found: the pose's viewpoint beside the head's
+        v = record["viewpoint"]
+        assert set(v) == {"azimuth", "elevation", "head_azimuth", "head_azimuth_p", "head_elevation"}
+        assert -180 <= v["head_azimuth"] < 180 and -90 <= v["head_elevation"] <= 90 and 0 < v["head_azimuth_p"] <= 1
 
 
 def test_training_writes_a_checkpoint_that_loads_with_weights_only(trained):

@@ -116,3 +116,12 @@ def test_an_untrained_viewpoint_head_is_no_prior():
     torch.testing.assert_close(log_probs[:, :12].exp().sum(1), torch.ones(2))
     torch.testing.assert_close(log_probs[:, 12:].exp().sum(1), torch.ones(2))
     torch.testing.assert_close(features, estimator.features(crops))
+
+
+def test_the_viewpoint_record_names_the_heads_bins_and_the_poses_angles():
+    log_probs = torch.full((25,), -20.0)
+    log_probs[8] = 0.0  # azimuth bin 8: 240 degrees, i.e. -120
+    log_probs[12 + 9] = 0.0  # elevation bin 9: 45 degrees
+    v = PoseEstimator.describe_viewpoint(log_probs, torch.tensor([np.radians(-115.0), np.radians(40.0)]))
+    assert v["head_azimuth"] == -120.0 and v["head_elevation"] == 45.0 and v["head_azimuth_p"] == pytest.approx(1.0, abs=1e-3)
+    assert v["azimuth"] == pytest.approx(-115.0) and v["elevation"] == pytest.approx(40.0)

@@ -17,6 +17,8 @@ def test_test_images_predict_with_error_from_labels(states):
     assert item.prediction.camera_from_object.shape == (4, 4) and pose_state.selected == item.name
     assert item.error_deg is None or 0 <= item.error_deg <= 180
     assert "score" in describe(item) or "no object" in describe(item)
+    if item.prediction.viewpoint is not None:  # a learned model with its head: the two viewpoints side by side
+        assert "the viewpoint head says" in describe(item)
     # The true overlay is drawn from the label alone; the predicted one only when an object was found.
     truth = true_camera_from_learned(pose_state, item)
     assert truth is not None and not np.array_equal(overlay(pose_state, item), item.image)

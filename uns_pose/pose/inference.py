@@ -40,6 +40,10 @@ class PosePrediction:
         score: render-and-compare score in [-1, 1]; -1: no object found (then the pose is the identity).
         box: (x0, y0, x1, y1) pixels of the object the detector found (or the one given), None if none.
         timings: seconds per step (detect, features, template_matching, refine).
+        viewpoint: where the camera stands about the template's up, in degrees — the pose's
+            (``azimuth``, ``elevation``) and the viewpoint head's most likely bins (``head_azimuth``,
+            ``head_azimuth_p`` its probability, ``head_elevation``); None without a trained head.
+            A pose far from the head's choice is one the image's features and the head disagree on.
     """
 
     camera_from_object: np.ndarray
@@ -47,6 +51,7 @@ class PosePrediction:
     score: float
     box: tuple | None
     timings: dict
+    viewpoint: dict | None = None
 
 
 def grid_rotations(up: np.ndarray, config: PoseInferenceConfig) -> torch.Tensor:
@@ -248,12 +253,25 @@ class PoseEstimator:
         K_grid = torch.tensor(grid_intrinsics(K_crop, self.size, self.grid), dtype=torch.float32, device=self.device)
         score, R, t = self._refine_candidates(F_map, candidates, K_grid, translation, log_probs)
         timings["refine"] = time.perf_counter() - t0
+        viewpoint = None if log_probs is None else self.describe_viewpoint(log_probs, self.viewpoint(R, t))
         R, t = R.double().cpu().numpy(), t.double().cpu().numpy()
         camera_from_object = np.eye(4)
         camera_from_object[:3, :3] = R
         # The template was centred: x_cam = R (x - c) + t.
         camera_from_object[:3, 3] = t - R @ self.template.center
-        return PosePrediction(camera_from_object, K, score, tuple(float(v) for v in box), timings)
+        return PosePrediction(camera_from_object, K, score, tuple(float(v) for v in box), timings, viewpoint)
+
+    @staticmethod
+    def describe_viewpoint(log_probs: torch.Tensor, pose_viewpoint: torch.Tensor) -> dict:
+        """The :attr:`PosePrediction.viewpoint` record from the head's (bins,) log-probabilities and
+        the pose's (2,) azimuth and elevation in radians."""
+        azimuth, elevation = split_viewpoint(log_probs[None])
+        a, e = int(azimuth[0].argmax()), int(elevation[0].argmax())
+        azimuth_deg, elevation_deg = np.degrees(pose_viewpoint.detach().double().cpu().numpy())
+        return {"azimuth": round(float(azimuth_deg), 1), "elevation": round(float(elevation_deg), 1),
+                "head_azimuth": (360.0 * a / AZIMUTH_BINS + 180.0) % 360.0 - 180.0,
+                "head_azimuth_p": round(float(azimuth[0, a].exp()), 3),
+                "head_elevation": -90.0 + 180.0 * e / (ELEVATION_BINS - 1)}
 
     def locate(self, image: np.ndarray, K: np.ndarray) -> tuple | None:
         """The object's box (x0, y0, x1, y1) in ``image`` (H, W, 3), or None when there is none."""

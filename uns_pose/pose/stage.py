@@ -200,6 +200,7 @@ def predict_images(
                 "category": ckpt.category,
                 "object_frame": f"canonical frame of {ckpt.category} (reference video {ckpt.template.reference})",
                 "timings": prediction.timings,
+                "viewpoint": prediction.viewpoint,
             }
             atomic_write_json(Path(out) / f"{path.stem}.json", record)
             write_png(Path(out) / f"{path.stem}_overlay.png", draw_overlay(image, prediction, ckpt.template.vertices, ckpt.template.faces))
