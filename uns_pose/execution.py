@@ -102,8 +102,11 @@ class RayExecutor:
                     raise TaskError(desc, names[index], value) from value
                 yield index, value
         finally:
+            # Not force=True: force-cancelling a task whose result is already on its way aborts the
+            # driver in Ray 2.61 ("Check failed: ... Tried to complete task that was not pending",
+            # task_manager.cc; seen once in CI). A plain cancel interrupts a running task instead.
             for ref in pending:
-                ray.cancel(ref, force=True)
+                ray.cancel(ref)
 
 
 def _check_answers(address: str, timeout: float = 5.0) -> None:
