@@ -27,7 +27,7 @@ from uns_pose.geometry.transforms import grid_intrinsics, look_at, rotation_angl
 from uns_pose.pose.config import PoseInferenceConfig
 from uns_pose.pose.model import NeuralMeshPoseModel
 from uns_pose.pose.network import AZIMUTH_BINS, ELEVATION_BINS, split_viewpoint
-from uns_pose.pose.template import Template, horizontal_axes
+from uns_pose.pose.template import Template, horizontal_axes, viewpoint_angles
 
 
 @dataclass(frozen=True)
@@ -146,16 +146,15 @@ class PoseEstimator:
             ]
         self.rendered = torch.stack([r[0] for r in renders])
         self.coverage = torch.stack([r[1] for r in renders])
-        x, y = horizontal_axes(template.up)
-        self.axes = torch.tensor(np.stack([x, y, template.up / np.linalg.norm(template.up)]), dtype=torch.float32, device=self.device)
-        nominal = torch.tensor([0, 0, self.depth_nominal], device=self.device)
-        self.grid_viewpoints = torch.stack([self.viewpoint(R, nominal) for R in self.rotations])  # (N, 2) radians
+        # The grid's cameras look at the centred template from the nominal depth: centre -R^T t.
+        offsets = -self.depth_nominal * rotations[:, 2].double().numpy()
+        self.grid_viewpoints = torch.tensor(viewpoint_angles(offsets, template.up), dtype=torch.float32, device=self.device)  # (N, 2)
 
     def viewpoint(self, R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-        """(2,) radians, azimuth about up and elevation: where a camera at (R (3, 3), t (3,)), centred
-        template -> camera, stands (as :meth:`Template.camera_viewpoints`)."""
-        x, y, z = self.axes @ -(R.T @ t)
-        return torch.stack([torch.atan2(y, x), torch.atan2(z, torch.hypot(x, y))])
+        """(2,) radians, azimuth about up and elevation (:func:`viewpoint_angles`): where a camera at
+        (R (3, 3), t (3,)), centred template -> camera, stands."""
+        offset = -(R.T @ t).detach().double().cpu().numpy()
+        return torch.tensor(viewpoint_angles(offset[None], self.template.up)[0], dtype=torch.float32, device=self.device)
 
     def viewpoint_prior(self, log_probs: torch.Tensor | None, viewpoints: torch.Tensor) -> torch.Tensor:
         """``viewpoint_weight`` x the viewpoint head's log-probability of azimuth plus that of

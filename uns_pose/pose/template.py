@@ -25,6 +25,15 @@ def horizontal_axes(up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return x, np.cross(up, x)
 
 
+def viewpoint_angles(offsets: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """(N, 2) radians, where cameras stand: azimuth in [-pi, pi) about ``up`` (3,) from
+    :func:`horizontal_axes`' first axis, and elevation in [-pi/2, pi/2] above the horizontal plane,
+    of camera centres ``offsets`` (N, 3) taken relative to the object's centre."""
+    x, y = horizontal_axes(up)
+    height = offsets @ (up / np.linalg.norm(up))
+    return np.stack([np.arctan2(offsets @ y, offsets @ x), np.arctan2(height, np.hypot(offsets @ x, offsets @ y))], 1)
+
+
 @dataclass(frozen=True)
 class Template:
     """Attributes: vertices (V, 3) and faces (F, 3) in the canonical frame; up (3,) unit;
@@ -42,11 +51,8 @@ class Template:
         centre: (N,) azimuths in [-pi, pi) about ``up`` from :func:`horizontal_axes`' first axis, and
         (N,) elevations in [-pi/2, pi/2] above the horizontal plane, radians."""
         A, t = camera_from_canonical[:, :3, :3], camera_from_canonical[:, :3, 3]
-        centres = -np.linalg.solve(A, t[..., None])[..., 0] - self.center
-        x, y = horizontal_axes(self.up)
-        up = self.up / np.linalg.norm(self.up)
-        elevations = np.arcsin(np.clip(centres @ up / np.linalg.norm(centres, axis=1), -1, 1))
-        return np.arctan2(centres @ y, centres @ x), elevations
+        angles = viewpoint_angles(-np.linalg.solve(A, t[..., None])[..., 0] - self.center, self.up)
+        return angles[:, 0], angles[:, 1]
 
     def neighbour_mask(self, radius: float) -> np.ndarray:
         """(V, V) True where two different vertices are closer than ``radius`` x diameter."""

@@ -217,11 +217,9 @@ def viewpoint_targets(template: Template, camera_from_canonical: torch.Tensor, s
 
 
 def viewpoint_loss(logits: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
-    """Cross-entropy of (B, bins) logits against (B, bins) soft targets, summed over the azimuth and
-    elevation parts when given both (``AZIMUTH_BINS + ELEVATION_BINS`` columns), else one softmax."""
-    if logits.shape[1] != AZIMUTH_BINS + ELEVATION_BINS:
-        return -(targets * F.log_softmax(logits, 1)).sum(1).mean()
-    return sum(viewpoint_loss(a, b) for a, b in zip(split_viewpoint(logits), split_viewpoint(targets)))
+    """Cross-entropy of (B, bins) logits against (B, bins) soft targets, one softmax over the azimuth
+    columns and one over the elevation columns (:func:`split_viewpoint`; an absent part adds 0)."""
+    return sum(-(t * F.log_softmax(z, 1)).sum(1).mean() for z, t in zip(split_viewpoint(logits), split_viewpoint(targets)))
 
 
 def _contrastive_step(model: NeuralMeshPoseModel, optimizer, terms, neighbours: torch.Tensor, queue: torch.Tensor,
