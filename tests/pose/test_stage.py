@@ -14,9 +14,11 @@ from uns_pose.pose.checkpoint import load_checkpoint
 def trained(tiny_sample, tmp_path_factory):
     out = tmp_path_factory.mktemp("pose_out")
     rrd = out / "run.rrd"
+    # Two epochs over 4 frames a video train too few of a subdivided template's vertices for its
+    # scores to mean anything: the alignment's mesh as it is.
     code = cli_main(["train", "--category", "car", "--data", str(tiny_sample), "--out", str(out), "--features", "offline",
-                     "--train.network", "frozen", "--pose-image-size", "112", "--train.epochs", "2", "--train.frames-per-video", "4",
-                     "--rerun-out", str(rrd)])
+                     "--train.network", "frozen", "--pose-image-size", "112", "--train.epochs", "2", "--train.template-edge", "None",
+                     "--train.frames-per-video", "4", "--rerun-out", str(rrd)])
     assert code == 0
     return tiny_sample, out, rrd
 

@@ -61,6 +61,15 @@ class PoseTrainConfig:
     """Background pixels sampled per image for the background term."""
     neighbour_radius: float = 0.06
     """Vertices closer than this fraction of the template diameter are not negatives of each other."""
+    template_edge: float | None = 0.1
+    """The pose template is the reference video's mesh with its faces split until no edge is longer
+    than this fraction of its diameter (None: the mesh as the alignment built it — at most 500 faces,
+    edges up to 0.4-0.6 of the diameter, 78-252 vertices on the sample — which leaves most of the
+    object's cells without a vertex to learn and blurs the rendered features over large faces).
+    Measured on the sample (learned network, 30 epochs, seed 0, image only, one video held out):
+    chair wild Acc30 35 / 40 / 50 with None / 0.1 / 0.06 (held-out video 42 / 75 / 58), car 70 /
+    80 / 65 (held-out 100 / 100 / 100); inference on chair 0.165 / 0.207 / 0.248 s per image on a
+    2-core CPU, training 0.40 / 0.35 / 0.47 s per batch. 0.1: 600-900 vertices."""
     seed: int = 0
     network: Literal["auto", "learned", "frozen"] = "auto"
     """The pixel features: ``learned`` (a dense network trained end to end from the videos),

@@ -62,7 +62,7 @@ def prepare_training(config: TrainStageConfig, *, aligned: AlignStageResult | No
     aligned = aligned or run_align(config, progress=progress)
     alignment = aligned.alignment
     videos = [v for s, v in aligned.videos.items() if s in alignment.reference_from_source]
-    template = load_template(Path(config.data), config.layout)
+    template = load_template(Path(config.data), config.layout, config.train.template_edge)
     if pose_network(config.train, aligned.backbone) == "learned":
         frames = build_context_frames(videos, alignment.reference_from_source, config.train.frames_per_video,
                                       context_size=2 * config.train.learned.image_size, progress=progress)

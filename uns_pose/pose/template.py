@@ -9,6 +9,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import trimesh.remesh
 
 from uns_pose.data.co3d import read_video
 from uns_pose.errors import UnsPoseError
@@ -62,13 +63,25 @@ class Template:
         return mask
 
 
-def load_template(data: Path, layout: CategoryLayout) -> Template:
+def subdivide(vertices: np.ndarray, faces: np.ndarray, max_edge: float) -> tuple[np.ndarray, np.ndarray]:
+    """The same surface, its faces split in four (trimesh) until no edge is longer than ``max_edge``
+    (the vertices' units): vertices (V, 3), faces (F, 3) -> (V', 3), (F', 3), V' >= V."""
+    if max_edge <= 0:
+        raise ValueError(f"max_edge: expected > 0, got {max_edge}")
+    v, f = trimesh.remesh.subdivide_to_size(vertices, faces, max_edge)
+    return np.asarray(v, np.float64), np.asarray(f, np.int64)
+
+
+def load_template(data: Path, layout: CategoryLayout, max_edge: float | None = None) -> Template:
     """The reference's mesh (world frame of the reference = canonical frame) and up, from the
-    alignment summary in ``layout``."""
+    alignment summary in ``layout``; with ``max_edge``, subdivided until no edge is longer than
+    that fraction of the mesh's diameter (:func:`subdivide`)."""
     summary_path = layout.alignment_summary
     if not summary_path.is_file():
         raise UnsPoseError(f"{summary_path}: no alignment; run python -m uns_pose align --category {layout.category} first")
     reference = json.loads(summary_path.read_text())["reference"]
     vertices, faces = read_mesh(layout.mesh(reference))
+    if max_edge is not None:
+        vertices, faces = subdivide(vertices, faces, max_edge * diameter(vertices))
     up = camera_up(read_video(Path(data), layout.category, reference).camera_from_world)
     return Template(vertices, faces, up, vertices.mean(0), diameter(vertices), reference)
