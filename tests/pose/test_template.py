@@ -5,6 +5,7 @@ import pytest
 import trimesh
 
 from uns_pose.geometry.transforms import diameter
+from uns_pose.pose.overlay import draw_wireframe, outline_edges
 from uns_pose.pose.template import subdivide
 from uns_pose.reconstruct.alpha_shape import is_closed_manifold
 
@@ -35,3 +36,22 @@ def test_a_mesh_finer_than_asked_is_left_alone_and_a_bad_edge_is_refused():
     assert np.array_equal(v, mesh.vertices) and np.array_equal(f, mesh.faces)
     with pytest.raises(ValueError, match="max_edge"):
         subdivide(np.asarray(mesh.vertices), np.asarray(mesh.faces), 0.0)
+
+
+def test_the_wireframe_of_a_subdivided_template_is_the_coarse_meshs_outline():
+    box = trimesh.creation.box(extents=(2.0, 1.0, 1.0))
+    coarse = outline_edges(np.asarray(box.vertices), np.asarray(box.faces))
+    assert len(coarse) == 12  # the box's edges; the face diagonals lie in flat sides
+    v, f = subdivide(np.asarray(box.vertices), np.asarray(box.faces), 0.3)
+    fine = outline_edges(v, f)
+    # every drawn segment lies on one of the box's 12 edges: two coordinates at their extremes
+    half = np.array([1.0, 0.5, 0.5])
+    on_extremes = (np.abs(np.abs(v[fine]) - half) < 1e-9).all(1)  # (E, 3) per endpoint pair
+    assert (on_extremes.sum(1) >= 2).all()
+    assert len(fine) > len(coarse)
+    K = np.array([[100.0, 0, 64], [0, 100.0, 64], [0, 0, 1]])
+    pose = np.eye(4)
+    pose[2, 3] = 5.0
+    blank = np.zeros((128, 128, 3), np.uint8)
+    drawn = [(draw_wireframe(blank, pose, K, *mesh).sum(-1) > 0).sum() for mesh in ((box.vertices, box.faces), (v, f))]
+    assert drawn[1] == pytest.approx(drawn[0], rel=0.1)  # the same picture, not a mesh of lines

@@ -4,14 +4,26 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+import trimesh
 
 from uns_pose.geometry.cameras import project_points
 from uns_pose.pose.inference import PosePrediction
 
 
+def outline_edges(vertices: np.ndarray, faces: np.ndarray, min_angle_deg: float = 1.0) -> np.ndarray:
+    """(E, 2) vertex pairs of the mesh's edges that draw its shape: those between faces that meet at
+    more than ``min_angle_deg`` and those with one face; the edges inside a flat region (e.g. those
+    a subdivision adds) are left out. vertices (V, 3), faces (F, 3)."""
+    mesh = trimesh.Trimesh(vertices, faces, process=False)
+    creases = mesh.face_adjacency_edges[mesh.face_adjacency_angles > np.radians(min_angle_deg)]
+    all_edges = np.sort(mesh.edges, axis=1)
+    unique, counts = np.unique(all_edges, axis=0, return_counts=True)
+    return np.unique(np.concatenate([np.sort(creases, axis=1), unique[counts == 1]]), axis=0)
+
+
 def draw_wireframe(image: np.ndarray, camera_from_object: np.ndarray, K: np.ndarray, vertices: np.ndarray, faces: np.ndarray,
                    color=(0, 255, 0), opacity: float = 1.0) -> np.ndarray:
-    """(H, W, 3) uint8 copy of ``image`` with the mesh's edges drawn under ``camera_from_object``
+    """(H, W, 3) uint8 copy of ``image`` with the mesh's :func:`outline_edges` drawn under ``camera_from_object``
     (4, 4, rigid or similarity) and ``K`` (3, 3), blended with ``opacity`` so the object stays
     visible under them; unchanged if any vertex is behind the camera. vertices (V, 3) in the
     object frame, faces (F, 3)."""
@@ -19,8 +31,7 @@ def draw_wireframe(image: np.ndarray, camera_from_object: np.ndarray, K: np.ndar
     uv, depth = project_points(vertices, camera_from_object, K)
     if (depth <= 0).any():
         return out
-    edges = np.unique(np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1), axis=0)
-    for a, b in edges:
+    for a, b in outline_edges(vertices, faces):
         cv2.line(out, tuple(int(x) for x in uv[a]), tuple(int(x) for x in uv[b]), color, 1, cv2.LINE_AA)
     return out if opacity >= 1 else cv2.addWeighted(out, opacity, image, 1 - opacity, 0)
 
