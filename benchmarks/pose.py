@@ -1,10 +1,11 @@
 """Pose benchmark: accuracy on sample_data's in-the-wild images — the learned dense network (with
-and without its viewpoint prior at inference), the frozen backbone + head (the paper's design) and
+and without its viewpoint prior at inference, and trained on the alignment's coarse mesh instead of
+the subdivided template), the frozen backbone + head (the paper's design) and
 the regression baseline, under our protocol (image + intrinsics only) and the paper's (ground-truth
 box and translation) — training time and the per-image time split (backbone / head / template
 matching / refinement, and end to end) at batch 1 and 8.
 
-    python benchmarks/pose.py [--categories car chair mug] [--epochs 10] [--learned-epochs 30] [--out outputs]
+    python benchmarks/pose.py [--categories car chair mug] [--epochs 10] [--learned-epochs 45] [--out outputs]
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from uns_pose.pose.config import LearnedNetworkConfig, PoseInferenceConfig, Pose
 from uns_pose.pose.inference import PoseEstimator
 from uns_pose.pose.regression import LearnedRotationRegressor, train_learned_regressor, train_regressor
 from uns_pose.pose.stage import TrainStageConfig, prepare_training
+from uns_pose.pose.template import load_template
 from uns_pose.pose.train import train_learned_model, train_pose_model
 
 REPO = Path(__file__).resolve().parents[1]
@@ -95,7 +97,7 @@ def main():
     parser.add_argument("--out", type=Path, default=REPO / "outputs")
     parser.add_argument("--categories", nargs="+", default=["car", "chair", "mug"])
     parser.add_argument("--epochs", type=int, default=10)
-    parser.add_argument("--learned-epochs", type=int, default=30)
+    parser.add_argument("--learned-epochs", type=int, default=LearnedNetworkConfig().epochs)
     parser.add_argument("--features", default="auto")
     args = parser.parse_args()
     torch.set_num_threads(2)
@@ -122,28 +124,35 @@ def main():
         learned_regressor = train_learned_regressor(learned_frames, learned_config.train, progress=False)
         learned_reg_s = time.perf_counter() - t0
         learned = PoseEstimator(learned_model, template, None, False, image_size=train.learned.image_size)
+        coarse_template = load_template(args.data, config.layout, None)
+        t0 = time.perf_counter()
+        coarse_model = train_learned_model(learned_frames, coarse_template, learned_config.train, progress=False)
+        coarse_s = time.perf_counter() - t0
+        coarse = PoseEstimator(coarse_model, coarse_template, None, False, image_size=train.learned.image_size)
         sequences, wild = read_sample_labels(args.data / "labels", category)
         ref_label = sequences[template.reference]
 
         input_name = f"{extractor.name} features" + (" + trainable CNN stem on the image" if use_stem else "")
         no_prior = PoseEstimator(learned_model, template, None, False, PoseInferenceConfig(viewpoint_weight=0.0),
                                  image_size=train.learned.image_size)
-        methods = (("learned dense network (neural mesh, render-and-compare)", as_predict(learned), learned_s, "the image"),
-                   ("learned dense network, viewpoint prior off (ablation)", as_predict(no_prior), learned_s, "the image"),
-                   ("frozen backbone + head (neural mesh, render-and-compare)", as_predict(estimator), train_s, input_name),
-                   ("regression baseline (6D head)", regression_predict(regressor, estimator), reg_s, input_name),
+        methods = (("learned dense network (neural mesh, render-and-compare)", as_predict(learned), learned_s, "the image", template),
+                   ("learned dense network, viewpoint prior off (ablation)", as_predict(no_prior), learned_s, "the image", template),
+                   ("learned dense network, the alignment's mesh as template (ablation)", as_predict(coarse), coarse_s, "the image",
+                    coarse_template),
+                   ("frozen backbone + head (neural mesh, render-and-compare)", as_predict(estimator), train_s, input_name, template),
+                   ("regression baseline (6D head)", regression_predict(regressor, estimator), reg_s, input_name, template),
                    ("regression baseline (6D head on the learned network)", regression_predict(learned_regressor, learned), learned_reg_s,
-                    "the image"))
-        for name, fn, seconds, inp in methods:
+                    "the image", template))
+        for name, fn, seconds, inp, method_template in methods:
             for protocol in ("ours", "paper"):
-                report, errors, scores = evaluate_wild(fn, wild, ref_label, template.center, protocol)
+                report, errors, scores = evaluate_wild(fn, wild, ref_label, method_template.center, protocol)
                 rows.append((category, name, protocol, report, inp, seconds, failure_auroc(scores, errors)))
                 # As it goes, so a long run stopped half-way still says what it measured.
                 print(f"[{category}] {name}, {protocol}: Acc30 {report.acc30:.1f}, Acc15 {report.acc15:.1f}, median {report.median:.1f}, "
                       f"train {seconds:.0f} s", file=sys.stderr, flush=True)
         images = [read_rgb(w.image_path) for w in wild[:8]]
         Ks = [w.K for w in wild[:8]]
-        for label, est in (("learned", learned), ("frozen + head", estimator)):
+        for label, est in (("learned", learned), ("learned, the alignment's mesh", coarse), ("frozen + head", estimator)):
             timings[(category, label)] = {b: timing_split(est, images, Ks, b) for b in (1, 8)}
         with tempfile.TemporaryDirectory() as tmp:
             ckpt = Path(tmp) / category / "pose" / "model.pt"

@@ -12,9 +12,11 @@ from uns_pose.pose.augment import AugmentConfig
 class LearnedNetworkConfig:
     """The dense feature network learned from the aligned videos (no pretrained weights)."""
 
-    epochs: int = 30
-    """Passes over the training frames (each pass a fresh augmentation of every frame); on the sample's
-    car the loss still falls at 30 (4.5 min on a 2-core CPU), where the time budget stops it."""
+    epochs: int = 45
+    """Passes over the training frames (each pass a fresh augmentation of every frame). Measured on
+    the sample's chair (subdivided template, one video held out, seed 0): 30 / 45 epochs gave wild
+    Acc30 40 / 40, Acc15 20 / 35, median 60 / 42 degrees, training frames' median 12.4 / 9.9, in
+    4 / 6 minutes on a 2-core CPU (the issue's budget is 10)."""
     batch_size: int = 16
     lr: float = 2e-3
     """Peak AdamW learning rate (linear warm-up, then cosine decay to 5 % of it)."""
