@@ -55,3 +55,13 @@ def test_the_wireframe_of_a_subdivided_template_is_the_coarse_meshs_outline():
     blank = np.zeros((128, 128, 3), np.uint8)
     drawn = [(draw_wireframe(blank, pose, K, *mesh).sum(-1) > 0).sum() for mesh in ((box.vertices, box.faces), (v, f))]
     assert drawn[1] == pytest.approx(drawn[0], rel=0.1)  # the same picture, not a mesh of lines
+
+
+@pytest.mark.parametrize("edge", [0.0, -0.1, 0.001, 2.0])
+def test_a_template_edge_outside_its_range_is_refused_in_one_line(tmp_path, edge):
+    from uns_pose.errors import UnsPoseError
+    from uns_pose.layout import CategoryLayout
+    from uns_pose.pose.template import load_template
+
+    with pytest.raises(UnsPoseError, match=f"template edge {edge}: expected a fraction"):
+        load_template(tmp_path, CategoryLayout(tmp_path, "car"), edge)

@@ -71,7 +71,7 @@ class PoseTrainConfig:
     Measured on the sample (learned network, 30 epochs, seed 0, image only, one video held out):
     chair wild Acc30 35 / 40 / 50 with None / 0.1 / 0.06 (held-out video 42 / 75 / 58), car 70 /
     80 / 65 (held-out 100 / 100 / 100); inference on chair 0.165 / 0.207 / 0.248 s per image on a
-    2-core CPU, training 0.40 / 0.35 / 0.47 s per batch. 0.1: 600-900 vertices."""
+    2-core CPU, training 0.40 / 0.35 / 0.47 s per batch. 0.1 gives 609-912 vertices."""
     seed: int = 0
     network: Literal["auto", "learned", "frozen"] = "auto"
     """The pixel features: ``learned`` (a dense network trained end to end from the videos),

@@ -63,6 +63,11 @@ class Template:
         return mask
 
 
+MIN_TEMPLATE_EDGE = 0.02
+"""The finest template edge allowed, as a fraction of the diameter: each halving of the edge
+quadruples the faces (0.1 gives 1200-1800 on the sample, 0.02 would give tens of thousands)."""
+
+
 def subdivide(vertices: np.ndarray, faces: np.ndarray, max_edge: float) -> tuple[np.ndarray, np.ndarray]:
     """The same surface, its faces split in four (trimesh) until no edge is longer than ``max_edge``
     (the vertices' units): vertices (V, 3), faces (F, 3) -> (V', 3), (F', 3), V' >= V."""
@@ -76,6 +81,8 @@ def load_template(data: Path, layout: CategoryLayout, max_edge: float | None = N
     """The reference's mesh (world frame of the reference = canonical frame) and up, from the
     alignment summary in ``layout``; with ``max_edge``, subdivided until no edge is longer than
     that fraction of the mesh's diameter (:func:`subdivide`)."""
+    if max_edge is not None and not MIN_TEMPLATE_EDGE <= max_edge <= 1:
+        raise UnsPoseError(f"template edge {max_edge}: expected a fraction of the diameter in [{MIN_TEMPLATE_EDGE}, 1], or None")
     summary_path = layout.alignment_summary
     if not summary_path.is_file():
         raise UnsPoseError(f"{summary_path}: no alignment; run python -m uns_pose align --category {layout.category} first")
