@@ -16,9 +16,8 @@ def outline_edges(vertices: np.ndarray, faces: np.ndarray, min_angle_deg: float 
     a subdivision adds) are left out. vertices (V, 3), faces (F, 3)."""
     mesh = trimesh.Trimesh(vertices, faces, process=False)
     creases = mesh.face_adjacency_edges[mesh.face_adjacency_angles > np.radians(min_angle_deg)]
-    all_edges = np.sort(mesh.edges, axis=1)
-    unique, counts = np.unique(all_edges, axis=0, return_counts=True)
-    return np.unique(np.concatenate([np.sort(creases, axis=1), unique[counts == 1]]), axis=0)
+    borders = mesh.edges_sorted[trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1)]
+    return np.unique(np.concatenate([np.sort(creases, axis=1), borders]), axis=0)
 
 
 def draw_wireframe(image: np.ndarray, camera_from_object: np.ndarray, K: np.ndarray, vertices: np.ndarray, faces: np.ndarray,
