@@ -100,14 +100,21 @@ def rendered_similarity(template_vertices: torch.Tensor, faces: torch.Tensor, si
 def pose_scores(F_map: torch.Tensor, rendered: torch.Tensor, coverage: torch.Tensor, background: torch.Tensor) -> torch.Tensor:
     """(N,) scores: F_map (C, G, G); rendered (N, C, G, G); coverage (N, G, G); background (Nb, C)."""
     flat = F_map.reshape(F_map.shape[0], -1)  # (C, P)
-    return score_against(flat, (background @ flat).amax(0), rendered.flatten(2), coverage.flatten(1))
+    return score_against(flat, (background @ flat).amax(0), pixel_major(rendered), coverage.flatten(1))
+
+
+def pixel_major(rendered: torch.Tensor) -> torch.Tensor:
+    """(N, C, G, G) rendered features -> (G G, N, C), the layout :func:`score_against` takes."""
+    return rendered.flatten(2).permute(2, 0, 1).contiguous()
 
 
 def score_against(F_flat: torch.Tensor, bg: torch.Tensor, rendered: torch.Tensor, coverage: torch.Tensor) -> torch.Tensor:
     """The render-and-compare score: mean over pixels of max(<F, rendered>, <F, background>), the
-    background alone where the template is absent. F_flat (C, P), bg (P,), rendered (..., C, P),
-    coverage (..., P) -> (...)."""
-    fg = (rendered * F_flat).sum(-2)
+    background alone where the template is absent. F_flat (C, P), bg (P,), rendered (P, N, C)
+    pixel-major (one matrix-vector product per pixel: 6x faster than multiplying (N, C, P) by the
+    features and summing over C, which also builds a 75 MB product for the 144-pose grid),
+    coverage (N, P) -> (N,)."""
+    fg = torch.bmm(rendered, F_flat.T[:, :, None])[..., 0].T  # (N, P)
     return torch.where(coverage, torch.maximum(fg, bg), bg).mean(-1)
 
 
@@ -144,8 +151,8 @@ class PoseEstimator:
                 )
                 for R in self.rotations
             ]
-        self.rendered = torch.stack([r[0] for r in renders])
-        self.coverage = torch.stack([r[1] for r in renders])
+        self.rendered = pixel_major(torch.stack([r[0] for r in renders]))  # (G G, N, C)
+        self.coverage = torch.stack([r[1] for r in renders]).flatten(1)  # (N, G G)
         # The grid's cameras look at the centred template from the nominal depth: centre -R^T t.
         offsets = -self.depth_nominal * rotations[:, 2].double().numpy()
         self.grid_viewpoints = torch.tensor(viewpoint_angles(offsets, template.up), dtype=torch.float32, device=self.device)  # (N, 2)
@@ -244,7 +251,8 @@ class PoseEstimator:
         render-and-compare score plus the viewpoint prior; the reported score is the former alone."""
         t0 = time.perf_counter()
         with torch.no_grad():
-            scores = pose_scores(F_map, self.rendered, self.coverage, self.background_f)
+            flat = F_map.flatten(1)
+            scores = score_against(flat, (self.background_f @ flat).amax(0), self.rendered, self.coverage)
             ranked = scores + self.viewpoint_prior(log_probs, self.grid_viewpoints)
         candidates = distinct_best(ranked, self.grid_angles, self.config.refine_candidates)
         timings["template_matching"] = time.perf_counter() - t0
