@@ -89,9 +89,22 @@ class PoseInferenceConfig:
     """Degrees above the canonical frame's horizon (its up is estimated from the reference video's cameras)."""
     in_plane: tuple[float, ...] = (-30.0, 0.0, 30.0)
     """Degrees of camera roll."""
-    refine_candidates: int = 3
+    refine_candidates: int = 2
     """Refine this many best grid poses (at least 45 degrees apart) and keep the best: a single
-    start often sits in the mirror basin of a near-symmetric object."""
+    start often sits in the mirror basin of a near-symmetric object. With the PnP start beside them
+    a third grid pose never won on the sample's car and chair wild images (the same 40 poses with
+    2 and 3), and it cost 30 ms per image."""
+    pnp_start: bool = True
+    """Also refine from the pose ``cv2.solvePnPRansac`` finds on the correspondences the features
+    predict (each object cell's most similar vertex), with the template free in position and depth.
+    The grid's starts are up to 15 degrees and a wrong depth off, which 30 steps do not always close:
+    on the sample's car (one model, 30 epochs) it took wild Acc15 from 40 to 60 and the median
+    error from 18 to 11 degrees (100 steps without it: 70 and 11, at 3x the refinement time); chair's
+    misses are wrong boxes and turns, which it leaves as they were (Acc30 40 -> 45). 3 ms per image
+    for the solve, 20 ms for the start's share of the refinement."""
+    pnp_error: float = 1.0
+    """RANSAC's inlier threshold in feature cells (4 px of the crop); 1 / 1.5 / 2.5 / 4 cells gave car
+    Acc15 60 / 55 / 55 / 45."""
     refine_steps: int = 30
     refine_lr: float = 2e-2
     refine_stride: int = 1

@@ -1,0 +1,83 @@
+"""Inference from the image alone: the PnP start from predicted correspondences and the
+class-balanced foreground that finds the object."""
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+import trimesh
+from scipy.spatial.distance import pdist
+
+from uns_pose.geometry.transforms import look_at, rotation_angle_deg
+from uns_pose.pose.config import PoseInferenceConfig
+from uns_pose.pose.inference import PoseEstimator, render_features
+from uns_pose.pose.model import NeuralMeshPoseModel
+from uns_pose.pose.template import Template
+
+
+def _estimator(subdivisions: int = 2) -> PoseEstimator:
+    m = trimesh.creation.box(extents=[1.0, 0.6, 0.4])
+    for _ in range(subdivisions):
+        m = m.subdivide()
+    v = np.asarray(m.vertices)
+    template = Template(v, np.asarray(m.faces), np.array([0, 0, 1.0]), v.mean(0), float(pdist(v).max()), "ref")
+    torch.manual_seed(0)
+    model = NeuralMeshPoseModel(0, len(v), use_stem=False, learned=True)
+    return PoseEstimator(model, template, None, False, PoseInferenceConfig(refine_steps=4), image_size=128)
+
+
+def _distinct_features(estimator: PoseEstimator) -> None:
+    """Every vertex its own direction, the clutter another: each cell's best vertex is then the
+    one whose feature dominates the rendered mix there."""
+    gen = torch.Generator().manual_seed(1)
+    V, C = estimator.vertex_f.shape
+    estimator.vertex_f = F.normalize(torch.randn(V, C, generator=gen), dim=1)
+    estimator.background_f = F.normalize(torch.randn(4, C, generator=gen), dim=1)
+    estimator.gram = estimator.vertex_f @ estimator.vertex_f.T
+
+
+def test_pnp_start_recovers_the_pose_the_features_were_rendered_at():
+    estimator = _estimator()
+    _distinct_features(estimator)
+    G = estimator.grid
+    K = torch.tensor([[40.0, 0, G / 2], [0, 40.0, G / 2], [0, 0, 1]])
+    R = torch.tensor(look_at(np.array([0.8, -1.0, 0.6]), np.zeros(3), up=np.array([0, 0, 1.0]))[:3, :3], dtype=torch.float32)
+    t = torch.tensor([0.1, -0.05, 2.5])
+    with torch.no_grad():
+        rendered, cover = render_features(estimator.verts, estimator.faces, estimator.vertex_f, R, t, K, G)
+    F_map = torch.where(cover, rendered, estimator.background_f[0][:, None, None])
+    bg = torch.einsum("cij,bc->bij", F_map, estimator.background_f).amax(0)
+    start = estimator._pnp_start(F_map, bg, K)
+    assert start is not None
+    R_pnp, t_pnp = start
+    assert rotation_angle_deg(R_pnp.numpy(), R.numpy()) < 5.0
+    # Each cell snaps to a vertex, up to half an edge away: a start, not the answer.
+    assert torch.linalg.norm(t_pnp - t) < 0.1 * float(t[2])
+    # OpenCV's RANSAC is reseeded: the same features give the same start whatever drew before.
+    cv2.randu(np.zeros(100), 0.0, 1.0)
+    again = estimator._pnp_start(F_map, bg, K)
+    assert torch.equal(again[0], R_pnp) and torch.equal(again[1], t_pnp)
+
+
+def test_no_start_without_enough_object_cells():
+    estimator = _estimator()
+    _distinct_features(estimator)
+    G = estimator.grid
+    F_map = estimator.background_f[0][:, None, None].expand(-1, G, G).clone()
+    bg = torch.einsum("cij,bc->bij", F_map, estimator.background_f).amax(0)
+    assert estimator._pnp_start(F_map, bg, torch.tensor([[40.0, 0, G / 2], [0, 40.0, G / 2], [0, 0, 1]])) is None
+
+
+def test_foreground_odds_do_not_grow_with_the_number_of_vertices():
+    estimator = _estimator(subdivisions=1)
+    _distinct_features(estimator)
+    G = estimator.grid
+    gen = torch.Generator().manual_seed(2)
+    F_map = F.normalize(torch.randn(estimator.vertex_f.shape[1], G, G, generator=gen), dim=0)
+    F_map[:, :4, :4] = estimator.vertex_f[0][:, None, None]  # object here
+    F_map[:, -4:, -4:] = estimator.background_f[1][:, None, None]  # clutter there
+    odds = estimator.foreground(F_map)
+    # A template with every vertex twice has twice the components, not a stronger object.
+    estimator.vertex_f = torch.cat([estimator.vertex_f, estimator.vertex_f])
+    assert torch.allclose(estimator.foreground(F_map), odds, atol=1e-4)
+    assert (odds[:4, :4] > 0).all() and (odds[-4:, -4:] < 0).all()
