@@ -10,8 +10,9 @@ from scipy.spatial.distance import pdist
 
 from uns_pose.geometry.transforms import look_at, rotation_angle_deg
 from uns_pose.pose.config import PoseInferenceConfig
-from uns_pose.pose.inference import PoseEstimator, render_features
+from uns_pose.pose.inference import PoseEstimator
 from uns_pose.pose.model import NeuralMeshPoseModel
+from uns_pose.pose.render_compare import render_features
 from uns_pose.pose.template import Template
 
 

@@ -1,13 +1,12 @@
 import numpy as np
 import pytest
-import roma
 import torch
 import torch.nn.functional as F
 import trimesh
 
 from uns_pose.geometry.transforms import rotation_angle_deg
 from uns_pose.pose.config import PoseInferenceConfig
-from uns_pose.pose.inference import distinct_best, grid_rotations, pose_scores, render_features, rendered_similarity
+from uns_pose.pose.inference import distinct_best, grid_rotations
 from uns_pose.pose.model import NeuralMeshPoseModel, vmf_loss
 
 
@@ -62,28 +61,6 @@ def test_pose_grid_has_144_distinct_rotations():
     assert len(picked) == 3 and picked[0] == 143 and all(angles[i, j] >= 45 for i in picked for j in picked if i != j)
 
 
-def test_render_features_is_differentiable_and_scores_the_true_pose_best():
-    m = trimesh.creation.box(extents=[1.0, 0.6, 0.4]).subdivide()
-    verts = torch.tensor(m.vertices, dtype=torch.float32)
-    faces = torch.tensor(m.faces)
-    feats = F.normalize(torch.tensor(m.vertices, dtype=torch.float32) + 0.1, dim=1).repeat(1, 3)
-    K = torch.tensor([[20.0, 0, 16], [0, 20.0, 16], [0, 0, 1]])
-    R = torch.eye(3, requires_grad=True)
-    t = torch.tensor([0.0, 0.0, 3.0], requires_grad=True)
-    rendered, cover = render_features(verts, faces, feats, R, t, K, 32)
-    assert rendered.shape == (9, 32, 32) and cover.any()
-    rendered.sum().backward()
-    assert t.grad is not None and torch.isfinite(t.grad).all() and t.grad.abs().sum() > 0
-    with torch.no_grad():
-        target, cov = render_features(verts, faces, feats, torch.eye(3), torch.tensor([0.0, 0.0, 3.0]), K, 32)
-        flipped, cov2 = render_features(
-            verts, faces, feats, torch.diag(torch.tensor([-1.0, -1.0, 1.0])), torch.tensor([0.0, 0.0, 3.0]), K, 32
-        )
-        bg = F.normalize(-torch.ones(1, 9), dim=1)
-        scores = pose_scores(target, torch.stack([target, flipped]), torch.stack([cov, cov2]), bg)
-    assert scores[0] > scores[1]
-
-
 @pytest.mark.parametrize("stride", [1, 2])
 def test_estimator_runs_end_to_end_with_a_given_box(stride):
     from scipy.spatial.distance import pdist
@@ -105,23 +82,3 @@ def test_estimator_runs_end_to_end_with_a_given_box(stride):
     R = p.camera_from_object[:3, :3]
     assert np.allclose(R @ R.T, np.eye(3), atol=1e-5) and np.isfinite(p.camera_from_object).all()
     assert -1 <= p.score <= 1 and set(p.timings) >= {"features", "template_matching", "refine"}
-
-
-def test_rendered_similarity_equals_rendering_the_features():
-    m = trimesh.creation.icosphere(2)
-    verts = torch.tensor(m.vertices, dtype=torch.float32)
-    faces = torch.tensor(m.faces)
-    vertex_f = torch.nn.functional.normalize(torch.randn(len(verts), 16), dim=1)
-    F_map = torch.nn.functional.normalize(torch.randn(16, 24, 24), dim=0)
-    K = torch.tensor([[30.0, 0, 12], [0, 30.0, 12], [0, 0, 1]])
-    omega = torch.tensor([0.3, -0.2, 0.1], requires_grad=True)
-    t = torch.tensor([0.1, 0.0, 4.0])
-    rendered, cover = render_features(verts, faces, vertex_f, roma.rotvec_to_rotmat(omega), t, K, 24)
-    expected = (rendered * F_map).sum(0).flatten()
-    fg, fast_cover = rendered_similarity(verts, faces, vertex_f @ F_map.flatten(1), vertex_f @ vertex_f.T, roma.rotvec_to_rotmat(omega),
-                                         t, K, 24)
-    assert torch.equal(fast_cover, cover.flatten()) and cover.any()
-    assert torch.allclose(fg, expected, atol=1e-5)
-    g_fast = torch.autograd.grad(fg.sum(), omega)[0]
-    g_ref = torch.autograd.grad(expected.sum(), omega)[0]
-    assert torch.allclose(g_fast, g_ref, atol=1e-4)

@@ -91,12 +91,20 @@ def rasterize(
         raise ValueError(f"faces: expected shape (F, 3), got {tuple(faces.shape)}")
     height, width = int(image_size[0]), int(image_size[1])
     faces = faces.to(device=vertices_screen.device, dtype=torch.long)
-    with torch.no_grad():
-        tri = vertices_screen.detach()[faces]  # (F, 3, 3)
-        face_ids = _cull(tri, height, width, near)
-        best_face = _zbuffer_tiled(tri, face_ids, height, width, near, tile)
+    best_face = visible_faces(vertices_screen, faces, image_size, near=near, tile=tile)
     bary, depth = _winning_barycentrics(vertices_screen, faces, best_face, width)
     return Fragments(face_index=best_face.view(height, width), bary=bary.view(height, width, 3), depth=depth.view(height, width))
+
+
+@torch.no_grad()
+def visible_faces(vertices_screen: torch.Tensor, faces: torch.Tensor, image_size: tuple[int, int], *, near: float = 1e-4,
+                  tile: int = 4) -> torch.Tensor:
+    """(H W,) long: the nearest face at each pixel, -1 where none — :func:`rasterize`'s z-buffer
+    alone, without the barycentrics (for callers that differentiate through the winners themselves).
+    vertices_screen (V, 3) ``(u, v, z)``; faces (F, 3) long."""
+    height, width = int(image_size[0]), int(image_size[1])
+    tri = vertices_screen.detach()[faces]  # (F, 3, 3)
+    return _zbuffer_tiled(tri, _cull(tri, height, width, near), height, width, near, tile)
 
 
 def _pixel_centres(index: torch.Tensor, width: int, dtype: torch.dtype) -> torch.Tensor:

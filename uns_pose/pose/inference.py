@@ -24,11 +24,11 @@ import torch.nn.functional as F
 
 from uns_pose.features.backbone import FeatureExtractor
 from uns_pose.geometry.crop import box_mask, crop_around_mask
-from uns_pose.geometry.rasterizer import interpolate, rasterize
-from uns_pose.geometry.transforms import grid_intrinsics, look_at, rotation_angle_deg, to_screen
+from uns_pose.geometry.transforms import grid_intrinsics, look_at, rotation_angle_deg
 from uns_pose.pose.config import PoseInferenceConfig
 from uns_pose.pose.model import NeuralMeshPoseModel
 from uns_pose.pose.network import AZIMUTH_BINS, ELEVATION_BINS, split_viewpoint
+from uns_pose.pose.render_compare import pixel_major, refinement_score, render_features, score_against
 from uns_pose.pose.template import Template, horizontal_axes, viewpoint_angles
 
 
@@ -67,57 +67,6 @@ def grid_rotations(up: np.ndarray, config: PoseInferenceConfig) -> torch.Tensor:
             for roll in np.deg2rad(config.in_plane):
                 out.append(look_at(eye, np.zeros(3), up=up, roll=roll)[:3, :3])
     return torch.tensor(np.stack(out), dtype=torch.float32)
-
-
-def render_features(template_vertices: torch.Tensor, faces: torch.Tensor, vertex_features: torch.Tensor, R: torch.Tensor,
-                    t: torch.Tensor, K: torch.Tensor, grid: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Template features rendered at one pose: (C, G, G) unit features and (G, G) coverage.
-
-    template_vertices (V, 3) canonical (centred); R (3, 3), t (3,): camera_from_canonical; K at grid px.
-    Differentiable in R, t and the vertex features (through the winning face's barycentrics)."""
-    frags = rasterize(to_screen(template_vertices @ R.T + t, K), faces, (grid, grid))
-    feats = F.normalize(interpolate(frags, faces, vertex_features), dim=-1)
-    return feats.permute(2, 0, 1), frags.mask
-
-
-def rendered_similarity(template_vertices: torch.Tensor, faces: torch.Tensor, similarity: torch.Tensor, gram: torch.Tensor,
-                        R: torch.Tensor, t: torch.Tensor, K: torch.Tensor, grid: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per pixel, <F, rendered unit feature> and coverage, without rendering the features.
-
-    The rendered feature is normalize(sum_k b_k f_k) over the winning face's vertices, so its dot
-    product with the pixel's feature F is sum_k b_k <F, f_k> / sqrt(sum_jk b_j b_k <f_j, f_k>): it
-    needs only ``similarity`` (V, P) = <f_v, F_p> and ``gram`` (V, V) = <f_v, f_w>, computed once per
-    image, instead of C-dimensional sums at every step. Equal to :func:`render_features` followed by
-    the dot product; differentiable in R, t. Returns (P,) similarities (0 off the template) and (P,) bool."""
-    frags = rasterize(to_screen(template_vertices @ R.T + t, K), faces, (grid, grid))
-    cover = frags.mask.reshape(-1)
-    hit = torch.nonzero(cover).squeeze(1)
-    corners = faces[frags.face_index.reshape(-1)[hit]]  # (H, 3)
-    b = frags.bary.reshape(-1, 3)[hit]
-    num = (b * similarity[corners, hit[:, None]]).sum(1)
-    norm2 = torch.einsum("hj,hjk,hk->h", b, gram[corners[:, :, None], corners[:, None, :]], b)
-    return num.new_zeros(cover.shape[0]).index_put((hit,), num / norm2.clamp_min(1e-12).sqrt()), cover
-
-
-def pose_scores(F_map: torch.Tensor, rendered: torch.Tensor, coverage: torch.Tensor, background: torch.Tensor) -> torch.Tensor:
-    """(N,) scores: F_map (C, G, G); rendered (N, C, G, G); coverage (N, G, G); background (Nb, C)."""
-    flat = F_map.reshape(F_map.shape[0], -1)  # (C, P)
-    return score_against(flat, (background @ flat).amax(0), pixel_major(rendered), coverage.flatten(1))
-
-
-def pixel_major(rendered: torch.Tensor) -> torch.Tensor:
-    """(N, C, G, G) rendered features -> (G G, N, C), the layout :func:`score_against` takes."""
-    return rendered.flatten(2).permute(2, 0, 1).contiguous()
-
-
-def score_against(F_flat: torch.Tensor, bg: torch.Tensor, rendered: torch.Tensor, coverage: torch.Tensor) -> torch.Tensor:
-    """The render-and-compare score: mean over pixels of max(<F, rendered>, <F, background>), the
-    background alone where the template is absent. F_flat (C, P), bg (P,), rendered (P, N, C)
-    pixel-major (one matrix-vector product per pixel: 6x faster than multiplying (N, C, P) by the
-    features and summing over C, which also builds a 75 MB product for the 144-pose grid),
-    coverage (N, P) -> (N,)."""
-    fg = torch.bmm(rendered, F_flat.T[:, :, None])[..., 0].T  # (N, P)
-    return torch.where(coverage, torch.maximum(fg, bg), bg).mean(-1)
 
 
 class PoseEstimator:
@@ -374,14 +323,15 @@ class PoseEstimator:
 
     def _refine(self, F_map, bg, R0, center, K_grid, free_translation: bool, steps: int):
         """Adam on (rotation vector, image-plane shift, log depth) from a pose (R0, center) -> (score, R, t)."""
-        omega = torch.zeros(3, requires_grad=True, device=self.device)
-        shift = torch.zeros(3, requires_grad=free_translation, device=self.device)
-        opt = torch.optim.Adam([omega] + ([shift] if free_translation else []), lr=self.config.refine_lr)
+        # One tensor: the rotation vector, then the shift (its gradient zeroed when the translation is
+        # given, which Adam turns into no step at all); per step, one optimiser update instead of two.
+        params = torch.zeros(6, requires_grad=True, device=self.device)
+        opt = torch.optim.Adam([params], lr=self.config.refine_lr)
 
         def pose():
-            R = roma.rotvec_to_rotmat(omega) @ R0
+            R = roma.rotvec_to_rotmat(params[:3]) @ R0
             # x, y move in units of the depth, z as log-depth.
-            t = torch.stack([center[0] + shift[0] * center[2], center[1] + shift[1] * center[2], center[2] * shift[2].exp()])
+            t = torch.cat([center[:2] + params[3:5] * center[2], center[2:] * params[5:].exp()])
             return R, t
 
         stride = self.config.refine_stride
@@ -397,19 +347,20 @@ class PoseEstimator:
         similarity = self.vertex_f @ F_small.flatten(1)  # (V, P)
 
         def score_at(R, t):
-            fg, cover = rendered_similarity(self.verts, self.faces, similarity, self.gram, R, t, K_small, grid_small)
-            return torch.where(cover, torch.maximum(fg, bg_flat), bg_flat).mean()
+            return refinement_score(self.verts, self.faces, similarity, self.gram, bg_flat, R, t, K_small, grid_small)
 
         for _ in range(steps):
-            score = score_at(*pose())
-            if not score.requires_grad:  # the template left the crop: nothing to follow
+            score, covered = score_at(*pose())
+            if not covered:  # the template left the crop: nothing to follow
                 break
             opt.zero_grad()
             (-score).backward()
+            if not free_translation:
+                params.grad[3:] = 0
             opt.step()
         with torch.no_grad():
             R, t = pose()
-            return float(score_at(R, t)), R, t
+            return float(score_at(R, t)[0]), R, t
 
 
 def _interpolate(values: torch.Tensor, position: torch.Tensor, *, circular: bool) -> torch.Tensor:
