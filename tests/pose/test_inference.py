@@ -48,7 +48,8 @@ def test_pnp_start_recovers_the_pose_the_features_were_rendered_at():
         rendered, cover = render_features(estimator.verts, estimator.faces, estimator.vertex_f, R, t, K, G)
     F_map = torch.where(cover, rendered, estimator.background_f[0][:, None, None])
     bg = torch.einsum("cij,bc->bij", F_map, estimator.background_f).amax(0)
-    start = estimator._pnp_start(F_map, bg, K)
+    similarity = torch.einsum("cij,vc->vij", F_map, estimator.vertex_f)
+    start = estimator._pnp_start(similarity, bg, K)
     assert start is not None
     R_pnp, t_pnp = start
     assert rotation_angle_deg(R_pnp.numpy(), R.numpy()) < 5.0
@@ -56,7 +57,7 @@ def test_pnp_start_recovers_the_pose_the_features_were_rendered_at():
     assert torch.linalg.norm(t_pnp - t) < 0.1 * float(t[2])
     # OpenCV's RANSAC is reseeded: the same features give the same start whatever drew before.
     cv2.randu(np.zeros(100), 0.0, 1.0)
-    again = estimator._pnp_start(F_map, bg, K)
+    again = estimator._pnp_start(similarity, bg, K)
     assert torch.equal(again[0], R_pnp) and torch.equal(again[1], t_pnp)
 
 
@@ -66,7 +67,8 @@ def test_no_start_without_enough_object_cells():
     G = estimator.grid
     F_map = estimator.background_f[0][:, None, None].expand(-1, G, G).clone()
     bg = torch.einsum("cij,bc->bij", F_map, estimator.background_f).amax(0)
-    assert estimator._pnp_start(F_map, bg, torch.tensor([[40.0, 0, G / 2], [0, 40.0, G / 2], [0, 0, 1]])) is None
+    K = torch.tensor([[40.0, 0, G / 2], [0, 40.0, G / 2], [0, 0, 1]])
+    assert estimator._pnp_start(torch.einsum("cij,vc->vij", F_map, estimator.vertex_f), bg, K) is None
 
 
 def test_foreground_odds_do_not_grow_with_the_number_of_vertices():

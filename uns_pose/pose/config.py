@@ -100,8 +100,9 @@ class PoseInferenceConfig:
     The grid's starts are up to 15 degrees and a wrong depth off, which 30 steps do not always close:
     on the sample's car (one model, 30 epochs) it took wild Acc15 from 40 to 60 and the median
     error from 18 to 11 degrees (100 steps without it: 70 and 11, at 3x the refinement time); chair's
-    misses are wrong boxes and turns, which it leaves as they were (Acc30 40 -> 45). 3 ms per image
-    for the solve, 20 ms for the start's share of the refinement."""
+    misses are wrong boxes and turns, which it leaves as they were (Acc30 40 -> 45). It costs 25 ms
+    per image on a 2-core CPU: 11 ms for the solve (EPnP in 200 RANSAC rounds; AP3P took 5 ms and
+    gave car / chair Acc15 45 / 55 against 50 / 50), the rest the start's share of the refinement."""
     pnp_error: float = 1.0
     """RANSAC's inlier threshold in feature cells (4 px of the crop); 1 / 1.5 / 2.5 / 4 cells gave car
     Acc15 60 / 55 / 55 / 45."""

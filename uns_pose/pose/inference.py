@@ -271,23 +271,25 @@ class PoseEstimator:
         else:
             center = torch.tensor(translation, dtype=torch.float32, device=self.device)
         free = translation is None
-        bg = torch.einsum("cij,bc->bij", F_map, self.background_f).amax(0).detach()
+        bg = torch.einsum("cij,bc->bij", F_map, self.background_f).amax(0).detach()  # (G, G)
+        similarity = torch.einsum("cij,vc->vij", F_map, self.vertex_f)  # (V, G, G), once for every start and step
         starts = [(self.rotations[k], center) for k in candidates]
         if free and self.config.pnp_start:
-            starts += [s for s in [self._pnp_start(F_map, bg, K_grid)] if s is not None]
+            starts += [s for s in [self._pnp_start(similarity, bg, K_grid)] if s is not None]
         short = max(self.config.refine_steps // 4, 1) if len(starts) > 1 else 0
-        results = [self._refine(F_map, bg, R, t, K_grid, free, short) for R, t in starts] if short else [(0.0, *starts[0])]
+        results = [self._refine(similarity, bg, R, t, K_grid, free, short) for R, t in starts] if short else [(0.0, *starts[0])]
         _, R, t = max(results, key=lambda r: r[0] + float(self.viewpoint_prior(log_probs, self.viewpoint(r[1], r[2])[None])[0]))
-        return self._refine(F_map, bg, R, t, K_grid, free, self.config.refine_steps - short)
+        return self._refine(similarity, bg, R, t, K_grid, free, self.config.refine_steps - short)
 
-    def _pnp_start(self, F_map: torch.Tensor, bg: torch.Tensor, K_grid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor] | None:
+    def _pnp_start(self, similarity: torch.Tensor, bg: torch.Tensor, K_grid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor] | None:
         """A start pose (R (3, 3), t (3,)) from the correspondences the features predict: every cell
         where some vertex beats the background, paired with its most similar vertex, solved by
-        EPnP inside RANSAC (``pnp_error`` cells). None with fewer than 6 inliers or the object behind
-        the camera. OpenCV's RANSAC draws from its global generator, reseeded here so that an image
-        gets the same pose whatever ran before it."""
-        C, G, _ = F_map.shape
-        best, vertex = (self.vertex_f @ F_map.reshape(C, -1)).max(0)  # (P,) each
+        EPnP inside RANSAC (``pnp_error`` cells). similarity (V, G, G) = <f_v, F>, bg (G, G) the best
+        clutter similarity. None with fewer than 6 inliers or the object behind the camera.
+        OpenCV's RANSAC draws from its global generator, reseeded here so that an image gets the
+        same pose whatever ran before it."""
+        G = similarity.shape[-1]
+        best, vertex = similarity.flatten(1).max(0)  # (P,) each
         cells = torch.nonzero(best > bg.flatten()).squeeze(1)
         if len(cells) < 6:
             return None
@@ -321,8 +323,9 @@ class PoseEstimator:
             boxes.append((float(x), float(y), float(x + bw), float(y + bh)))
         return boxes
 
-    def _refine(self, F_map, bg, R0, center, K_grid, free_translation: bool, steps: int):
-        """Adam on (rotation vector, image-plane shift, log depth) from a pose (R0, center) -> (score, R, t)."""
+    def _refine(self, similarity, bg, R0, center, K_grid, free_translation: bool, steps: int):
+        """Adam on (rotation vector, image-plane shift, log depth) from a pose (R0, center) -> (score, R, t);
+        similarity (V, G, G) = <f_v, F>, bg (G, G) the best clutter similarity per cell."""
         # One tensor: the rotation vector, then the shift (its gradient zeroed when the translation is
         # given, which Adam turns into no step at all); per step, one optimiser update instead of two.
         params = torch.zeros(6, requires_grad=True, device=self.device)
@@ -335,16 +338,11 @@ class PoseEstimator:
             return R, t
 
         stride = self.config.refine_stride
-        F_small, bg_small = (
-            (F_map, bg)
-            if stride == 1
-            else (F_map[:, stride // 2 :: stride, stride // 2 :: stride], bg[stride // 2 :: stride, stride // 2 :: stride])
-        )
+        cells = slice(stride // 2, None, stride)
+        similarity, bg = similarity[:, cells, cells], bg[cells, cells]
         K_small = K_grid if stride == 1 else torch.diag(torch.tensor([1 / stride, 1 / stride, 1.0], device=self.device)) @ K_grid
-        grid_small = F_small.shape[-1]
-
-        bg_flat = bg_small.flatten()
-        similarity = self.vertex_f @ F_small.flatten(1)  # (V, P)
+        grid_small = bg.shape[-1]
+        similarity, bg_flat = similarity.flatten(1), bg.flatten()  # (V, P), (P,)
 
         def score_at(R, t):
             return refinement_score(self.verts, self.faces, similarity, self.gram, bg_flat, R, t, K_small, grid_small)
