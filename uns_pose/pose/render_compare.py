@@ -92,20 +92,19 @@ def refinement_score(template_vertices: torch.Tensor, faces: torch.Tensor, simil
         return torch.where(cover, torch.maximum(fg, background), background).mean(), bool(cover.any())
     with torch.no_grad():
         camera = template_vertices @ R.T + t
-        face_index = visible_faces(to_screen(camera, K), faces, (grid, grid))
-    score = _FusedScore.apply(R, t, template_vertices, camera, K, faces, face_index, similarity, gram, background, grid)
+        screen = to_screen(camera, K)
+        face_index = visible_faces(screen, faces, (grid, grid))
+    score = _FusedScore.apply(R, t, template_vertices, camera, screen, K, faces, face_index, similarity, gram, background, grid)
     return score, bool((face_index >= 0).any())
 
 
 class _FusedScore(torch.autograd.Function):
-    """The score from the camera-frame template (V, 3) and its winners; backward to R and t through
-    :func:`uns_pose.geometry.transforms.to_screen`'s projection."""
+    """The score from the template in camera (V, 3) and screen (V, 3) coordinates and its winners;
+    backward to R and t through :func:`uns_pose.geometry.transforms.to_screen`'s projection."""
 
     @staticmethod
-    def forward(ctx, R, t, template_vertices, camera, K, faces, face_index, similarity, gram, background, grid):
-        screen = to_screen(camera, K).contiguous().numpy()
-        ctx.args = (screen, faces.contiguous().numpy(), face_index.contiguous().numpy(), similarity.contiguous().numpy(),
-                    gram.contiguous().numpy(), background.contiguous().numpy(), grid)
+    def forward(ctx, R, t, template_vertices, camera, screen, K, faces, face_index, similarity, gram, background, grid):
+        ctx.args = tuple(x.contiguous().numpy() for x in (screen, faces, face_index, similarity, gram, background)) + (grid,)
         ctx.save_for_backward(template_vertices, camera, K)
         return torch.tensor(_kernels()[0](*ctx.args), dtype=torch.float32)
 
@@ -120,7 +119,7 @@ class _FusedScore(torch.autograd.Function):
         g_uv = g_screen[:, :2] / depth
         g_camera = g_uv @ K[:2]
         g_camera[:, 2] += g_screen[:, 2] - (g_uv * uv).sum(1) / depth[:, 0] * (z[:, 0] > 1e-6)
-        return g_camera.T @ template_vertices, g_camera.sum(0), *([None] * 9)
+        return g_camera.T @ template_vertices, g_camera.sum(0), *([None] * 10)
 
 
 _KERNELS = None
@@ -137,7 +136,8 @@ def _kernels():
 
         @njit(cache=True)
         def pixel(vs, faces, f, p, grid, similarity, gram):  # pragma: no cover - compiled
-            """(fg, w, q, b, n2, num, area, edge values) of pixel p on face f."""
+            """Pixel p on face f: (fg, w, q, Q = sum q, b, b^T G b, its clamp, the numerator, the
+            face's area, the edge functions e0, e1) — what the backward pass needs again."""
             px, py = np.float32(p % grid) + np.float32(0.5), np.float32(p // grid) + np.float32(0.5)
             ia, ib, ic = faces[f, 0], faces[f, 1], faces[f, 2]
             a0, a1, b0, b1, c0, c1 = vs[ia, 0], vs[ia, 1], vs[ib, 0], vs[ib, 1], vs[ic, 0], vs[ic, 1]
