@@ -107,6 +107,9 @@ class PoseInferenceConfig:
     """RANSAC's inlier threshold in feature cells (4 px of the crop); 1 / 1.5 / 2.5 / 4 cells gave car
     Acc15 60 / 55 / 55 / 45."""
     refine_steps: int = 30
+    """Adam steps in all: a quarter from each start, the rest from the best of them. With the PnP
+    start, 30 / 50 / 70 / 90 gave the sample's car wild Acc15 50 / 65 / 60 / 60 and chair 50 / 45 /
+    45 / 45 (one model each, seed 0) at about 2 ms a step on a 2-core CPU."""
     refine_lr: float = 2e-2
     refine_stride: int = 1
     """Render-and-compare during refinement on every ``stride``-th cell of the feature grid (2 = 4x fewer pixels)."""
