@@ -7,7 +7,7 @@ import torch
 import torch.nn.functional as F
 import trimesh
 
-from uns_pose.pose.render_compare import pose_scores, refinement_score, render_features, rendered_similarity
+from uns_pose.pose.render_compare import pixel_major, refinement_score, render_features, rendered_similarity, score_against
 
 
 def test_render_features_is_differentiable_and_scores_the_true_pose_best():
@@ -28,7 +28,8 @@ def test_render_features_is_differentiable_and_scores_the_true_pose_best():
             verts, faces, feats, torch.diag(torch.tensor([-1.0, -1.0, 1.0])), torch.tensor([0.0, 0.0, 3.0]), K, 32
         )
         bg = F.normalize(-torch.ones(1, 9), dim=1)
-        scores = pose_scores(target, torch.stack([target, flipped]), torch.stack([cov, cov2]), bg)
+        flat = target.flatten(1)
+        scores = score_against(flat, (bg @ flat).amax(0), pixel_major(torch.stack([target, flipped])), torch.stack([cov, cov2]).flatten(1))
     assert scores[0] > scores[1]
 
 

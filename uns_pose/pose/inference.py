@@ -209,13 +209,14 @@ class PoseEstimator:
         t0 = time.perf_counter()
         with torch.no_grad():
             flat = F_map.flatten(1)
-            scores = score_against(flat, (self.background_f @ flat).amax(0), self.rendered, self.coverage)
+            bg = (self.background_f @ flat).amax(0)  # (G G,) the best clutter similarity per cell, for matching and refinement
+            scores = score_against(flat, bg, self.rendered, self.coverage)
             ranked = scores + self.viewpoint_prior(log_probs, self.grid_viewpoints)
         candidates = distinct_best(ranked, self.grid_angles, self.config.refine_candidates)
         timings["template_matching"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         K_grid = torch.tensor(grid_intrinsics(K_crop, self.size, self.grid), dtype=torch.float32, device=self.device)
-        score, R, t = self._refine_candidates(F_map, candidates, K_grid, translation, log_probs)
+        score, R, t = self._refine_candidates(F_map, bg.view(self.grid, self.grid), candidates, K_grid, translation, log_probs)
         timings["refine"] = time.perf_counter() - t0
         viewpoint = None if log_probs is None else self.describe_viewpoint(log_probs, self.viewpoint(R, t))
         R, t = R.double().cpu().numpy(), t.double().cpu().numpy()
@@ -259,19 +260,19 @@ class PoseEstimator:
         return boxes
 
     def _refine_candidates(
-        self, F_map: torch.Tensor, candidates: list[int], K_grid: torch.Tensor, translation: np.ndarray | None,
+        self, F_map: torch.Tensor, bg: torch.Tensor, candidates: list[int], K_grid: torch.Tensor, translation: np.ndarray | None,
         log_probs: torch.Tensor | None = None,
     ) -> tuple[float, torch.Tensor, torch.Tensor]:
         """Coarse to fine: a few Adam steps from each candidate grid pose, the rest from the best of
         them. The start position is the crop centre at the nominal depth (rescaled to this crop's
-        focal length) unless ``translation`` is given. Returns (score, R (3, 3), t (3,))."""
+        focal length) unless ``translation`` is given. F_map (C, G, G); bg (G, G) the best clutter
+        similarity per cell. Returns (score, R (3, 3), t (3,))."""
         if translation is None:
             depth = self.depth_nominal * float(K_grid[0, 0]) / float(self.K_nominal[0, 0])
             center = torch.linalg.solve(K_grid, torch.tensor([self.grid / 2, self.grid / 2, 1.0], device=self.device)) * depth
         else:
             center = torch.tensor(translation, dtype=torch.float32, device=self.device)
         free = translation is None
-        bg = torch.einsum("cij,bc->bij", F_map, self.background_f).amax(0).detach()  # (G, G)
         similarity = torch.einsum("cij,vc->vij", F_map, self.vertex_f)  # (V, G, G), once for every start and step
         starts = [(self.rotations[k], center) for k in candidates]
         if free and self.config.pnp_start:

@@ -37,14 +37,7 @@ def rendered_similarity(template_vertices: torch.Tensor, faces: torch.Tensor, si
     needs only ``similarity`` (V, P) = <f_v, F_p> and ``gram`` (V, V) = <f_v, f_w>, computed once per
     image, instead of C-dimensional sums at every step. Equal to :func:`render_features` followed by
     the dot product; differentiable in R, t. Returns (P,) similarities (0 off the template) and (P,) bool."""
-    return screen_similarity(to_screen(template_vertices @ R.T + t, K), faces, similarity, gram, grid)
-
-
-def screen_similarity(vertices_screen: torch.Tensor, faces: torch.Tensor, similarity: torch.Tensor, gram: torch.Tensor,
-                      grid: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """:func:`rendered_similarity` of the template already in screen space, vertices_screen (V, 3)
-    ``(u, v, z)`` on the ``grid`` x ``grid`` map; differentiable in it."""
-    frags = rasterize(vertices_screen, faces, (grid, grid))
+    frags = rasterize(to_screen(template_vertices @ R.T + t, K), faces, (grid, grid))
     cover = frags.mask.reshape(-1)
     hit = torch.nonzero(cover).squeeze(1)
     corners = faces[frags.face_index.reshape(-1)[hit]]  # (H, 3)
@@ -52,12 +45,6 @@ def screen_similarity(vertices_screen: torch.Tensor, faces: torch.Tensor, simila
     num = (b * similarity[corners, hit[:, None]]).sum(1)
     norm2 = torch.einsum("hj,hjk,hk->h", b, gram[corners[:, :, None], corners[:, None, :]], b)
     return num.new_zeros(cover.shape[0]).index_put((hit,), num / norm2.clamp_min(1e-12).sqrt()), cover
-
-
-def pose_scores(F_map: torch.Tensor, rendered: torch.Tensor, coverage: torch.Tensor, background: torch.Tensor) -> torch.Tensor:
-    """(N,) scores: F_map (C, G, G); rendered (N, C, G, G); coverage (N, G, G); background (Nb, C)."""
-    flat = F_map.reshape(F_map.shape[0], -1)  # (C, P)
-    return score_against(flat, (background @ flat).amax(0), pixel_major(rendered), coverage.flatten(1))
 
 
 def pixel_major(rendered: torch.Tensor) -> torch.Tensor:
