@@ -7,6 +7,7 @@ checkpoints, predictions are handed back on the CPU), never inside its loops.
 
 from __future__ import annotations
 
+import threading
 from typing import Literal
 
 import torch
@@ -14,6 +15,10 @@ import torch
 from uns_pose.errors import UnsPoseError
 
 DeviceName = Literal["auto", "cpu", "cuda"]
+
+# numba's default ("workqueue") threading layer must not be entered from two Python threads at
+# once; the viewer scores in the background while the page re-scores, so launches are serialised.
+_NUMBA_LAUNCH = threading.Lock()
 
 
 def resolve_device(name: str) -> torch.device:
@@ -28,3 +33,17 @@ def resolve_device(name: str) -> torch.device:
                                f"CUDA build {torch.version.cuda or 'none'}); use --device cpu or auto")
         return torch.device(name)
     raise UnsPoseError(f"device {name!r}: expected auto, cpu or cuda")
+
+
+def launch_parallel_kernel(kernel, *arrays):
+    """Run a numba ``parallel=True`` kernel on as many threads as torch may use (1 inside a Ray
+    task of one CPU), never more than numba has, one launch at a time."""
+    from numba import get_num_threads, set_num_threads
+
+    with _NUMBA_LAUNCH:
+        previous = get_num_threads()
+        set_num_threads(max(1, min(torch.get_num_threads(), previous)))
+        try:
+            return kernel(*arrays)
+        finally:
+            set_num_threads(previous)

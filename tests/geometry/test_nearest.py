@@ -4,7 +4,7 @@ import pytest
 import roma
 import torch
 
-from uns_pose.geometry.nearest import nearest_by_cdist, nearest_reference_points, nearest_under_similarities
+from uns_pose.geometry.nearest import nearest_by_cdist, nearest_under_similarities, similarity_icp
 
 
 def _problem(H=37, Vs=53, Vr=61, seed=0):
@@ -79,7 +79,35 @@ def test_calls_from_several_python_threads():
     assert all(torch.equal(r[0], want[0]) and torch.equal(r[2], want[2]) for r in results)
 
 
-def test_the_one_way_kernel_equals_the_first_output_of_both_ways():
-    R, t, s, source, reference, *_ = _problem(H=24, Vs=140, Vr=90, seed=3)
-    assert torch.equal(nearest_reference_points(R, t, s, source, reference), nearest_under_similarities(R, t, s, source, reference)[0])
-    assert nearest_reference_points(R[:0], t[:0], s[:0], source, reference).shape == (0, 140)
+def _icp_by_roma(R, t, s, source, reference, steps):
+    """The definition the kernel must follow: nearest reference points, then roma's Umeyama."""
+    for _ in range(steps):
+        match = nearest_under_similarities(R, t, s, source, reference)[0]
+        R, t, s = roma.rigid_points_registration(source.expand(len(R), -1, -1), reference[match], compute_scaling=True)
+    return R, t, s
+
+
+def test_icp_kernel_follows_nearest_points_and_umeyama():
+    gen = torch.Generator().manual_seed(5)
+    source = torch.randn(120, 3, generator=gen) * torch.tensor([1.0, 0.6, 0.3])
+    R_true = roma.rotvec_to_rotmat(torch.tensor([0.3, -0.2, 0.5]))
+    reference = 1.7 * source[:100] @ R_true.T + torch.tensor([0.2, -0.1, 0.4])  # a part: not a trivial 1-1 match
+    starts = roma.rotvec_to_rotmat(torch.randn(6, 3, generator=gen) * 0.15) @ R_true
+    t0, s0 = torch.zeros(6, 3), torch.full((6,), 1.2)
+    for steps in (1, 3, 12):
+        got = similarity_icp(starts, t0, s0, source, reference, steps)
+        want = _icp_by_roma(starts, t0, s0, source, reference, steps)
+        for g, w in zip(got, want):
+            assert g.dtype == torch.float32 and g.shape == w.shape
+            assert torch.allclose(g, w, atol=2e-4), (steps, (g - w).abs().max())
+
+
+def test_icp_recovers_a_similarity_and_keeps_starts_without_steps():
+    R, t, s, source, _, *_ = _problem(H=4, Vs=200, seed=6)
+    reference = 0.8 * source @ R[0].T + t[0]
+    start = roma.rotvec_to_rotmat(torch.tensor([[0.2, 0.0, 0.1]])) @ R[:1]
+    R1, t1, s1 = similarity_icp(start, t[:1] + 0.05, s[:1] * 0 + 1.0, source, reference, 30)
+    assert roma.rotmat_geodesic_distance(R1[0], R[0]) < 1e-3 and abs(float(s1[0]) - 0.8) < 1e-3
+    assert torch.allclose(t1[0], t[0], atol=1e-3)
+    kept = similarity_icp(R, t, s, source, reference, 0)
+    assert all(torch.equal(a, b) for a, b in zip(kept, (R, t, s)))

@@ -17,9 +17,10 @@ import torch
 
 from uns_pose.align.config import AlignConfig
 from uns_pose.align.distances import PairTerms, pair_terms, validity
+from uns_pose.devices import launch_parallel_kernel
 from uns_pose.errors import UnsPoseError
 from uns_pose.features.neural_mesh import NeuralMesh
-from uns_pose.geometry.nearest import nearest_reference_points, nearest_under_similarities
+from uns_pose.geometry.nearest import nearest_under_similarities, similarity_icp
 from uns_pose.geometry.transforms import octahedral_rotations
 
 ORIGINS = ("appearance", "geometric", "refined")
@@ -126,13 +127,9 @@ def principal_axes_seeds(
         flips = torch.tensor([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], dtype=source.dtype, device=source.device)
         middle = torch.diag_embed(flips)
     R = Er[None] @ middle @ Es.T[None]
-    n = len(R)
-    s = (rr / rs).expand(n).clone()
+    s = (rr / rs).expand(len(R)).clone()
     t = cr - s[:, None] * torch.einsum("hij,j->hi", R, cs)
-    for _ in range(icp_steps):
-        idx = nearest_reference_points(R, t, s, source, reference)
-        R, t, s = roma.rigid_points_registration(source.expand(n, -1, -1), reference[idx], compute_scaling=True)
-    return R, t, s
+    return similarity_icp(R, t, s, source, reference, icp_steps)
 
 
 def make_hypotheses(terms: PairTerms, config: AlignConfig) -> Hypotheses:
@@ -142,12 +139,12 @@ def make_hypotheses(terms: PairTerms, config: AlignConfig) -> Hypotheses:
     # The samples are drawn on the CPU whatever the device: the same seed, the same hypotheses everywhere.
     gen = torch.Generator().manual_seed(config.seed)
     usable = torch.nonzero(terms.psi_source.cpu() >= 0).squeeze(1)
-    H = config.num_hypotheses
-    picks = (
-        torch.stack([usable[torch.randperm(len(usable), generator=gen)[: config.sample_size]] for _ in range(H)])
-        if len(usable) >= config.sample_size
-        else torch.zeros(0, config.sample_size, dtype=torch.long)
-    ).to(terms.source.device)
+    H = config.num_hypotheses if len(usable) >= config.sample_size else 0
+    # One permutation per hypothesis, written in place (a third of the time of slicing each).
+    orders = torch.empty(H, len(usable), dtype=torch.long)
+    for order in orders:
+        torch.randperm(len(usable), generator=gen, out=order)
+    picks = usable[orders[:, : config.sample_size]].to(terms.source.device)
     x = terms.source[picks]
     y = terms.reference[terms.psi_source[picks]]
     R, t, s = (
@@ -210,9 +207,10 @@ def score_hypotheses(terms: PairTerms, hyps: Hypotheses, alpha: float, tau: floa
 
     Every validity is a sum rho(i, j) = f(i) + f(j) of per-vertex terms, so every softmax weight is
     a product u_i v_j of two vectors (up to a factor common to all, which cancels) and the
-    appearance correspondences, the same for every hypothesis, reduce to one dot product each.
-    Where the terms span more than float32's exponent range (tau far below the defaults), the
-    softmax is stabilised per hypothesis instead."""
+    appearance correspondences, the same for every hypothesis, reduce to one dot product each (on
+    the CPU one numba loop per hypothesis, :mod:`uns_pose.align.ransac_kernels`). Where the terms
+    span more than float32's exponent range (tau far below the defaults), the softmax is
+    stabilised per hypothesis instead."""
     f_s, f_r = _log_factors(terms.cyclic_source, tau), _log_factors(terms.cyclic_reference, tau)
     seen_s, seen_r = torch.isfinite(f_s), torch.isfinite(f_r)
     finite = torch.cat([f_s[seen_s], f_r[seen_r]])
@@ -221,8 +219,14 @@ def score_hypotheses(terms: PairTerms, hyps: Hypotheses, alpha: float, tau: floa
         geo = torch.cat([hyps.dist_source, hyps.dist_reference], 1)
         return weighted_loss(terms, logits, geo, torch.cat([hyps.app_source, hyps.app_reference], 1), alpha)
     u_s, u_r = torch.exp(f_s - f_s.max()), torch.exp(f_r - f_r.max())  # (Vs,), (Vr,); 0 where unseen
-    w_s, w_r = u_s[None] * _gather(u_r, hyps.nn_source), u_r[None] * _gather(u_s, hyps.nn_reference)  # (H, Vs), (H, Vr)
     a_s, a_r = u_s * u_r[terms.psi_source.clamp(min=0)], u_r * u_s[terms.psi_reference.clamp(min=0)]  # (Vs,), (Vr,)
+    if u_s.device.type == "cpu" and len(hyps.nn_source):
+        from uns_pose.align.ransac_kernels import weighted_losses  # noqa: PLC0415 - numba: loaded on first use
+
+        arrays = (u_s, u_r, hyps.nn_source, hyps.dist_source, hyps.nn_reference, hyps.dist_reference, hyps.app_source,
+                  hyps.app_reference, a_s, a_r)
+        return torch.from_numpy(launch_parallel_kernel(weighted_losses, *(a.contiguous().numpy() for a in arrays), float(alpha)))
+    w_s, w_r = u_s[None] * _gather(u_r, hyps.nn_source), u_r[None] * _gather(u_s, hyps.nn_reference)  # (H, Vs), (H, Vr)
     geo = (w_s * hyps.dist_source).sum(1) + (w_r * hyps.dist_reference).sum(1)
     app = hyps.app_source @ a_s + hyps.app_reference @ a_r
     total = w_s.sum(1) + w_r.sum(1) + (a_s.sum() + a_r.sum())
