@@ -31,7 +31,7 @@ from uns_pose.align.category import DEFAULT_VARIANTS, align_category, build_solv
 from uns_pose.align.config import AlignConfig
 from uns_pose.align.distances import pair_terms
 from uns_pose.align.peers import open3d_fpfh_ransac_icp, principal_axes_icp
-from uns_pose.align.ransac import PairSolver, correspondence_logits, make_hypotheses, score_hypotheses, weighted_loss
+from uns_pose.align.ransac import PairSolver, correspondence_logits, make_hypotheses, principal_axes_seeds, score_hypotheses, weighted_loss
 from uns_pose.align.repair import RepairConfig
 from uns_pose.align.stage import AlignStageConfig, anchors_by_coverage, load_neural_meshes, up_axes, variant_rule
 from uns_pose.data.co3d import read_category, write_annotations
@@ -243,7 +243,8 @@ def pair_cost_table(meshes, solvers, peer_ms: dict, pairs: int = 10) -> None:
     rows = {}
     for threads in (1, 2):
         torch.set_num_threads(threads)
-        cost = {k: [] for k in ("pair terms", "hypotheses (sample, Umeyama, seeds, neighbours)", "neighbours: numba kernel",
+        cost = {k: [] for k in ("pair terms", "hypotheses (sample, Umeyama, seeds, neighbours)", "seeds: 24 starts x 15 ICP rounds",
+                                "neighbours: numba kernel",
                                 "neighbours: torch.cdist + min (before)", "fresh pair in all", "re-score 1024 hypotheses (alpha, tau)",
                                 "re-score: full softmax (before)", "bare gather + weighted sum (floor)")}
         for source, reference in chosen:
@@ -251,6 +252,8 @@ def pair_cost_table(meshes, solvers, peer_ms: dict, pairs: int = 10) -> None:
             terms, hyps = solver.terms, solver.hypotheses
             cost["pair terms"].append(_median_ms(lambda: pair_terms(by_name[source], by_name[reference]), 3))
             cost["hypotheses (sample, Umeyama, seeds, neighbours)"].append(_median_ms(lambda: make_hypotheses(terms, solver.config), 3))
+            cost["seeds: 24 starts x 15 ICP rounds"].append(_median_ms(lambda: principal_axes_seeds(terms.source, terms.reference,
+                                                                                                  mode="octahedral"), 3))
             moved = (hyps.rotation, hyps.translation, hyps.scale, terms.source, terms.reference)
             psi = (terms.psi_source.clamp(min=0), terms.psi_reference.clamp(min=0))
             cost["neighbours: numba kernel"].append(_median_ms(lambda: nearest_under_similarities(*moved, *psi), 3))
