@@ -9,6 +9,7 @@ alpha/tau costs (the viewer's live rerun).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -132,19 +133,27 @@ def principal_axes_seeds(
     return similarity_icp(R, t, s, source, reference, icp_steps)
 
 
+@functools.lru_cache(maxsize=64)
+def _sample_orders(seed: int, n: int, hypotheses: int, sample_size: int) -> torch.Tensor:
+    """(hypotheses, sample_size) int64: the first ``sample_size`` entries of one ``torch.randperm(n)``
+    per hypothesis from a generator seeded with ``seed``. They depend on n alone, which is the same
+    for every pair with the same source mesh, so they are drawn once per process (1000 permutations
+    cost about 10 ms); each is written in place (a third of the time of slicing a new one)."""
+    gen = torch.Generator().manual_seed(seed)
+    orders = torch.empty(hypotheses, n, dtype=torch.long)
+    for order in orders:
+        torch.randperm(n, generator=gen, out=order)
+    return orders[:, :sample_size].clone()
+
+
 def make_hypotheses(terms: PairTerms, config: AlignConfig) -> Hypotheses:
     """Sample, estimate (Umeyama with scale) and precompute the nearest neighbours of every hypothesis."""
     if config.geometric_hypotheses not in ("none", "flips", "octahedral"):
         raise UnsPoseError(f"geometric_hypotheses {config.geometric_hypotheses!r}: expected 'none', 'flips' or 'octahedral'")
     # The samples are drawn on the CPU whatever the device: the same seed, the same hypotheses everywhere.
-    gen = torch.Generator().manual_seed(config.seed)
     usable = torch.nonzero(terms.psi_source.cpu() >= 0).squeeze(1)
     H = config.num_hypotheses if len(usable) >= config.sample_size else 0
-    # One permutation per hypothesis, written in place (a third of the time of slicing each).
-    orders = torch.empty(H, len(usable), dtype=torch.long)
-    for order in orders:
-        torch.randperm(len(usable), generator=gen, out=order)
-    picks = usable[orders[:, : config.sample_size]].to(terms.source.device)
+    picks = usable[_sample_orders(config.seed, len(usable), H, config.sample_size)].to(terms.source.device)
     x = terms.source[picks]
     y = terms.reference[terms.psi_source[picks]]
     R, t, s = (
