@@ -127,7 +127,7 @@ def bench_category(category, args):
     tau = "inf" if math.isinf(ours.tau) else f"{ours.tau:g}"
     print(
         row(
-            f"**ours** (alpha={ours.alpha:g}, tau={tau}; auto reference)",
+            f"**ours** (alpha={ours.alpha:g}, tau={tau}; auto reference; the consensus of paths, before the repair)",
             auto,
             every,
             build + (time.perf_counter() - t0) / len(solvers),
@@ -136,9 +136,10 @@ def bench_category(category, args):
     )
     auto, every = accuracy(ours.pairwise, names, labels, ours.reference, consensus=False)
     print(row("ours without the consensus of paths (direct pairs)", auto, every, build, ours.reference))
-    adopted = align_category(meshes, align_config, variants=candidates, solvers=solvers, progress=False, up=ups,
-                             repair=RepairConfig(adopt=True))
-    for label, result in (("ours (transforms; repair suggests only, the default)", ours), ("ours with --repair.adopt", adopted)):
+    suggested = align_category(meshes, align_config, variants=candidates, solvers=solvers, progress=False, up=ups,
+                               repair=RepairConfig(adopt=False))
+    for label, result in (("ours (transforms; the repair adopted, the default)", ours),
+                          ("ours with --repair.no-adopt (the repair only suggests)", suggested)):
         acc = AccuracyReport.from_errors(alignment_errors(result.reference_from_source, result.reference, labels).values())
         print(f"| {label} | {acc.acc30:.1f} | {acc.acc15:.1f} | {acc.acc10:.1f} | {acc.median:.1f} | | {result.reference} | |")
     for anchors, rounds in ((4, 2), (8, 2), (4, 1), (8, 1)):

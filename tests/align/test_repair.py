@@ -62,11 +62,20 @@ def test_a_flagged_video_takes_the_candidate_the_category_loss_prefers():
             np.testing.assert_allclose(out[s], chosen[s])
 
 
-def test_by_default_the_best_candidate_is_reported_not_adopted():
+def test_by_default_the_best_candidate_is_adopted():
     truth, pairwise, _ = _category(np.random.default_rng(0))
     chosen = {s: pairwise[("v0", s)] if s != "v0" else np.eye(4) for s in truth}
     scores = {s: 5.0 + 0.1 * i for i, s in enumerate(truth) if s != "v0"} | {"v1": 40.0}
     out, repairs, _ = repair_alignment(chosen, scores, pairwise, "v0", _angle_loss(truth), UP, np.zeros(3))
+    assert repairs["v1"].changed and rotation_angle_deg(rotation_of(out["v1"]), rotation_of(truth["v1"])) < 1e-6
+
+
+def test_without_adopting_the_best_candidate_is_reported_not_adopted():
+    truth, pairwise, _ = _category(np.random.default_rng(0))
+    chosen = {s: pairwise[("v0", s)] if s != "v0" else np.eye(4) for s in truth}
+    scores = {s: 5.0 + 0.1 * i for i, s in enumerate(truth) if s != "v0"} | {"v1": 40.0}
+    out, repairs, _ = repair_alignment(chosen, scores, pairwise, "v0", _angle_loss(truth), UP, np.zeros(3),
+                                       config=RepairConfig(adopt=False))
     suggestion = repairs["v1"]
     assert suggestion.suggested and not suggestion.changed and suggestion.candidate == "turn 180 about up"
     assert rotation_angle_deg(rotation_of(suggestion.after), rotation_of(truth["v1"])) < 1e-6  # the right answer, shown

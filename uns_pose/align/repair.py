@@ -11,9 +11,9 @@ the category is ambiguous under (the half turn always: front and back are the us
 Each candidate C is scored by the paper's loss summed over the category instead of one pair:
 sum over the trusted videos k (not flagged, or already repaired; aligned to s) of the loss of the pair (k, s)
 at the transform k <- s that C implies, T_k^-1 C. The best candidate is adopted when it lowers
-that sum by at least ``min_gain`` (a fraction) and ``adopt`` is on; the search then runs ``rounds``
-times (the repaired videos join the trusted ones for the second). Off by default: the best
-candidate is reported beside the transform, which stays (see :class:`RepairConfig`).
+that sum by at least ``min_gain`` (a fraction) and ``adopt`` is on (the default, see
+:class:`RepairConfig`); the search then runs ``rounds`` times (the repaired videos join the trusted
+ones for the second). With ``adopt`` off the best candidate is only reported beside the transform.
 """
 
 from __future__ import annotations
@@ -33,14 +33,17 @@ PairLoss = Callable[[str, str, np.ndarray], np.ndarray]
 class RepairConfig:
     """When a video counts as flagged and when a candidate replaces its transform."""
 
-    adopt: bool = False
-    """Replace a flagged video's transform by its best candidate. Off (the default): the candidate
-    is found, scored and reported (table, summary, inspector), the transform is left alone.
-    Measured on the sample's car with the offline descriptors (``benchmarks/alignment.py`` and the
-    anchors): with the appearance-only loss below, adopting fixes one of the two flipped videos with
-    all pairs (Acc30 81.8 -> 90.9) and both with 8 anchors (81.8 -> 100), but with 4 anchors it
-    turns a right video by 180 degrees (90.9 -> 81.8, a flag on a sparse partner set); chair and
-    mug flag nothing. Not yet safe enough to be the default."""
+    adopt: bool = True
+    """Replace a flagged video's transform by its best candidate (``--repair.no-adopt``: the
+    candidate is found, scored and reported — table, summary, inspector — and the transform stays).
+    Measured with the offline descriptors (``benchmarks/alignment.py``, the anchors, and the
+    generated 24-video car of ``benchmarks/scale.py``; Acc30 without -> with adopting): the sample's
+    car 81.8 -> 90.9 with all pairs, 90.9 -> 100 with 4 anchors, 81.8 -> 81.8 with 8 (one round of
+    anchors: 90.9 -> 81.8 with 4, a right video turned; 81.8 -> 90.9 with 8); the generated car
+    82.6 -> 87.0, 82.6 -> 82.6 (one flip fixed, one right video turned) and 78.3 -> 95.7; chair and
+    mug flag nothing. An earlier run (other package releases) fixed one flip with all pairs and two
+    with 8 anchors on the sample, and turned a right video with 4 (90.9 -> 81.8). Twelve flips
+    fixed against three right videos turned, all three with 4 anchors: on."""
     alpha: float | None = 1.0
     """alpha of the loss the candidates are scored with; None: the alignment's. 1 (appearance only):
     the candidates differ mostly by turns about up, which the Chamfer term of a near-symmetric shape
