@@ -140,7 +140,7 @@ def repair_note(state: AppState, sequence: str) -> str | None:
     if repair.changed:
         return f"flagged and repaired: {repair.candidate}, {loss}, {turn:.0f} deg from the transform before repair"
     return (f"flagged by its failure score; its best candidate ({repair.candidate}, {loss}) is {turn:.0f} deg from this "
-            "transform, not adopted (align --repair.adopt adopts it)")
+            "transform, not adopted (align --repair.no-adopt was set)")
 
 
 def _solver(state: AppState, source: str) -> PairSolver:

@@ -405,7 +405,7 @@ def format_alignment_table(result: AlignStageResult) -> str:
         if repair is not None:
             loss = f"category loss {repair.loss_before:.3f} -> {repair.loss_after:.3f}"
             status += (f", flagged, repaired ({repair.candidate}; {loss})" if repair.changed else
-                       f", flagged; best candidate {repair.candidate} ({loss}), not adopted (--repair.adopt)" if repair.suggested else
+                       f", flagged; best candidate {repair.candidate} ({loss}), not adopted (--repair.no-adopt)" if repair.suggested else
                        f", flagged, kept (no candidate lowers the category loss {repair.loss_before:.3f})")
         lines.append(f"{s:<24} {a.failure_score[s]:19.1f} {a.failure_score_symmetric.get(s, a.failure_score[s]):15.1f} "
                      f"{a.loss[s]:8.4f}  {status}")
