@@ -3,6 +3,8 @@
 ``auto`` is CUDA when torch sees a GPU, else the CPU; ``cuda`` where there is none is refused in
 one line before any work. Results leave a device only at a stage's boundary (transforms,
 checkpoints, predictions are handed back on the CPU), never inside its loops.
+On the CPU the numba kernels share the cores through :func:`launch_parallel_kernel`: one launch
+at a time, on as many threads as torch may use.
 """
 
 from __future__ import annotations
