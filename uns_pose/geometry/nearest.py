@@ -37,7 +37,7 @@ def _points(points: torch.Tensor) -> np.ndarray:
 
 def _columns(points: torch.Tensor) -> list[np.ndarray]:
     """(V, 3) -> three contiguous float32 (V,) columns (the kernels' inner loop runs along them)."""
-    p = points.to(torch.float32).numpy()
+    p = _points(points)
     return [np.ascontiguousarray(p[:, k]) for k in range(3)]
 
 
@@ -55,7 +55,7 @@ def similarity_icp(rotation: torch.Tensor, translation: torch.Tensor, scale: tor
 
     On the CPU all rounds of all starts run in one numba kernel (Umeyama in float64); roma's
     registration, which the other devices use, cost 2.6 ms a call for 24 starts here (most of
-    the seeds' 43 ms per pair), the kernel's 15 rounds about 5 ms.
+    the seeds' 43 ms per pair), the kernel's 15 rounds 5-9 ms.
     """
     if steps <= 0 or len(rotation) == 0:
         return rotation, translation, scale

@@ -42,6 +42,7 @@ def _pixel(vs, faces, f, p, grid, similarity, gram):  # pragma: no cover - compi
     n2c = max(n2, np.float32(1e-12))
     return num / np.sqrt(n2c), w, q, Q, b, n2, n2c, num, area, e0, e1
 
+
 @njit(cache=True)
 def score_forward(vs, faces, face_index, similarity, gram, background, grid):  # pragma: no cover - compiled
     total = 0.0
@@ -53,6 +54,7 @@ def score_forward(vs, faces, face_index, similarity, gram, background, grid):  #
         fg = _pixel(vs, faces, f, p, grid, similarity, gram)[0]
         total += max(fg, background[p])
     return total / face_index.shape[0]
+
 
 @njit(cache=True)
 def score_backward(vs, faces, face_index, similarity, gram, background, grid, grad_score):  # pragma: no cover - compiled
