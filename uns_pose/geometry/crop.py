@@ -1,9 +1,14 @@
 """Square crops around an object, with the intrinsics of the crop: what the backbone sees in every
-stage (neural meshes, pose training, pose inference)."""
+stage (neural meshes, pose training, pose inference).
+
+The crops are resampled here, not by OpenCV: ``cv2.warpAffine`` rounds its coordinates and weights
+to fixed-point tables that change between releases (4.x against 5.0: up to 2 grey levels on 1.2 %
+of a crop's pixels; 5.1 against 5.0: 1.5e-5 on 1.6 % of a float mask's), and the sample's
+near-tied alignment decisions turned with them. Plain float32 bilinear interpolation gives the same
+crop under every OpenCV."""
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
 
@@ -36,9 +41,50 @@ def crop_around_mask(
         cx, cy, side = (x0 + x1) / 2, (y0 + y1) / 2, max(x1 - x0, y1 - y0) * margin
     s = size / side
     A = np.array([[s, 0, size / 2 - s * cx], [0, s, size / 2 - s * cy]])
-    crop = cv2.warpAffine(image, A, (size, size), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
-    crop_mask = cv2.warpAffine(mask.astype(np.float32), A, (size, size), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
-    return crop, crop_mask, np.vstack([A, [0, 0, 1]]) @ K
+    return resample_uint8(image, s, A[:, 2], size), resample(mask.astype(np.float32), s, A[:, 2], size), np.vstack([A, [0, 0, 1]]) @ K
+
+
+def _taps(n_out: int, scale: float, shift: float, n_in: int, reflect: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Along one axis, output pixel u reads input x = (u - shift) / scale between its two
+    neighbours: their indices (n_out,) each and float32 weights. A neighbour outside the input
+    weighs 0, or with ``reflect`` is read mirrored about the edge pixel (OpenCV's BORDER_REFLECT)."""
+    x = (np.arange(n_out) - shift) / scale
+    low = np.floor(x).astype(np.int64)
+    frac = (x - low).astype(np.float32)
+    taps = []
+    for index, weight in ((low, 1 - frac), (low + 1, frac)):
+        if reflect:
+            period = 2 * n_in
+            index = np.mod(index, period)
+            taps += [np.where(index < n_in, index, period - 1 - index), weight]
+        else:
+            taps += [np.clip(index, 0, n_in - 1), weight * ((index >= 0) & (index < n_in))]
+    return taps[0], taps[2], taps[1], taps[3]
+
+
+def resample(image: np.ndarray, scale: float | tuple[float, float], shift, size: int | tuple[int, int], *,
+             reflect: bool = False, fill: float = 0.0) -> np.ndarray:
+    """(H', W'[, C]) float32 bilinear resampling of ``image`` (H, W[, C]) under the map input (x, y)
+    -> output (sx x + shift[0], sy y + shift[1]) (``scale`` one s or (sx, sy); ``size`` one side or
+    (W', H')), pixel centres at integer coordinates (OpenCV's convention); outside the input ``fill``
+    (OpenCV's BORDER_CONSTANT) or, with ``reflect``, the input mirrored (BORDER_REFLECT)."""
+    sx, sy = (scale, scale) if np.isscalar(scale) else scale
+    width, height = (size, size) if np.isscalar(size) else size
+    h, w = image.shape[:2]
+    src = image.astype(np.float32, copy=False)
+    if fill:
+        src = src - np.float32(fill)  # a border of 0 in the shifted values is ``fill`` in the image's
+    y0, y1, wy0, wy1 = _taps(height, sy, float(shift[1]), h, reflect)
+    x0, x1, wx0, wx1 = _taps(width, sx, float(shift[0]), w, reflect)
+    extra = (None,) * (image.ndim - 2)
+    rows = src[y0] * wy0[(slice(None), None, *extra)] + src[y1] * wy1[(slice(None), None, *extra)]
+    out = rows[:, x0] * wx0[(None, slice(None), *extra)] + rows[:, x1] * wx1[(None, slice(None), *extra)]
+    return out + np.float32(fill) if fill else out
+
+
+def resample_uint8(image: np.ndarray, scale, shift, size, *, reflect: bool = False) -> np.ndarray:
+    """:func:`resample` of a uint8 image, rounded back to uint8."""
+    return np.clip(np.rint(resample(image, scale, shift, size, reflect=reflect)), 0, 255).astype(np.uint8)
 
 
 def box_mask(box: tuple[float, float, float, float], height: int, width: int) -> np.ndarray:

@@ -17,7 +17,7 @@ import numpy as np
 from tqdm import tqdm
 
 from uns_pose.data.types import Video
-from uns_pose.geometry.crop import crop_around_mask, mask_box
+from uns_pose.geometry.crop import crop_around_mask, mask_box, resample, resample_uint8
 
 
 @dataclass(frozen=True)
@@ -127,8 +127,7 @@ def _background(frames: ContextFrames, index: int, size: int, rng: np.random.Gen
     zoom = rng.uniform(1.0, 2.5)
     side = C / zoom
     x0, y0 = rng.uniform(0, C - side, 2)
-    A = np.array([[size / side, 0, -x0 * size / side], [0, size / side, -y0 * size / side]])
-    return cv2.warpAffine(source, A, (size, size), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    return resample_uint8(source, size / side, (-x0 * size / side, -y0 * size / side), size, reflect=True)
 
 
 def _photometric(image: np.ndarray, rng: np.random.Generator, config: AugmentConfig) -> np.ndarray:
@@ -167,8 +166,8 @@ def augment(frames: ContextFrames, index: int, size: int, rng: np.random.Generat
     room = max(size - target, 0.0) / 2 * config.off_centre
     centre = size / 2 + rng.uniform(-room, room, 2)
     A = np.array([[s, 0, centre[0] - s * (x0 + x1) / 2], [0, s, centre[1] - s * (y0 + y1) / 2]])
-    image = cv2.warpAffine(frames.images[index], A, (size, size), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
-    mask = cv2.warpAffine(frames.masks[index].astype(np.float32) / 255, A, (size, size), flags=cv2.INTER_LINEAR)
+    image = resample_uint8(frames.images[index], s, A[:, 2], size)
+    mask = resample(frames.masks[index].astype(np.float32) / 255, s, A[:, 2], size)
     if rng.uniform() >= config.keep_background:
         soft = cv2.GaussianBlur(mask, (0, 0), 0.7)[..., None]
         image = (soft * image + (1 - soft) * _background(frames, index, size, rng, config)).astype(np.uint8)

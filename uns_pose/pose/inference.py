@@ -23,7 +23,7 @@ import torch
 import torch.nn.functional as F
 
 from uns_pose.features.backbone import FeatureExtractor
-from uns_pose.geometry.crop import box_mask, crop_around_mask
+from uns_pose.geometry.crop import box_mask, crop_around_mask, resample
 from uns_pose.geometry.transforms import grid_intrinsics, look_at, rotation_angle_deg
 from uns_pose.pose.config import PoseInferenceConfig
 from uns_pose.pose.model import NeuralMeshPoseModel
@@ -314,7 +314,8 @@ class PoseEstimator:
             h, w = image.shape[:2]
             margin_map = self.foreground(F_map).cpu().numpy().astype(np.float32)
             A_grid = (grid_intrinsics(K_crop, self.size, self.grid) @ np.linalg.inv(K))[:2]  # image px -> grid cells
-            full = cv2.warpAffine(margin_map, cv2.invertAffineTransform(A_grid), (w, h), flags=cv2.INTER_LINEAR, borderValue=-1.0)
+            to_image = cv2.invertAffineTransform(A_grid)  # diagonal: the intrinsics (fx, fy, cx, cy) have no skew
+            full = resample(margin_map, (to_image[0, 0], to_image[1, 1]), to_image[:, 2], (w, h), fill=-1.0)
             n, _, stats, _ = cv2.connectedComponentsWithStats((full > 0).astype(np.uint8))
             if n <= 1 or stats[1:, cv2.CC_STAT_AREA].max() < self.config.min_foreground * h * w:
                 boxes.append(None)
