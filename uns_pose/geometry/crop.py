@@ -71,11 +71,14 @@ def resample(image: np.ndarray, scale: float | tuple[float, float], shift, size:
     sx, sy = (scale, scale) if np.isscalar(scale) else scale
     width, height = (size, size) if np.isscalar(size) else size
     h, w = image.shape[:2]
-    src = image.astype(np.float32, copy=False)
-    if fill:
-        src = src - np.float32(fill)  # a border of 0 in the shifted values is ``fill`` in the image's
     y0, y1, wy0, wy1 = _taps(height, sy, float(shift[1]), h, reflect)
     x0, x1, wx0, wx1 = _taps(width, sx, float(shift[0]), w, reflect)
+    # Only the window the taps read is converted to float (a crop of a large frame reads a part of it).
+    top, left = min(y0.min(), y1.min()), min(x0.min(), x1.min())
+    src = image[top : max(y0.max(), y1.max()) + 1, left : max(x0.max(), x1.max()) + 1].astype(np.float32)
+    y0, y1, x0, x1 = y0 - top, y1 - top, x0 - left, x1 - left
+    if fill:
+        src -= np.float32(fill)  # a border of 0 in the shifted values is ``fill`` in the image's
     extra = (None,) * (image.ndim - 2)
     rows = src[y0] * wy0[(slice(None), None, *extra)] + src[y1] * wy1[(slice(None), None, *extra)]
     out = rows[:, x0] * wx0[(None, slice(None), *extra)] + rows[:, x1] * wx1[(None, slice(None), *extra)]
