@@ -46,10 +46,16 @@ def test_flag_threshold_is_the_categorys_own_outlier_bound():
     assert flag_threshold({"a": 1.0, "b": 2.0}) == math.inf  # too few to tell an outlier
 
 
-def test_a_flagged_video_takes_the_candidate_the_category_loss_prefers():
-    truth, pairwise, flip = _category(np.random.default_rng(0))
-    chosen = {s: pairwise[("v0", s)] if s != "v0" else np.eye(4) for s in truth}  # v1 comes out flipped
+def _v1_flipped_and_flagged():
+    """truth, pairwise, the direct transforms (v1 comes out flipped) and failure scores flagging v1."""
+    truth, pairwise, _ = _category(np.random.default_rng(0))
+    chosen = {s: pairwise[("v0", s)] if s != "v0" else np.eye(4) for s in truth}
     scores = {s: 5.0 + 0.1 * i for i, s in enumerate(truth) if s != "v0"} | {"v1": 40.0}
+    return truth, pairwise, chosen, scores
+
+
+def test_a_flagged_video_takes_the_candidate_the_category_loss_prefers():
+    truth, pairwise, chosen, scores = _v1_flipped_and_flagged()
     out, repairs, threshold = repair_alignment(chosen, scores, pairwise, "v0", _angle_loss(truth), UP, np.zeros(3),
                                                config=RepairConfig(adopt=True))
     assert set(repairs) == {"v1"} and threshold < 40
@@ -63,17 +69,13 @@ def test_a_flagged_video_takes_the_candidate_the_category_loss_prefers():
 
 
 def test_by_default_the_best_candidate_is_adopted():
-    truth, pairwise, _ = _category(np.random.default_rng(0))
-    chosen = {s: pairwise[("v0", s)] if s != "v0" else np.eye(4) for s in truth}
-    scores = {s: 5.0 + 0.1 * i for i, s in enumerate(truth) if s != "v0"} | {"v1": 40.0}
+    truth, pairwise, chosen, scores = _v1_flipped_and_flagged()
     out, repairs, _ = repair_alignment(chosen, scores, pairwise, "v0", _angle_loss(truth), UP, np.zeros(3))
     assert repairs["v1"].changed and rotation_angle_deg(rotation_of(out["v1"]), rotation_of(truth["v1"])) < 1e-6
 
 
 def test_without_adopting_the_best_candidate_is_reported_not_adopted():
-    truth, pairwise, _ = _category(np.random.default_rng(0))
-    chosen = {s: pairwise[("v0", s)] if s != "v0" else np.eye(4) for s in truth}
-    scores = {s: 5.0 + 0.1 * i for i, s in enumerate(truth) if s != "v0"} | {"v1": 40.0}
+    truth, pairwise, chosen, scores = _v1_flipped_and_flagged()
     out, repairs, _ = repair_alignment(chosen, scores, pairwise, "v0", _angle_loss(truth), UP, np.zeros(3),
                                        config=RepairConfig(adopt=False))
     suggestion = repairs["v1"]

@@ -51,15 +51,15 @@ def _taps(n_out: int, scale: float, shift: float, n_in: int, reflect: bool) -> t
     x = (np.arange(n_out) - shift) / scale
     low = np.floor(x).astype(np.int64)
     frac = (x - low).astype(np.float32)
-    taps = []
-    for index, weight in ((low, 1 - frac), (low + 1, frac)):
+
+    def tap(index: np.ndarray, weight: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if reflect:
-            period = 2 * n_in
-            index = np.mod(index, period)
-            taps += [np.where(index < n_in, index, period - 1 - index), weight]
-        else:
-            taps += [np.clip(index, 0, n_in - 1), weight * ((index >= 0) & (index < n_in))]
-    return taps[0], taps[2], taps[1], taps[3]
+            index = np.mod(index, 2 * n_in)
+            return np.where(index < n_in, index, 2 * n_in - 1 - index), weight
+        return np.clip(index, 0, n_in - 1), weight * ((index >= 0) & (index < n_in))
+
+    (i_low, w_low), (i_high, w_high) = tap(low, 1 - frac), tap(low + 1, frac)
+    return i_low, i_high, w_low, w_high
 
 
 def resample(image: np.ndarray, scale: float | tuple[float, float], shift, size: int | tuple[int, int], *,
