@@ -5,7 +5,12 @@ the regression baseline, under our protocol (image + intrinsics only) and the pa
 box and translation) — training time and the per-image time split (backbone / head / template
 matching / refinement, and end to end) at batch 1 and 8.
 
-    python benchmarks/pose.py [--categories car chair mug] [--epochs 10] [--learned-epochs 45] [--out outputs]
+Twenty images per category leave one image at 5 points of Acc30, and two trainings that differ in
+one default often land within that; so every method is also scored, under our protocol, on
+``--fresh-wild`` more wild images made by the sample's generator with another seed (new instances,
+scenes and viewpoints, the same canonical frames; nothing of them is seen in training).
+
+    python benchmarks/pose.py [--categories car chair mug] [--epochs 10] [--learned-epochs 45] [--fresh-wild 60] [--out outputs]
 """
 
 from __future__ import annotations
@@ -34,6 +39,7 @@ from uns_pose.pose.regression import LearnedRotationRegressor, train_learned_reg
 from uns_pose.pose.stage import TrainStageConfig, prepare_training
 from uns_pose.pose.template import load_template
 from uns_pose.pose.train import train_learned_model, train_pose_model
+from uns_pose.synthetic.generate import SampleConfig, make_sample
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -99,9 +105,16 @@ def main():
     parser.add_argument("--epochs", type=int, default=10)
     parser.add_argument("--learned-epochs", type=int, default=LearnedNetworkConfig().epochs)
     parser.add_argument("--features", default="auto")
+    parser.add_argument("--fresh-wild", type=int, default=60, help="extra generated wild images per category (0: none)")
     args = parser.parse_args()
     torch.set_num_threads(2)
     rows, timings, shell, absent = [], {}, {}, {}
+    fresh_dir = tempfile.TemporaryDirectory()
+    fresh_root = Path(fresh_dir.name)
+    if args.fresh_wild:
+        # Seed 1: the sample is seed 0. One video per category only because the generator writes one.
+        make_sample(SampleConfig(out=fresh_root, seed=1, categories=tuple(args.categories), videos_per_category=1,
+                                 failing_videos=False, frames_per_video=2, wild_per_category=args.fresh_wild))
     for category in args.categories:
         train = PoseTrainConfig(epochs=args.epochs, network="frozen", learned=LearnedNetworkConfig(epochs=args.learned_epochs))
         config = TrainStageConfig(category=category, data=args.data, out=args.out, features=FeatureConfig(features=args.features),
@@ -130,6 +143,7 @@ def main():
         coarse_s = time.perf_counter() - t0
         coarse = PoseEstimator(coarse_model, coarse_template, None, False, image_size=train.learned.image_size)
         sequences, wild = read_sample_labels(args.data / "labels", category)
+        fresh = read_sample_labels(fresh_root / "labels", category)[1] if args.fresh_wild else []
         ref_label = sequences[template.reference]
 
         input_name = f"{extractor.name} features" + (" + trainable CNN stem on the image" if use_stem else "")
@@ -144,8 +158,10 @@ def main():
                    ("regression baseline (6D head on the learned network)", regression_predict(learned_regressor, learned), learned_reg_s,
                     "the image", template))
         for name, fn, seconds, inp, method_template in methods:
-            for protocol in ("ours", "paper"):
-                report, errors, scores = evaluate_wild(fn, wild, ref_label, method_template.center, protocol)
+            for protocol, images in (("ours", wild), ("paper", wild), (f"ours, {len(fresh)} fresh images", fresh)):
+                if not images:
+                    continue
+                report, errors, scores = evaluate_wild(fn, images, ref_label, method_template.center, protocol.split(",")[0])
                 rows.append((category, name, protocol, report, inp, seconds, failure_auroc(scores, errors)))
                 # As it goes, so a long run stopped half-way still says what it measured.
                 print(f"[{category}] {name}, {protocol}: Acc30 {report.acc30:.1f}, Acc15 {report.acc15:.1f}, median {report.median:.1f}, "
@@ -164,14 +180,15 @@ def main():
         absent[category] = (absent_auroc(own, other), float(np.mean(np.array(other) < min(own))), len(other))
     print("\n## Accuracy on sample_data in-the-wild images (20 per category)\n")
     print("protocol `ours`: image + intrinsics only (the model finds the object, estimates translation and scale); "
-          "`paper`: ground-truth box and translation, as the official code.\n")
+          "`paper`: ground-truth box and translation, as the official code; `ours, N fresh images`: our protocol on "
+          "N more wild images from `make-sample --seed 1`.\n")
     print("score AUROC: how well a low score flags an error > 30 degrees (0.5 = chance).\n")
     print("| category | method | protocol | Acc30 | Acc15 | median (deg) | score AUROC | input | train (s) |")
     print("|---|---|---|---|---|---|---|---|---|")
     for c, name, protocol, r, inp, sec, auroc in rows:
         print(f"| {c} | {name} | {protocol} | {r.acc30:.1f} | {r.acc15:.1f} | {r.median:.1f} | {auroc:.2f} | {inp} | {sec:.0f} |")
     for name in sorted({r[1] for r in rows}):
-        for protocol in ("ours", "paper"):
+        for protocol in sorted({r[2] for r in rows}):
             sel = [r[3] for r in rows if r[1] == name and r[2] == protocol]
             print(f"| mean | {name} | {protocol} | {np.mean([s.acc30 for s in sel]):.1f} | {np.mean([s.acc15 for s in sel]):.1f} | "
                   f"{np.mean([s.median for s in sel]):.1f} | | | |")

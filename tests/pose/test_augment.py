@@ -44,7 +44,7 @@ def test_augmented_intrinsics_follow_the_warp():
 def test_object_keeps_its_pixels_and_size_and_position_vary():
     frames = _frames()
     rng = np.random.default_rng(2)
-    plain = AugmentConfig(keep_background=1.0, occluder=0.0, grayscale=0.0, blur=0.0, noise=0.0)
+    plain = AugmentConfig(keep_background=1.0, occluder=0.0, grayscale=0.0, blur=0.0, noise=0.0, hue=20.0)
     sides, centres = [], []
     for _ in range(20):
         sample = augment(frames, 0, 64, rng, plain)
@@ -54,6 +54,22 @@ def test_object_keeps_its_pixels_and_size_and_position_vary():
         red = sample.image[sample.visible > 0.99]
         assert (red[:, 0].astype(int) - red[:, 1] > 60).mean() > 0.8  # photometric jitter keeps the object red
     assert np.ptp(sides) > 15 and np.ptp(np.array(centres)[:, 0]) > 8
+
+
+def test_hue_rotation_turns_the_object_to_any_colour():
+    import cv2
+
+    frames = _frames()
+    rng = np.random.default_rng(3)
+    config = AugmentConfig(keep_background=1.0, occluder=0.0, grayscale=0.0, blur=0.0, noise=0.0, hue=180.0)
+    hues = []
+    for _ in range(40):
+        sample = augment(frames, 0, 64, rng, config)
+        hsv = cv2.cvtColor(sample.image, cv2.COLOR_RGB2HSV)[sample.visible > 0.99]
+        assert np.median(hsv[:, 1]) > 100  # still a saturated colour, not washed out
+        hues.append(2.0 * np.median(hsv[:, 0]))  # degrees
+    # red (0 degrees) turned anywhere: every 60-degree sector of the colour circle is reached
+    assert len(np.unique((np.array(hues) // 60).astype(int))) == 6
 
 
 def test_occluders_hide_part_of_the_object_from_the_targets():

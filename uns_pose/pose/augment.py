@@ -4,7 +4,7 @@ Each aligned frame is kept as a *context crop* (the object with a wide margin, i
 crop's intrinsics and the frame's canonical camera). A sample places the object at a random scale
 and off-centre position (the intrinsics follow the warp, so the canonical camera stays exact),
 composites it onto another frame's background (that frame's own object blurred away) or a random
-texture, pastes an occluder cut from another frame, and jitters colour, grey level, blur and noise.
+texture, pastes an occluder cut from another frame, and jitters colour (any hue), grey level, blur and noise.
 No flips: a mirror image is not a pose. Only masks, frames and the alignment's cameras are used.
 """
 
@@ -36,6 +36,12 @@ class AugmentConfig:
     """Probability of pasting an occluder over part of the object."""
     occluder_size: tuple[float, float] = (0.2, 0.5)
     """Occluder side as a fraction of the object's side."""
+    hue: float = 180.0
+    """Largest hue rotation in degrees (uniform in +-hue; 180: any colour). A category's instances
+    differ in colour and pattern, and with a dozen videos a network that may key on colour learns the
+    instances instead of their parts. Measured (45 epochs, seed 0, image only, one training each) on
+    the sample's 20 wild images + 60 from ``make-sample --seed 1``: +-20 / +-180 gave chair Acc30
+    45 / 60 and 50 / 63 (Acc15 45 / 45 and 28 / 37), car 75 / 70 and 70 / 85 (Acc15 60 / 65 and 53 / 65)."""
     grayscale: float = 0.15
     blur: float = 0.25
     noise: float = 0.3
@@ -132,7 +138,7 @@ def _background(frames: ContextFrames, index: int, size: int, rng: np.random.Gen
 
 def _photometric(image: np.ndarray, rng: np.random.Generator, config: AugmentConfig) -> np.ndarray:
     hsv = cv2.cvtColor(image, cv2.COLOR_RGB2HSV).astype(np.float32)
-    hsv[..., 0] = (hsv[..., 0] + rng.uniform(-10, 10)) % 180
+    hsv[..., 0] = (hsv[..., 0] + rng.uniform(-config.hue, config.hue) / 2) % 180  # OpenCV's hue: 2 degrees a unit
     hsv[..., 1] *= rng.uniform(0.6, 1.4)
     out = cv2.cvtColor(np.clip(hsv, 0, 255).astype(np.uint8), cv2.COLOR_HSV2RGB).astype(np.float32)
     out = (out - 128) * rng.uniform(0.7, 1.3) + 128 + rng.uniform(-30, 30)
