@@ -11,6 +11,10 @@ one default often land within that; so every method is also scored, under our pr
 scenes and viewpoints, the same canonical frames; nothing of them is seen in training).
 
     python benchmarks/pose.py [--categories car chair mug] [--epochs 10] [--learned-epochs 45] [--fresh-wild 60] [--out outputs]
+        [--rows all|learned]
+
+``--rows learned`` trains only the default model (about a third of the time) and skips the frozen
+head, the regression baselines and the coarse-template ablation.
 """
 
 from __future__ import annotations
@@ -106,6 +110,7 @@ def main():
     parser.add_argument("--learned-epochs", type=int, default=LearnedNetworkConfig().epochs)
     parser.add_argument("--features", default="auto")
     parser.add_argument("--fresh-wild", type=int, default=60, help="extra generated wild images per category (0: none)")
+    parser.add_argument("--rows", choices=("all", "learned"), default="all", help="learned: the default model and its prior ablation only")
     args = parser.parse_args()
     torch.set_num_threads(2)
     rows, timings, shell, absent = [], {}, {}, {}
@@ -119,44 +124,48 @@ def main():
         train = PoseTrainConfig(epochs=args.epochs, network="frozen", learned=LearnedNetworkConfig(epochs=args.learned_epochs))
         config = TrainStageConfig(category=category, data=args.data, out=args.out, features=FeatureConfig(features=args.features),
                                   train=train)
-        frames, template, extractor = prepare_training(config, progress=False)
-        use_stem = extractor.name == "offline"
-        t0 = time.perf_counter()
-        model = train_pose_model(frames, template, extractor.dim, use_stem, config.train, progress=False)
-        train_s = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        regressor = train_regressor(frames, extractor.dim, use_stem, config.train, progress=False)
-        reg_s = time.perf_counter() - t0
-        estimator = PoseEstimator(model, template, extractor, use_stem)
+        everything = args.rows == "all"
+        if everything:
+            frames, template, extractor = prepare_training(config, progress=False)
+            use_stem = extractor.name == "offline"
+            t0 = time.perf_counter()
+            model = train_pose_model(frames, template, extractor.dim, use_stem, config.train, progress=False)
+            train_s = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            regressor = train_regressor(frames, extractor.dim, use_stem, config.train, progress=False)
+            reg_s = time.perf_counter() - t0
+            estimator = PoseEstimator(model, template, extractor, use_stem)
         learned_config = replace(config, train=replace(train, network="learned"))
-        learned_frames, _, _ = prepare_training(learned_config, progress=False)
+        learned_frames, template, _ = prepare_training(learned_config, progress=False)
         t0 = time.perf_counter()
         learned_model = train_learned_model(learned_frames, template, learned_config.train, progress=False)
         learned_s = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        learned_regressor = train_learned_regressor(learned_frames, learned_config.train, progress=False)
-        learned_reg_s = time.perf_counter() - t0
         learned = PoseEstimator(learned_model, template, None, False, image_size=train.learned.image_size)
-        coarse_template = load_template(args.data, config.layout, None)
-        t0 = time.perf_counter()
-        coarse_model = train_learned_model(learned_frames, coarse_template, learned_config.train, progress=False)
-        coarse_s = time.perf_counter() - t0
-        coarse = PoseEstimator(coarse_model, coarse_template, None, False, image_size=train.learned.image_size)
+        if everything:
+            t0 = time.perf_counter()
+            learned_regressor = train_learned_regressor(learned_frames, learned_config.train, progress=False)
+            learned_reg_s = time.perf_counter() - t0
+            coarse_template = load_template(args.data, config.layout, None)
+            t0 = time.perf_counter()
+            coarse_model = train_learned_model(learned_frames, coarse_template, learned_config.train, progress=False)
+            coarse_s = time.perf_counter() - t0
+            coarse = PoseEstimator(coarse_model, coarse_template, None, False, image_size=train.learned.image_size)
         sequences, wild = read_sample_labels(args.data / "labels", category)
         fresh = read_sample_labels(fresh_root / "labels", category)[1] if args.fresh_wild else []
         ref_label = sequences[template.reference]
 
-        input_name = f"{extractor.name} features" + (" + trainable CNN stem on the image" if use_stem else "")
         no_prior = PoseEstimator(learned_model, template, None, False, PoseInferenceConfig(viewpoint_weight=0.0),
                                  image_size=train.learned.image_size)
-        methods = (("learned dense network (neural mesh, render-and-compare)", as_predict(learned), learned_s, "the image", template),
-                   ("learned dense network, viewpoint prior off (ablation)", as_predict(no_prior), learned_s, "the image", template),
-                   ("learned dense network, the alignment's mesh as template (ablation)", as_predict(coarse), coarse_s, "the image",
-                    coarse_template),
-                   ("frozen backbone + head (neural mesh, render-and-compare)", as_predict(estimator), train_s, input_name, template),
-                   ("regression baseline (6D head)", regression_predict(regressor, estimator), reg_s, input_name, template),
-                   ("regression baseline (6D head on the learned network)", regression_predict(learned_regressor, learned), learned_reg_s,
-                    "the image", template))
+        methods = [("learned dense network (neural mesh, render-and-compare)", as_predict(learned), learned_s, "the image", template),
+                   ("learned dense network, viewpoint prior off (ablation)", as_predict(no_prior), learned_s, "the image", template)]
+        if everything:
+            input_name = f"{extractor.name} features" + (" + trainable CNN stem on the image" if use_stem else "")
+            methods += [("learned dense network, the alignment's mesh as template (ablation)", as_predict(coarse), coarse_s, "the image",
+                         coarse_template),
+                        ("frozen backbone + head (neural mesh, render-and-compare)", as_predict(estimator), train_s, input_name, template),
+                        ("regression baseline (6D head)", regression_predict(regressor, estimator), reg_s, input_name, template),
+                        ("regression baseline (6D head on the learned network)", regression_predict(learned_regressor, learned),
+                         learned_reg_s, "the image", template)]
         for name, fn, seconds, inp, method_template in methods:
             for protocol, images in (("ours", wild), ("paper", wild), (f"ours, {len(fresh)} fresh images", fresh)):
                 if not images:
@@ -168,7 +177,8 @@ def main():
                       f"train {seconds:.0f} s", file=sys.stderr, flush=True)
         images = [read_rgb(w.image_path) for w in wild[:8]]
         Ks = [w.K for w in wild[:8]]
-        for label, est in (("learned", learned), ("learned, the alignment's mesh", coarse), ("frozen + head", estimator)):
+        timed = [("learned", learned)] + ([("learned, the alignment's mesh", coarse), ("frozen + head", estimator)] if everything else [])
+        for label, est in timed:
             timings[(category, label)] = {b: timing_split(est, images, Ks, b) for b in (1, 8)}
         with tempfile.TemporaryDirectory() as tmp:
             ckpt = Path(tmp) / category / "pose" / "model.pt"
