@@ -1,3 +1,4 @@
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -57,8 +58,6 @@ def test_object_keeps_its_pixels_and_size_and_position_vary():
 
 
 def test_hue_rotation_turns_the_object_to_any_colour():
-    import cv2
-
     frames = _frames()
     rng = np.random.default_rng(3)
     config = AugmentConfig(keep_background=1.0, occluder=0.0, grayscale=0.0, blur=0.0, noise=0.0, hue=180.0)

@@ -38,10 +38,11 @@ class AugmentConfig:
     """Occluder side as a fraction of the object's side."""
     hue: float = 180.0
     """Largest hue rotation in degrees (uniform in +-hue; 180: any colour). A category's instances
-    differ in colour and pattern, and with a dozen videos a network that may key on colour learns the
-    instances instead of their parts. Measured (45 epochs, seed 0, image only, one training each) on
-    the sample's 20 wild images + 60 from ``make-sample --seed 1``: +-20 / +-180 gave chair Acc30
-    45 / 60 and 50 / 63 (Acc15 45 / 45 and 28 / 37), car 75 / 70 and 70 / 85 (Acc15 60 / 65 and 53 / 65)."""
+    differ in colour and pattern, and with a dozen videos a network that may key on colour learns
+    the instances instead of their parts. Measured with ``train``'s defaults (45 epochs, seed 0,
+    one video held out; image only; one training each) on the sample's 20 wild images and 60 from
+    ``make-sample --seed 1``: +-20 / +-180 gave chair Acc30 45 / 60 and 50 / 63 (Acc15 45 / 45 and
+    28 / 37), car 75 / 70 and 70 / 85 (Acc15 60 / 65 and 53 / 65)."""
     grayscale: float = 0.15
     blur: float = 0.25
     noise: float = 0.3
