@@ -114,17 +114,16 @@ def main():
     args = parser.parse_args()
     torch.set_num_threads(2)
     rows, timings, shell, absent = [], {}, {}, {}
-    fresh_dir = tempfile.TemporaryDirectory()
-    fresh_root = Path(fresh_dir.name)
-    if args.fresh_wild:
+    everything = args.rows == "all"
+    fresh_dir = tempfile.TemporaryDirectory() if args.fresh_wild else None
+    if fresh_dir is not None:
         # Seed 1: the sample is seed 0. One video per category only because the generator writes one.
-        make_sample(SampleConfig(out=fresh_root, seed=1, categories=tuple(args.categories), videos_per_category=1,
+        make_sample(SampleConfig(out=Path(fresh_dir.name), seed=1, categories=tuple(args.categories), videos_per_category=1,
                                  failing_videos=False, frames_per_video=2, wild_per_category=args.fresh_wild))
     for category in args.categories:
         train = PoseTrainConfig(epochs=args.epochs, network="frozen", learned=LearnedNetworkConfig(epochs=args.learned_epochs))
         config = TrainStageConfig(category=category, data=args.data, out=args.out, features=FeatureConfig(features=args.features),
                                   train=train)
-        everything = args.rows == "all"
         if everything:
             frames, template, extractor = prepare_training(config, progress=False)
             use_stem = extractor.name == "offline"
@@ -151,7 +150,7 @@ def main():
             coarse_s = time.perf_counter() - t0
             coarse = PoseEstimator(coarse_model, coarse_template, None, False, image_size=train.learned.image_size)
         sequences, wild = read_sample_labels(args.data / "labels", category)
-        fresh = read_sample_labels(fresh_root / "labels", category)[1] if args.fresh_wild else []
+        fresh = read_sample_labels(Path(fresh_dir.name) / "labels", category)[1] if fresh_dir is not None else []
         ref_label = sequences[template.reference]
 
         no_prior = PoseEstimator(learned_model, template, None, False, PoseInferenceConfig(viewpoint_weight=0.0),
@@ -167,13 +166,14 @@ def main():
                         ("regression baseline (6D head on the learned network)", regression_predict(learned_regressor, learned),
                          learned_reg_s, "the image", template)]
         for name, fn, seconds, inp, method_template in methods:
-            for protocol, images in (("ours", wild), ("paper", wild), (f"ours, {len(fresh)} fresh images", fresh)):
+            for label, protocol, images in (("ours", "ours", wild), ("paper", "paper", wild),
+                                            (f"ours, {len(fresh)} fresh images", "ours", fresh)):
                 if not images:
                     continue
-                report, errors, scores = evaluate_wild(fn, images, ref_label, method_template.center, protocol.split(",")[0])
-                rows.append((category, name, protocol, report, inp, seconds, failure_auroc(scores, errors)))
+                report, errors, scores = evaluate_wild(fn, images, ref_label, method_template.center, protocol)
+                rows.append((category, name, label, report, inp, seconds, failure_auroc(scores, errors)))
                 # As it goes, so a long run stopped half-way still says what it measured.
-                print(f"[{category}] {name}, {protocol}: Acc30 {report.acc30:.1f}, Acc15 {report.acc15:.1f}, median {report.median:.1f}, "
+                print(f"[{category}] {name}, {label}: Acc30 {report.acc30:.1f}, Acc15 {report.acc15:.1f}, median {report.median:.1f}, "
                       f"train {seconds:.0f} s", file=sys.stderr, flush=True)
         images = [read_rgb(w.image_path) for w in wild[:8]]
         Ks = [w.K for w in wild[:8]]
