@@ -153,8 +153,8 @@ def main():
         fresh = read_sample_labels(Path(fresh_dir.name) / "labels", category)[1] if fresh_dir is not None else []
         ref_label = sequences[template.reference]
 
-        no_prior = PoseEstimator(learned_model, template, None, False, PoseInferenceConfig(viewpoint_weight=0.0),
-                                 image_size=train.learned.image_size)
+        without_head = PoseInferenceConfig(viewpoint_weight=0.0, score_viewpoint_weight=0.0)
+        no_prior = PoseEstimator(learned_model, template, None, False, without_head, image_size=train.learned.image_size)
         methods = [("learned dense network (neural mesh, render-and-compare)", as_predict(learned), learned_s, "the image", template),
                    ("learned dense network, viewpoint prior off (ablation)", as_predict(no_prior), learned_s, "the image", template)]
         if everything:

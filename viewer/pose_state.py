@@ -146,6 +146,8 @@ def describe(item: PoseImage) -> str:
     if p.score <= -1:
         return f"**{item.name}**: no object found (score -1)"
     text = f"**{item.name}**: score {p.score:.3f}"
+    if p.match_score is not None:
+        text += f" (render-and-compare {p.match_score:.3f})"
     if item.error_deg is not None:
         text += f", GT rotation error {item.error_deg:.1f} deg"
     elif item.label is None:

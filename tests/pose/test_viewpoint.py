@@ -125,3 +125,22 @@ def test_the_viewpoint_record_names_the_heads_bins_and_the_poses_angles():
     v = PoseEstimator.describe_viewpoint(log_probs, torch.tensor([np.radians(-115.0), np.radians(40.0)]))
     assert v["head_azimuth"] == -120.0 and v["head_elevation"] == 45.0 and v["head_azimuth_p"] == pytest.approx(1.0, abs=1e-3)
     assert v["azimuth"] == pytest.approx(-115.0) and v["elevation"] == pytest.approx(40.0)
+
+
+def test_the_score_adds_the_heads_log_probability_of_the_chosen_pose():
+    template = _box_template()
+    torch.manual_seed(0)
+    model = NeuralMeshPoseModel(0, len(template.vertices), use_stem=False, learned=True)
+    model.viewpoint_trained.fill_(True)
+    image = np.random.default_rng(0).integers(0, 255, (96, 96, 3)).astype(np.uint8)
+    K = np.array([[80.0, 0, 48], [0, 80.0, 48], [0, 0, 1]])
+    predictions = [PoseEstimator(model, template, None, False, PoseInferenceConfig(refine_steps=2, score_viewpoint_weight=w),
+                                 image_size=64).estimate(image, K, box=(10, 10, 80, 80)) for w in (0.0, 0.02, 0.05)]
+    plain, light, heavy = predictions
+    assert plain.score == plain.match_score
+    for p in predictions:  # the weight changes the score, never the pose
+        np.testing.assert_allclose(p.camera_from_object, plain.camera_from_object, atol=1e-6)
+        assert p.match_score == pytest.approx(plain.match_score, abs=1e-6)
+    log_prob = (light.score - light.match_score) / 0.02
+    assert log_prob < 0  # two log-softmaxes: below 0 unless the head is certain
+    assert (heavy.score - heavy.match_score) / 0.05 == pytest.approx(log_prob, abs=1e-4)

@@ -43,6 +43,10 @@ class AugmentConfig:
     one video held out; image only; one training each) on the sample's 20 wild images and 60 from
     ``make-sample --seed 1``: +-20 / +-180 gave chair Acc30 45 / 60 and 50 / 63 (Acc15 45 / 45 and
     28 / 37), car 75 / 70 and 70 / 85 (Acc15 60 / 65 and 53 / 65)."""
+    random_convolution: float = 0.0
+    """Probability of passing the image through a random convolution (RandConv, Xu et al. ICLR 2021:
+    a 1x1, 3x3 or 5x5 kernel with Gaussian weights mixing the three channels, blended with the
+    original): colour, contrast and fine texture change while the outlines stay."""
     grayscale: float = 0.15
     blur: float = 0.25
     noise: float = 0.3
@@ -137,7 +141,23 @@ def _background(frames: ContextFrames, index: int, size: int, rng: np.random.Gen
     return resample_uint8(source, size / side, (-x0 * size / side, -y0 * size / side), size, reflect=True)
 
 
+def random_convolution(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """(H, W, 3) uint8 ``image`` through a random k x k x 3 -> 3 convolution (k in 1, 3, 5, weights
+    N(0, 1 / (3 k^2))), each output channel rescaled to the input's mean and spread, blended with the
+    input by a uniform weight."""
+    k = int(rng.choice([1, 3, 5]))
+    x = image.astype(np.float32) / 255.0
+    weights = rng.normal(0, 1 / np.sqrt(3 * k * k), (3, 3, k, k)).astype(np.float32)  # (out, in, k, k)
+    out = np.stack([sum(cv2.filter2D(x[..., c], -1, weights[o, c], borderType=cv2.BORDER_REFLECT) for c in range(3))
+                    for o in range(3)], -1)
+    out = (out - out.mean((0, 1))) / (out.std((0, 1)) + 1e-6) * x.std() + x.mean()
+    alpha = rng.uniform()
+    return np.clip(255 * (alpha * out + (1 - alpha) * x), 0, 255).astype(np.uint8)
+
+
 def _photometric(image: np.ndarray, rng: np.random.Generator, config: AugmentConfig) -> np.ndarray:
+    if config.random_convolution > 0 and rng.uniform() < config.random_convolution:  # no draw when off: the stream stays
+        image = random_convolution(image, rng)
     hsv = cv2.cvtColor(image, cv2.COLOR_RGB2HSV).astype(np.float32)
     hsv[..., 0] = (hsv[..., 0] + rng.uniform(-config.hue, config.hue) / 2) % 180  # OpenCV's hue: 2 degrees a unit
     hsv[..., 1] *= rng.uniform(0.6, 1.4)

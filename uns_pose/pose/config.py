@@ -126,5 +126,14 @@ class PoseInferenceConfig:
     gave held-out-video Acc30 92 / 100 / 100 / 100 and training-frame Acc30 88 / 100 / 96 / 92
     (label-free checks); with the elevation bins, chair 0 / 0.02 / 0.05: held-out 17 / 42 / 42,
     training frames 62 / 88 / 92."""
+    score_viewpoint_weight: float = 0.05
+    """Weight of the viewpoint head's log-probability of the chosen pose's azimuth and elevation in
+    the reported score (0: the render-and-compare score alone). The render-and-compare score of a
+    pose in the mirror basin is nearly that of the right one, while the head, which sees the whole
+    object, often disagrees with the wrong pose; and an image without the object gets a flat head.
+    Measured on the sample's 20 and 60 fresh wild images (``make-sample --seed 1``) with one model
+    each, the AUROC of the score against errors over 30 degrees: chair 0.69 / 0.76 / 0.78 / 0.79 /
+    0.79 with weight 0 / 0.02 / 0.05 / 0.1 / 0.2, car 0.77 / 0.83 / 0.86 / 0.84 / 0.83; the head's
+    log-probability alone gave 0.78 and 0.77."""
     min_foreground: float = 0.002
     """Below this foreground share of the image the object counts as absent (score -1)."""

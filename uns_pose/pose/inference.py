@@ -39,7 +39,9 @@ class PosePrediction:
     Attributes:
         camera_from_object: (4, 4) rigid, canonical frame -> camera (OpenCV).
         K: (3, 3) intrinsics of the input image.
-        score: render-and-compare score in [-1, 1]; -1: no object found (then the pose is the identity).
+        score: how much to trust the pose, higher is better: ``match_score`` plus
+            ``score_viewpoint_weight`` x the viewpoint head's log-probability of the pose's viewpoint
+            (:class:`PoseInferenceConfig`); -1: no object found (then the pose is the identity).
         box: (x0, y0, x1, y1) pixels of the object the detector found (or the one given), None if none.
         timings: seconds per step (detect, features, template_matching, refine).
         viewpoint: where the camera stands about the template's up, in degrees — the pose's
@@ -54,6 +56,8 @@ class PosePrediction:
     box: tuple | None
     timings: dict
     viewpoint: dict | None = None
+    match_score: float | None = None
+    """The render-and-compare score alone, in [-1, 1] (None when no object was found)."""
 
 
 def grid_rotations(up: np.ndarray, config: PoseInferenceConfig) -> torch.Tensor:
@@ -114,17 +118,22 @@ class PoseEstimator:
         offset = -(R.T @ t).detach().double().cpu().numpy()
         return torch.tensor(viewpoint_angles(offset[None], self.template.up)[0], dtype=torch.float32, device=self.device)
 
-    def viewpoint_prior(self, log_probs: torch.Tensor | None, viewpoints: torch.Tensor) -> torch.Tensor:
-        """``viewpoint_weight`` x the viewpoint head's log-probability of azimuth plus that of
-        elevation, each interpolated linearly between its bins (azimuth circularly), at
-        ``viewpoints`` (N, 2) radians -> (N,); zeros without a head or with weight 0.
-        ``log_probs``: (AZIMUTH_BINS + ELEVATION_BINS,), each part log-softmaxed."""
-        if log_probs is None or self.config.viewpoint_weight == 0:
+    def viewpoint_log_prob(self, log_probs: torch.Tensor | None, viewpoints: torch.Tensor) -> torch.Tensor:
+        """The viewpoint head's log-probability of azimuth plus that of elevation, each interpolated
+        linearly between its bins (azimuth circularly), at ``viewpoints`` (N, 2) radians -> (N,);
+        zeros without a head. ``log_probs``: (AZIMUTH_BINS + ELEVATION_BINS,), each part log-softmaxed."""
+        if log_probs is None:
             return viewpoints.new_zeros(len(viewpoints))
         azimuth, elevation = split_viewpoint(log_probs[None])
         a = torch.remainder(viewpoints[:, 0], 2 * np.pi) / (2 * np.pi) * AZIMUTH_BINS
         e = ((viewpoints[:, 1] + np.pi / 2) / np.pi * (ELEVATION_BINS - 1)).clamp(0, ELEVATION_BINS - 1)
-        return self.config.viewpoint_weight * (_interpolate(azimuth[0], a, circular=True) + _interpolate(elevation[0], e, circular=False))
+        return _interpolate(azimuth[0], a, circular=True) + _interpolate(elevation[0], e, circular=False)
+
+    def viewpoint_prior(self, log_probs: torch.Tensor | None, viewpoints: torch.Tensor) -> torch.Tensor:
+        """``viewpoint_weight`` x :meth:`viewpoint_log_prob`: what ranking adds to the render-and-compare score."""
+        if self.config.viewpoint_weight == 0:
+            return viewpoints.new_zeros(len(viewpoints))
+        return self.config.viewpoint_weight * self.viewpoint_log_prob(log_probs, viewpoints)
 
     def features(self, crops: np.ndarray, crop_masks: np.ndarray | None = None) -> torch.Tensor:
         """(B, C, G, G) unit features of (B, S, S, 3) uint8 crops (one forward pass for all)."""
@@ -205,7 +214,8 @@ class PoseEstimator:
                translation: np.ndarray | None, timings: dict) -> PosePrediction:
         """Template matching and refinement on one crop's features (C, G, G) and viewpoint
         log-probabilities (bins,) (or None); K_crop (3, 3) at S px. Candidates are ranked by the
-        render-and-compare score plus the viewpoint prior; the reported score is the former alone."""
+        render-and-compare score plus the viewpoint prior; the reported score weighs the head's
+        opinion of the chosen pose by ``score_viewpoint_weight`` instead."""
         t0 = time.perf_counter()
         with torch.no_grad():
             flat = F_map.flatten(1)
@@ -216,15 +226,17 @@ class PoseEstimator:
         timings["template_matching"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         K_grid = torch.tensor(grid_intrinsics(K_crop, self.size, self.grid), dtype=torch.float32, device=self.device)
-        score, R, t = self._refine_candidates(F_map, bg.view(self.grid, self.grid), candidates, K_grid, translation, log_probs)
+        match, R, t = self._refine_candidates(F_map, bg.view(self.grid, self.grid), candidates, K_grid, translation, log_probs)
         timings["refine"] = time.perf_counter() - t0
-        viewpoint = None if log_probs is None else self.describe_viewpoint(log_probs, self.viewpoint(R, t))
+        pose_viewpoint = self.viewpoint(R, t)
+        viewpoint = None if log_probs is None else self.describe_viewpoint(log_probs, pose_viewpoint)
+        score = match + self.config.score_viewpoint_weight * float(self.viewpoint_log_prob(log_probs, pose_viewpoint[None])[0])
         R, t = R.double().cpu().numpy(), t.double().cpu().numpy()
         camera_from_object = np.eye(4)
         camera_from_object[:3, :3] = R
         # The template was centred: x_cam = R (x - c) + t.
         camera_from_object[:3, 3] = t - R @ self.template.center
-        return PosePrediction(camera_from_object, K, score, tuple(float(v) for v in box), timings, viewpoint)
+        return PosePrediction(camera_from_object, K, max(score, -0.999), tuple(float(v) for v in box), timings, viewpoint, match)
 
     @staticmethod
     def describe_viewpoint(log_probs: torch.Tensor, pose_viewpoint: torch.Tensor) -> dict:

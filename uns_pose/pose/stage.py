@@ -196,6 +196,7 @@ def predict_images(
                 "t": prediction.camera_from_object[:3, 3],
                 "K": prediction.K,
                 "score": prediction.score,
+                "match_score": prediction.match_score,
                 "box": prediction.box,
                 "category": ckpt.category,
                 "object_frame": f"canonical frame of {ckpt.category} (reference video {ckpt.template.reference})",
