@@ -26,6 +26,10 @@ class AugmentConfig:
 
     object_size: tuple[float, float] = (0.3, 0.95)
     """Side of the object's bounding box as a fraction of the image side (uniform)."""
+    aspect: float = 0.0
+    """Largest log-ratio of the horizontal to the vertical scale (uniform in +-aspect; 0: square
+    pixels stay square). The intrinsics follow the stretch, so the labels stay exact, and a stretched
+    instance stands in for a wider or taller one of the category."""
     off_centre: float = 0.8
     """How far the object's centre may move from the image centre, as a fraction of the room left."""
     keep_background: float = 0.2
@@ -190,11 +194,13 @@ def augment(frames: ContextFrames, index: int, size: int, rng: np.random.Generat
     side = max(x1 - x0, y1 - y0, 1.0)
     target = rng.uniform(*config.object_size) * size
     s = target / side
+    stretch = np.exp(rng.uniform(-config.aspect, config.aspect) / 2) if config.aspect > 0 else 1.0  # no draw when off
+    sx, sy = s * stretch, s / stretch
     room = max(size - target, 0.0) / 2 * config.off_centre
     centre = size / 2 + rng.uniform(-room, room, 2)
-    A = np.array([[s, 0, centre[0] - s * (x0 + x1) / 2], [0, s, centre[1] - s * (y0 + y1) / 2]])
-    image = resample_uint8(frames.images[index], s, A[:, 2], size)
-    mask = resample(frames.masks[index].astype(np.float32) / 255, s, A[:, 2], size)
+    A = np.array([[sx, 0, centre[0] - sx * (x0 + x1) / 2], [0, sy, centre[1] - sy * (y0 + y1) / 2]])
+    image = resample_uint8(frames.images[index], (sx, sy), A[:, 2], size)
+    mask = resample(frames.masks[index].astype(np.float32) / 255, (sx, sy), A[:, 2], size)
     if rng.uniform() >= config.keep_background:
         soft = cv2.GaussianBlur(mask, (0, 0), 0.7)[..., None]
         image = (soft * image + (1 - soft) * _background(frames, index, size, rng, config)).astype(np.uint8)

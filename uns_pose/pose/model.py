@@ -151,14 +151,16 @@ def vmf_loss(pixel_features: torch.Tensor, targets: torch.Tensor, vertex_feature
     Returns:
         scalar loss.
     """
-    logits = pixel_features @ vertex_features.T / temperature  # (P, V)
-    logits = logits.masked_fill(neighbour_mask[targets], float("-inf"))
+    V = len(vertex_features)
     negatives = [background_features] + ([queue] if queue is not None and len(queue) else [])
-    bg_logits = pixel_features @ torch.cat(negatives).T / temperature
-    loss = F.cross_entropy(torch.cat([logits, bg_logits], 1), targets)
+    # One product with 1 / T on the small side: P reaches 6000 and the columns 3600, and the loss
+    # then costs as much as the network's backward pass; (P, V + Nb + Q) logits.
+    logits = pixel_features @ (torch.cat([vertex_features, *negatives]) / temperature).T
+    logits[:, :V].masked_fill_(neighbour_mask[targets], float("-inf"))  # in place: the product's output is not saved
+    loss = F.cross_entropy(logits, targets)
     if background_pixels is not None and len(background_pixels):
-        v = background_pixels @ vertex_features.T / temperature
-        b = background_pixels @ background_features.T / temperature
+        v = background_pixels @ (vertex_features / temperature).T
+        b = background_pixels @ (background_features / temperature).T
         # -log( sum_b exp(b) / (sum_b exp(b) + sum_v exp(v)) )
         loss = loss + (torch.logsumexp(torch.cat([v, b], 1), 1) - torch.logsumexp(b, 1)).mean()
     return loss
