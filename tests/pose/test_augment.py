@@ -42,6 +42,25 @@ def test_augmented_intrinsics_follow_the_warp():
         assert 0 < sample.visible.mean() < 1  # some object, some clutter
 
 
+def test_aspect_jitter_stretches_the_image_and_the_intrinsics_alike():
+    frames = _frames()
+    rng = np.random.default_rng(3)
+    config = AugmentConfig(keep_background=1.0, occluder=0.0, aspect=0.4)
+    point = np.array([[0.1, -0.2, 0.3]])
+    ratios = []
+    for i in range(len(frames)):
+        sample = augment(frames, i, 64, rng, config)
+        ratio = (sample.K[0, 0] / sample.K[1, 1]) / (frames.K[i, 0, 0] / frames.K[i, 1, 1])
+        ys, xs = np.nonzero(sample.visible > 0.5)  # the disc became an ellipse of the same aspect
+        assert (np.ptp(xs) + 1) / (np.ptp(ys) + 1) == pytest.approx(ratio, rel=0.15)
+        before, _ = project_points(point, frames.camera_from_canonical[i], frames.K[i])
+        after, _ = project_points(point, sample.camera_from_canonical, sample.K)
+        scale = np.diag(sample.K)[:2] / np.diag(frames.K[i])[:2]
+        np.testing.assert_allclose(after, scale * before + sample.K[:2, 2] - scale * frames.K[i, :2, 2], atol=1e-9)
+        ratios.append(ratio)
+    assert np.exp(-0.4) <= min(ratios) < 0.95 < 1.05 < max(ratios) <= np.exp(0.4)
+
+
 def test_object_keeps_its_pixels_and_size_and_position_vary():
     frames = _frames()
     rng = np.random.default_rng(2)
