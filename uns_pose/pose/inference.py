@@ -236,6 +236,7 @@ class PoseEstimator:
         camera_from_object[:3, :3] = R
         # The template was centred: x_cam = R (x - c) + t.
         camera_from_object[:3, 3] = t - R @ self.template.center
+        # -1 is kept for "no object": a found one never reaches it, however much the head disagrees
         return PosePrediction(camera_from_object, K, max(score, -0.999), tuple(float(v) for v in box), timings, viewpoint, match)
 
     @staticmethod
