@@ -7,7 +7,7 @@ import torch
 import torch.nn.functional as F
 import trimesh
 
-from uns_pose.pose.render_compare import pixel_major, refinement_score, render_features, rendered_similarity, score_against
+from uns_pose.pose.render_compare import grid_scores, refinement_score, render_features, render_grid, rendered_similarity
 
 
 def test_render_features_is_differentiable_and_scores_the_true_pose_best():
@@ -23,14 +23,35 @@ def test_render_features_is_differentiable_and_scores_the_true_pose_best():
     rendered.sum().backward()
     assert t.grad is not None and torch.isfinite(t.grad).all() and t.grad.abs().sum() > 0
     with torch.no_grad():
-        target, cov = render_features(verts, faces, feats, torch.eye(3), torch.tensor([0.0, 0.0, 3.0]), K, 32)
-        flipped, cov2 = render_features(
-            verts, faces, feats, torch.diag(torch.tensor([-1.0, -1.0, 1.0])), torch.tensor([0.0, 0.0, 3.0]), K, 32
-        )
+        target, _ = render_features(verts, faces, feats, torch.eye(3), torch.tensor([0.0, 0.0, 3.0]), K, 32)
+        grid = render_grid(verts, faces, feats, torch.stack([torch.eye(3), torch.diag(torch.tensor([-1.0, -1.0, 1.0]))]),
+                           torch.tensor([0.0, 0.0, 3.0]), K, 32)
         bg = F.normalize(-torch.ones(1, 9), dim=1)
         flat = target.flatten(1)
-        scores = score_against(flat, (bg @ flat).amax(0), pixel_major(torch.stack([target, flipped])), torch.stack([cov, cov2]).flatten(1))
+        scores = grid_scores(feats @ flat, (bg @ flat).amax(0), grid)
     assert scores[0] > scores[1]
+
+
+def test_grid_scores_equal_the_dot_product_with_the_rendered_features():
+    gen = torch.Generator().manual_seed(0)
+    m = trimesh.creation.icosphere(2)
+    verts = torch.tensor(m.vertices, dtype=torch.float32) * torch.tensor([1.0, 0.7, 0.5])
+    faces = torch.tensor(m.faces)
+    vertex_f = F.normalize(torch.randn(len(verts), 16, generator=gen), dim=1)
+    F_flat = F.normalize(torch.randn(16, 24 * 24, generator=gen), dim=0)
+    bg = torch.rand(24 * 24, generator=gen) * 0.5
+    K = torch.tensor([[30.0, 0, 12], [0, 30.0, 12], [0, 0, 1]])
+    t = torch.tensor([0.1, -0.1, 4.0])
+    rotations = roma.random_rotmat(5, generator=gen)
+    grid = render_grid(verts, faces, vertex_f, rotations, t, K, 24)
+    expected = []
+    for R in rotations:
+        rendered, cover = render_features(verts, faces, vertex_f, R, t, K, 24)
+        fg = (rendered.flatten(1) * F_flat).sum(0)
+        expected.append(torch.where(cover.flatten(), torch.maximum(fg, bg), bg).mean())
+        assert cover.any()
+    assert torch.equal(grid.coverage, torch.stack([render_features(verts, faces, vertex_f, R, t, K, 24)[1].flatten() for R in rotations]))
+    assert torch.allclose(grid_scores(vertex_f @ F_flat, bg, grid), torch.stack(expected), atol=1e-6)
 
 
 def test_rendered_similarity_equals_rendering_the_features():

@@ -28,7 +28,7 @@ from uns_pose.geometry.transforms import grid_intrinsics, look_at, rotation_angl
 from uns_pose.pose.config import PoseInferenceConfig
 from uns_pose.pose.model import NeuralMeshPoseModel
 from uns_pose.pose.network import AZIMUTH_BINS, ELEVATION_BINS, split_viewpoint
-from uns_pose.pose.render_compare import pixel_major, refinement_score, render_features, score_against
+from uns_pose.pose.render_compare import grid_scores, refinement_score, render_grid
 from uns_pose.pose.template import Template, horizontal_axes, viewpoint_angles
 
 
@@ -99,15 +99,8 @@ class PoseEstimator:
         self.K_nominal = torch.tensor([[self.grid, 0, self.grid / 2], [0, self.grid, self.grid / 2], [0, 0, 1.0]], device=self.device)
         self.depth_nominal = config.crop_margin * template.diameter
         with torch.no_grad():
-            renders = [
-                render_features(
-                    self.verts, self.faces, self.vertex_f, R, torch.tensor([0, 0, self.depth_nominal], device=self.device), self.K_nominal,
-                    self.grid
-                )
-                for R in self.rotations
-            ]
-        self.rendered = pixel_major(torch.stack([r[0] for r in renders]))  # (G G, N, C)
-        self.coverage = torch.stack([r[1] for r in renders]).flatten(1)  # (N, G G)
+            self.rendered = render_grid(self.verts, self.faces, self.vertex_f, self.rotations,
+                                        torch.tensor([0, 0, self.depth_nominal], device=self.device), self.K_nominal, self.grid)
         # The grid's cameras look at the centred template from the nominal depth: centre -R^T t.
         offsets = -self.depth_nominal * rotations[:, 2].double().numpy()
         self.grid_viewpoints = torch.tensor(viewpoint_angles(offsets, template.up), dtype=torch.float32, device=self.device)  # (N, 2)
@@ -220,13 +213,15 @@ class PoseEstimator:
         with torch.no_grad():
             flat = F_map.flatten(1)
             bg = (self.background_f @ flat).amax(0)  # (G G,) the best clutter similarity per cell, for matching and refinement
-            scores = score_against(flat, bg, self.rendered, self.coverage)
+            similarity = self.vertex_f @ flat  # (V, G G) = <f_v, F>, for matching and every refinement step
+            scores = grid_scores(similarity, bg, self.rendered)
             ranked = scores + self.viewpoint_prior(log_probs, self.grid_viewpoints)
         candidates = distinct_best(ranked, self.grid_angles, self.config.refine_candidates)
         timings["template_matching"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         K_grid = torch.tensor(grid_intrinsics(K_crop, self.size, self.grid), dtype=torch.float32, device=self.device)
-        match, R, t = self._refine_candidates(F_map, bg.view(self.grid, self.grid), candidates, K_grid, translation, log_probs)
+        match, R, t = self._refine_candidates(similarity.view(-1, self.grid, self.grid), bg.view(self.grid, self.grid), candidates,
+                                              K_grid, translation, log_probs)
         timings["refine"] = time.perf_counter() - t0
         pose_viewpoint = self.viewpoint(R, t)
         viewpoint = None if log_probs is None else self.describe_viewpoint(log_probs, pose_viewpoint)
@@ -273,20 +268,19 @@ class PoseEstimator:
         return boxes
 
     def _refine_candidates(
-        self, F_map: torch.Tensor, bg: torch.Tensor, candidates: list[int], K_grid: torch.Tensor, translation: np.ndarray | None,
+        self, similarity: torch.Tensor, bg: torch.Tensor, candidates: list[int], K_grid: torch.Tensor, translation: np.ndarray | None,
         log_probs: torch.Tensor | None = None,
     ) -> tuple[float, torch.Tensor, torch.Tensor]:
         """Coarse to fine: a few Adam steps from each candidate grid pose, the rest from the best of
         them. The start position is the crop centre at the nominal depth (rescaled to this crop's
-        focal length) unless ``translation`` is given. F_map (C, G, G); bg (G, G) the best clutter
-        similarity per cell. Returns (score, R (3, 3), t (3,))."""
+        focal length) unless ``translation`` is given. similarity (V, G, G) = <f_v, F>; bg (G, G)
+        the best clutter similarity per cell. Returns (score, R (3, 3), t (3,))."""
         if translation is None:
             depth = self.depth_nominal * float(K_grid[0, 0]) / float(self.K_nominal[0, 0])
             center = torch.linalg.solve(K_grid, torch.tensor([self.grid / 2, self.grid / 2, 1.0], device=self.device)) * depth
         else:
             center = torch.tensor(translation, dtype=torch.float32, device=self.device)
         free = translation is None
-        similarity = torch.einsum("cij,vc->vij", F_map, self.vertex_f)  # (V, G, G), once for every start and step
         starts = [(self.rotations[k], center) for k in candidates]
         if free and self.config.pnp_start:
             starts += [s for s in [self._pnp_start(similarity, bg, K_grid)] if s is not None]

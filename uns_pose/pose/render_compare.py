@@ -9,6 +9,8 @@ a few hundred pixels, where ~100 small torch ops and their backward cost more th
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -47,19 +49,49 @@ def rendered_similarity(template_vertices: torch.Tensor, faces: torch.Tensor, si
     return num.new_zeros(cover.shape[0]).index_put((hit,), num / norm2.clamp_min(1e-12).sqrt()), cover
 
 
-def pixel_major(rendered: torch.Tensor) -> torch.Tensor:
-    """(N, C, G, G) rendered features -> (G G, N, C), the layout :func:`score_against` takes."""
-    return rendered.flatten(2).permute(2, 0, 1).contiguous()
+@dataclass(frozen=True)
+class RenderedGrid:
+    """A pose grid's renders, kept as what the score needs rather than as 128-d features: per pose
+    and pixel, the winning face's three vertices and their barycentric weights divided by the norm
+    of the feature they mix, so that <F, rendered> = sum_k weight_k <F, f_k> is a gather from the
+    image's vertex similarities (:func:`grid_scores`). For the 144-pose grid at 32 x 32 cells that
+    is 5 MB instead of the 75 MB of rendered features, which a matrix-vector product per pixel
+    had to stream through for every image.
+
+    Attributes:
+        index: (N, P, 3) long, flat indices ``vertex * P + pixel`` into a (V, P) similarity (0 off the template).
+        weights: (N, P, 3) b_k / ||sum_j b_j f_j|| (0 off the template).
+        coverage: (N, P) bool, the template seen at the pixel.
+    """
+
+    index: torch.Tensor
+    weights: torch.Tensor
+    coverage: torch.Tensor
 
 
-def score_against(F_flat: torch.Tensor, bg: torch.Tensor, rendered: torch.Tensor, coverage: torch.Tensor) -> torch.Tensor:
-    """The render-and-compare score: mean over pixels of max(<F, rendered>, <F, background>), the
-    background alone where the template is absent. F_flat (C, P), bg (P,), rendered (P, N, C)
-    pixel-major (one matrix-vector product per pixel: 6x faster than multiplying (N, C, P) by the
-    features and summing over C, which also builds a 75 MB product for the 144-pose grid),
-    coverage (N, P) -> (N,)."""
-    fg = torch.bmm(rendered, F_flat.T[:, :, None])[..., 0].T  # (N, P)
-    return torch.where(coverage, torch.maximum(fg, bg), bg).mean(-1)
+def render_grid(template_vertices: torch.Tensor, faces: torch.Tensor, vertex_features: torch.Tensor, rotations: torch.Tensor,
+                t: torch.Tensor, K: torch.Tensor, grid: int) -> RenderedGrid:
+    """:class:`RenderedGrid` of the template (V, 3) centred with unit features (V, C) at rotations
+    (N, 3, 3), all at translation t (3,), K (3, 3) at the ``grid`` x ``grid`` cells."""
+    pixels = torch.arange(grid * grid, device=template_vertices.device)
+    index, weights, coverage = [], [], []
+    for R in rotations:
+        frags = rasterize(to_screen(template_vertices @ R.T + t, K), faces, (grid, grid))
+        mixed = interpolate(frags, faces, vertex_features).reshape(-1, vertex_features.shape[1])  # (P, C)
+        corners = faces[frags.face_index.clamp(min=0).reshape(-1)]  # (P, 3)
+        # F.normalize's clamp, so that the score equals the dot product with the normalised render
+        weights.append(frags.bary.reshape(-1, 3) / mixed.norm(dim=1, keepdim=True).clamp_min(1e-12))
+        index.append(corners * len(pixels) + pixels[:, None])
+        coverage.append(frags.mask.reshape(-1))
+    return RenderedGrid(torch.stack(index), torch.stack(weights), torch.stack(coverage))
+
+
+def grid_scores(similarity: torch.Tensor, background: torch.Tensor, rendered: RenderedGrid) -> torch.Tensor:
+    """The render-and-compare score of every pose of a grid: mean over pixels of max(<F,
+    rendered>, <F, background>), the background alone where the template is absent.
+    similarity (V, P) = <f_v, F_p>; background (P,) the best clutter similarity per pixel -> (N,)."""
+    fg = (similarity.flatten()[rendered.index] * rendered.weights).sum(-1)  # (N, P)
+    return torch.where(rendered.coverage, torch.maximum(fg, background), background).mean(-1)
 
 
 def refinement_score(template_vertices: torch.Tensor, faces: torch.Tensor, similarity: torch.Tensor, gram: torch.Tensor,
