@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 _EPS = 1e-12
@@ -105,6 +106,55 @@ def visible_faces(vertices_screen: torch.Tensor, faces: torch.Tensor, image_size
     height, width = int(image_size[0]), int(image_size[1])
     tri = vertices_screen.detach()[faces]  # (F, 3, 3)
     return _zbuffer_tiled(tri, _cull(tri, height, width, near), height, width, near, tile)
+
+
+def visible_faces_array(vertices_screen: np.ndarray, faces: np.ndarray, image_size: tuple[int, int], *, near: float = 1e-4,
+                        tile: int = 4) -> np.ndarray:
+    """:func:`visible_faces` on numpy arrays — vertices_screen (V, 3) float32, faces (F, 3) int64 ->
+    (H W,) int64 — with the same culling (compiled too: the ~15 numpy reductions over (F, 3, 3)
+    took longer than the z-buffer) and the same z-buffer kernel, so the same winners: for loops
+    that ask a few hundred times per image."""
+    height, width = int(image_size[0]), int(image_size[1])
+    xy, z, keep = _cull_kernel()(vertices_screen, faces, height, width, near, _EPS)
+    return _zbuffer_kernel()(xy, z, keep, height, width, near, tile)
+
+
+_CULL = None
+
+
+def _cull_kernel():
+    """:func:`_cull` as a numba loop over faces: (xy (F, 3, 2), z (F, 3), kept face ids) from screen
+    vertices (V, 3) float32 and faces (F, 3), the same float32 comparisons. Compiled on first use,
+    cached on disk."""
+    global _CULL
+    if _CULL is None:
+        from numba import njit
+
+        @njit(cache=True)
+        def cull(screen, faces, height, width, near, eps):  # pragma: no cover - compiled
+            n = faces.shape[0]
+            xy = np.empty((n, 3, 2), np.float32)
+            z = np.empty((n, 3), np.float32)
+            keep = np.empty(n, np.int64)
+            kept = 0
+            fnear, feps = np.float32(near), np.float32(eps)
+            for f in range(n):
+                ok = True
+                for k in range(3):
+                    v = faces[f, k]
+                    xy[f, k, 0], xy[f, k, 1], z[f, k] = screen[v, 0], screen[v, 1], screen[v, 2]
+                    ok = ok and z[f, k] > fnear and np.isfinite(xy[f, k, 0]) and np.isfinite(xy[f, k, 1])
+                a0, a1, b0, b1, c0, c1 = xy[f, 0, 0], xy[f, 0, 1], xy[f, 1, 0], xy[f, 1, 1], xy[f, 2, 0], xy[f, 2, 1]
+                area = (b0 - a0) * (c1 - a1) - (b1 - a1) * (c0 - a0)  # _edge(a, b, c)
+                ok = ok and abs(area) > feps
+                ok = ok and max(a0, b0, c0) >= 0 and max(a1, b1, c1) >= 0 and min(a0, b0, c0) <= width and min(a1, b1, c1) <= height
+                if ok:
+                    keep[kept] = f
+                    kept += 1
+            return xy, z, keep[:kept]
+
+        _CULL = cull
+    return _CULL
 
 
 def _pixel_centres(index: torch.Tensor, width: int, dtype: torch.dtype) -> torch.Tensor:

@@ -18,7 +18,6 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-import roma
 import torch
 import torch.nn.functional as F
 
@@ -28,7 +27,8 @@ from uns_pose.geometry.transforms import grid_intrinsics, look_at, rotation_angl
 from uns_pose.pose.config import PoseInferenceConfig
 from uns_pose.pose.model import NeuralMeshPoseModel
 from uns_pose.pose.network import AZIMUTH_BINS, ELEVATION_BINS, split_viewpoint
-from uns_pose.pose.render_compare import grid_scores, refinement_score, render_grid
+from uns_pose.pose.refine import refine_pose
+from uns_pose.pose.render_compare import grid_scores, render_grid
 from uns_pose.pose.template import Template, horizontal_axes, viewpoint_angles
 
 
@@ -333,41 +333,13 @@ class PoseEstimator:
         return boxes
 
     def _refine(self, similarity, bg, R0, center, K_grid, free_translation: bool, steps: int):
-        """Adam on (rotation vector, image-plane shift, log depth) from a pose (R0, center) -> (score, R, t);
-        similarity (V, G, G) = <f_v, F>, bg (G, G) the best clutter similarity per cell."""
-        # One tensor: the rotation vector, then the shift (its gradient zeroed when the translation is
-        # given, which Adam turns into no step at all); per step, one optimiser update instead of two.
-        params = torch.zeros(6, requires_grad=True, device=self.device)
-        opt = torch.optim.Adam([params], lr=self.config.refine_lr)
-
-        def pose():
-            R = roma.rotvec_to_rotmat(params[:3]) @ R0
-            # x, y move in units of the depth, z as log-depth.
-            t = torch.cat([center[:2] + params[3:5] * center[2], center[2:] * params[5:].exp()])
-            return R, t
-
+        """:func:`uns_pose.pose.refine.refine_pose` from a pose (R0, center) -> (score, R, t), on every
+        ``refine_stride``-th cell; similarity (V, G, G) = <f_v, F>, bg (G, G) the best clutter similarity per cell."""
         stride = self.config.refine_stride
         cells = slice(stride // 2, None, stride)
-        similarity, bg = similarity[:, cells, cells], bg[cells, cells]
         K_small = K_grid if stride == 1 else torch.diag(torch.tensor([1 / stride, 1 / stride, 1.0], device=self.device)) @ K_grid
-        grid_small = bg.shape[-1]
-        similarity, bg_flat = similarity.flatten(1), bg.flatten()  # (V, P), (P,)
-
-        def score_at(R, t):
-            return refinement_score(self.verts, self.faces, similarity, self.gram, bg_flat, R, t, K_small, grid_small)
-
-        for _ in range(steps):
-            score, covered = score_at(*pose())
-            if not covered:  # the template left the crop: nothing to follow
-                break
-            opt.zero_grad()
-            (-score).backward()
-            if not free_translation:
-                params.grad[3:] = 0
-            opt.step()
-        with torch.no_grad():
-            R, t = pose()
-            return float(score_at(R, t)[0]), R, t
+        return refine_pose(self.verts, self.faces, similarity[:, cells, cells].contiguous(), self.gram, bg[cells, cells].contiguous(), R0,
+                           center, K_small, steps=steps, lr=self.config.refine_lr, free_translation=free_translation)
 
 
 def _interpolate(values: torch.Tensor, position: torch.Tensor, *, circular: bool) -> torch.Tensor:

@@ -125,12 +125,12 @@ class _FusedScore(torch.autograd.Function):
     def forward(ctx, R, t, template_vertices, camera, screen, K, faces, face_index, similarity, gram, background, grid):
         ctx.args = tuple(x.contiguous().numpy() for x in (screen, faces, face_index, similarity, gram, background)) + (grid,)
         ctx.save_for_backward(template_vertices, camera, K)
-        return torch.tensor(_kernels()[0](*ctx.args), dtype=torch.float32)
+        return torch.tensor(fused_kernels()[0](*ctx.args), dtype=torch.float32)
 
     @staticmethod
     def backward(ctx, grad_score):
         template_vertices, camera, K = ctx.saved_tensors
-        g_screen = torch.from_numpy(_kernels()[1](*ctx.args, np.float32(float(grad_score))))  # (V, 3): d/d(u, v, z)
+        g_screen = torch.from_numpy(fused_kernels()[1](*ctx.args, np.float32(float(grad_score))))  # (V, 3): d/d(u, v, z)
         # u, v = (K camera)_{0,1} / max(z, 1e-6) and the screen's z is the camera's (to_screen)
         z = camera[:, 2:3]
         depth = z.clamp(min=1e-6)
@@ -141,7 +141,7 @@ class _FusedScore(torch.autograd.Function):
         return g_camera.T @ template_vertices, g_camera.sum(0), *([None] * 10)
 
 
-def _kernels():
+def fused_kernels():
     """(forward, backward) of the fused score (:mod:`uns_pose.pose.render_compare_kernels`, which
     imports numba: loaded on first use)."""
     from uns_pose.pose.render_compare_kernels import score_backward, score_forward  # noqa: PLC0415
