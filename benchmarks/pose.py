@@ -10,7 +10,7 @@ one default often land within that; so every method is also scored, under our pr
 ``--fresh-wild`` more wild images made by the sample's generator with another seed (new instances,
 scenes and viewpoints, the same canonical frames; nothing of them is seen in training).
 
-    python benchmarks/pose.py [--categories car chair mug] [--epochs 10] [--learned-epochs 45] [--fresh-wild 60] [--out outputs]
+    python benchmarks/pose.py [--categories car chair mug] [--epochs 10] [--learned-epochs 60] [--fresh-wild 60] [--out outputs]
         [--rows all|learned]
 
 ``--rows learned`` trains only the default model (about a third of the time) and skips the frozen

@@ -99,6 +99,9 @@ def test_odd_images_and_bad_checkpoints(trained, tmp_path):
     torch.save({"format": "something else"}, tmp_path / "bad.pt")
     with pytest.raises(UnsPoseError, match="not a uns_pose pose checkpoint"):
         load_checkpoint(tmp_path / "bad.pt")
+    torch.save({"format": "uns_pose.pose/1"}, tmp_path / "old.pt")
+    with pytest.raises(UnsPoseError, match="older network.*train again"):
+        load_checkpoint(tmp_path / "old.pt")
     (tmp_path / "corrupt.pt").write_bytes(b"garbage")
     with pytest.raises(UnsPoseError, match="cannot load checkpoint"):
         load_checkpoint(tmp_path / "corrupt.pt")

@@ -13,8 +13,9 @@ from uns_pose.io import load_tensors, save_tensors
 from uns_pose.pose.model import NeuralMeshPoseModel
 from uns_pose.pose.template import Template
 
-FORMAT = "uns_pose.pose/3"
-"""/2: the learned network has a global-context block; /3: and a viewpoint head."""
+FORMAT = "uns_pose.pose/4"
+"""/2: the learned network has a global-context block; /3: and a viewpoint head; /4: its decoder's
+smoothing convolution is depthwise-separable."""
 
 
 @dataclass(frozen=True)
@@ -50,7 +51,11 @@ def load_checkpoint(path: Path) -> PoseCheckpoint:
         payload = load_tensors(path)
     except Exception as exc:
         raise UnsPoseError(f"{path}: cannot load checkpoint ({type(exc).__name__}); expected a uns_pose pose checkpoint") from None
-    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+    found = payload.get("format") if isinstance(payload, dict) else None
+    if isinstance(found, str) and found.startswith(FORMAT.split("/")[0] + "/") and found != FORMAT:
+        raise UnsPoseError(f"{path}: a pose checkpoint of an older network ({found!r}; this version reads {FORMAT!r}); "
+                           "train again (python -m uns_pose train --category ...)")
+    if found != FORMAT:
         raise UnsPoseError(f"{path}: not a uns_pose pose checkpoint (expected format {FORMAT!r})")
     tp = payload["template"]
     template = Template(

@@ -12,16 +12,17 @@ from uns_pose.pose.augment import AugmentConfig
 class LearnedNetworkConfig:
     """The dense feature network learned from the aligned videos (no pretrained weights)."""
 
-    epochs: int = 45
+    epochs: int = 60
     """Passes over the training frames (each pass a fresh augmentation of every frame). Measured on
     the sample's chair (subdivided template, one video held out, seed 0): 30 / 45 epochs gave wild
     Acc30 40 / 40, Acc15 20 / 35, median 60 / 42 degrees, training frames' median 12.4 / 9.9, in
     4 / 6 minutes on a 2-core CPU (the issue's budget is 10). Later, with the any-hue augmentation
     and the viewpoint head, chair with 45 / 90 epochs (seed 0, one training each): Acc30 / Acc15 on
     the sample's 20 wild images 60 / 45 -> 80 / 55, on 60 fresh ones (``make-sample --seed 1``)
-    63 / 37 -> 75 / 42, held-out video Acc30 67 -> 100 (median 16.5 -> 9.6 degrees). 90 epochs take
-    about twice the 10-minute budget here, so 45 stays the default: on this CPU the budget, not the
-    data, limits the chair model; with a GPU, ``--train.learned.epochs 90``."""
+    63 / 37 -> 75 / 42, held-out video Acc30 67 -> 100 (median 16.5 -> 9.6 degrees): the images
+    seen, not the optimiser steps, count — batch 8 at 45 epochs (twice the steps) gave 65 / 40 and
+    58 / 28. With the decoder's cheaper smoothing convolution (a step 20 % faster), 60 epochs take
+    about the time 45 took and gave chair 60 / 55 and 77 / 45 (held-out 100, 8.7 degrees)."""
     batch_size: int = 16
     lr: float = 2e-3
     """Peak AdamW learning rate (linear warm-up, then cosine decay to 5 % of it)."""

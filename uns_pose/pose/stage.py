@@ -17,6 +17,7 @@ from uns_pose.features.backbone import FeatureConfig, make_extractor
 from uns_pose.geometry.cameras import default_intrinsics
 from uns_pose.io import atomic_write_json, config_key, load_tensors, read_cache, read_json, save_tensors, to_jsonable
 from uns_pose.pose.augment import build_context_frames
+from uns_pose.pose.checkpoint import FORMAT as CHECKPOINT_FORMAT
 from uns_pose.pose.checkpoint import PoseCheckpoint, load_checkpoint, save_checkpoint
 from uns_pose.pose.config import PoseInferenceConfig, PoseTrainConfig
 from uns_pose.pose.data import build_training_frames
@@ -75,11 +76,12 @@ def prepare_training(config: TrainStageConfig, *, aligned: AlignStageResult | No
 
 
 def train_key(config: TrainStageConfig, alignment_key: str) -> str:
-    """Cache key of a trained model: the training config and the alignment it was trained from."""
+    """Cache key of a trained model: the training config, the alignment it was trained from and the
+    checkpoint format (a half-done training of an older network is not resumed into a newer one)."""
     # Resolved paths: `sample_data` and `/abs/sample_data` are the same training run.
     same = replace(config, data=Path(config.data).resolve(), out=Path(config.out).resolve(), force=False, rerun_out=None,
                    execution=ExecutorConfig())
-    return config_key(same, alignment_key)
+    return config_key(same, alignment_key, CHECKPOINT_FORMAT)
 
 
 def run_train(config: TrainStageConfig, *, logger: TrainLogger | None = None, on_epoch=None, aligned: AlignStageResult | None = None,
