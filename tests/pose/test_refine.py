@@ -50,11 +50,11 @@ def test_the_cpu_objective_equals_autograd_through_the_fused_score(seed):
     cpu, auto = _CpuObjective(*args), _AutogradObjective(*args)
     gen = torch.Generator().manual_seed(seed)
     for params in [torch.zeros(6), 0.1 * torch.randn(6, generator=gen), 0.3 * torch.randn(6, generator=gen)]:
-        s_cpu, g_cpu, c_cpu = cpu(params)
-        s_auto, g_auto, c_auto = auto(params)
+        g_cpu, c_cpu = cpu(params)
+        g_auto, c_auto = auto(params)
         assert c_cpu and c_auto
-        assert s_cpu == pytest.approx(s_auto, abs=1e-5)
         assert torch.allclose(g_cpu, g_auto, atol=2e-4, rtol=1e-3), (g_cpu, g_auto)
+        assert cpu.final(params)[0] == pytest.approx(auto.final(params)[0], abs=1e-5)
 
 
 def test_adam_takes_torch_optims_steps():

@@ -81,7 +81,7 @@ def refine_pose(verts: torch.Tensor, faces: torch.Tensor, similarity: torch.Tens
     params = torch.zeros(6, dtype=verts.dtype, device=verts.device)
     adam = Adam(params, lr)
     for _ in range(steps):
-        _, grad, covered = objective(params)
+        grad, covered = objective(params)
         if not covered:  # the template left the crop: nothing to follow
             break
         grad = -grad  # Adam descends the loss -score
@@ -105,14 +105,14 @@ class _AutogradObjective:
         self.args = (verts, faces, similarity, gram, bg)
         self.R0, self.center, self.K, self.grid = R0, center, K, grid
 
-    def __call__(self, params: torch.Tensor) -> tuple[float, torch.Tensor, bool]:
+    def __call__(self, params: torch.Tensor) -> tuple[torch.Tensor, bool]:
+        """(6,) parameters -> (d score / d parameters (6,), whether any cell sees the template)."""
         params = params.clone().requires_grad_()
         R, t = pose_from_params(params, self.R0, self.center)
         score, covered = refinement_score(*self.args, R, t, self.K, self.grid)
         if not covered:
-            return float(score.detach()), torch.zeros_like(params), False
-        (grad,) = torch.autograd.grad(score, params)
-        return float(score.detach()), grad, True
+            return torch.zeros_like(params), False
+        return torch.autograd.grad(score, params)[0], True
 
     def final(self, params: torch.Tensor) -> tuple[float, torch.Tensor, torch.Tensor]:
         with torch.no_grad():
@@ -145,15 +145,15 @@ class _CpuObjective:
         face_index = visible_faces_array(screen, self.faces, (self.grid, self.grid))
         return camera, screen, face_index
 
-    def __call__(self, params: torch.Tensor) -> tuple[float, torch.Tensor, bool]:
+    def __call__(self, params: torch.Tensor) -> tuple[torch.Tensor, bool]:
+        """(6,) parameters -> (d score / d parameters (6,), whether any cell sees the template); the
+        backward kernel recomputes what it needs, so the score itself is not evaluated."""
         p = params.double().numpy()
         E, R, t = self.pose(p)
         camera, screen, face_index = self._project(R, t)
-        forward, backward = fused_kernels()
-        score = float(forward(screen, self.faces, face_index, *self.kernel_args))
         if not (face_index >= 0).any():
-            return score, torch.zeros(6), False
-        g_screen = backward(screen, self.faces, face_index, *self.kernel_args, np.float32(1.0)).astype(np.float64)  # (V, 3)
+            return torch.zeros(6), False
+        g_screen = fused_kernels()[1](screen, self.faces, face_index, *self.kernel_args, np.float32(1.0)).astype(np.float64)  # (V, 3)
         # u, v = (K camera)_{0,1} / max(z, 1e-6), and the screen's z is the camera's
         cam, K = camera.astype(np.float64), self.K.astype(np.float64)
         z = cam[:, 2]
@@ -165,7 +165,7 @@ class _CpuObjective:
         g_t = g_camera.sum(0)
         c = self.center
         grad = np.concatenate([rotvec_gradient(p[:3], E, g_R @ self.R0.T), g_t[:2] * c[2], g_t[2:] * c[2] * np.exp(p[5:])])
-        return score, torch.from_numpy(grad.astype(np.float32)), True
+        return torch.from_numpy(grad.astype(np.float32)), True
 
     def final(self, params: torch.Tensor) -> tuple[float, torch.Tensor, torch.Tensor]:
         _, R, t = self.pose(params.double().numpy())
