@@ -21,7 +21,9 @@ from uns_pose.geometry.transforms import to_screen
 
 def render_features(template_vertices: torch.Tensor, faces: torch.Tensor, vertex_features: torch.Tensor, R: torch.Tensor,
                     t: torch.Tensor, K: torch.Tensor, grid: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Template features rendered at one pose: (C, G, G) unit features and (G, G) coverage.
+    """Template features rendered at one pose: (C, G, G) unit features and (G, G) coverage — the
+    definition that :func:`grid_scores` and :func:`rendered_similarity` compute without rendering
+    (and are checked against in the tests).
 
     template_vertices (V, 3) canonical (centred); R (3, 3), t (3,): camera_from_canonical; K at grid px.
     Differentiable in R, t and the vertex features (through the winning face's barycentrics)."""
@@ -59,7 +61,8 @@ class RenderedGrid:
     had to stream through for every image.
 
     Attributes:
-        index: (N, P, 3) long, flat indices ``vertex * P + pixel`` into a (V, P) similarity (0 off the template).
+        index: (N, P, 3) long, flat indices ``vertex * P + pixel`` into a (V, P) similarity (face 0's
+            vertices off the template, where the weights are 0).
         weights: (N, P, 3) b_k / ||sum_j b_j f_j|| (0 off the template).
         coverage: (N, P) bool, the template seen at the pixel.
     """
