@@ -8,7 +8,7 @@ import torch.nn.functional as F
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from uns_pose.geometry.rasterizer import visible_faces, visible_faces_array
+from uns_pose.geometry.rasterizer import _cull, _zbuffer_torch, visible_faces_array
 from uns_pose.pose.refine import Adam, _AutogradObjective, _CpuObjective, refine_pose, rotvec_gradient
 from uns_pose.pose.render_compare import render_features
 
@@ -92,6 +92,7 @@ def test_visible_faces_array_picks_the_torch_winners():
         cam = torch.tensor(m.vertices, dtype=torch.float32) @ R.T + torch.tensor([0.3, -0.2, 3.0])
         screen = torch.cat([(cam @ torch.tensor([[30.0, 0, 16], [0, 30.0, 16], [0, 0, 1]]).T)[:, :2] / cam[:, 2:], cam[:, 2:]], 1)
         faces = torch.tensor(m.faces)
-        expected = visible_faces(screen, faces, (32, 32)).numpy()
+        tri = screen[faces]
+        expected = _zbuffer_torch(tri, _cull(tri, 32, 32, 1e-4), 32, 32, 1e-4, 4).numpy()  # visible_faces' torch path
         np.testing.assert_array_equal(visible_faces_array(screen.numpy(), faces.numpy(), (32, 32)), expected)
         assert (expected >= 0).any()

@@ -102,7 +102,11 @@ def visible_faces(vertices_screen: torch.Tensor, faces: torch.Tensor, image_size
                   tile: int = 4) -> torch.Tensor:
     """(H W,) long: the nearest face at each pixel, -1 where none — :func:`rasterize`'s z-buffer
     alone, without the barycentrics (for callers that differentiate through the winners themselves).
-    vertices_screen (V, 3) ``(u, v, z)``; faces (F, 3) long."""
+    vertices_screen (V, 3) ``(u, v, z)``; faces (F, 3) long. Float32 on the CPU takes the compiled
+    cull and z-buffer (:func:`visible_faces_array`), anything else the torch ops."""
+    if vertices_screen.device.type == "cpu" and vertices_screen.dtype == torch.float32:
+        return torch.from_numpy(visible_faces_array(vertices_screen.detach().contiguous().numpy(), faces.long().contiguous().numpy(),
+                                                    image_size, near=near, tile=tile))
     height, width = int(image_size[0]), int(image_size[1])
     tri = vertices_screen.detach()[faces]  # (F, 3, 3)
     return _zbuffer_tiled(tri, _cull(tri, height, width, near), height, width, near, tile)
@@ -111,9 +115,9 @@ def visible_faces(vertices_screen: torch.Tensor, faces: torch.Tensor, image_size
 def visible_faces_array(vertices_screen: np.ndarray, faces: np.ndarray, image_size: tuple[int, int], *, near: float = 1e-4,
                         tile: int = 4) -> np.ndarray:
     """:func:`visible_faces` on numpy arrays — vertices_screen (V, 3) float32, faces (F, 3) int64 ->
-    (H W,) int64 — with the same culling (compiled too: the ~15 numpy reductions over (F, 3, 3)
-    took longer than the z-buffer) and the same z-buffer kernel, so the same winners: for loops
-    that ask a few hundred times per image."""
+    (H W,) int64: :func:`_cull` and :func:`_zbuffer_tiled` compiled, the same float32 comparisons
+    and so the same winners (the ~15 torch or numpy reductions of the cull over (F, 3, 3) took
+    longer than the z-buffer itself at refinement sizes)."""
     height, width = int(image_size[0]), int(image_size[1])
     xy, z, keep = _cull_kernel()(vertices_screen, faces, height, width, near, _EPS)
     return _zbuffer_kernel()(xy, z, keep, height, width, near, tile)

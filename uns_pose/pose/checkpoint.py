@@ -52,7 +52,7 @@ def load_checkpoint(path: Path) -> PoseCheckpoint:
     except Exception as exc:
         raise UnsPoseError(f"{path}: cannot load checkpoint ({type(exc).__name__}); expected a uns_pose pose checkpoint") from None
     found = payload.get("format") if isinstance(payload, dict) else None
-    if isinstance(found, str) and found.startswith(FORMAT.split("/")[0] + "/") and found != FORMAT:
+    if isinstance(found, str) and found.startswith("uns_pose.pose/") and found != FORMAT:
         raise UnsPoseError(f"{path}: a pose checkpoint of an older network ({found!r}; this version reads {FORMAT!r}); "
                            "train again (python -m uns_pose train --category ...)")
     if found != FORMAT:

@@ -125,10 +125,10 @@ class _CpuObjective:
     written out, in numpy (float32 where the kernels take it, float64 for the 3 x 3 algebra)."""
 
     def __init__(self, verts, faces, similarity, gram, bg, R0, center, K, grid):
-        self.verts = verts.numpy()
+        self.verts, self.verts64 = verts.numpy(), verts.double().numpy()
         self.faces = faces.numpy()
         self.kernel_args = (similarity.contiguous().numpy(), gram.contiguous().numpy(), bg.contiguous().numpy(), grid)
-        self.R0, self.center, self.K = R0.double().numpy(), center.double().numpy(), K.numpy()
+        self.R0, self.center, self.K, self.K64 = R0.double().numpy(), center.double().numpy(), K.numpy(), K.double().numpy()
         self.grid = grid
 
     def pose(self, params: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -155,13 +155,13 @@ class _CpuObjective:
             return torch.zeros(6), False
         g_screen = fused_kernels()[1](screen, self.faces, face_index, *self.kernel_args, np.float32(1.0)).astype(np.float64)  # (V, 3)
         # u, v = (K camera)_{0,1} / max(z, 1e-6), and the screen's z is the camera's
-        cam, K = camera.astype(np.float64), self.K.astype(np.float64)
+        cam, K = camera.astype(np.float64), self.K64
         z = cam[:, 2]
         depth = np.maximum(z, 1e-6)
         g_uv = g_screen[:, :2] / depth[:, None]
         g_camera = g_uv @ K[:2]
         g_camera[:, 2] += g_screen[:, 2] - (g_uv * (cam @ K[:2].T)).sum(1) / depth * (z > 1e-6)
-        g_R = g_camera.T @ self.verts.astype(np.float64)
+        g_R = g_camera.T @ self.verts64
         g_t = g_camera.sum(0)
         c = self.center
         grad = np.concatenate([rotvec_gradient(p[:3], E, g_R @ self.R0.T), g_t[:2] * c[2], g_t[2:] * c[2] * np.exp(p[5:])])
