@@ -105,6 +105,8 @@ def test_object_free_removes_the_object():
     inside = clean[frames.masks[0] > 0]
     assert (inside[:, 0].astype(int) - inside[:, 1] > 150).mean() < 0.05  # the red disc is gone
     np.testing.assert_array_equal(clean[frames.masks[0] == 0], frames.images[0][frames.masks[0] == 0])
+    assert frames.background(0) is frames.background(0)  # computed once
+    np.testing.assert_array_equal(frames.background(0), clean)
 
 
 def test_dense_network_shapes_unit_features_and_gradients():

@@ -7,7 +7,7 @@ import trimesh
 from uns_pose.geometry.transforms import rotation_angle_deg
 from uns_pose.pose.config import PoseInferenceConfig
 from uns_pose.pose.inference import distinct_best, grid_rotations
-from uns_pose.pose.model import NeuralMeshPoseModel, vmf_loss
+from uns_pose.pose.model import NeuralMeshPoseModel, memory_cross_entropy, vmf_loss
 
 
 def test_head_shapes_and_unit_features():
@@ -82,3 +82,24 @@ def test_estimator_runs_end_to_end_with_a_given_box(stride):
     R = p.camera_from_object[:3, :3]
     assert np.allclose(R @ R.T, np.eye(3), atol=1e-5) and np.isfinite(p.camera_from_object).all()
     assert -1 <= p.score <= 1 and set(p.timings) >= {"features", "template_matching", "refine"}
+
+
+@pytest.mark.parametrize("P", [1, 300, 1000])
+def test_fused_memory_cross_entropy_equals_autograd(P):
+    g = torch.Generator().manual_seed(P)
+    V, N, C = 40, 3000, 16  # N large enough that the rows come in several blocks
+    pixels = F.normalize(torch.randn(P, C, generator=g), dim=1)
+    targets = torch.randint(0, V, (P,), generator=g)
+    bank = F.normalize(torch.randn(N, C, generator=g), dim=1) / 0.07
+    blocked = torch.rand(V, V, generator=g) < 0.2
+    blocked.fill_diagonal_(False)
+    fused_in, plain_in = pixels.clone().requires_grad_(), pixels.clone().requires_grad_()
+    fused = memory_cross_entropy(fused_in, targets, bank, blocked)
+    logits = plain_in @ bank.T
+    plain = F.cross_entropy(logits.masked_fill(F.pad(blocked[targets], (0, N - V)), float("-inf")), targets)
+    (2 * fused).backward()
+    (2 * plain).backward()
+    assert torch.allclose(fused, plain, rtol=1e-5)
+    assert torch.allclose(fused_in.grad, plain_in.grad, atol=1e-6, rtol=1e-4)
+    # A bank that takes gradients goes through autograd, to the same value.
+    assert torch.allclose(memory_cross_entropy(pixels, targets, bank.clone().requires_grad_(), blocked), plain, rtol=1e-5)

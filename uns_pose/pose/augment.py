@@ -10,7 +10,7 @@ No flips: a mirror image is not a pose. Only masks, frames and the alignment's c
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -78,6 +78,8 @@ class ContextFrames:
     camera_from_canonical: np.ndarray
     boxes: np.ndarray
     sequences: list
+    _backgrounds: dict = field(default_factory=dict, repr=False, compare=False)
+    """:func:`object_free` of each frame once it was first asked for (it was 40 % of a sample's time)."""
 
     def __len__(self) -> int:
         return len(self.K)
@@ -86,6 +88,12 @@ class ContextFrames:
         """The frames at ``index`` (int array)."""
         return ContextFrames(self.images[index], self.masks[index], self.K[index], self.camera_from_canonical[index],
                              self.boxes[index], [self.sequences[i] for i in index])
+
+    def background(self, index: int) -> np.ndarray:
+        """(C, C, 3) uint8 frame ``index`` with its object blurred away (:func:`object_free`), cached."""
+        if index not in self._backgrounds:
+            self._backgrounds[index] = object_free(self.images[index], self.masks[index])
+        return self._backgrounds[index]
 
 
 def build_context_frames(videos: list[Video], reference_from_source: dict[str, np.ndarray], frames_per_video: int = 30,
@@ -142,7 +150,7 @@ def _background(frames: ContextFrames, index: int, size: int, rng: np.random.Gen
     if rng.uniform() < config.texture_background:
         return random_texture(size, rng)
     j = _other(frames, index, rng)
-    source = object_free(frames.images[j], frames.masks[j])
+    source = frames.background(j)
     C = source.shape[0]
     zoom = rng.uniform(1.0, 2.5)
     side = C / zoom

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import json
 import math
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Callable, Protocol
+from typing import Callable, Iterable, Iterator, Protocol, TypeVar
 
 import numpy as np
 import torch
@@ -339,6 +340,26 @@ def augmented_batch(frames, index: np.ndarray, rng: np.random.Generator, learned
                  torch.tensor(np.stack([s.K for s in samples]), dtype=torch.float32))
 
 
+Item = TypeVar("Item")
+Made = TypeVar("Made")
+
+
+def made_ahead(items: Iterable[Item], make: Callable[[Item], Made]) -> Iterator[Made]:
+    """``make(item)`` for each of ``items`` in order, the next one made in a worker thread while the
+    caller uses the current one: the augmentation (numpy and OpenCV, mostly outside the GIL) then
+    overlaps the network's step. One worker, so ``make``'s random draws keep their order and the
+    batches equal those made in line."""
+    with ThreadPoolExecutor(1, thread_name_prefix="augment") as pool:
+        pending = None
+        for item in items:
+            future = pool.submit(make, item)
+            if pending is not None:
+                yield pending.result()
+            pending = future
+        if pending is not None:
+            yield pending.result()
+
+
 def set_lr(optimizer, lr: float) -> None:
     for group in optimizer.param_groups:
         group["lr"] = lr
@@ -376,8 +397,8 @@ def train_learned_model(frames, template: Template, config: PoseTrainConfig = Po
     for epoch in range(first, learned.epochs):
         model.train()
         bar = _epoch_batches(rng, n, learned.batch_size, epoch, learned.epochs, progress)
-        for i, index in enumerate(bar):
-            batch = augmented_batch(frames, index, rng, learned).to(verts.device)
+        for i, batch in enumerate(made_ahead(bar, lambda index: augmented_batch(frames, index, rng, learned))):
+            batch = batch.to(verts.device)
             set_lr(optimizer, learned.lr * cosine_schedule(step, total, warmup))
             out, logits = model.features_and_viewpoint(batch.images.contiguous(memory_format=torch.channels_last))
             terms = pixel_targets(out, batch.camera_from_canonical, batch.K, batch.masks, verts, faces, size, config.background_pixels,
