@@ -10,7 +10,7 @@ one default often land within that; so every method is also scored, under our pr
 ``--fresh-wild`` more wild images made by the sample's generator with another seed (new instances,
 scenes and viewpoints, the same canonical frames; nothing of them is seen in training).
 
-    python benchmarks/pose.py [--categories car chair mug] [--epochs 10] [--learned-epochs 60] [--fresh-wild 60] [--out outputs]
+    python benchmarks/pose.py [--categories car chair mug] [--epochs 10] [--learned-epochs N] [--fresh-wild 60] [--out outputs]
         [--rows all|learned]
 
 ``--rows learned`` trains only the default model (about a third of the time) and skips the frozen
@@ -107,7 +107,8 @@ def main():
     parser.add_argument("--out", type=Path, default=REPO / "outputs")
     parser.add_argument("--categories", nargs="+", default=["car", "chair", "mug"])
     parser.add_argument("--epochs", type=int, default=10)
-    parser.add_argument("--learned-epochs", type=int, default=LearnedNetworkConfig().epochs)
+    parser.add_argument("--learned-epochs", type=int, default=None,
+                        help="passes over the frames (default: the images budget, LearnedNetworkConfig.images)")
     parser.add_argument("--features", default="auto")
     parser.add_argument("--fresh-wild", type=int, default=60, help="extra generated wild images per category (0: none)")
     parser.add_argument("--rows", choices=("all", "learned"), default="all", help="learned: the default model and its prior ablation only")

@@ -29,8 +29,10 @@ def test_the_learned_network_trains_saves_and_predicts(tiny_sample, tmp_path, ca
     args = ["--category", "car", "--data", str(tiny_sample), "--out", str(tmp_path), "--features", "offline"]
     assert cli_main(["train", *args, "--train.learned.epochs", "2", "--train.learned.image-size", "64", "--train.frames-per-video", "4",
                      "--rerun-out", str(rrd)]) == 0
-    assert "(learned features, 64 px, 2 epochs)" in capsys.readouterr().out  # the learned network's epochs, not the frozen head's
     ckpt = load_checkpoint(tmp_path / "car" / "pose" / "model.pt")
+    frames = ckpt.train_config["training_frames"]
+    # the learned network's epochs, not the frozen head's
+    assert f"(learned features, 64 px, 2 epochs over {frames} frames)" in capsys.readouterr().out
     assert ckpt.backbone == "learned" and ckpt.image_size == 64 and not ckpt.use_stem and ckpt.model.learned
     assert bool(ckpt.model.viewpoint_trained)  # the viewpoint head was fitted and is saved as such
     image = sorted((tiny_sample / "wild" / "car").glob("*.jpg"))[0]

@@ -1,9 +1,18 @@
-"""The training loop's helpers: batches made ahead in a worker thread."""
+"""The training loop's helpers: the epochs of an images budget, batches made ahead in a worker thread."""
 
 import numpy as np
 import pytest
 
+from uns_pose.pose.config import LearnedNetworkConfig
 from uns_pose.pose.train import made_ahead
+
+
+def test_the_images_budget_sets_the_epochs_unless_they_are_given():
+    budget = LearnedNetworkConfig(images=21_600)
+    assert budget.epochs_for(360) == 60  # a sample category
+    assert budget.epochs_for(9000) == 2  # 300 videos of 30 frames: the same number of images
+    assert budget.epochs_for(90_000) == 1
+    assert LearnedNetworkConfig(epochs=7, images=21_600).epochs_for(360) == 7
 
 
 def test_batches_made_ahead_equal_those_made_in_line():

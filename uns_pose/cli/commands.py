@@ -185,8 +185,9 @@ class Train(TrainStageConfig):
         on_epoch = _sample_epoch_metrics(self) if (Path(self.data) / "labels" / self.category / "wild").is_dir() else None
         ckpt, path, heldout = run_train(self, logger=logger, on_epoch=on_epoch)
         logger.close()
-        epochs = self.train.learned.epochs if ckpt.backbone == "learned" else self.train.epochs
-        print(f"trained {self.category} pose model ({ckpt.backbone} features, {ckpt.image_size} px, {epochs} epochs) -> {path}")
+        trained = ckpt.train_config
+        print(f"trained {self.category} pose model ({ckpt.backbone} features, {ckpt.image_size} px, {trained['trained_epochs']} epochs "
+              f"over {trained['training_frames']} frames) -> {path}")
         if heldout:
             print(f"held-out video {heldout['sequence']} (label-free check against its alignment cameras, image only): "
                   f"median {heldout['median_deg']:.1f} deg, Acc30 {heldout['acc30']:.0f} after epoch {heldout['epoch']}")

@@ -12,8 +12,9 @@ from uns_pose.pose.augment import AugmentConfig
 class LearnedNetworkConfig:
     """The dense feature network learned from the aligned videos (no pretrained weights)."""
 
-    epochs: int = 60
-    """Passes over the training frames (each pass a fresh augmentation of every frame). Measured on
+    epochs: int | None = None
+    """Passes over the training frames (each pass a fresh augmentation of every frame); None (the
+    default): as many as show the network ``images`` augmented images (:meth:`epochs_for`). Measured on
     the sample's chair (subdivided template, one video held out, seed 0): 30 / 45 epochs gave wild
     Acc30 40 / 40, Acc15 20 / 35, median 60 / 42 degrees, training frames' median 12.4 / 9.9, in
     4 / 6 minutes on a 2-core CPU (the issue's budget is 10). Later, with the any-hue augmentation
@@ -23,6 +24,11 @@ class LearnedNetworkConfig:
     seen, not the optimiser steps, count — batch 8 at 45 epochs (twice the steps) gave 65 / 40 and
     58 / 28. With the decoder's cheaper smoothing convolution (a step 20 % faster), 60 epochs take
     about the time 45 took and gave chair 60 / 55 and 77 / 45 (held-out 100, 8.7 degrees)."""
+    images: int = 21_600
+    """Augmented training images in all when ``epochs`` is None: 60 passes over the 360 frames of a
+    sample category (12 videos x 30), as measured for ``epochs``. A budget in images rather than in
+    epochs keeps the training time of a category with hundreds of videos that of the sample's (the
+    passes fall, each one over more instances), and gives a category of few videos more passes."""
     batch_size: int = 16
     lr: float = 2e-3
     """Peak AdamW learning rate (linear warm-up, then cosine decay to 5 % of it)."""
@@ -45,6 +51,10 @@ class LearnedNetworkConfig:
     validate_every: int = 5
     """Epochs between two held-out evaluations (and after the last)."""
     augment: AugmentConfig = field(default_factory=AugmentConfig)
+
+    def epochs_for(self, frames: int) -> int:
+        """Passes over ``frames`` training frames: ``epochs``, or ``images / frames`` rounded (at least 1)."""
+        return self.epochs if self.epochs is not None else max(1, round(self.images / max(frames, 1)))
 
 
 @dataclass(frozen=True)

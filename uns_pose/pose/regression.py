@@ -82,9 +82,10 @@ def train_learned_regressor(frames, config: PoseTrainConfig = PoseTrainConfig(),
     opt = torch.optim.AdamW(model.parameters(), lr=learned.lr, weight_decay=learned.weight_decay)
     n = len(frames)
     per_epoch = -(-n // learned.batch_size)
-    total, warmup = per_epoch * learned.epochs, max(1, int(per_epoch * learned.warmup_epochs))
+    epochs = learned.epochs_for(n)
+    total, warmup = per_epoch * epochs, max(1, int(per_epoch * learned.warmup_epochs))
     step = 0
-    for _ in tqdm(range(learned.epochs), desc="regression baseline (learned network)", unit="epoch", disable=not progress):
+    for _ in tqdm(range(epochs), desc="regression baseline (learned network)", unit="epoch", disable=not progress):
         model.train()
         order = rng.permutation(n)
         for i in range(0, n, learned.batch_size):

@@ -102,10 +102,12 @@ def run_train(config: TrainStageConfig, *, logger: TrainLogger | None = None, on
     held_name = heldout_sequence(aligned.alignment) if extractor is None and learned.holdout else None
     frames, held = split_frames(frames, held_name)
     heldout = {}
+    count = len(frames.K)  # training frames (both kinds of frames hold one K each)
+    epochs = learned.epochs_for(count) if extractor is None else config.train.epochs
 
     def wrap(epoch, model):
         metrics = {}
-        last = epoch + 1 == learned.epochs
+        last = epoch + 1 == epochs
         if held is not None and ((epoch + 1) % learned.validate_every == 0 or last):
             errors = heldout_errors(PoseEstimator(model, template, None, False, image_size=size, device=device), held)
             heldout.update(sequence=held_name, epoch=epoch + 1, median_deg=float(np.median(errors)),
@@ -133,7 +135,8 @@ def run_train(config: TrainStageConfig, *, logger: TrainLogger | None = None, on
         model = train_learned_model(frames, template, config.train, **hooks)
     else:
         model = train_pose_model(frames, template, dim, use_stem, config.train, **hooks)
-    ckpt = PoseCheckpoint(model, template, backbone, dim, use_stem, size, config.category, to_jsonable(config.train))
+    ckpt = PoseCheckpoint(model, template, backbone, dim, use_stem, size, config.category,
+                          {**to_jsonable(config.train), "trained_epochs": epochs, "training_frames": count})
     save_checkpoint(layout.pose_model, ckpt)
     atomic_write_json(layout.train_record, {"key": key, "config": config, "heldout": heldout or None})
     layout.train_state.unlink(missing_ok=True)

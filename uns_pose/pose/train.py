@@ -390,13 +390,13 @@ def train_learned_model(frames, template: Template, config: PoseTrainConfig = Po
     optimizer = torch.optim.AdamW(model.head.parameters(), lr=learned.lr, weight_decay=learned.weight_decay)
     verts, faces, neighbours, queue = _template_tensors(template, config, model, device)
     size, n = learned.image_size, len(frames)
-    per_epoch = -(-n // learned.batch_size)
-    total, warmup = per_epoch * learned.epochs, max(1, int(per_epoch * learned.warmup_epochs))
+    epochs, per_epoch = learned.epochs_for(n), -(-n // learned.batch_size)
+    total, warmup = per_epoch * epochs, max(1, int(per_epoch * learned.warmup_epochs))
     first, step, queue = restore_training(resume, model, optimizer, rng, queue)
     logger.template(step, template.vertices, template.faces, model.normalized_memory()[0].detach().cpu().numpy())
-    for epoch in range(first, learned.epochs):
+    for epoch in range(first, epochs):
         model.train()
-        bar = _epoch_batches(rng, n, learned.batch_size, epoch, learned.epochs, progress)
+        bar = _epoch_batches(rng, n, learned.batch_size, epoch, epochs, progress)
         for i, batch in enumerate(made_ahead(bar, lambda index: augmented_batch(frames, index, rng, learned))):
             batch = batch.to(verts.device)
             set_lr(optimizer, learned.lr * cosine_schedule(step, total, warmup))
@@ -411,7 +411,7 @@ def train_learned_model(frames, template: Template, config: PoseTrainConfig = Po
                     logits, viewpoint_targets(template, batch.camera_from_canonical, learned.viewpoint_spread_deg))
             queue, stepped = _contrastive_step(model, optimizer, terms, neighbours, queue, config, logger, step, bar, extra)
             step += stepped
-            logger.progress(epoch * per_epoch + i + 1, total, epoch + 1, learned.epochs)
+            logger.progress(epoch * per_epoch + i + 1, total, epoch + 1, epochs)
         _end_epoch(model, template, logger, step, epoch, on_epoch)
         if save_state is not None:
             save_state(training_state(epoch + 1, step, model, optimizer, rng, queue))
