@@ -19,7 +19,7 @@ from uns_pose.geometry.transforms import grid_intrinsics, to_screen
 from uns_pose.pose.config import PoseTrainConfig
 from uns_pose.pose.data import TrainingFrames, warp, zoom_matrix
 from uns_pose.pose.model import NeuralMeshPoseModel, vmf_loss
-from uns_pose.pose.network import AZIMUTH_BINS, ELEVATION_BINS, split_viewpoint
+from uns_pose.pose.network import AZIMUTH_BINS, ELEVATION_BINS, output_grid, split_viewpoint
 from uns_pose.pose.template import Template
 
 
@@ -289,7 +289,7 @@ def dense_targets(feature_map: torch.Tensor, cam_vertices: torch.Tensor, faces: 
 
 def pixel_targets(out: torch.Tensor, camera_from_canonical: torch.Tensor, K: torch.Tensor, masks: torch.Tensor, verts: torch.Tensor,
                   faces: torch.Tensor, image_size: int, background_pixels: int, *, on_object_only: bool,
-                  dense: bool = False) -> tuple[list, list, list, list]:
+                  dense: bool = False, visible: list | None = None) -> tuple[list, list, list, list]:
     """What the contrastive loss compares, per image of a batch.
 
     Args:
@@ -297,6 +297,7 @@ def pixel_targets(out: torch.Tensor, camera_from_canonical: torch.Tensor, K: tor
         masks: (B, S, S) in [0, 1], the object; clutter features are drawn only well outside it.
         on_object_only: a visible template vertex is a target only where its projection lands on the
             mask (for augmented images, whose masks leave out occluders); else every visible vertex is.
+        visible: the batch's :func:`batch_correspondences` when they were computed ahead (else here).
     Returns:
         lists of length B of (P_b, C) pixel features, (P_b,) their vertex ids, (P_b, 2) their grid
         coordinates and (Pb_b, C) clutter features (empty where an image has none).
@@ -313,7 +314,8 @@ def pixel_targets(out: torch.Tensor, camera_from_canonical: torch.Tensor, K: tor
             targets.append(ids)
             coords.append(uv)
         else:
-            seen, uv = correspondences(verts, faces, camera_from_canonical[b], K[b], image_size, grid)
+            seen, uv = (correspondences(verts, faces, camera_from_canonical[b], K[b], image_size, grid) if visible is None
+                        else (x.to(out.device) for x in visible[b]))
             ids = torch.nonzero(seen).squeeze(1)
             if on_object_only and ids.numel():
                 cells = uv[ids].long().clamp(0, grid - 1)
@@ -338,6 +340,12 @@ def augmented_batch(frames, index: np.ndarray, rng: np.random.Generator, learned
     return Batch(None, images, torch.from_numpy(np.stack([s.visible for s in samples])),
                  torch.tensor(np.stack([s.camera_from_canonical for s in samples]), dtype=torch.float32),
                  torch.tensor(np.stack([s.K for s in samples]), dtype=torch.float32))
+
+
+def batch_correspondences(batch: Batch, verts: torch.Tensor, faces: torch.Tensor, image_size: int, grid: int) -> list:
+    """Per image of ``batch`` (on the CPU), :func:`correspondences`' (V,) visible and (V, 2) grid
+    coordinates: they depend on the camera only, so they can be computed ahead of the network."""
+    return [correspondences(verts, faces, cam, K, image_size, grid) for cam, K in zip(batch.camera_from_canonical, batch.K)]
 
 
 Item = TypeVar("Item")
@@ -393,16 +401,23 @@ def train_learned_model(frames, template: Template, config: PoseTrainConfig = Po
     epochs, per_epoch = learned.epochs_for(n), -(-n // learned.batch_size)
     total, warmup = per_epoch * epochs, max(1, int(per_epoch * learned.warmup_epochs))
     first, step, queue = restore_training(resume, model, optimizer, rng, queue)
+    cpu_verts, cpu_faces, grid = verts.cpu(), faces.cpu(), output_grid(size)
+
+    def make(index: np.ndarray) -> tuple[Batch, list | None]:
+        """The augmented batch and, unless the targets are dense, its correspondences (both off the main thread)."""
+        batch = augmented_batch(frames, index, rng, learned)
+        return batch, None if learned.dense_targets else batch_correspondences(batch, cpu_verts, cpu_faces, size, grid)
+
     logger.template(step, template.vertices, template.faces, model.normalized_memory()[0].detach().cpu().numpy())
     for epoch in range(first, epochs):
         model.train()
         bar = _epoch_batches(rng, n, learned.batch_size, epoch, epochs, progress)
-        for i, batch in enumerate(made_ahead(bar, lambda index: augmented_batch(frames, index, rng, learned))):
+        for i, (batch, visible) in enumerate(made_ahead(bar, make)):
             batch = batch.to(verts.device)
             set_lr(optimizer, learned.lr * cosine_schedule(step, total, warmup))
             out, logits = model.features_and_viewpoint(batch.images.contiguous(memory_format=torch.channels_last))
             terms = pixel_targets(out, batch.camera_from_canonical, batch.K, batch.masks, verts, faces, size, config.background_pixels,
-                                  on_object_only=True, dense=learned.dense_targets)
+                                  on_object_only=True, dense=learned.dense_targets, visible=visible)
             if step % 25 == 0:
                 _log_sample(logger, model, step, batch.images[0], terms, size, out)
             extra = None
