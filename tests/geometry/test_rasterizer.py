@@ -99,7 +99,7 @@ def test_empty_mesh_gives_background():
 def test_the_cpu_kernel_picks_the_winner_the_torch_ops_pick_at_every_pixel():
     from scipy.spatial.transform import Rotation
 
-    from uns_pose.geometry.rasterizer import _cull, _zbuffer_tiled, _zbuffer_torch
+    from uns_pose.geometry.rasterizer import _cull, _zbuffer_kernel, _zbuffer_torch
 
     rng = np.random.default_rng(0)
     differ = pixels = 0
@@ -115,7 +115,8 @@ def test_the_cpu_kernel_picks_the_winner_the_torch_ops_pick_at_every_pixel():
         ids = _cull(tri, height, width, 1e-4)
         for tile in (4, 8):
             want = _zbuffer_torch(tri, ids, height, width, 1e-4, tile)
-            got = _zbuffer_tiled(tri, ids, height, width, 1e-4, tile)
+            got = torch.from_numpy(_zbuffer_kernel()(tri[..., :2].contiguous().numpy(), tri[..., 2].contiguous().numpy(),
+                                                     ids.numpy(), height, width, 1e-4, tile))
             differ += int((got != want).sum())
             pixels += want.numel()
     assert pixels > 100_000 and differ == 0

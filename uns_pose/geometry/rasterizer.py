@@ -109,13 +109,13 @@ def visible_faces(vertices_screen: torch.Tensor, faces: torch.Tensor, image_size
                                                     image_size, near=near, tile=tile))
     height, width = int(image_size[0]), int(image_size[1])
     tri = vertices_screen.detach()[faces]  # (F, 3, 3)
-    return _zbuffer_tiled(tri, _cull(tri, height, width, near), height, width, near, tile)
+    return _zbuffer_torch(tri, _cull(tri, height, width, near), height, width, near, tile)
 
 
 def visible_faces_array(vertices_screen: np.ndarray, faces: np.ndarray, image_size: tuple[int, int], *, near: float = 1e-4,
                         tile: int = 4) -> np.ndarray:
     """:func:`visible_faces` on numpy arrays — vertices_screen (V, 3) float32, faces (F, 3) int64 ->
-    (H W,) int64: :func:`_cull` and :func:`_zbuffer_tiled` compiled, the same float32 comparisons
+    (H W,) int64: :func:`_cull` and :func:`_zbuffer_torch` compiled, the same float32 comparisons
     and so the same winners (the ~15 torch or numpy reductions of the cull over (F, 3, 3) took
     longer than the z-buffer itself at refinement sizes)."""
     height, width = int(image_size[0]), int(image_size[1])
@@ -185,7 +185,7 @@ _ZBUFFER = None
 
 
 def _zbuffer_kernel():
-    """:func:`_zbuffer_tiled` for float32 on the CPU as a numba loop over faces and the pixels of
+    """:func:`_zbuffer_torch` for float32 on the CPU as a numba loop over faces and the pixels of
     their tiles, with the same float32 operations in the same order (the same winner at every pixel,
     checked on 1.6 M pixels of random spheres): about 30x faster than the ~30 small torch ops, which
     is most of a render-and-compare step at pose-refinement sizes. Compiled on first use, cached on disk."""
@@ -239,17 +239,10 @@ def _zbuffer_kernel():
     return _ZBUFFER
 
 
-def _zbuffer_tiled(tri: torch.Tensor, face_ids: torch.Tensor, height: int, width: int, near: float, tile: int) -> torch.Tensor:
-    """(H W,) nearest face per pixel (-1: none): each face is tested only against the pixels of the
-    square tiles its bounding box touches, in chunks; one scatter picks the nearest per pixel."""
-    if tri.device.type == "cpu" and tri.dtype == torch.float32:
-        return torch.from_numpy(_zbuffer_kernel()(tri[..., :2].contiguous().numpy(), tri[..., 2].contiguous().numpy(),
-                                                  face_ids.contiguous().numpy(), height, width, near, tile))
-    return _zbuffer_torch(tri, face_ids, height, width, near, tile)
-
-
 def _zbuffer_torch(tri: torch.Tensor, face_ids: torch.Tensor, height: int, width: int, near: float, tile: int) -> torch.Tensor:
-    """:func:`_zbuffer_tiled` in torch ops (any device, any dtype)."""
+    """(H W,) nearest face per pixel (-1: none), in torch ops (any device, any dtype): each face is
+    tested only against the pixels of the square tiles its bounding box touches, in chunks; one
+    scatter picks the nearest per pixel."""
     device, dtype = tri.device, tri.dtype
     best_face = torch.full((height * width,), -1, device=device, dtype=torch.long)
     if face_ids.numel() == 0:
