@@ -164,3 +164,57 @@ def test_the_second_round_of_anchors_replaces_an_anchor_whose_alignments_are_wro
     assert joining == ["v4", "v5", "v6", "v7"]
     exact = consistency_through_anchors(pairwise, names, ["v0", "v1", "v2"])  # without v3 as an anchor, its own pairs alone disagree
     assert exact["v3"] > 30 and max(v for s, v in exact.items() if s != "v3") < 1e-4
+
+
+def _turned_graph(seed: int, names: list[str], p_wrong: float = 0.35) -> tuple[dict, dict]:
+    """Exact pairs between random rotations, each wrong with probability ``p_wrong`` by a quarter or
+    half turn about z (a near-symmetric object's confusions): ({(a, b): a <- b}, {name: world <- name})."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(seed)
+    world = {}
+    for s in names:
+        world[s] = np.eye(4)
+        world[s][:3, :3] = Rotation.from_rotvec(rng.normal(size=3)).as_matrix()
+    pairwise = {}
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            T = np.linalg.inv(world[a]) @ world[b]
+            if rng.random() < p_wrong:
+                turn = np.eye(4)
+                turn[:3, :3] = Rotation.from_rotvec([0, 0, rng.choice([np.pi / 2, np.pi, -np.pi / 2])]).as_matrix()
+                T = T @ turn
+            pairwise[(a, b)], pairwise[(b, a)] = T, np.linalg.inv(T)
+    return pairwise, world
+
+
+def test_synchronisation_only_lowers_its_cost_and_ends_where_no_video_moves():
+    from uns_pose.align.category import synchronisation_cost, synchronise
+
+    names = [f"v{i}" for i in range(8)]
+    for seed in range(10):
+        pairwise, _ = _turned_graph(seed, names)
+        start = transforms_for_reference(pairwise, names, "v0", consensus=False)
+        result = synchronise(pairwise, names, "v0", start)
+        assert synchronisation_cost(pairwise, result) <= synchronisation_cost(pairwise, start) + 1e-9
+        again = synchronise(pairwise, names, "v0", result)
+        assert all(np.array_equal(again[s], result[s]) for s in names), seed
+
+
+def test_the_synchronisation_keeps_the_start_of_lowest_cost_among_the_hubs():
+    from uns_pose.align.category import synchronisation_cost, synchronise, synchronised_transforms
+
+    names = [f"v{i}" for i in range(8)]
+    for seed in range(40):
+        pairwise, world = _turned_graph(seed, names)
+        single = synchronise(pairwise, names, "v0", consensus_transforms(pairwise, names, "v0"))
+        multi = synchronised_transforms(pairwise, names, "v0")
+        assert synchronisation_cost(pairwise, multi) <= synchronisation_cost(pairwise, single) + 1e-9
+        if seed == 30:  # the reference's own consensus descends to a wrong agreement; another hub's start to the truth
+            truth = {s: np.linalg.inv(world["v0"]) @ world[s] for s in names}
+            assert synchronisation_cost(pairwise, single) > synchronisation_cost(pairwise, multi) + 100
+            assert max(_errors_from(truth, multi).values()) < 1e-6
+
+
+def _errors_from(truth: dict, chosen: dict) -> dict[str, float]:
+    return {s: float(rotation_angle_deg(rotation_of(chosen[s]), rotation_of(truth[s]))) for s in truth}

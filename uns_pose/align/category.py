@@ -179,37 +179,72 @@ def consensus_transforms(pairwise: dict, names: list[str], reference: str, cap_d
     return out
 
 
-def medoid(candidates: list[np.ndarray], cap_deg: float) -> np.ndarray:
-    """The (4, 4) candidate whose rotation is closest to the others' (sum of angles capped at
-    ``cap_deg``); ties go to the first."""
-    R = rotation_of(np.stack(candidates))
-    return candidates[int(np.argmin(np.minimum(rotation_angle_deg(R[:, None], R[None, :]), cap_deg).sum(1)))]
+def synchronisation_cost(pairwise: dict, transforms: dict[str, np.ndarray], cap_deg: float = 60.0) -> float:
+    """Sum over the aligned pairs (each direction once) of min(angle(T_u P_{u<-v}, T_v), ``cap_deg``):
+    how far ``transforms`` {video: reference_from_video} are from agreeing with every pair, each
+    wrong pair counting at most ``cap_deg`` (degrees)."""
+    keys = [(u, v) for u, v in pairwise if u < v]
+    if not keys:
+        return 0.0
+    moved = rotation_of(np.stack([transforms[u] @ pairwise[(u, v)] for u, v in keys]))
+    return float(np.minimum(rotation_angle_deg(moved, rotation_of(np.stack([transforms[v] for _, v in keys]))), cap_deg).sum())
 
 
 def synchronise(pairwise: dict, names: list[str], reference: str, start: dict[str, np.ndarray], cap_deg: float = 60.0,
-                sweeps: int = 10) -> dict[str, np.ndarray]:
+                sweeps: int = 100) -> dict[str, np.ndarray]:
     """{source: reference_from_source} by rotation synchronisation over the whole graph of aligned
-    pairs: every video's transform becomes the medoid of T_u P_{u<-v} over the videos u it was
-    aligned to (the reference's T is the identity), all at once from the previous sweep's
-    transforms, until none changes or ``sweeps`` ran. The two-step paths see a video's pairs with
-    the reference only; this lets every pair vote, which matters when the pairs are sparse
-    (``--pairs anchors``: a video's transform through an anchor whose own transform was repaired)."""
+    pairs, from ``start``: in turn, each video (the reference stays the identity) moves to the one
+    of T_u P_{u<-v}, over the videos u it was aligned to, whose rotation is closest to the others'
+    (sum of angles capped at ``cap_deg``), when that is strictly closer than its current transform.
+    The two-step paths see a video's pairs with the reference only; this lets every pair vote,
+    which matters when the pairs are sparse (``--pairs anchors``: a video's transform through an
+    anchor whose own transform was repaired). Every move lowers :func:`synchronisation_cost`, so
+    it ends, when a sweep moves nothing (or after ``sweeps``); moving all videos at once from the
+    previous sweep's transforms, as this did before, can cycle: on the sample's mug with 8 anchors
+    it alternated between two states (Acc30 63.6 and 72.7) whose costs, 3975 and 4059, are both
+    above that of the right one (3552, Acc30 100)."""
     neighbours = {v: [u for u in names if u != v and (u, v) in pairwise] for v in names}
     current = dict(start)
+    current[reference] = np.eye(4)
     for _ in range(sweeps):
-        new = {reference: np.eye(4)} | {
-            v: medoid([current[u] @ pairwise[(u, v)] for u in neighbours[v]], cap_deg) for v in names if v != reference}
-        if all(np.array_equal(new[v], current[v]) for v in names):
+        moved = False
+        for v in names:
+            if v == reference or not neighbours[v]:
+                continue
+            votes = [current[u] @ pairwise[(u, v)] for u in neighbours[v]]
+            candidates = rotation_of(np.stack([current[v]] + votes))
+            cost = np.minimum(rotation_angle_deg(candidates[:, None], candidates[None, 1:]), cap_deg).sum(1)
+            best = int(np.argmin(cost))
+            if best > 0 and cost[best] < cost[0] - 1e-9:
+                current[v], moved = votes[best - 1], True
+        if not moved:
             break
-        current = new
     return current
+
+
+def synchronised_transforms(pairwise: dict, names: list[str], reference: str, cap_deg: float = 60.0) -> dict[str, np.ndarray]:
+    """{source: reference_from_source}: :func:`synchronise` from the consensus of paths through each
+    video aligned to all others (:func:`hubs`; the reference's own consensus first), each re-expressed
+    relative to the reference, keeping the result of lowest :func:`synchronisation_cost` (ties: the
+    earlier start). One start descends to the nearest agreement; near-symmetric objects, whose pairs
+    disagree about a turn, have several, and the consensus through another hub often starts in the
+    right one (the sample's mug: 8 anchors 72.7 -> 100 Acc30, every pair 100 as before)."""
+    best = None
+    for hub in [reference] + [h for h in hubs(pairwise, names) if h != reference]:
+        through = consensus_transforms(pairwise, names, hub, cap_deg)
+        rebase = np.linalg.inv(through[reference])
+        result = synchronise(pairwise, names, reference, {v: rebase @ through[v] for v in names}, cap_deg)
+        cost = synchronisation_cost(pairwise, result, cap_deg)
+        if best is None or cost < best[0] - 1e-9:
+            best = (cost, result)
+    return best[1]
 
 
 def transforms_for_reference(pairwise: dict, names: list[str], reference: str, consensus: bool = True) -> dict[str, np.ndarray]:
     """{source: reference_from_source} for any reference: the consensus of paths refined by
-    synchronisation over all aligned pairs, or the direct pairs."""
+    synchronisation over all aligned pairs (:func:`synchronised_transforms`), or the direct pairs."""
     if consensus:
-        return synchronise(pairwise, names, reference, consensus_transforms(pairwise, names, reference))
+        return synchronised_transforms(pairwise, names, reference)
     return {s: (np.eye(4) if s == reference else pairwise[(reference, s)]) for s in names}
 
 
