@@ -213,9 +213,11 @@ def bench_category(category, args):
           f"({sum(e > 30 for e in scored.values())} of {len(scored)} videos > 30 deg)")
     was = {s: alignment_errors({s: r.before}, ours.reference, labels).get(s, math.nan) for s, r in ours.repairs.items()}
     best = {s: alignment_errors({s: r.after}, ours.reference, labels).get(s, math.nan) for s, r in ours.repairs.items()}
-    print(f"repair: threshold {ours.repair_threshold:.1f} deg (median + 3 MAD of the scores modulo symmetry); flagged: "
-          + (", ".join(f"{s} (true error {was[s]:.0f} deg; best candidate {r.candidate}, true error {best[s]:.0f} deg)"
-                       for s, r in ours.repairs.items()) or "none"))
+    for reason, heading in (("flagged", f"repair: threshold {ours.repair_threshold:.1f} deg (median + 3 MAD of the scores modulo "
+                                             "symmetry); flagged"),
+                            ("ambiguous turn", "turns the category loss prefers (checked where the symmetry order is 2 or 4)")):
+        print(f"{heading}: " + (", ".join(f"{s} (true error {was[s]:.0f} deg; best candidate {r.candidate}, true error {best[s]:.0f} deg)"
+                                          for s, r in ours.repairs.items() if r.reason == reason) or "none"))
     symmetric = alignment_errors(ours.reference_from_source, ours.reference, labels, ours.symmetry)
     sym_acc = AccuracyReport.from_errors(symmetric.values())
     print(f"symmetry (label-free): {ours.symmetry.describe()}; symmetry-aware Acc30 {sym_acc.acc30:.1f}, Acc15 {sym_acc.acc15:.1f}, "

@@ -76,6 +76,16 @@ class AlignmentPanel:
     """{"reference" | "source": LabelHandle} of the scene's labels on screen (drawn as text in WebGL, not in the DOM)."""
 
 
+def _repair_cell(repair) -> str:
+    """The video table's repair column for one video (``uns_pose.align.repair.Repair`` or None)."""
+    if repair is None:
+        return "-"
+    if repair.reason == "ambiguous turn":
+        return f"turned: {repair.candidate}" if repair.changed else f"suggests {repair.candidate}"
+    return (f"repaired: {repair.candidate}" if repair.changed else
+            f"flagged; suggests {repair.candidate}" if repair.suggested else "flagged, kept")
+
+
 def video_table(state: AppState) -> str:
     """Markdown table of the videos, worst failure score first (with the score modulo the
     symmetry when the category is ambiguous about up, and the GT error when labels exist)."""
@@ -91,9 +101,7 @@ def video_table(state: AppState) -> str:
         if with_gt:
             row += f" {state.gt_error[s]:.1f} |" if s in state.gt_error else " - |"
         if with_repair:
-            repair = state.repairs.get(s)
-            row += " - |" if repair is None else (f" repaired: {repair.candidate} |" if repair.changed else
-                                                  f" flagged; suggests {repair.candidate} |" if repair.suggested else " flagged, kept |")
+            row += f" {_repair_cell(state.repairs.get(s))} |"
         rows.append(row)
     head = "" if state.symmetry is None else f"**Symmetry**: {state.symmetry.describe()}\n\n"
     return head + "\n".join(rows)

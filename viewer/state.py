@@ -129,10 +129,15 @@ def symmetric(state: AppState) -> bool:
 
 
 def repair_note(state: AppState, sequence: str) -> str | None:
-    """What the label-free repair did to a flagged video (None when it was not flagged)."""
+    """What the label-free repair did to a flagged or turned video (None when it did nothing to it)."""
     repair = state.repairs.get(sequence)
     if repair is None:
         return None
+    if repair.reason == "ambiguous turn":
+        loss = f"category loss {repair.loss_before:.3f} -> {repair.loss_after:.3f}"
+        why = "the category is ambiguous about up and the appearance over the other videos prefers"
+        return (f"turned: {why} {repair.candidate} ({loss})" if repair.changed else
+                f"{why} {repair.candidate} ({loss}); not adopted (align --repair.no-adopt was set)")
     if not repair.suggested:
         return f"flagged by its failure score; kept (no candidate lowers the category loss {repair.loss_before:.3f})"
     turn = float(rotation_angle_deg(rotation_of(repair.before), rotation_of(repair.after)))

@@ -92,3 +92,69 @@ def test_no_gain_keeps_the_transform():
                                        config=RepairConfig(adopt=True))
     assert not repairs["v3"].suggested and repairs["v3"].candidate == "kept"
     np.testing.assert_allclose(out["v3"], chosen["v3"])
+
+
+def _v1_flipped_everywhere_unflagged():
+    """truth, pairwise and the direct transforms with v1 flipped, and failure scores that flag no one
+    (the flip is consistent over v1's pairs, so its paths agree)."""
+    truth, pairwise, _ = _category(np.random.default_rng(2))
+    chosen = {s: pairwise[("v0", s)] if s != "v0" else np.eye(4) for s in truth}
+    scores = {s: 5.0 + 0.1 * i for i, s in enumerate(truth) if s != "v0"}
+    return truth, pairwise, chosen, scores
+
+
+def test_in_a_two_fold_ambiguous_category_a_consistent_flip_is_turned_back():
+    truth, pairwise, chosen, scores = _v1_flipped_everywhere_unflagged()
+    out, repairs, _ = repair_alignment(chosen, scores, pairwise, "v0", _angle_loss(truth), UP, np.zeros(3), order=2)
+    assert set(repairs) == {"v1"}
+    turned = repairs["v1"]
+    assert turned.reason == "ambiguous turn" and turned.changed and turned.candidate == "turn 180 about up"
+    assert turned.loss_after < turned.loss_before
+    assert rotation_angle_deg(rotation_of(out["v1"]), rotation_of(truth["v1"])) < 1e-6
+    for s in truth:
+        if s != "v1":
+            np.testing.assert_allclose(out[s], chosen[s])
+    again = type(turned).from_json("v1", turned.to_json())
+    assert again.reason == "ambiguous turn" and again.changed
+
+
+def test_the_turn_check_is_only_for_finite_orders_above_one_and_can_only_suggest():
+    truth, pairwise, chosen, scores = _v1_flipped_everywhere_unflagged()
+    for order in (1, math.inf):  # the paths decide (1); any turn is as good as the paths say (inf)
+        out, repairs, _ = repair_alignment(chosen, scores, pairwise, "v0", _angle_loss(truth), UP, np.zeros(3), order=order)
+        assert repairs == {} and all(np.allclose(out[s], chosen[s]) for s in truth)
+    out, repairs, _ = repair_alignment(chosen, scores, pairwise, "v0", _angle_loss(truth), UP, np.zeros(3), order=2,
+                                       config=RepairConfig(ambiguous_turns=False))
+    assert repairs == {}
+    out, repairs, _ = repair_alignment(chosen, scores, pairwise, "v0", _angle_loss(truth), UP, np.zeros(3), order=2,
+                                       config=RepairConfig(adopt=False))
+    assert repairs["v1"].suggested and not repairs["v1"].changed
+    np.testing.assert_allclose(out["v1"], chosen["v1"])
+
+
+def test_the_turn_check_leaves_right_videos_and_the_flagged_ones_alone():
+    truth, pairwise, _ = _category(np.random.default_rng(3))
+    right = {s: np.linalg.inv(truth["v0"]) @ truth[s] for s in truth}
+    scores = {s: 5.0 + 0.1 * i for i, s in enumerate(truth) if s != "v0"}
+    out, repairs, _ = repair_alignment(right, scores, pairwise, "v0", _angle_loss(truth), UP, np.zeros(3), order=4)
+    assert repairs == {} and all(np.allclose(out[s], right[s]) for s in truth)
+    truth, pairwise, chosen, scores = _v1_flipped_and_flagged()
+    out, repairs, _ = repair_alignment(chosen, scores, pairwise, "v0", _angle_loss(truth), UP, np.zeros(3), order=2)
+    assert repairs["v1"].reason == "flagged" and repairs["v1"].changed  # repaired once, not turned again
+    assert rotation_angle_deg(rotation_of(out["v1"]), rotation_of(truth["v1"])) < 1e-6
+
+
+def test_under_any_turn_symmetry_a_repair_changes_the_tilt_and_never_the_turn_about_up():
+    from uns_pose.align.symmetry import angle_modulo_symmetry
+
+    truth, _, _ = _category(np.random.default_rng(4))
+    pairwise = {(a, b): np.linalg.inv(truth[a]) @ truth[b] for a in truth for b in truth if a != b}
+    right = {s: truth[s] for s in truth}
+    scores = {s: 5.0 + 0.1 * i for i, s in enumerate(truth) if s != "v0"} | {"v1": 60.0}
+    turned = dict(right) | {"v1": _similarity([0.0, 0.0, 1.2], [0.0, 0.0, 0.0]) @ truth["v1"]}  # 69 deg about up
+    out, repairs, _ = repair_alignment(turned, scores, pairwise, "v0", _angle_loss(truth), UP, np.zeros(3), order=math.inf)
+    assert rotation_angle_deg(rotation_of(out["v1"]), rotation_of(turned["v1"])) < 1.0  # the turn is not the loss's to choose
+    tilted = dict(right) | {"v1": _similarity([0.7, 0.0, 0.0], [0.0, 0.0, 0.0]) @ truth["v1"]}  # 40 deg about a horizontal axis
+    out, repairs, _ = repair_alignment(tilted, scores, pairwise, "v0", _angle_loss(truth), UP, np.zeros(3), order=math.inf)
+    assert repairs["v1"].changed
+    assert angle_modulo_symmetry(rotation_of(out["v1"]), rotation_of(truth["v1"]), UP, math.inf) < 1.5

@@ -168,3 +168,7 @@ def test_the_page_says_what_the_repair_did(states):
     assert "is 180 deg from this transform, not adopted" in repair_note(suggested, source)
     kept = replace(state, repairs={source: Repair(source, np.eye(4), np.eye(4), 0.8, 0.8, "kept")})
     assert "flagged, kept" in video_table(kept) and repair_note(kept, source).startswith("flagged by its failure score; kept")
+    turned = replace(state, repairs={source: Repair(source, np.eye(4), half_turn, 0.8, 0.6, "turn 180 about up", adopted=True,
+                                                    reason="ambiguous turn")})
+    assert "turned: turn 180 about up" in video_table(turned)
+    assert repair_note(turned, source).startswith("turned: the category is ambiguous about up")

@@ -30,7 +30,8 @@ import torch
 from tqdm import tqdm
 
 from uns_pose.align.config import AlignConfig
-from uns_pose.align.ransac import PairSolver
+from uns_pose.align.distances import pair_terms
+from uns_pose.align.ransac import PairSolver, score_transforms
 from uns_pose.align.repair import PairLoss, RepairConfig, repair_alignment
 from uns_pose.align.symmetry import SymmetryConfig, SymmetryEstimate, disagreement_modulo_symmetry, estimate_symmetry
 from uns_pose.errors import UnsPoseError
@@ -380,13 +381,22 @@ def solve_pairs(meshes: Mapping, pairs: list[tuple[str, str]], config: AlignConf
             for row in solve_variants(PairSolver(meshes[src], meshes[ref], config, device), candidates, config.refine)]
 
 
-def pair_loss_of(solvers: Mapping, alpha: float, tau: float) -> PairLoss:
-    """The :data:`uns_pose.align.repair.PairLoss` of the pairs' solvers (i < j; the other way round is inverted)."""
+def pair_loss_of(solvers: Mapping, alpha: float, tau: float, meshes: Mapping[str, NeuralMesh] | None = None,
+                 config: AlignConfig = AlignConfig(), device: torch.device | str = "cpu") -> PairLoss:
+    """The :data:`uns_pose.align.repair.PairLoss` of the pairs' solvers (i < j; the other way round
+    is inverted). A pair without a solver (with ``--pairs anchors``, two videos never aligned to each
+    other) is scored from its pair terms alone, built from ``meshes`` on first use and kept for
+    the alignment's lifetime (about 0.3 MB a pair; the repair asks for a few flagged videos' pairs)."""
+    unaligned: dict = {}
 
     def pair_loss(source: str, target: str, target_from_source: np.ndarray) -> np.ndarray:
         if (source, target) in solvers:
             return solvers[(source, target)].score(target_from_source, alpha, tau)
-        return solvers[(target, source)].score(np.linalg.inv(target_from_source), alpha, tau)
+        if (target, source) in solvers or meshes is None:
+            return solvers[(target, source)].score(np.linalg.inv(target_from_source), alpha, tau)
+        if (source, target) not in unaligned:
+            unaligned[(source, target)] = pair_terms(meshes[source], meshes[target], config.vertex_distance, device)
+        return score_transforms(unaligned[(source, target)], target_from_source, alpha, tau)
 
     return pair_loss
 
@@ -487,7 +497,7 @@ def align_category(
     if up is not None:
         found, chosen, failure_symmetric, repairs, threshold = _symmetry_and_repair(
             pairwise, names, ref, chosen, failure, up[ref] if isinstance(up, Mapping) else up, meshes[ref].vertices.mean(0),
-            pair_loss_of(solvers, alpha if repair.alpha is None else repair.alpha, tau), symmetry, repair)
+            pair_loss_of(solvers, alpha if repair.alpha is None else repair.alpha, tau, meshes, config, device), symmetry, repair)
     return CategoryAlignment(
         reference=ref,
         reference_from_source=chosen,

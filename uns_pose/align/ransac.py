@@ -283,6 +283,17 @@ def to_world(terms: PairTerms, R: torch.Tensor, t: torch.Tensor, s: torch.Tensor
     return np.linalg.inv(terms.normalise_reference) @ T @ terms.normalise_source
 
 
+def score_transforms(terms: PairTerms, reference_from_source: np.ndarray, alpha: float, tau: float) -> np.ndarray:
+    """(N,) the weighted loss of world similarities (N, 4, 4) reference <- source under a pair's
+    terms (no hypotheses needed: the repair scores pairs it never aligned this way)."""
+    M = terms.normalise_reference @ np.asarray(reference_from_source, np.float64) @ np.linalg.inv(terms.normalise_source)
+    scale = np.cbrt(np.linalg.det(M[:, :3, :3]))
+    dtype, device = terms.source.dtype, terms.source.device
+    R, t, s = (torch.as_tensor(a, dtype=dtype, device=device) for a in (M[:, :3, :3] / scale[:, None, None], M[:, :3, 3], scale))
+    hyps = _neighbours(terms, R, t, s, torch.zeros(len(M), dtype=torch.long, device=device))
+    return score_hypotheses(terms, hyps, alpha, tau).cpu().numpy()
+
+
 class PairSolver:
     """Cached terms and hypotheses of one pair, their tensors on ``device``; :meth:`solve`
     re-scores for any alpha/tau and hands its result back as CPU arrays."""
@@ -308,15 +319,8 @@ class PairSolver:
     def score(self, reference_from_source: np.ndarray, alpha: float | None = None, tau: float | None = None) -> np.ndarray:
         """(N,) the weighted loss of any world similarities (N, 4, 4) reference <- source, as
         :meth:`solve` scores its own hypotheses (the pair's alpha/tau unless given)."""
-        terms = self.terms
-        M = terms.normalise_reference @ np.asarray(reference_from_source, np.float64) @ np.linalg.inv(terms.normalise_source)
-        scale = np.cbrt(np.linalg.det(M[:, :3, :3]))
-        dtype = terms.source.dtype
-        device = terms.source.device
-        R, t, s = (torch.as_tensor(a, dtype=dtype, device=device) for a in (M[:, :3, :3] / scale[:, None, None], M[:, :3, 3], scale))
-        hyps = _neighbours(terms, R, t, s, torch.zeros(len(M), dtype=torch.long, device=device))
-        alpha, tau = self.config.alpha if alpha is None else alpha, self.config.tau if tau is None else tau
-        return score_hypotheses(terms, hyps, alpha, tau).cpu().numpy()
+        return score_transforms(self.terms, reference_from_source, self.config.alpha if alpha is None else alpha,
+                                self.config.tau if tau is None else tau)
 
     def solve(self, alpha: float | None = None, tau: float | None = None, refine_best: bool | None = None) -> PairAlignment:
         changes = {k: v for k, v in (("alpha", alpha), ("tau", tau), ("refine", refine_best)) if v is not None}

@@ -8,12 +8,23 @@ no fixed angle decides it.
 For each flagged video the candidates are transforms the alignment already has — its direct
 alignment to the reference and every path through another video — and the turns about up that
 the category is ambiguous under (the half turn always: front and back are the usual confusion).
+Under order infinity the turn about up is left as it is: every candidate is turned back to the
+current transform's turn, so only a tilt can be repaired.
 Each candidate C is scored by the paper's loss summed over the category instead of one pair:
-sum over the trusted videos k (not flagged, or already repaired; aligned to s) of the loss of the pair (k, s)
-at the transform k <- s that C implies, T_k^-1 C. The best candidate is adopted when it lowers
+sum over the trusted videos k (not flagged, or already repaired: those s was aligned to, then, with
+``--pairs anchors``, others up to ``max_scoring_videos``) of the loss of the pair (k, s) at the
+transform k <- s that C implies, T_k^-1 C. The best candidate is adopted when it lowers
 that sum by at least ``min_gain`` (a fraction) and ``adopt`` is on (the default, see
 :class:`RepairConfig`); the search then runs ``rounds`` times (the repaired videos join the trusted
 ones for the second). With ``adopt`` off the best candidate is only reported beside the transform.
+
+A flip that is consistent across the category — a video whose pairs with nearly every other video
+came out turned by the same half turn — leaves the paths in agreement, so its failure score is no
+outlier. Where the category's estimated order k is finite and above 1 (the paths confuse front and
+back, :mod:`uns_pose.align.symmetry`), the appearance over all the videos is the evidence left:
+:func:`check_ambiguous_turns` then scores every video's k - 1 turns about up by the same category
+loss (against all the others) and adopts a turn on the same ``min_gain``. Under order infinity
+(a mug, a bottle) the loss of any turn about up is as flat as the paths say and is not trusted.
 """
 
 from __future__ import annotations
@@ -24,6 +35,9 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+
+from uns_pose.align.symmetry import turns_about
+from uns_pose.geometry.transforms import rotation_angle_deg, rotation_of
 
 PairLoss = Callable[[str, str, np.ndarray], np.ndarray]
 """``pair_loss(source, target, target_from_source (N, 4, 4)) -> (N,)``: the alignment loss of a pair at given transforms."""
@@ -58,6 +72,21 @@ class RepairConfig:
     """Adopt a candidate only when it lowers the category loss by at least this fraction."""
     rounds: int = 2
     """Search passes when adopting; later ones trust the videos repaired before."""
+    max_scoring_videos: int = 32
+    """A flagged video's candidates are scored over the trusted videos it was aligned to and, with
+    ``--pairs anchors``, the other trusted ones up to this many in all (their pair terms are built
+    for it, 20-30 ms each here). Measured with 4 anchors (Acc30 over the aligned videos only -> the
+    whole category): the sample's car 90.9 -> 100 (car_011, right, was turned by a gain the 8
+    videos it is aligned to show and the 10 trusted ones do not), chair 100 -> 100 (median error
+    of the repaired chair_003 17 -> 3 deg), mug 90.9 -> 90.9; the generated 24-video car 82.6 -> 87.0
+    (= all pairs)."""
+    ambiguous_turns: bool = True
+    """In a category of finite order k > 1, check every video's turns by 360 / k about up
+    (:func:`check_ambiguous_turns`). Measured with the offline descriptors on the sample's car
+    (order 2; alpha = 1 category loss of the half turn over the video's own): the one video the
+    paths agree is flipped (car_000, true error 180 deg) 0.929, the ten right ones 0.998-1.170;
+    chair (order 1) and mug (order infinity) are not checked — on mug six right videos prefer a
+    turn by 2-4 %."""
 
 
 @dataclass(frozen=True)
@@ -72,6 +101,8 @@ class Repair:
         candidate: the best candidate ("kept" when none lowers the loss, "direct", "via <video>",
             "turn <deg> about up").
         adopted: whether ``after`` replaced the transform (``RepairConfig.adopt``).
+        reason: "flagged" (its failure score is an outlier) or "ambiguous turn" (the category is
+            k-fold ambiguous and the category loss prefers a turn, :func:`check_ambiguous_turns`).
     """
 
     sequence: str
@@ -81,6 +112,7 @@ class Repair:
     loss_after: float
     candidate: str
     adopted: bool = False
+    reason: str = "flagged"
 
     @property
     def changed(self) -> bool:
@@ -94,14 +126,15 @@ class Repair:
 
     def to_json(self) -> dict:
         return {"before": self.before, "after": self.after, "loss_before": self.loss_before, "loss_after": self.loss_after,
-                "candidate": self.candidate, "adopted": self.adopted}
+                "candidate": self.candidate, "adopted": self.adopted, "reason": self.reason}
 
     @staticmethod
     def from_json(sequence: str, record: dict) -> "Repair":
         """The repair :meth:`to_json` wrote for ``sequence`` (records from before ``adopted`` existed
-        were written when every best candidate was adopted)."""
+        were written when every best candidate was adopted, and before ``reason`` only flagged videos were)."""
         return Repair(sequence, np.asarray(record["before"], float), np.asarray(record["after"], float), float(record["loss_before"]),
-                      float(record["loss_after"]), record["candidate"], bool(record.get("adopted", record["candidate"] != "kept")))
+                      float(record["loss_after"]), record["candidate"], bool(record.get("adopted", record["candidate"] != "kept")),
+                      record.get("reason", "flagged"))
 
 
 def flag_threshold(scores: dict[str, float], mad_factor: float = 3.0) -> float:
@@ -121,6 +154,11 @@ def _turn(up: np.ndarray, center: np.ndarray, degrees: float) -> np.ndarray:
     return G
 
 
+def symmetry_turns(order: float) -> list[float]:
+    """The turns about up (degrees) a category of this order cannot tell from no turn (none for 1 and infinity)."""
+    return [360.0 / order * i for i in range(1, int(order))] if 1 < order < math.inf else []
+
+
 def candidates_for(source: str, chosen: dict, pairwise: dict, reference: str, trusted: list[str], up: np.ndarray,
                    center: np.ndarray, order: float) -> dict[str, np.ndarray]:
     """{name: (4, 4) reference_from_source} of the candidates of ``source`` (module doc)."""
@@ -129,12 +167,27 @@ def candidates_for(source: str, chosen: dict, pairwise: dict, reference: str, tr
     for k in trusted:
         if k not in (reference, source):
             out[f"via {k}"] = chosen[k] @ pairwise[(k, source)]
-    turns = {180.0} | ({360.0 / order * i for i in range(1, int(order))} if 1 < order < math.inf else set())
     if math.isinf(order):
-        turns |= {45.0 * i for i in range(1, 8)}
-    for degrees in sorted(turns):
+        # Any turn about up is as good as another to the paths, and the appearance cannot be trusted to
+        # pick one (on the sample's mug six right videos prefer some turn by 2-4 %): each candidate
+        # keeps the current turn about up and offers only what it changes otherwise (a tilt).
+        return {name: _turn(up, center, _turn_towards(C, current, up)) @ C for name, C in out.items()}
+    for degrees in sorted({180.0} | set(symmetry_turns(order))):
         out[f"turn {degrees:g} about up"] = _turn(up, center, degrees) @ current
     return out
+
+
+def _turn_towards(candidate: np.ndarray, current: np.ndarray, up: np.ndarray) -> float:
+    """The turn about ``up`` (degrees, to 1 degree) that brings ``candidate``'s rotation closest to ``current``'s ((4, 4) each)."""
+    turned = turns_about(up, math.inf) @ rotation_of(candidate)  # (360, 3, 3), one per degree
+    return float(np.argmin(rotation_angle_deg(turned, rotation_of(current)[None])))
+
+
+def scoring_partners(source: str, aligned: list[str], trusted: list[str], config: RepairConfig) -> list[str]:
+    """The trusted videos whose pairs with ``source`` score its candidates: the ones it was aligned
+    to, then the other trusted ones, up to ``config.max_scoring_videos`` in all."""
+    rest = [k for k in trusted if k != source and k not in aligned]
+    return aligned + rest[:max(0, config.max_scoring_videos - len(aligned))]
 
 
 def category_loss(source: str, candidates: np.ndarray, chosen: dict, trusted: list[str], pair_loss: PairLoss) -> np.ndarray:
@@ -172,7 +225,7 @@ def repair_alignment(chosen: dict, scores: dict, pairwise: dict, reference: str,
             partners = [k for k in trusted if (k, s) in pairwise]  # with --pairs anchors, the anchors
             named = candidates_for(s, out, pairwise, reference, partners, up, center, order)
             names = list(named)
-            losses = category_loss(s, np.stack([named[n] for n in names]), out, partners, pair_loss)
+            losses = category_loss(s, np.stack([named[n] for n in names]), out, scoring_partners(s, partners, trusted, config), pair_loss)
             best = int(np.argmin(losses))
             keep = losses[best] > (1.0 - config.min_gain) * losses[0]
             pick = 0 if keep else best
@@ -183,4 +236,69 @@ def repair_alignment(chosen: dict, scores: dict, pairwise: dict, reference: str,
             if config.adopt:
                 out[s] = named[names[pick]]
         trusted = list(dict.fromkeys(trusted + [s for s in flagged if repairs[s].changed]))
+    if config.ambiguous_turns and symmetry_turns(order):
+        out = check_ambiguous_turns(out, pairwise, reference, pair_loss, up, center, order, config, repairs)
     return out, repairs, threshold
+
+
+def check_ambiguous_turns(chosen: dict, pairwise: dict, reference: str, pair_loss: PairLoss, up: np.ndarray, center: np.ndarray,
+                          order: float, config: RepairConfig, repairs: dict[str, Repair]) -> dict:
+    """Score every video's turns about up (:func:`symmetry_turns`) by the category loss against
+    every other video aligned to it (all of them, or with ``--pairs anchors`` the anchors), and
+    adopt the best where it lowers that loss by ``min_gain`` — with ``--pairs anchors`` only when
+    the wider category confirms it: the same loss over up to ``max_scoring_videos`` videos
+    (:func:`scoring_partners`), whose pair terms are built for the few videos that pass the
+    first test. (Measured on the generated 24-video car with 4 anchors: the anchors alone turn a
+    right video, car_005, by a half turn; the wider test keeps it.)
+
+    The videos are visited in order of their best gain, each re-scored at its turn against the
+    transforms as they stand (a video turned earlier counts turned), for ``config.rounds`` passes
+    or until none turns; a video turns once at most. The videos already in ``repairs`` (the flagged
+    ones, whose candidates include these turns) are left as the repair left them. Videos that take
+    a turn (or, with ``adopt`` off, are offered one) are added to ``repairs`` (in place) with
+    reason "ambiguous turn".
+
+    Args:
+        chosen: {sequence: (4, 4) reference_from_source}.
+        order: finite, > 1.
+
+    Returns:
+        the transforms after the check (``chosen``'s unless ``config.adopt``).
+    """
+    out = dict(chosen)
+    turns = {f"turn {d:g} about up": _turn(up, center, d) for d in symmetry_turns(order)}
+    names = ["kept", *turns]
+
+    def aligned(s: str) -> list[str]:  # every video is checked: first over the pairs aligned
+        return [k for k in out if k != s and (k, s) in pairwise]
+
+    def scored(s: str, partners: list[str]) -> np.ndarray:
+        return category_loss(s, np.stack([out[s]] + [G @ out[s] for G in turns.values()]), out, partners, pair_loss)
+
+    def gains(losses: np.ndarray) -> bool:
+        return int(np.argmin(losses)) != 0 and losses.min() <= (1.0 - config.min_gain) * losses[0]
+
+    unturned = [s for s in chosen if s != reference and s not in repairs]
+    for _ in range(config.rounds if config.adopt else 1):
+        first = {s: scored(s, aligned(s)) for s in unturned}
+        turned = []
+        for s in sorted(unturned, key=lambda s: (first[s].min() - first[s][0]) / max(first[s][0], 1e-12)):
+            partners = aligned(s)
+            losses = scored(s, partners)
+            if not gains(losses):
+                continue
+            wider = scoring_partners(s, partners, list(out), config)
+            if len(wider) > len(partners):
+                losses = scored(s, wider)
+                if not gains(losses):
+                    continue
+            best = int(np.argmin(losses))
+            repairs[s] = Repair(s, out[s], turns[names[best]] @ out[s], float(losses[0]), float(losses[best]), names[best],
+                                config.adopt, "ambiguous turn")
+            if config.adopt:
+                out[s] = repairs[s].after
+                turned.append(s)
+        if not turned:
+            break
+        unturned = [s for s in unturned if s not in turned]  # one turn each: a second would undo or compound it
+    return out

@@ -385,6 +385,17 @@ def alignment_from_summary(summary: dict) -> CategoryAlignment:
     )
 
 
+def _repair_status(repair: Repair) -> str:
+    """What the repair did to one video, for the table's status column."""
+    loss = f"category loss {repair.loss_before:.3f} -> {repair.loss_after:.3f}"
+    if repair.reason == "ambiguous turn":
+        return (f", turned ({repair.candidate}, the category being ambiguous about up; {loss})" if repair.changed else
+                f"; the category loss prefers {repair.candidate} ({loss}), not adopted (--repair.no-adopt)")
+    return (f", flagged, repaired ({repair.candidate}; {loss})" if repair.changed else
+            f", flagged; best candidate {repair.candidate} ({loss}), not adopted (--repair.no-adopt)" if repair.suggested else
+            f", flagged, kept (no candidate lowers the category loss {repair.loss_before:.3f})")
+
+
 def format_alignment_table(result: AlignStageResult) -> str:
     a = result.alignment
     anchors = hubs(a.pairwise, list(a.reference_from_source))  # every video when all pairs were aligned
@@ -401,12 +412,8 @@ def format_alignment_table(result: AlignStageResult) -> str:
     rows = sorted(a.failure_score, key=lambda s: -a.failure_score[s])
     for s in rows:
         status = "reference" if s == a.reference else "aligned"
-        repair = a.repairs.get(s)
-        if repair is not None:
-            loss = f"category loss {repair.loss_before:.3f} -> {repair.loss_after:.3f}"
-            status += (f", flagged, repaired ({repair.candidate}; {loss})" if repair.changed else
-                       f", flagged; best candidate {repair.candidate} ({loss}), not adopted (--repair.no-adopt)" if repair.suggested else
-                       f", flagged, kept (no candidate lowers the category loss {repair.loss_before:.3f})")
+        if s in a.repairs:
+            status += _repair_status(a.repairs[s])
         lines.append(f"{s:<24} {a.failure_score[s]:19.1f} {a.failure_score_symmetric.get(s, a.failure_score[s]):15.1f} "
                      f"{a.loss[s]:8.4f}  {status}")
     for s, reason in result.failed.items():
