@@ -384,19 +384,26 @@ def solve_pairs(meshes: Mapping, pairs: list[tuple[str, str]], config: AlignConf
 def pair_loss_of(solvers: Mapping, alpha: float, tau: float, meshes: Mapping[str, NeuralMesh] | None = None,
                  config: AlignConfig = AlignConfig(), device: torch.device | str = "cpu") -> PairLoss:
     """The :data:`uns_pose.align.repair.PairLoss` of the pairs' solvers (i < j; the other way round
-    is inverted). A pair without a solver (with ``--pairs anchors``, two videos never aligned to each
-    other) is scored from its pair terms alone, built from ``meshes`` on first use and kept for
-    the alignment's lifetime (about 0.3 MB a pair; the repair asks for a few flagged videos' pairs)."""
+    is inverted). Only pair terms are needed to score: a pair whose solver was never built (the
+    pairs an executor solved into the cache, or with ``--pairs anchors`` two videos never aligned
+    to each other) is scored from its terms alone, built from ``meshes`` on first use and kept for
+    the alignment's lifetime (about 0.3 MB a pair, against about 9 MB for a solver's hypotheses)."""
+    built = getattr(solvers, "built", None)  # LazySolvers: which solvers exist; a plain dict holds them all
     unaligned: dict = {}
 
-    def pair_loss(source: str, target: str, target_from_source: np.ndarray) -> np.ndarray:
-        if (source, target) in solvers:
-            return solvers[(source, target)].score(target_from_source, alpha, tau)
-        if (target, source) in solvers or meshes is None:
-            return solvers[(target, source)].score(np.linalg.inv(target_from_source), alpha, tau)
+    def terms_of(source: str, target: str):
+        if (source, target) in solvers and (built is None or (source, target) in built):
+            return solvers[(source, target)].terms
+        if meshes is None:
+            return solvers[(source, target)].terms
         if (source, target) not in unaligned:
             unaligned[(source, target)] = pair_terms(meshes[source], meshes[target], config.vertex_distance, device)
-        return score_transforms(unaligned[(source, target)], target_from_source, alpha, tau)
+        return unaligned[(source, target)]
+
+    def pair_loss(source: str, target: str, target_from_source: np.ndarray) -> np.ndarray:
+        if (source, target) in solvers or (target, source) not in solvers:
+            return score_transforms(terms_of(source, target), target_from_source, alpha, tau)
+        return score_transforms(terms_of(target, source), np.linalg.inv(target_from_source), alpha, tau)
 
     return pair_loss
 
