@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 import psutil
 import torch
+from scipy.optimize import nnls
 
 from uns_pose.align.stage import AlignStageConfig, load_neural_meshes, run_align
 from uns_pose.data.labels import read_sample_labels
@@ -126,12 +127,14 @@ def one_configuration(data: Path, out: Path, executor: ExecutorConfig, pairs: st
 def fit_cost_model(runs: list[Run]) -> tuple[str, float, float, float]:
     """(the runs it is fitted to, seconds per video for prepare + meshes, seconds per pair, constant):
     least squares on align time = per_pair x pairs + constant over the Ray runs on 1 CPU (one
-    core's throughput: Ray gives a 1-CPU task one thread), or the local runs without them."""
+    core's throughput: Ray gives a 1-CPU task one thread), or the local runs without them; both
+    terms kept non-negative (the category-level work grows faster than the pairs, which an
+    unconstrained fit over two sizes turned into a negative constant)."""
     label = "ray (1 CPU)" if any(r.executor == "ray (1 CPU)" for r in runs) else "local"
     chosen = [r for r in runs if r.executor == label]
     per_video = float(np.median([(r.prepare_s + r.meshes_s) / r.videos for r in chosen]))
     A = np.array([[r.pairs_solved, 1.0] for r in chosen])
-    per_pair, constant = np.linalg.lstsq(A, np.array([r.align_s for r in chosen]), rcond=None)[0]
+    per_pair, constant = nnls(A, np.array([r.align_s for r in chosen]))[0]
     return label, per_video, float(per_pair), float(constant)
 
 
@@ -176,6 +179,11 @@ def main():
         base = next(b for b in runs if b.videos == r.videos and b.executor == "local" and b.pairs == "anchors")
         print(f"| {r.videos} | {r.executor} | {r.pairs} | {r.prepare_s:.1f} | {r.meshes_s:.1f} | {r.align_s:.1f} | {r.total_s:.1f} | "
               f"{r.total_s / base.total_s:.2f} | {r.pairs_solved} | {r.peak_gb:.2f} | {r.acc30:.1f} |")
+    print_cost_model(runs, args.anchors)
+
+
+def print_cost_model(runs: list[Run], k: int) -> None:
+    """The fitted cost model and its projection to a 300-video category with ``k`` anchors."""
     label, per_video, per_pair, constant = fit_cost_model(runs)
     print(f"\nCost model (least squares over the {label} runs): {per_video:.2f} s per video (prepare + neural meshes), "
           f"{per_pair:.3f} s per pair, {constant:.1f} s per category in the driver.\n")
@@ -183,7 +191,7 @@ def main():
           "(the rate fitted to Ray tasks, their overhead included; the driver's constant not divided):\n")
     print("| pairs | pairs solved | 1 core (h) | one 16-core host (min) | 8 hosts x 16 cores (min) |")
     print("|---|---|---|---|---|")
-    k = args.anchors
+
     def with_anchors(n: int, hubs: int) -> int:  # the pairs with at least one of ``hubs`` anchors among n videos
         return hubs * (n - hubs) + hubs * (hubs - 1) // 2
 
@@ -192,6 +200,7 @@ def main():
         work_s = 300 * per_video + count * per_pair
         print(f"| {name} | {count} | {(work_s + constant) / 3600:.1f} | {(work_s / 16 + constant) / 60:.1f} | "
               f"{(work_s / 128 + constant) / 60:.1f} |")
+
 
 if __name__ == "__main__":
     main()

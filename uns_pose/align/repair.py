@@ -50,14 +50,13 @@ class RepairConfig:
     adopt: bool = True
     """Replace a flagged video's transform by its best candidate (``--repair.no-adopt``: the
     candidate is found, scored and reported — table, summary, inspector — and the transform stays).
-    Measured with the offline descriptors (``benchmarks/alignment.py``, the anchors, and the
-    generated 24-video car of ``benchmarks/scale.py``; Acc30 without -> with adopting): the sample's
-    car 81.8 -> 90.9 with all pairs, 90.9 -> 100 with 4 anchors, 81.8 -> 81.8 with 8 (one round of
-    anchors: 90.9 -> 81.8 with 4, a right video turned; 81.8 -> 90.9 with 8); the generated car
-    82.6 -> 87.0, 82.6 -> 82.6 (one flip fixed, one right video turned) and 78.3 -> 95.7; chair and
-    mug flag nothing. An earlier run (other package releases) fixed one flip with all pairs and two
-    with 8 anchors on the sample, and turned a right video with 4 (90.9 -> 81.8). Twelve flips
-    fixed against three right videos turned, all three with 4 anchors: on."""
+    Measured with the offline descriptors on the sample and the generated 24-video car of
+    ``benchmarks/scale.py`` (all pairs, 4 and 8 anchors; Acc30 without -> with adopting, the check
+    of the ambiguous turns included): the sample's car 90.9 -> 100 in all three, chair and mug 100
+    -> 100; the generated car 82.6 -> 87.0, 78.3 -> 87.0 and 82.6 -> 91.3. Eight wrong videos
+    fixed, none right turned: on. (Before the candidates were scored over the whole category, the
+    sample's car with 4 anchors had a right video turned, and before order infinity kept the
+    turn about up, the mug with 4 anchors had one turned by 114 degrees.)"""
     alpha: float | None = 1.0
     """alpha of the loss the candidates are scored with; None: the alignment's. 1 (appearance only):
     the candidates differ mostly by turns about up, which the Chamfer term of a near-symmetric shape
