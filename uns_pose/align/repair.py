@@ -23,7 +23,8 @@ came out turned by the same half turn — leaves the paths in agreement, so its 
 outlier. Where the category's estimated order k is finite and above 1 (the paths confuse front and
 back, :mod:`uns_pose.align.symmetry`), the appearance over all the videos is the evidence left:
 :func:`check_ambiguous_turns` then scores every video's k - 1 turns about up by the same category
-loss (against all the others) and adopts a turn on the same ``min_gain``. Under order infinity
+loss (over the videos it was aligned to; with ``--pairs anchors`` confirmed over up to
+``max_scoring_videos``) and adopts a turn on the same ``min_gain``. Under order infinity
 (a mug, a bottle) the loss of any turn about up is as flat as the paths say and is not trusted.
 """
 
