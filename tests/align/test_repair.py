@@ -158,3 +158,20 @@ def test_under_any_turn_symmetry_a_repair_changes_the_tilt_and_never_the_turn_ab
     out, repairs, _ = repair_alignment(tilted, scores, pairwise, "v0", _angle_loss(truth), UP, np.zeros(3), order=math.inf)
     assert repairs["v1"].changed
     assert angle_modulo_symmetry(rotation_of(out["v1"]), rotation_of(truth["v1"]), UP, math.inf) < 1.5
+
+
+def test_the_turn_checks_screen_goes_through_the_batched_pair_losses_with_the_same_result():
+    truth, pairwise, chosen, scores = _v1_flipped_everywhere_unflagged()
+    pair_loss = _angle_loss(truth)
+    batches = []
+
+    def pair_losses(requests):
+        batches.append(len(requests))
+        return [pair_loss(*r) for r in requests]
+
+    alone, _, _ = repair_alignment(chosen, scores, pairwise, "v0", pair_loss, UP, np.zeros(3), order=2)
+    batched, repairs, _ = repair_alignment(chosen, scores, pairwise, "v0", pair_loss, UP, np.zeros(3), order=2, pair_losses=pair_losses)
+    assert batches and batches[0] == 7 * 7  # every video but the reference, over its 7 aligned partners, in one call
+    assert repairs["v1"].changed
+    for s in truth:
+        np.testing.assert_array_equal(batched[s], alone[s])

@@ -153,3 +153,29 @@ def test_two_rounds_of_anchors_on_ray_solve_the_second_round_as_tasks_and_equal_
     # 2 anchors align 5 of the 6 pairs; with 2 anchors no anchor can be scored, so both other videos join and the 6th is solved
     for out in ("local", "ray"):
         assert len(list((tmp_path / out / "car" / "alignment" / "pairs").glob("*.json"))) == 6, out
+
+
+def test_ray_scores_the_repairs_pairs_as_this_process_does(three_cars, local_ray):
+    from uns_pose.align.category import pair_loss_of
+    from uns_pose.align.config import AlignConfig
+    from uns_pose.align.pairs import score_pairs_on_executor
+    from uns_pose.align.stage import AlignStageConfig
+    from uns_pose.features.backbone import FeatureConfig
+    from uns_pose.features.neural_mesh import NeuralMesh
+
+    data, out = three_cars
+    config = AlignStageConfig(category="car", data=data, out=out, features=FeatureConfig(features="offline"),
+                              execution=ExecutorConfig(executor="ray", pairs_per_task=1))
+    names = sorted(p.parent.name for p in (out / "car").glob("*/neural_mesh.npz"))
+    assert len(names) == 3
+    meshes = {s: NeuralMesh.load(config.layout.neural_mesh(s)) for s in names}
+    rng = np.random.default_rng(0)
+    requests = []
+    for source, target in [(names[0], names[1]), (names[1], names[0]), (names[2], names[0]), (names[0], names[1])]:
+        T = np.tile(np.eye(4), (3, 1, 1))
+        T[:, :3, 3] = rng.normal(scale=0.05, size=(3, 3))
+        requests.append((source, target, T))
+    got = score_pairs_on_executor(config, requests, AlignConfig(), 1.0, float("inf"), progress=False)
+    here = pair_loss_of({}, 1.0, float("inf"), meshes, AlignConfig())  # no solvers: every pair from its terms, as the tasks do
+    for (source, target, T), loss in zip(requests, got):
+        np.testing.assert_allclose(loss, here(source, target, T), rtol=1e-6, err_msg=f"{source} -> {target}")

@@ -32,7 +32,7 @@ from tqdm import tqdm
 from uns_pose.align.config import AlignConfig
 from uns_pose.align.distances import pair_terms
 from uns_pose.align.ransac import PairSolver, score_transforms
-from uns_pose.align.repair import PairLoss, RepairConfig, repair_alignment
+from uns_pose.align.repair import PairLoss, PairLosses, RepairConfig, repair_alignment
 from uns_pose.align.symmetry import SymmetryConfig, SymmetryEstimate, disagreement_modulo_symmetry, estimate_symmetry
 from uns_pose.errors import UnsPoseError
 from uns_pose.features.neural_mesh import NeuralMesh
@@ -432,6 +432,7 @@ def align_category(
     device: torch.device | str = "cpu",
     anchor_rounds: int = 2,
     before_solving: Callable[[list[tuple[str, str]], list[tuple[float, float]]], None] | None = None,
+    score_pairs: Callable[[list[tuple[str, str, np.ndarray]], float, float], list[np.ndarray]] | None = None,
 ) -> CategoryAlignment:
     """Align all ``meshes`` (>= 2; a list, or {sequence: mesh} read as the pairs need them) into one frame.
 
@@ -453,6 +454,9 @@ def align_category(
             synchronised; 1: the first round only.
         before_solving: called with the second round's pairs and its [(alpha, tau)] before they
             are read (the stage's Ray executor solves them into ``cache`` there).
+        score_pairs: ``score_pairs(requests, alpha, tau)``, the repair's :data:`PairLosses` at that
+            alpha and tau (the stage's Ray executor scores the check of the ambiguous turns' screen
+            as tasks; default: here, pair by pair).
         up: (3,) up of the reference's world, for the symmetry estimate; the stage passes the mean
             image-up of each candidate reference's cameras as {sequence: (3,)}. With it, the videos
             the failure score flags are repaired (``repair``).
@@ -502,9 +506,11 @@ def align_category(
     failure = disagreement(pairwise, names, ref, chosen)
     found, failure_symmetric, repairs, threshold = None, dict(failure), {}, math.inf
     if up is not None:
+        repair_alpha = alpha if repair.alpha is None else repair.alpha
         found, chosen, failure_symmetric, repairs, threshold = _symmetry_and_repair(
             pairwise, names, ref, chosen, failure, up[ref] if isinstance(up, Mapping) else up, meshes[ref].vertices.mean(0),
-            pair_loss_of(solvers, alpha if repair.alpha is None else repair.alpha, tau, meshes, config, device), symmetry, repair)
+            pair_loss_of(solvers, repair_alpha, tau, meshes, config, device), symmetry, repair,
+            None if score_pairs is None else _oriented(score_pairs, solvers, repair_alpha, tau))
     return CategoryAlignment(
         reference=ref,
         reference_from_source=chosen,
@@ -523,8 +529,21 @@ def align_category(
     )
 
 
+def _oriented(score_pairs: Callable, solvers: Mapping, alpha: float, tau: float) -> PairLosses:
+    """``score_pairs`` at (alpha, tau) as :data:`PairLosses`, each pair scored the way round
+    :func:`pair_loss_of` scores it (as the solver's pair, the transforms inverted), so an
+    executor's losses are the ones this process would compute."""
+
+    def pair_losses(requests: list[tuple[str, str, np.ndarray]]) -> list[np.ndarray]:
+        return score_pairs([(t, s, np.linalg.inv(T)) if (s, t) not in solvers and (t, s) in solvers else (s, t, T) for s, t, T in requests],
+                           alpha, tau)
+
+    return pair_losses
+
+
 def _symmetry_and_repair(pairwise: dict, names: list[str], reference: str, chosen: dict, failure: dict, up: np.ndarray,
-                         center: np.ndarray, pair_loss: PairLoss, symmetry: SymmetryConfig, repair: RepairConfig):
+                         center: np.ndarray, pair_loss: PairLoss, symmetry: SymmetryConfig, repair: RepairConfig,
+                         pair_losses: PairLosses | None = None):
     """The symmetry estimate, the failure scores modulo it, and the repair of the flagged videos
     (``failure`` is updated in place for the videos whose transform the repair replaced)."""
     others = [s for s in names if s != reference]
@@ -532,7 +551,7 @@ def _symmetry_and_repair(pairwise: dict, names: list[str], reference: str, chose
     found = estimate_symmetry({s: chosen[s] for s in others}, source_paths, up, symmetry)
     failure_symmetric = {reference: 0.0} | disagreement_modulo_symmetry({s: chosen[s] for s in others}, source_paths, found)
     chosen, repairs, threshold = repair_alignment(chosen, {s: failure_symmetric[s] for s in others}, pairwise, reference, pair_loss,
-                                                  found.up, center, found.order, repair)
+                                                  found.up, center, found.order, repair, pair_losses)
     changed = [s for s, r in repairs.items() if r.changed]
     if changed:
         again = disagreement(pairwise, names, reference, chosen)

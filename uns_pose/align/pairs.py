@@ -1,5 +1,6 @@
 """The pairs of a category on disk and on the executor: :class:`DiskPairCache`, one atomic file
-per solved pair, and :func:`solve_missing_pairs`, the pairs it lacks as executor tasks."""
+per solved pair, :func:`solve_missing_pairs`, the pairs it lacks as executor tasks, and
+:func:`score_pairs_on_executor`, the repair's pair losses at given transforms as executor tasks."""
 
 from __future__ import annotations
 
@@ -11,6 +12,8 @@ import numpy as np
 
 from uns_pose.align.category import solve_pairs
 from uns_pose.align.config import AlignConfig
+from uns_pose.align.distances import pair_terms
+from uns_pose.align.ransac import score_transforms
 from uns_pose.devices import resolve_device
 from uns_pose.errors import UnsPoseError
 from uns_pose.execution import make_executor
@@ -86,10 +89,55 @@ def solve_missing_pairs(config: AlignStageConfig, pairs: list[tuple[str, str]],
 
 def _solve_chunk(config: AlignStageConfig, pairs: list[tuple[str, str]], align: AlignConfig, candidates) -> list[tuple]:
     """A Ray task: the chunk's pairs from the neural meshes cached under ``config.out``."""
+    return solve_pairs(_cached_meshes(config, {s for pair in pairs for s in pair}), pairs, align, candidates,
+                       resolve_device(config.features.device))
+
+
+def score_pairs_on_executor(config: AlignStageConfig, requests: list[tuple[str, str, np.ndarray]], align: AlignConfig, alpha: float,
+                            tau: float, *, progress: bool | RunProgress = True) -> list[np.ndarray]:
+    """[(N,) loss of each request's pair at its transforms (N, 4, 4) target <- source], computed as
+    executor tasks of ``--pairs-per-task`` pairs from the neural meshes' caches: the pair terms are
+    built on the workers, so the driver builds none (the check of the ambiguous turns scores every
+    aligned pair, which with Ray the driver never solved)."""
+    by_pair: dict = {}
+    for index, (source, target, _) in enumerate(requests):
+        by_pair.setdefault((source, target), []).append(index)
+    pairs = list(by_pair)
+    chunk = max(1, config.execution.pairs_per_task)
+    chunks = [pairs[i : i + chunk] for i in range(0, len(pairs), chunk)]
+    tasks = [(config, [(s, t, [requests[i][2] for i in by_pair[(s, t)]]) for s, t in c], align, alpha, tau) for c in chunks]
+    names = [f"pair losses {c[0][0]}..{c[-1][1]}" for c in chunks]
+    out: list = [None] * len(requests)
+    with run_progress(progress, f"repair {config.category}") as bar:
+        bar.stage("pairs scored", len(pairs))
+        for index, result in make_executor(config.execution).map(_score_chunk, tasks, names, desc=f"repair {config.category}"):
+            if isinstance(result, UnsPoseError):
+                raise result
+            for pair, losses in zip(chunks[index], result):
+                for i, loss in zip(by_pair[pair], losses):
+                    out[i] = loss
+            bar.tick("pairs scored", len(chunks[index]))
+    return out
+
+
+def _score_chunk(config: AlignStageConfig, chunk: list[tuple[str, str, list[np.ndarray]]], align: AlignConfig, alpha: float,
+                 tau: float) -> list[list[np.ndarray]]:
+    """A Ray task: each pair's losses at its transforms, from the neural meshes cached under ``config.out``."""
+    meshes = _cached_meshes(config, {s for source, target, _ in chunk for s in (source, target)})
+    device = resolve_device(config.features.device)
+    out = []
+    for source, target, transforms in chunk:
+        terms = pair_terms(meshes[source], meshes[target], align.vertex_distance, device)
+        out.append([score_transforms(terms, T, alpha, tau) for T in transforms])
+    return out
+
+
+def _cached_meshes(config: AlignStageConfig, sequences) -> dict[str, NeuralMesh]:
+    """{sequence: its neural mesh read from the cache}; a task's input."""
     meshes = {}
-    for seq in {s for pair in pairs for s in pair}:
+    for seq in sequences:
         mesh = read_cache(config.layout.neural_mesh(seq), NeuralMesh.load)
         if mesh is None:
             raise UnsPoseError(f"{config.layout.neural_mesh(seq)}: no readable neural mesh for the pair task")
         meshes[seq] = mesh
-    return solve_pairs(meshes, pairs, align, candidates, resolve_device(config.features.device))
+    return meshes

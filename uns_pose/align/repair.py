@@ -42,6 +42,9 @@ from uns_pose.geometry.transforms import rotation_angle_deg, rotation_of
 
 PairLoss = Callable[[str, str, np.ndarray], np.ndarray]
 """``pair_loss(source, target, target_from_source (N, 4, 4)) -> (N,)``: the alignment loss of a pair at given transforms."""
+PairLosses = Callable[[list[tuple[str, str, np.ndarray]]], list[np.ndarray]]
+"""``pair_losses([(source, target, target_from_source (N, 4, 4)), ...]) -> [(N,), ...]``: many pairs'
+losses at once, as :data:`PairLoss` gives them one by one (the stage's executor computes them as tasks)."""
 
 
 @dataclass(frozen=True)
@@ -200,7 +203,8 @@ def category_loss(source: str, candidates: np.ndarray, chosen: dict, trusted: li
 
 
 def repair_alignment(chosen: dict, scores: dict, pairwise: dict, reference: str, pair_loss: PairLoss, up: np.ndarray,
-                     center: np.ndarray, order: float = 1, config: RepairConfig = RepairConfig()) -> tuple[dict, dict[str, Repair], float]:
+                     center: np.ndarray, order: float = 1, config: RepairConfig = RepairConfig(),
+                     pair_losses: PairLosses | None = None) -> tuple[dict, dict[str, Repair], float]:
     """Repair the flagged videos of one category alignment.
 
     Args:
@@ -210,6 +214,8 @@ def repair_alignment(chosen: dict, scores: dict, pairwise: dict, reference: str,
         pair_loss: the pairs' loss at given transforms (:data:`PairLoss`).
         up, center: (3,) the reference world's up and the reference object's centre (the turns' axis).
         order: the category's symmetry order (its turns become candidates).
+        pair_losses: computes the check of the ambiguous turns' first screen of every video at
+            once (:data:`PairLosses`; default: ``pair_loss`` pair by pair).
 
     Returns:
         the transforms after repair (the input ones unless ``config.adopt``), {flagged sequence:
@@ -237,12 +243,12 @@ def repair_alignment(chosen: dict, scores: dict, pairwise: dict, reference: str,
                 out[s] = named[names[pick]]
         trusted = list(dict.fromkeys(trusted + [s for s in flagged if repairs[s].changed]))
     if config.ambiguous_turns and symmetry_turns(order):
-        out = check_ambiguous_turns(out, pairwise, reference, pair_loss, up, center, order, config, repairs)
+        out = check_ambiguous_turns(out, pairwise, reference, pair_loss, up, center, order, config, repairs, pair_losses)
     return out, repairs, threshold
 
 
 def check_ambiguous_turns(chosen: dict, pairwise: dict, reference: str, pair_loss: PairLoss, up: np.ndarray, center: np.ndarray,
-                          order: float, config: RepairConfig, repairs: dict[str, Repair]) -> dict:
+                          order: float, config: RepairConfig, repairs: dict[str, Repair], pair_losses: PairLosses | None = None) -> dict:
     """Score every video's turns about up (:func:`symmetry_turns`) by the category loss against
     every other video aligned to it (all of them, or with ``--pairs anchors`` the anchors), and
     adopt the best where it lowers that loss by ``min_gain`` — with ``--pairs anchors`` only when
@@ -251,9 +257,11 @@ def check_ambiguous_turns(chosen: dict, pairwise: dict, reference: str, pair_los
     first test. (Measured on the generated 24-video car with 4 anchors: the anchors alone turn a
     right video, car_005, by a half turn; the wider test keeps it.)
 
-    The videos are visited in order of their best gain, each re-scored at its turn against the
-    transforms as they stand (a video turned earlier counts turned), for ``config.rounds`` passes
-    or until none turns; a video turns once at most. The videos already in ``repairs`` (the flagged
+    Each pass screens every video at once (``pair_losses``: an executor's tasks where the stage
+    has one), then visits the videos the screen shows gaining, in order of their gain, each
+    re-scored at its turn against the transforms as they stand (a video turned earlier counts
+    turned); a video whose gain appears only once another has turned waits for the next pass.
+    There are ``config.rounds`` passes, or fewer when none turns; a video turns once at most. The videos already in ``repairs`` (the flagged
     ones, whose candidates include these turns) are left as the repair left them. Videos that take
     a turn (or, with ``adopt`` off, are offered one) are added to ``repairs`` (in place) with
     reason "ambiguous turn".
@@ -272,19 +280,30 @@ def check_ambiguous_turns(chosen: dict, pairwise: dict, reference: str, pair_los
     def aligned(s: str) -> list[str]:  # every video is checked: first over the pairs aligned
         return [k for k in out if k != s and (k, s) in pairwise]
 
+    def candidates(s: str) -> np.ndarray:
+        return np.stack([out[s]] + [G @ out[s] for G in turns.values()])
+
     def scored(s: str, partners: list[str]) -> np.ndarray:
-        return category_loss(s, np.stack([out[s]] + [G @ out[s] for G in turns.values()]), out, partners, pair_loss)
+        return category_loss(s, candidates(s), out, partners, pair_loss)
+
+    def screened(videos: list[str]) -> dict[str, np.ndarray]:  # scored(s, aligned(s)) for every s, in one batch
+        requests = [(s, k, np.linalg.inv(out[k])[None] @ candidates(s)) for s in videos for k in aligned(s)]
+        losses = pair_losses(requests) if pair_losses is not None else [pair_loss(*r) for r in requests]
+        total = {s: np.zeros(1 + len(turns)) for s in videos}
+        for (s, _, _), loss in zip(requests, losses):
+            total[s] += loss
+        return total
 
     def gains(losses: np.ndarray) -> bool:
         return int(np.argmin(losses)) != 0 and losses.min() <= (1.0 - config.min_gain) * losses[0]
 
     unturned = [s for s in chosen if s != reference and s not in repairs]
     for _ in range(config.rounds if config.adopt else 1):
-        first = {s: scored(s, aligned(s)) for s in unturned}
+        first = screened(unturned)
         turned = []
-        for s in sorted(unturned, key=lambda s: (first[s].min() - first[s][0]) / max(first[s][0], 1e-12)):
+        for s in sorted((s for s in unturned if gains(first[s])), key=lambda s: (first[s].min() - first[s][0]) / first[s][0]):
             partners = aligned(s)
-            losses = scored(s, partners)
+            losses = scored(s, partners) if turned else first[s]  # nothing has moved before the first turn of a pass
             if not gains(losses):
                 continue
             wider = scoring_partners(s, partners, list(out), config)

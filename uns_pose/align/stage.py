@@ -32,7 +32,7 @@ from uns_pose.align.category import (
     variant_candidates,
 )
 from uns_pose.align.config import AlignConfig
-from uns_pose.align.pairs import DiskPairCache, solve_missing_pairs
+from uns_pose.align.pairs import DiskPairCache, score_pairs_on_executor, solve_missing_pairs
 from uns_pose.align.repair import Repair, RepairConfig
 from uns_pose.align.symmetry import SymmetryConfig, SymmetryEstimate
 from uns_pose.data.types import Video
@@ -267,10 +267,14 @@ def _run_align(config: AlignStageConfig, device: torch.device, progress: RunProg
     def solve_on_executor(pairs, candidates):  # the second round of anchors: its pairs as tasks too
         solve_missing_pairs(config, pairs, candidates, cache, progress=progress)
 
+    def score_on_executor(requests, alpha, tau):  # the repair's screen of every video, as tasks too
+        return score_pairs_on_executor(config, requests, align_config, alpha, tau, progress=progress)
+
     result = align_category(meshes, align_config, variants=variants, reference=reference, consensus=config.consensus, progress=progress,
                             cache=cache, anchors=anchors, up=up_axes(videos, names), symmetry=config.symmetry,
                             repair=config.repair, device=device, anchor_rounds=config.anchor_rounds,
-                            before_solving=None if config.execution.executor == "local" else solve_on_executor)
+                            before_solving=None if config.execution.executor == "local" else solve_on_executor,
+                            score_pairs=None if config.execution.executor == "local" else score_on_executor)
     for seq in meshes:
         mesh = meshes[seq]
         T = result.reference_from_source[mesh.sequence]
