@@ -261,10 +261,10 @@ def check_ambiguous_turns(chosen: dict, pairwise: dict, reference: str, pair_los
     has one), then visits the videos the screen shows gaining, in order of their gain, each
     re-scored at its turn against the transforms as they stand (a video turned earlier counts
     turned); a video whose gain appears only once another has turned waits for the next pass.
-    There are ``config.rounds`` passes, or fewer when none turns; a video turns once at most. The videos already in ``repairs`` (the flagged
-    ones, whose candidates include these turns) are left as the repair left them. Videos that take
-    a turn (or, with ``adopt`` off, are offered one) are added to ``repairs`` (in place) with
-    reason "ambiguous turn".
+    There are ``config.rounds`` passes, or fewer when none turns; a video turns once at most. The
+    videos already in ``repairs`` (the flagged ones, whose candidates include these turns) are left
+    as the repair left them. Videos that take a turn (or, with ``adopt`` off, are offered one) are
+    added to ``repairs`` (in place) with reason "ambiguous turn".
 
     Args:
         chosen: {sequence: (4, 4) reference_from_source}.
@@ -303,7 +303,7 @@ def check_ambiguous_turns(chosen: dict, pairwise: dict, reference: str, pair_los
         turned = []
         for s in sorted((s for s in unturned if gains(first[s])), key=lambda s: (first[s].min() - first[s][0]) / first[s][0]):
             partners = aligned(s)
-            losses = scored(s, partners) if turned else first[s]  # nothing has moved before the first turn of a pass
+            losses = scored(s, partners) if set(turned) & set(partners) else first[s]  # as screened unless a partner has turned
             if not gains(losses):
                 continue
             wider = scoring_partners(s, partners, list(out), config)
