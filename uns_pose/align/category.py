@@ -381,31 +381,35 @@ def solve_pairs(meshes: Mapping, pairs: list[tuple[str, str]], config: AlignConf
             for row in solve_variants(PairSolver(meshes[src], meshes[ref], config, device), candidates, config.refine)]
 
 
-def pair_loss_of(solvers: Mapping, alpha: float, tau: float, meshes: Mapping[str, NeuralMesh] | None = None,
-                 config: AlignConfig = AlignConfig(), device: torch.device | str = "cpu") -> PairLoss:
+def pair_loss_of(solvers: Mapping, alpha: float, tau: float, meshes: Mapping[str, NeuralMesh], config: AlignConfig = AlignConfig(),
+                 device: torch.device | str = "cpu") -> PairLoss:
     """The :data:`uns_pose.align.repair.PairLoss` of the pairs' solvers (i < j; the other way round
     is inverted). Only pair terms are needed to score: a pair whose solver was never built (the
     pairs an executor solved into the cache, or with ``--pairs anchors`` two videos never aligned
     to each other) is scored from its terms alone, built from ``meshes`` on first use and kept for
     the alignment's lifetime (about 0.3 MB a pair, against about 9 MB for a solver's hypotheses)."""
-    built = getattr(solvers, "built", None)  # LazySolvers: which solvers exist; a plain dict holds them all
+    built = solvers.built if isinstance(solvers, LazySolvers) else None  # a plain dict holds every solver it names
     unaligned: dict = {}
 
     def terms_of(source: str, target: str):
         if (source, target) in solvers and (built is None or (source, target) in built):
-            return solvers[(source, target)].terms
-        if meshes is None:
             return solvers[(source, target)].terms
         if (source, target) not in unaligned:
             unaligned[(source, target)] = pair_terms(meshes[source], meshes[target], config.vertex_distance, device)
         return unaligned[(source, target)]
 
     def pair_loss(source: str, target: str, target_from_source: np.ndarray) -> np.ndarray:
-        if (source, target) in solvers or (target, source) not in solvers:
-            return score_transforms(terms_of(source, target), target_from_source, alpha, tau)
-        return score_transforms(terms_of(target, source), np.linalg.inv(target_from_source), alpha, tau)
+        if scored_reversed(solvers, source, target):
+            return score_transforms(terms_of(target, source), np.linalg.inv(target_from_source), alpha, tau)
+        return score_transforms(terms_of(source, target), target_from_source, alpha, tau)
 
     return pair_loss
+
+
+def scored_reversed(solvers: Mapping, source: str, target: str) -> bool:
+    """Whether the pair (source, target) is scored as its solver's pair (target, source), the
+    transforms inverted: the loss is not symmetric, so every scorer must turn a pair the same way."""
+    return (source, target) not in solvers and (target, source) in solvers
 
 
 def choose_reference(pairwise: dict, names: list[str]) -> tuple[str, dict[str, float]]:
@@ -535,8 +539,7 @@ def _oriented(score_pairs: Callable, solvers: Mapping, alpha: float, tau: float)
     executor's losses are the ones this process would compute."""
 
     def pair_losses(requests: list[tuple[str, str, np.ndarray]]) -> list[np.ndarray]:
-        return score_pairs([(t, s, np.linalg.inv(T)) if (s, t) not in solvers and (t, s) in solvers else (s, t, T) for s, t, T in requests],
-                           alpha, tau)
+        return score_pairs([(t, s, np.linalg.inv(T)) if scored_reversed(solvers, s, t) else (s, t, T) for s, t, T in requests], alpha, tau)
 
     return pair_losses
 

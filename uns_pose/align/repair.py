@@ -193,13 +193,25 @@ def scoring_partners(source: str, aligned: list[str], trusted: list[str], config
     return aligned + rest[:max(0, config.max_scoring_videos - len(aligned))]
 
 
-def category_loss(source: str, candidates: np.ndarray, chosen: dict, trusted: list[str], pair_loss: PairLoss) -> np.ndarray:
-    """(N,) sum over trusted k of the pair (k, source)'s loss at k <- source = T_k^-1 C, for candidates C (N, 4, 4)."""
-    total = np.zeros(len(candidates))
-    for k in trusted:
-        if k != source:
-            total += pair_loss(source, k, np.linalg.inv(chosen[k])[None] @ candidates)
+def category_losses(candidates: dict[str, np.ndarray], chosen: dict, trusted: dict[str, list[str]],
+                    pair_losses: PairLosses) -> dict[str, np.ndarray]:
+    """{source: (N,) sum over k in trusted[source] of the pair (k, source)'s loss at k <- source =
+    T_k^-1 C, for its candidates C (N, 4, 4)}, every pair of every source in one ``pair_losses`` call."""
+    requests = [(s, k, np.linalg.inv(chosen[k])[None] @ C) for s, C in candidates.items() for k in trusted[s] if k != s]
+    total = {s: np.zeros(len(C)) for s, C in candidates.items()}
+    for (s, _, _), loss in zip(requests, pair_losses(requests)):
+        total[s] += loss
     return total
+
+
+def one_by_one(pair_loss: PairLoss) -> PairLosses:
+    """``pair_loss`` as :data:`PairLosses`, pair after pair."""
+    return lambda requests: [pair_loss(*request) for request in requests]
+
+
+def category_loss(source: str, candidates: np.ndarray, chosen: dict, trusted: list[str], pair_loss: PairLoss) -> np.ndarray:
+    """(N,) :func:`category_losses` of one video."""
+    return category_losses({source: candidates}, chosen, {source: trusted}, one_by_one(pair_loss))[source]
 
 
 def repair_alignment(chosen: dict, scores: dict, pairwise: dict, reference: str, pair_loss: PairLoss, up: np.ndarray,
@@ -287,12 +299,8 @@ def check_ambiguous_turns(chosen: dict, pairwise: dict, reference: str, pair_los
         return category_loss(s, candidates(s), out, partners, pair_loss)
 
     def screened(videos: list[str]) -> dict[str, np.ndarray]:  # scored(s, aligned(s)) for every s, in one batch
-        requests = [(s, k, np.linalg.inv(out[k])[None] @ candidates(s)) for s in videos for k in aligned(s)]
-        losses = pair_losses(requests) if pair_losses is not None else [pair_loss(*r) for r in requests]
-        total = {s: np.zeros(1 + len(turns)) for s in videos}
-        for (s, _, _), loss in zip(requests, losses):
-            total[s] += loss
-        return total
+        return category_losses({s: candidates(s) for s in videos}, out, {s: aligned(s) for s in videos},
+                               pair_losses or one_by_one(pair_loss))
 
     def gains(losses: np.ndarray) -> bool:
         return int(np.argmin(losses)) != 0 and losses.min() <= (1.0 - config.min_gain) * losses[0]
