@@ -34,10 +34,14 @@ from uns_pose.align.distances import pair_terms
 from uns_pose.align.ransac import PairSolver, score_transforms
 from uns_pose.align.repair import PairLoss, PairLosses, RepairConfig, repair_alignment
 from uns_pose.align.symmetry import SymmetryConfig, SymmetryEstimate, disagreement_modulo_symmetry, estimate_symmetry
+from uns_pose.choice import FLOAT64_RTOL, argmin_stable, lower, order_stable, tied
 from uns_pose.errors import UnsPoseError
 from uns_pose.features.neural_mesh import NeuralMesh
 from uns_pose.geometry.transforms import rotation_angle_deg, rotation_of
 from uns_pose.progress import RunProgress, run_progress
+
+ANGLE_RANGE = 180.0
+"""The range of a rotation angle (degrees): the scale of the tolerance of a mean or median of angles."""
 
 DEFAULT_VARIANTS = ((0.2, 0.01), (0.2, 0.1), (0.2, math.inf))
 """(alpha, tau) candidates for the automatic choice: the paper's weighting, a softer one, uniform weights.
@@ -77,6 +81,9 @@ class CategoryAlignment:
     """{flagged sequence: Repair} (:mod:`uns_pose.align.repair`): before and after, kept or replaced."""
     repair_threshold: float = math.inf
     """The flag threshold (degrees of failure score modulo symmetry) the category's own scores set."""
+    ties: dict = field(default_factory=dict)
+    """{"reference" | "variant": [the candidates within the tolerance of the best (:mod:`uns_pose.choice`),
+    the chosen one first]}, for the choices that were ties; empty when none was."""
 
     @property
     def symmetry_order(self) -> float:
@@ -144,12 +151,13 @@ def consistency_through_anchors(pairwise: dict, names: list[str], anchors: list[
 
 def second_round_anchors(pairwise: dict, names: list[str], anchors: list[str]) -> list[str]:
     """The videos that join ``anchors`` in the second round: of the len(anchors) videos most
-    consistent through the first-round anchors (:func:`consistency_through_anchors`, ties by
-    name), those not yet anchors, in ``names`` order. Coverage picks well-observed videos, not
+    consistent through the first-round anchors (:func:`consistency_through_anchors`, ties within
+    :data:`~uns_pose.choice.FLOAT64_RTOL` by name), those not yet anchors, in ``names`` order. Coverage picks well-observed videos, not
     well-aligning ones: on a generated 24-video category three of its 8 anchors were among the 4
     least consistent references, and their pairs outvoted the right transform of 5 videos."""
     score = consistency_through_anchors(pairwise, names, anchors)
-    best = set(sorted((v for v in names if math.isfinite(score[v])), key=lambda v: (score[v], v))[: len(anchors)])
+    ranked = sorted(v for v in names if math.isfinite(score[v]))
+    best = {ranked[i] for i in order_stable([score[v] for v in ranked], FLOAT64_RTOL, ANGLE_RANGE)[: len(anchors)]}
     return [v for v in names if v in best and v not in anchors]
 
 
@@ -176,7 +184,7 @@ def consensus_transforms(pairwise: dict, names: list[str], reference: str, cap_d
         candidates = paths(pairwise, names, reference, s)
         R = rotation_of(np.stack(candidates))
         cost = np.minimum(rotation_angle_deg(R[:, None], R[None, :]), cap_deg).sum(1)
-        out[s] = candidates[int(np.argmin(cost))]  # ties go to the direct transform (index 0)
+        out[s] = candidates[argmin_stable(cost, FLOAT64_RTOL, len(candidates) * cap_deg)]  # ties: the direct transform, then names' order
     return out
 
 
@@ -215,8 +223,9 @@ def synchronise(pairwise: dict, names: list[str], reference: str, start: dict[st
             votes = [current[u] @ pairwise[(u, v)] for u in neighbours[v]]
             candidates = rotation_of(np.stack([current[v]] + votes))
             cost = np.minimum(rotation_angle_deg(candidates[:, None], candidates[None, 1:]), cap_deg).sum(1)
-            best = int(np.argmin(cost))
-            if best > 0 and cost[best] < cost[0] - 1e-9:
+            scale = len(votes) * cap_deg
+            best = argmin_stable(cost, FLOAT64_RTOL, scale)  # the current transform first: it stays on a tie
+            if best > 0 and lower(cost[best], cost[0], FLOAT64_RTOL, scale):
                 current[v], moved = votes[best - 1], True
         if not moved:
             break
@@ -236,7 +245,7 @@ def synchronised_transforms(pairwise: dict, names: list[str], reference: str, ca
         rebase = np.linalg.inv(through[reference])
         result = synchronise(pairwise, names, reference, {v: rebase @ through[v] for v in names}, cap_deg)
         cost = synchronisation_cost(pairwise, result, cap_deg)
-        if best is None or cost < best[0] - 1e-9:
+        if best is None or lower(cost, best[0], FLOAT64_RTOL, len(pairwise) / 2 * cap_deg):
             best = (cost, result)
     return best[1]
 
@@ -414,9 +423,23 @@ def scored_reversed(solvers: Mapping, source: str, target: str) -> bool:
 
 def choose_reference(pairwise: dict, names: list[str]) -> tuple[str, dict[str, float]]:
     """The video whose alignments are the most cycle-consistent, and every candidate's mean
-    inconsistency (degrees); ties go to the first name in sorted order."""
+    inconsistency (degrees); candidates within :data:`~uns_pose.choice.FLOAT64_RTOL` of the
+    lowest tie (:func:`reference_ties`), and a tie goes to the first name in sorted order."""
     scores = {r: float(np.mean(list(cycle_inconsistency(pairwise, names, r).values()))) for r in hubs(pairwise, names)}
-    return min(scores, key=lambda r: (scores[r], r)), scores
+    return reference_ties(scores)[0], scores
+
+
+def reference_ties(scores: dict[str, float]) -> list[str]:
+    """The candidates (sorted by name) whose mean inconsistency (degrees) is within the tolerance
+    of the lowest: the first is the reference; more than one means the choice was a tie."""
+    candidates = sorted(scores)
+    return [candidates[i] for i in tied([scores[r] for r in candidates], FLOAT64_RTOL, ANGLE_RANGE)]
+
+
+def describe_tie(choice: str, candidates: list[str]) -> str:
+    """One line for a tied choice of :attr:`CategoryAlignment.ties` (the table, the inspector)."""
+    return (f"the {choice} {candidates[0]} was chosen by its fixed order (names sorted; the configured variant first) among "
+            f"{', '.join(candidates)}, whose scores are equal within the tolerance of uns_pose.choice")
 
 
 def align_category(
@@ -479,8 +502,7 @@ def align_category(
     candidates = variant_candidates(config, variants)
     pairs = aligned_pairs(names, anchors)
     by_variant = variant_pairwise(solvers, candidates, config.refine, cache=cache, progress=progress, release=built_here, pairs=pairs)
-    best = None
-    variant_scores = {}
+    chosen_by_variant, variant_scores = {}, {}
     for alpha, tau in candidates:
         pairwise, losses = by_variant[(alpha, tau)]
         ref, scores = (
@@ -489,9 +511,13 @@ def align_category(
             else choose_reference(pairwise, names)
         )
         variant_scores[(alpha, tau)] = scores[ref]
-        if best is None or scores[ref] < best[0]:
-            best = (scores[ref], alpha, tau, ref, scores, pairwise, losses)
-    _, alpha, tau, ref, scores, pairwise, losses = best
+        chosen_by_variant[(alpha, tau)] = ref, scores, pairwise, losses
+    close = [candidates[i] for i in tied([variant_scores[v] for v in candidates], FLOAT64_RTOL, ANGLE_RANGE)]
+    alpha, tau = close[0]  # a tie goes to the earlier candidate: config's own (alpha, tau) first
+    ref, scores, pairwise, losses = chosen_by_variant[(alpha, tau)]
+    ties = {"variant": [f"alpha={a:g} tau={t:g}" for a, t in close]} if len(close) > 1 else {}
+    if reference is None and len(reference_ties(scores)) > 1:
+        ties["reference"] = reference_ties(scores)
     if anchors is not None and anchor_rounds > 1:
         joining = second_round_anchors(pairwise, names, anchors)
         first = set(pairs)
@@ -530,6 +556,7 @@ def align_category(
         failure_score_symmetric=failure_symmetric,
         repairs=repairs,
         repair_threshold=threshold,
+        ties=ties,
     )
 
 

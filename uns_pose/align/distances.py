@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from uns_pose.choice import FLOAT32_RTOL, argmin_stable_torch
 from uns_pose.errors import UnsPoseError
 from uns_pose.features.neural_mesh import NeuralMesh
 from uns_pose.geometry.transforms import diameter
@@ -119,8 +120,9 @@ def pair_terms(source: NeuralMesh, reference: NeuralMesh, mode: str = "mean_min"
     finite = torch.isfinite(dist)
     if not finite.any():
         raise UnsPoseError(f"pair {source.sequence} -> {reference.sequence}: no overlap (no vertex pair has features on both sides)")
-    psi_s = torch.where(finite.any(1), dist.argmin(1), -1)
-    psi_r = torch.where(finite.any(0), dist.argmin(0), -1)
+    # Appearance neighbours within the float32 tolerance of the nearest: the lowest vertex index.
+    psi_s = torch.where(finite.any(1), argmin_stable_torch(dist, FLOAT32_RTOL, 1), -1)
+    psi_r = torch.where(finite.any(0), argmin_stable_torch(dist, FLOAT32_RTOL, 0), -1)
     # Cyclic distance: i -> psi(i) = j -> psi(j) = i'; |v_i - v_i'| measured in i's own mesh.
     inf = torch.tensor(float("inf"), device=device)
     back_s = psi_r[psi_s.clamp(min=0)]

@@ -18,11 +18,12 @@ import torch
 
 from uns_pose.align.config import AlignConfig
 from uns_pose.align.distances import PairTerms, pair_terms, validity
+from uns_pose.choice import FLOAT32_RTOL, argmin_stable_torch
 from uns_pose.devices import launch_parallel_kernel
 from uns_pose.errors import UnsPoseError
 from uns_pose.features.neural_mesh import NeuralMesh
 from uns_pose.geometry.nearest import nearest_under_similarities, similarity_icp
-from uns_pose.geometry.transforms import octahedral_rotations
+from uns_pose.geometry.transforms import octahedral_rotations, similarity_scale
 
 ORIGINS = ("appearance", "geometric", "refined")
 
@@ -287,7 +288,7 @@ def score_transforms(terms: PairTerms, reference_from_source: np.ndarray, alpha:
     """(N,) the weighted loss of world similarities (N, 4, 4) reference <- source under a pair's
     terms (no hypotheses needed: the repair scores pairs it never aligned this way)."""
     M = terms.normalise_reference @ np.asarray(reference_from_source, np.float64) @ np.linalg.inv(terms.normalise_source)
-    scale = np.cbrt(np.linalg.det(M[:, :3, :3]))
+    scale = similarity_scale(M)
     dtype, device = terms.source.dtype, terms.source.device
     R, t, s = (torch.as_tensor(a, dtype=dtype, device=device) for a in (M[:, :3, :3] / scale[:, None, None], M[:, :3, 3], scale))
     hyps = _neighbours(terms, R, t, s, torch.zeros(len(M), dtype=torch.long, device=device))
@@ -327,7 +328,7 @@ class PairSolver:
         config = replace(self.config, **changes)
         terms, hyps = self.terms, self.hypotheses
         losses = score_hypotheses(terms, hyps, config.alpha, config.tau)
-        best = int(torch.argmin(losses))
+        best = int(argmin_stable_torch(losses, FLOAT32_RTOL))  # near-equal hypotheses: the lowest index
         R, t, s = hyps.rotation[best], hyps.translation[best], hyps.scale[best]
         loss, origin = float(losses[best]), ORIGINS[int(hyps.origin[best])]
         if config.refine:

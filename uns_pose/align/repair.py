@@ -13,10 +13,14 @@ current transform's turn, so only a tilt can be repaired.
 Each candidate C is scored by the paper's loss summed over the category instead of one pair:
 sum over the trusted videos k (not flagged, or already repaired: those s was aligned to, then, with
 ``--pairs anchors``, others up to ``max_scoring_videos``) of the loss of the pair (k, s) at the
-transform k <- s that C implies, T_k^-1 C. The best candidate is adopted when it lowers
-that sum by at least ``min_gain`` (a fraction) and ``adopt`` is on (the default, see
+transform k <- s that C implies, T_k^-1 C. The best candidate (the first of those within the
+tolerance of :data:`uns_pose.choice.FLOAT32_RTOL`, the alignment's own transform first) is adopted
+when it lowers that sum by at least ``min_gain`` (a fraction) and ``adopt`` is on (the default, see
 :class:`RepairConfig`); the search then runs ``rounds`` times (the repaired videos join the trusted
-ones for the second). With ``adopt`` off the best candidate is only reported beside the transform.
+ones for the second). Every round scores the alignment's own transform beside the candidates
+against the others as they stand, so the loss before and after a repair come from one evaluation,
+and a repair that the others' later moves left without its ``min_gain`` is undone. With ``adopt`` off the best candidate is only reported
+beside the transform.
 
 A flip that is consistent across the category — a video whose pairs with nearly every other video
 came out turned by the same half turn — leaves the paths in agreement, so its failure score is no
@@ -38,6 +42,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from uns_pose.align.symmetry import turns_about
+from uns_pose.choice import FLOAT32_RTOL, FLOAT64_RTOL, argmin_stable, order_stable, tied
 from uns_pose.geometry.transforms import rotation_angle_deg, rotation_of
 
 PairLoss = Callable[[str, str, np.ndarray], np.ndarray]
@@ -106,6 +111,11 @@ class Repair:
         adopted: whether ``after`` replaced the transform (``RepairConfig.adopt``).
         reason: "flagged" (its failure score is an outlier) or "ambiguous turn" (the category is
             k-fold ambiguous and the category loss prefers a turn, :func:`check_ambiguous_turns`).
+        tied: the other candidates whose loss was within the tolerance of the best
+            (:data:`uns_pose.choice.FLOAT32_RTOL`); the best was the first of them in candidate order.
+
+    ``loss_before`` and ``loss_after`` come from one evaluation, against the same transforms of
+    every other video, so the gain they show is the one the adoption was decided on.
     """
 
     sequence: str
@@ -116,6 +126,7 @@ class Repair:
     candidate: str
     adopted: bool = False
     reason: str = "flagged"
+    tied: tuple[str, ...] = ()
 
     @property
     def changed(self) -> bool:
@@ -129,7 +140,7 @@ class Repair:
 
     def to_json(self) -> dict:
         return {"before": self.before, "after": self.after, "loss_before": self.loss_before, "loss_after": self.loss_after,
-                "candidate": self.candidate, "adopted": self.adopted, "reason": self.reason}
+                "candidate": self.candidate, "adopted": self.adopted, "reason": self.reason, "tied": list(self.tied)}
 
     @staticmethod
     def from_json(sequence: str, record: dict) -> "Repair":
@@ -137,7 +148,7 @@ class Repair:
         were written when every best candidate was adopted, and before ``reason`` only flagged videos were)."""
         return Repair(sequence, np.asarray(record["before"], float), np.asarray(record["after"], float), float(record["loss_before"]),
                       float(record["loss_after"]), record["candidate"], bool(record.get("adopted", record["candidate"] != "kept")),
-                      record.get("reason", "flagged"))
+                      record.get("reason", "flagged"), tuple(record.get("tied", ())))
 
 
 def flag_threshold(scores: dict[str, float], mad_factor: float = 3.0) -> float:
@@ -183,7 +194,7 @@ def candidates_for(source: str, chosen: dict, pairwise: dict, reference: str, tr
 def _turn_towards(candidate: np.ndarray, current: np.ndarray, up: np.ndarray) -> float:
     """The turn about ``up`` (degrees, to 1 degree) that brings ``candidate``'s rotation closest to ``current``'s ((4, 4) each)."""
     turned = turns_about(up, math.inf) @ rotation_of(candidate)  # (360, 3, 3), one per degree
-    return float(np.argmin(rotation_angle_deg(turned, rotation_of(current)[None])))
+    return float(argmin_stable(rotation_angle_deg(turned, rotation_of(current)[None]), FLOAT64_RTOL, 180.0))
 
 
 def scoring_partners(source: str, aligned: list[str], trusted: list[str], config: RepairConfig) -> list[str]:
@@ -234,26 +245,32 @@ def repair_alignment(chosen: dict, scores: dict, pairwise: dict, reference: str,
         Repair}, and the flag threshold (degrees).
     """
     threshold = flag_threshold(scores, config.mad_factor)
-    flagged = [s for s in sorted(scores, key=lambda s: -scores[s]) if scores[s] > threshold and s != reference]
+    ranked = sorted(scores)  # worst first; failure scores equal within the tolerance in name order
+    ranked = [ranked[i] for i in order_stable([-scores[s] for s in ranked], FLOAT64_RTOL, 180.0)]
+    flagged = [s for s in ranked if scores[s] > threshold and s != reference]
     out = dict(chosen)
     repairs: dict[str, Repair] = {}
-    trusted = [s for s in chosen if s not in flagged]
+    unflagged = [s for s in chosen if s not in flagged]
+    trusted = unflagged
     for _ in range(config.rounds if config.adopt else 1):
         for s in flagged:
             partners = [k for k in trusted if (k, s) in pairwise]  # with --pairs anchors, the anchors
             named = candidates_for(s, out, pairwise, reference, partners, up, center, order)
+            earlier = repairs.get(s)
+            if earlier is not None and earlier.changed:
+                # "kept" is always the alignment's own transform, so before and after are scored
+                # together against the others as they stand; the earlier pick competes under its name.
+                current = named.pop("kept")
+                named = {"kept": chosen[s], earlier.candidate: current} | {n: C for n, C in named.items() if n != earlier.candidate}
             names = list(named)
             losses = category_loss(s, np.stack([named[n] for n in names]), out, scoring_partners(s, partners, trusted, config), pair_loss)
-            best = int(np.argmin(losses))
-            keep = losses[best] > (1.0 - config.min_gain) * losses[0]
-            pick = 0 if keep else best
-            earlier = repairs.get(s)
-            repairs[s] = Repair(s, chosen[s] if earlier is None else earlier.before, named[names[pick]],
-                                float(losses[0]) if earlier is None else earlier.loss_before, float(losses[pick]),
-                                names[pick] if pick else (earlier.candidate if earlier else "kept"), config.adopt)
+            best = argmin_stable(losses, FLOAT32_RTOL)  # a tie keeps the alignment's transform (index 0)
+            pick = best if losses[best] <= (1.0 - config.min_gain) * losses[0] else 0
+            repairs[s] = Repair(s, chosen[s], named[names[pick]], float(losses[0]), float(losses[pick]), names[pick], config.adopt,
+                                tied=tuple(names[i] for i in tied(losses, FLOAT32_RTOL) if i != best))
             if config.adopt:
                 out[s] = named[names[pick]]
-        trusted = list(dict.fromkeys(trusted + [s for s in flagged if repairs[s].changed]))
+        trusted = unflagged + [s for s in flagged if repairs[s].changed]
     if config.ambiguous_turns and symmetry_turns(order):
         out = check_ambiguous_turns(out, pairwise, reference, pair_loss, up, center, order, config, repairs, pair_losses)
     return out, repairs, threshold
@@ -303,13 +320,15 @@ def check_ambiguous_turns(chosen: dict, pairwise: dict, reference: str, pair_los
                                pair_losses or one_by_one(pair_loss))
 
     def gains(losses: np.ndarray) -> bool:
-        return int(np.argmin(losses)) != 0 and losses.min() <= (1.0 - config.min_gain) * losses[0]
+        best = argmin_stable(losses, FLOAT32_RTOL)
+        return best != 0 and losses[best] <= (1.0 - config.min_gain) * losses[0]
 
     unturned = [s for s in chosen if s != reference and s not in repairs]
     for _ in range(config.rounds if config.adopt else 1):
         first = screened(unturned)
         turned = []
-        for s in sorted((s for s in unturned if gains(first[s])), key=lambda s: (first[s].min() - first[s][0]) / first[s][0]):
+        gaining = [s for s in unturned if gains(first[s])]
+        for s in [gaining[i] for i in order_stable([(first[s].min() - first[s][0]) / first[s][0] for s in gaining], FLOAT32_RTOL, 1.0)]:
             partners = aligned(s)
             losses = scored(s, partners) if set(turned) & set(partners) else first[s]  # as screened unless a partner has turned
             if not gains(losses):
@@ -319,9 +338,9 @@ def check_ambiguous_turns(chosen: dict, pairwise: dict, reference: str, pair_los
                 losses = scored(s, wider)
                 if not gains(losses):
                     continue
-            best = int(np.argmin(losses))
+            best = argmin_stable(losses, FLOAT32_RTOL)
             repairs[s] = Repair(s, out[s], turns[names[best]] @ out[s], float(losses[0]), float(losses[best]), names[best],
-                                config.adopt, "ambiguous turn")
+                                config.adopt, "ambiguous turn", tuple(names[i] for i in tied(losses, FLOAT32_RTOL) if i != best))
             if config.adopt:
                 out[s] = repairs[s].after
                 turned.append(s)

@@ -28,6 +28,7 @@ from uns_pose.align.category import (
     aligned_pairs,
     anchors_with_reference,
     choose_anchors,
+    describe_tie,
     hubs,
     variant_candidates,
 )
@@ -354,6 +355,7 @@ def summary_payload(result: CategoryAlignment, key: str, backbone: str, failed: 
         "symmetry": None if result.symmetry is None else result.symmetry.to_json(),
         "repairs": {s: r.to_json() for s, r in result.repairs.items()},
         "repair_threshold": result.repair_threshold,
+        "ties": result.ties,
         "loss": result.loss,
         "failed": failed,
         "reference_from_source": result.reference_from_source,
@@ -386,6 +388,7 @@ def alignment_from_summary(summary: dict) -> CategoryAlignment:
         failure_score_symmetric=summary.get("failure_score_symmetric", summary["failure_score"]),
         repairs={s: Repair.from_json(s, r) for s, r in summary.get("repairs", {}).items()},
         repair_threshold=json_float(summary.get("repair_threshold", math.inf)),
+        ties=summary.get("ties", {}),
     )
 
 
@@ -406,6 +409,7 @@ def format_alignment_table(result: AlignStageResult) -> str:
     lines = [
         f"category {result.category}: reference {a.reference} (chosen by cycle consistency), features {result.backbone}, "
         f"alpha={a.alpha:g} tau={a.tau:g}" + (" [cached]" if result.cached else ""),
+        *(f"tie: {describe_tie(choice, tied)}" for choice, tied in a.ties.items()),
         f"pairs: {len(a.pairwise) // 2} aligned" + ("" if len(anchors) == len(a.reference_from_source) else
                                                      f", every video to the anchors {', '.join(anchors)}"),
         "symmetry: " + ("not estimated" if a.symmetry is None else a.symmetry.describe())

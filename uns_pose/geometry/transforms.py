@@ -63,8 +63,14 @@ def image_axes(forward: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0])) 
 
 
 def similarity_scale(T: np.ndarray) -> np.ndarray:
-    """Scale ``s`` of similarities (..., 4, 4) or (..., 3, 3) ``s R``: ``cbrt(det)`` -> (...)."""
-    return np.cbrt(np.linalg.det(np.asarray(T)[..., :3, :3]))
+    """Scale ``s`` of similarities (..., 4, 4) or (..., 3, 3) ``s R`` -> (...): the root mean square
+    of the columns' norms, signed by the determinant (``cbrt(det)`` for an exact similarity).
+
+    Computed from products, sums and a square root, which IEEE 754 rounds exactly on every SIMD
+    path: numpy's ``cbrt`` differs between its AVX-512 and AVX2 kernels in the last bit, and every
+    rotation angle behind the alignment's choices went through it."""
+    M = np.asarray(T, np.float64)[..., :3, :3]
+    return np.sign(np.linalg.det(M)) * np.sqrt((M * M).sum((-2, -1)) / 3.0)
 
 
 def rotation_of(T: np.ndarray) -> np.ndarray:

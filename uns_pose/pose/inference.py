@@ -21,6 +21,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from uns_pose.choice import FLOAT32_RTOL, argmin_stable, order_stable
 from uns_pose.features.backbone import FeatureExtractor
 from uns_pose.geometry.crop import box_mask, crop_around_mask, resample
 from uns_pose.geometry.transforms import grid_intrinsics, look_at, rotation_angle_deg
@@ -286,7 +287,8 @@ class PoseEstimator:
             starts += [s for s in [self._pnp_start(similarity, bg, K_grid)] if s is not None]
         short = max(self.config.refine_steps // 4, 1) if len(starts) > 1 else 0
         results = [self._refine(similarity, bg, R, t, K_grid, free, short) for R, t in starts] if short else [(0.0, *starts[0])]
-        _, R, t = max(results, key=lambda r: r[0] + float(self.viewpoint_prior(log_probs, self.viewpoint(r[1], r[2])[None])[0]))
+        ranked = [-(r[0] + float(self.viewpoint_prior(log_probs, self.viewpoint(r[1], r[2])[None])[0])) for r in results]
+        _, R, t = results[argmin_stable(ranked, FLOAT32_RTOL)]  # a tie: the earlier start (the better grid pose)
         return self._refine(similarity, bg, R, t, K_grid, free, self.config.refine_steps - short)
 
     def _pnp_start(self, similarity: torch.Tensor, bg: torch.Tensor, K_grid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor] | None:
@@ -355,7 +357,7 @@ def distinct_best(scores: torch.Tensor, angles_deg: np.ndarray, k: int, min_angl
     """Indices of the ``k`` best-scoring grid poses at least ``min_angle`` degrees apart; scores
     (N,), angles_deg (N, N) between the grid's rotations."""
     picked: list[int] = []
-    for i in torch.argsort(scores, descending=True).tolist():
+    for i in order_stable(-scores.double().cpu().numpy(), FLOAT32_RTOL):  # scores equal within the tolerance: grid order
         if all(angles_deg[i, j] >= min_angle for j in picked):
             picked.append(i)
         if len(picked) == k:

@@ -10,6 +10,8 @@ about twice as much as the kernels themselves. Elsewhere (CUDA) the same loop ru
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import roma
 import torch
@@ -135,7 +137,7 @@ class _CpuObjective:
         """(E = exp(omega) (3, 3), R (3, 3), t (3,)) in float64 from the (6,) parameters."""
         E = Rotation.from_rotvec(params[:3]).as_matrix()  # roma's batched ops take 20x longer on one vector
         c = self.center
-        t = np.concatenate([c[:2] + params[3:5] * c[2], c[2:] * np.exp(params[5:])])
+        t = np.concatenate([c[:2] + params[3:5] * c[2], c[2:] * _exp(params[5:])])
         return E, E @ self.R0, t
 
     def _project(self, R: np.ndarray, t: np.ndarray):
@@ -164,7 +166,7 @@ class _CpuObjective:
         g_R = g_camera.T @ self.verts64
         g_t = g_camera.sum(0)
         c = self.center
-        grad = np.concatenate([rotvec_gradient(p[:3], E, g_R @ self.R0.T), g_t[:2] * c[2], g_t[2:] * c[2] * np.exp(p[5:])])
+        grad = np.concatenate([rotvec_gradient(p[:3], E, g_R @ self.R0.T), g_t[:2] * c[2], g_t[2:] * c[2] * _exp(p[5:])])
         return torch.from_numpy(grad.astype(np.float32)), True
 
     def final(self, params: torch.Tensor) -> tuple[float, torch.Tensor, torch.Tensor]:
@@ -172,3 +174,9 @@ class _CpuObjective:
         _, screen, face_index = self._project(R, t)
         score = float(fused_kernels()[0](screen, self.faces, face_index, *self.kernel_args))
         return score, torch.from_numpy(R.astype(np.float32)), torch.from_numpy(t.astype(np.float32))
+
+
+def _exp(x: np.ndarray) -> np.ndarray:
+    """``exp`` of a few float64 values by the C library, the same on every CPU: numpy's AVX-512
+    ``exp`` differs from its AVX2 one in the last bit, and the refinement's steps compound it."""
+    return np.array([math.exp(v) for v in x])
