@@ -12,6 +12,7 @@ import numpy as np
 import trimesh
 import viser
 
+from uns_pose.align.category import describe_tie
 from viewer.notices import ClientNotices
 from viewer.state import (
     COLOR_MODES,
@@ -177,6 +178,7 @@ def draw_alignment(server: viser.ViserServer, state: AppState, panel: AlignmentP
             + ("" if gt is None else f" | GT error of this transform {gt:.1f} deg")
             + (f"  \n{state.symmetry.describe()}" if symmetric(state) else "")
             + (f"  \n{note}" if note else "")
+            + "".join(f"  \ntie: {describe_tie(choice, tied)}" for choice, tied in state.ties.items())
         )
         panel.warning.content = plausibility_warning(state) or ""
 

@@ -76,6 +76,8 @@ class AppState:
     """{sequence: failure score modulo the symmetry}."""
     repairs: dict = field(default_factory=dict)
     """{flagged sequence: uns_pose.align.repair.Repair}."""
+    ties: dict = field(default_factory=dict)
+    """{choice: tied candidates, the chosen first} (:attr:`uns_pose.align.category.CategoryAlignment.ties`)."""
     num_hypotheses: int = 1000
     seed: int = 0
     color_mode: str = COLOR_MODES[0]
@@ -108,7 +110,8 @@ def load_state(config: AlignStageConfig, labels_dir: Path | None = None, *, alig
     labels = read_labels(labels_dir, config.category)
     state = AppState(config, a.reference, order, dict(a.failure_score), {m.sequence: m for m in meshes}, a.alpha, a.tau,
                      videos=videos, labels=labels, gt_error=alignment_errors(a.reference_from_source, a.reference, labels),
-                     symmetry=a.symmetry, failure_score_symmetric=dict(a.failure_score_symmetric), repairs=dict(a.repairs))
+                     symmetry=a.symmetry, failure_score_symmetric=dict(a.failure_score_symmetric), repairs=dict(a.repairs),
+                     ties=dict(a.ties))
     select(state, order[0])
     return state
 
@@ -133,6 +136,11 @@ def repair_note(state: AppState, sequence: str) -> str | None:
     repair = state.repairs.get(sequence)
     if repair is None:
         return None
+    return _repair_text(repair) + (f" (tied within the tolerance with {', '.join(repair.tied)}: the first in candidate order won)"
+                                   if repair.tied else "")
+
+
+def _repair_text(repair) -> str:
     if repair.reason == "ambiguous turn":
         loss = f"category loss {repair.loss_before:.3f} -> {repair.loss_after:.3f}"
         why = "the category is ambiguous about up and the appearance over the other videos prefers"

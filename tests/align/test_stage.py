@@ -66,7 +66,8 @@ def test_automatic_reference_is_at_least_the_random_mean_on_sample_car(sample_ro
     ev = evaluate_category_alignment("car", result.alignment.reference, result.alignment.pairwise, labels, n_random=5,
                                      consensus=result.alignment.consensus)
     assert ev.automatic.acc30 >= ev.random_mean_std("acc30")[0]
-    # Measured with the offline descriptors: 9 of 11 within 30 degrees (Acc30 81.8); guard against regressions.
+    # Measured with the offline descriptors: 11 of 11 within 30 degrees (Acc30 100), on both numpy SIMD
+    # paths; the guard leaves room for a feature change that costs one or two videos.
     assert ev.automatic.acc30 >= 75, ev.errors
     # The failure score ranks the wrong alignments (> 30 degrees) first, before every right one.
     wrong = {s for s, e in ev.errors.items() if e > 30}

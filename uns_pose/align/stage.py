@@ -395,6 +395,8 @@ def alignment_from_summary(summary: dict) -> CategoryAlignment:
 def _repair_status(repair: Repair) -> str:
     """What the repair did to one video, for the table's status column."""
     loss = f"category loss {repair.loss_before:.3f} -> {repair.loss_after:.3f}"
+    if repair.tied:
+        loss += f"; tied with {', '.join(repair.tied)} within the tolerance"
     if repair.reason == "ambiguous turn":
         return (f", turned ({repair.candidate}, the category being ambiguous about up; {loss})" if repair.changed else
                 f"; the category loss prefers {repair.candidate} ({loss}), not adopted (--repair.no-adopt)")
