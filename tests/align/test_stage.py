@@ -96,3 +96,18 @@ def test_the_sample_mug_is_found_ambiguous_about_up_and_its_correct_videos_are_n
     assert max(a.failure_score_symmetric.values()) < 30, a.failure_score_symmetric
     record = json.loads((tmp_path / "mug" / "alignment" / f"{a.reference}.json").read_text())
     assert record["symmetry_order"] == "inf"  # strict JSON: infinity is written as "inf"
+
+
+def test_a_tied_choice_is_said_in_the_table_and_kept_by_the_summary(tiny_sample, tmp_path):
+    from uns_pose.align.category import describe_tie
+    from uns_pose.align.stage import summary_payload
+    from uns_pose.io import to_jsonable
+
+    result = run_align(AlignStageConfig(category="car", data=tiny_sample, out=tmp_path, features=_offline()), progress=False)
+    # Two videos: no third gives a path, both score 0 as references, a tie that goes to the first name.
+    assert result.alignment.reference == "car_000" and result.alignment.ties == {"reference": ["car_000", "car_001"]}
+    assert f"tie: {describe_tie('reference', ['car_000', 'car_001'])}" in format_alignment_table(result)
+    payload = json.loads(json.dumps(to_jsonable(summary_payload(result.alignment, "key", "offline", {}))))
+    assert alignment_from_summary(payload).ties == {"reference": ["car_000", "car_001"]}
+    untied = replace(result, alignment=replace(result.alignment, ties={}))
+    assert "tie:" not in format_alignment_table(untied)

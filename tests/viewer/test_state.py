@@ -172,3 +172,7 @@ def test_the_page_says_what_the_repair_did(states):
                                                     reason="ambiguous turn")})
     assert "turned: turn 180 about up" in video_table(turned)
     assert repair_note(turned, source).startswith("turned: the category is ambiguous about up")
+    tie = replace(state, repairs={source: Repair(source, np.eye(4), half_turn, 0.8, 0.6, "turn 180 about up", adopted=True,
+                                                 tied=("via v2",))})
+    assert repair_note(tie, source).endswith("(tied within the tolerance with via v2: the first in candidate order won)")
+
