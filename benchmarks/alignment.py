@@ -35,6 +35,7 @@ from uns_pose.align.ransac import PairSolver, correspondence_logits, make_hypoth
 from uns_pose.align.repair import RepairConfig
 from uns_pose.align.stage import AlignStageConfig, anchors_by_coverage, load_neural_meshes, up_axes, variant_rule
 from uns_pose.data.co3d import read_category, write_annotations
+from uns_pose.devices import cpu_kernels
 from uns_pose.data.filters import FilterConfig, filter_video
 from uns_pose.data.labels import read_zsp_labels
 from uns_pose.eval.alignment import AccuracyReport, alignment_errors, errors_for_reference
@@ -290,6 +291,7 @@ def main():
     parser.add_argument("--thin", type=int, default=6, help="generated thin, well-framed videos in the filter table (0: none)")
     args = parser.parse_args()
     torch.set_num_threads(2)
+    print(f"CPU kernels: {cpu_kernels()}")
     filter_table(args)
     for category in args.categories:
         bench_category(category, args)

@@ -32,6 +32,7 @@ import torch
 
 from uns_pose.data.images import read_rgb
 from uns_pose.data.labels import read_sample_labels
+from uns_pose.devices import cpu_kernels
 from uns_pose.eval.pose import as_predict, evaluate_wild, failure_auroc
 from uns_pose.features.backbone import FeatureConfig
 from uns_pose.geometry.cameras import default_intrinsics
@@ -114,6 +115,7 @@ def main():
     parser.add_argument("--rows", choices=("all", "learned"), default="all", help="learned: the default model and its prior ablation only")
     args = parser.parse_args()
     torch.set_num_threads(2)
+    print(f"CPU kernels: {cpu_kernels()}")
     rows, timings, shell, absent = [], {}, {}, {}
     everything = args.rows == "all"
     fresh_dir = tempfile.TemporaryDirectory() if args.fresh_wild else None

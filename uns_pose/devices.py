@@ -49,3 +49,17 @@ def launch_parallel_kernel(kernel, *arrays):
             return kernel(*arrays)
         finally:
             set_num_threads(previous)
+
+
+def cpu_kernels() -> str:
+    """One line naming the SIMD kernels numpy and torch take on this CPU (benchmarks print it
+    beside their figures; the project's results are the same on either path, see
+    :mod:`uns_pose.choice`), e.g. "numpy X86_V3 X86_V4 AVX512_ICL, torch AVX512"."""
+    import os
+
+    from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__
+
+    numpy_paths = " ".join(k for k in __cpu_dispatch__ if __cpu_features__.get(k)) or "baseline only"
+    disabled = os.environ.get("NPY_DISABLE_CPU_FEATURES")
+    return (f"numpy {numpy_paths}" + (f" (NPY_DISABLE_CPU_FEATURES={disabled})" if disabled else "")
+            + f", torch {torch.backends.cpu.get_cpu_capability()}")
