@@ -35,9 +35,9 @@ from uns_pose.align.ransac import PairSolver, correspondence_logits, make_hypoth
 from uns_pose.align.repair import RepairConfig
 from uns_pose.align.stage import AlignStageConfig, anchors_by_coverage, load_neural_meshes, up_axes, variant_rule
 from uns_pose.data.co3d import read_category, write_annotations
-from uns_pose.devices import cpu_kernels
 from uns_pose.data.filters import FilterConfig, filter_video
 from uns_pose.data.labels import read_zsp_labels
+from uns_pose.devices import cpu_kernels
 from uns_pose.eval.alignment import AccuracyReport, alignment_errors, errors_for_reference
 from uns_pose.features.backbone import FeatureConfig
 from uns_pose.geometry.nearest import nearest_by_cdist, nearest_under_similarities
