@@ -40,7 +40,7 @@ from uns_pose.data.types import Video
 from uns_pose.devices import resolve_device
 from uns_pose.errors import UnsPoseError
 from uns_pose.execution import make_executor
-from uns_pose.features.backbone import FeatureConfig, make_extractor
+from uns_pose.features.backbone import FeatureConfig, backbone_family, make_extractor
 from uns_pose.features.neural_mesh import NeuralMesh, NeuralMeshConfig, NeuralMeshFiles, build_neural_mesh
 from uns_pose.geometry.transforms import camera_up, transform_points
 from uns_pose.io import (
@@ -334,7 +334,7 @@ def variant_rule(align: AlignConfig, backbone: str, auto: bool) -> tuple[AlignCo
     """(config, candidate variants) of the automatic choice for a backbone."""
     if not auto:
         return align, ()
-    if backbone == "offline":
+    if backbone_family(backbone) == "offline":
         return replace(align, tau=math.inf), ()
     return align, DEFAULT_VARIANTS
 

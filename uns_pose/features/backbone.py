@@ -1,4 +1,7 @@
-"""Choosing and running a dense feature backbone: DINOv2 (official weights) or the offline one."""
+"""Choosing and running a dense feature backbone: DINOv2 (official weights), an ImageNet-trained
+CNN whose weights a PyPI wheel ships (:mod:`uns_pose.features.imagenet`), or the offline descriptors.
+
+``auto`` takes the first that can be had, in that order, and says which in one notice line."""
 
 from __future__ import annotations
 
@@ -14,11 +17,20 @@ import torch
 from uns_pose.devices import DeviceName, resolve_device
 from uns_pose.errors import UnsPoseError
 from uns_pose.features.dinov2 import DinoV2, find_weights, load_dinov2, weights_sources
+from uns_pose.features.imagenet import SHIPPED, ImagenetBackbone, load_imagenet, shipped_weights_path
 from uns_pose.features.offline import DIM as OFFLINE_DIM
 from uns_pose.features.offline import offline_descriptors
 
-Backbone = Literal["auto", "dinov2_s", "dinov2_b", "dinov2_s_reg", "dinov2_b_reg", "offline"]
+Backbone = Literal["auto", "dinov2_s", "dinov2_b", "dinov2_s_reg", "dinov2_b_reg", "imagenet", "imagenet_efficientnet_lite0",
+                   "imagenet_mobilenetv2", "offline"]
 BACKBONES: tuple[str, ...] = get_args(Backbone)
+IMAGENET_DEFAULT = "efficientnet_lite0"
+"""The architecture ``imagenet`` (and ``auto`` without DINOv2 weights) means: the one that measured best."""
+
+
+def backbone_family(name: str) -> str:
+    """``dinov2``, ``imagenet`` or ``offline``: the kind of a backbone (as :class:`FeatureExtractor` names it)."""
+    return "dinov2" if name.startswith("dinov2") else "imagenet" if name.startswith("imagenet") else "offline"
 
 
 @dataclass(frozen=True)
@@ -26,8 +38,10 @@ class FeatureConfig:
     """Dense features for neural meshes."""
 
     features: Backbone = "auto"
-    """``dinov2_s``, ``dinov2_b``, their versions with registers ``dinov2_s_reg``, ``dinov2_b_reg``, ``offline``, or
-    ``auto`` (DINOv2-S if its weights can be had, else offline)."""
+    """``dinov2_s``, ``dinov2_b``, their versions with registers ``dinov2_s_reg``, ``dinov2_b_reg``; ``imagenet`` (an
+    ImageNet-trained CNN whose weights ship in a PyPI wheel: ``imagenet_efficientnet_lite0``, ``imagenet_mobilenetv2``);
+    ``offline`` (hand-crafted descriptors); or ``auto`` (DINOv2-S if its weights can be had, else the CNN if its package
+    is installed, else offline)."""
     weights: Path | None = None
     """An official DINOv2 checkpoint (``dinov2_vits14_pretrain.pth``, ``dinov2_vits14_reg4_pretrain.pth``, ...); else the
     torch hub cache or the official URL."""
@@ -35,6 +49,10 @@ class FeatureConfig:
     """Side of the square crop around the object fed to the backbone (a multiple of 14)."""
     crop_margin: float = 1.2
     """Crop side = this x the larger side of the mask's bounding box."""
+    cnn_strides: tuple[int, ...] = (8, 16)
+    """With an ImageNet CNN: the strides of the stages (8, 16, 32) joined into the dense map, each L2-normalised."""
+    cnn_grid_stride: int = 8
+    """With an ImageNet CNN: the stride whose map is the S/14 grid (the crop is resized to this x S/14)."""
     batch_size: int = 8
     """Frames per backbone batch."""
     bf16: Literal["auto", "on", "off"] = "auto"
@@ -58,14 +76,15 @@ def cpu_bf16(setting: str) -> bool:
 class FeatureExtractor:
     """Callable dense extractor: ``(B, 3, S, S)`` crops in [0, 1] (+ masks) -> ``(B, D, S/14, S/14)``."""
 
-    def __init__(self, name: str, model: DinoV2 | None, config: FeatureConfig):
+    def __init__(self, name: str, model: DinoV2 | ImagenetBackbone | None, config: FeatureConfig):
         self.name = name
         self.model = model
         self.config = config
         self.device = resolve_device(config.device)
         if model is not None:
             self.model = model.to(self.device)
-        self.bf16 = self.device.type == "cuda" or cpu_bf16(config.bf16)
+        # bf16 on the CPU for the vision transformer only (its matmuls gain; the CNN's depthwise convolutions do not)
+        self.bf16 = self.device.type == "cuda" or (isinstance(model, DinoV2) and cpu_bf16(config.bf16))
         self.dim = model.embed_dim if model is not None else OFFLINE_DIM
 
     @torch.no_grad()
@@ -89,21 +108,29 @@ def make_extractor(config: FeatureConfig = FeatureConfig(), *, notify=lambda msg
         raise UnsPoseError(f"features {config.features!r}: expected one of {', '.join(BACKBONES)}")
     if config.features == "offline":
         return FeatureExtractor("offline", None, config)
+    if backbone_family(config.features) == "imagenet":
+        arch = IMAGENET_DEFAULT if config.features == "imagenet" else config.features.removeprefix("imagenet_")
+        return FeatureExtractor(f"imagenet_{arch}", load_imagenet(arch, config.weights, config.cnn_strides, config.cnn_grid_stride),
+                                config)
     arch = "dinov2_s" if config.features == "auto" else config.features
     source = find_weights(arch, config.weights)
-    if source is None:
-        if config.features != "auto":
-            raise UnsPoseError(
-                f"no {arch} weights: pass --weights PATH or put the official checkpoint in {torch.hub.get_dir()}/checkpoints"
-            )
-        cached, url = weights_sources(arch)
-        offline = " (UNS_POSE_OFFLINE is set)" if os.environ.get("UNS_POSE_OFFLINE") else ""
-        message = (
-            f"notice: no {arch} weights: looked for {cached}, then {url}{offline or ' (not reachable)'}; "
-            "using the offline dense descriptors, whose accuracy is well below DINOv2's"
-        )
-        if message not in _NOTIFIED:  # once per process: every stage builds its own extractor
-            _NOTIFIED.add(message)
-            notify(message)
-        return FeatureExtractor("offline", None, config)
-    return FeatureExtractor(arch, load_dinov2(arch, source), config)
+    if source is not None:
+        return FeatureExtractor(arch, load_dinov2(arch, source), config)
+    if config.features != "auto":
+        raise UnsPoseError(f"no {arch} weights: pass --weights PATH or put the official checkpoint in {torch.hub.get_dir()}/checkpoints")
+    cached, url = weights_sources(arch)
+    offline = " (UNS_POSE_OFFLINE is set)" if os.environ.get("UNS_POSE_OFFLINE") else ""
+    looked = f"notice: no {arch} weights: looked for {cached}, then {url}{offline or ' (not reachable)'}; "
+    if shipped_weights_path(IMAGENET_DEFAULT) is not None:
+        _notify_once(looked + f"using the ImageNet-trained {IMAGENET_DEFAULT} shipped by {SHIPPED[IMAGENET_DEFAULT].distribution}", notify)
+        return FeatureExtractor(f"imagenet_{IMAGENET_DEFAULT}", load_imagenet(IMAGENET_DEFAULT, None, config.cnn_strides,
+                                                                              config.cnn_grid_stride), config)
+    _notify_once(looked + f"no ImageNet CNN either ({SHIPPED[IMAGENET_DEFAULT].install}); using the offline dense descriptors, "
+                 "whose accuracy is well below DINOv2's", notify)
+    return FeatureExtractor("offline", None, config)
+
+
+def _notify_once(message: str, notify) -> None:
+    if message not in _NOTIFIED:  # once per process: every stage builds its own extractor
+        _NOTIFIED.add(message)
+        notify(message)

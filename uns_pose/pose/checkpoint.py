@@ -30,6 +30,18 @@ class PoseCheckpoint:
     train_config: dict
 
 
+def learned_backbone(encoder: str) -> str:
+    """The checkpoint's ``backbone`` of a learned network: ``learned`` (from scratch) or ``learned_<encoder>``."""
+    return "learned" if encoder == "scratch" else f"learned_{encoder}"
+
+
+def learned_encoder(backbone: str) -> str | None:
+    """The encoder of a checkpoint's learned network (``scratch``, ``efficientnet_lite0``), None for the frozen head."""
+    if backbone == "learned":
+        return "scratch"
+    return backbone.removeprefix("learned_") if backbone.startswith("learned_") else None
+
+
 def save_checkpoint(path: Path, ckpt: PoseCheckpoint) -> None:
     t = ckpt.template
     payload = {
@@ -66,8 +78,9 @@ def load_checkpoint(path: Path) -> PoseCheckpoint:
         float(tp["diameter"]),
         str(tp["reference"]),
     )
+    learned = learned_encoder(payload["backbone"])
     model = NeuralMeshPoseModel(payload["backbone_dim"], len(template.vertices), use_stem=payload["use_stem"],
-                                learned=payload["backbone"] == "learned")
+                                learned=learned is not None, encoder=learned or "scratch", pretrained=False)
     try:
         model.load_state_dict(payload["state_dict"], strict=True)
     except RuntimeError as exc:

@@ -10,7 +10,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from uns_pose.pose.network import DenseFeatureNet, output_grid
+from uns_pose.pose.network import DenseFeatureNet, Encoder, output_grid
 
 
 class Bottleneck(nn.Module):
@@ -80,10 +80,11 @@ class NeuralMeshPoseModel(nn.Module):
     background feature towards the clutter pixels nearest to it; only the head gets gradients."""
 
     def __init__(self, backbone_dim: int, num_vertices: int, *, use_stem: bool, num_background: int = 32, momentum: float = 0.9,
-                 learned: bool = False):
+                 learned: bool = False, encoder: Encoder = "scratch", pretrained: bool = True):
         super().__init__()
-        # ``learned``: the whole feature network is trained on images (no backbone features).
-        self.head = DenseFeatureNet() if learned else PoseHead(backbone_dim, use_stem=use_stem)
+        # ``learned``: the whole feature network is trained on images (no backbone features), its
+        # encoder ``encoder`` (from ImageNet weights when ``pretrained``; a checkpoint brings its own).
+        self.head = DenseFeatureNet(encoder=encoder, pretrained=pretrained) if learned else PoseHead(backbone_dim, use_stem=use_stem)
         self.momentum = momentum
         self.register_buffer("vertex_features", F.normalize(torch.randn(num_vertices, self.head.out_dim), dim=1))
         self.register_buffer("background_features", F.normalize(torch.randn(num_background, self.head.out_dim), dim=1))

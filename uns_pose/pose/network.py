@@ -1,17 +1,22 @@
 """A dense feature network learned from the aligned videos, for machines without foundation-model
-weights (NeMo trains its whole backbone; this one starts from scratch).
+weights (NeMo fine-tunes its whole backbone, as this one does).
 
-A small ResNet-style encoder (stride 16) with an FPN-style top-down decoder back to stride 4, and
-128-d unit features per output cell: ``(B, 3, S, S)`` images in [0, 1] -> ``(B, 128, S/4, S/4)``.
-At S = 128 it costs about 0.29 GMAC per image (convolutions and linear layers), so it trains on a
-2-core CPU in minutes.
+An encoder to stride 16 — a small ResNet from scratch, or EfficientNet-Lite0's first eleven blocks
+initialised from its ImageNet weights (:mod:`uns_pose.features.imagenet`) — with an FPN-style
+top-down decoder back to stride 4, and 128-d unit features per output cell: ``(B, 3, S, S)``
+images in [0, 1] -> ``(B, 128, S/4, S/4)``. At S = 128 the scratch network costs about 0.29 GMAC
+per image (convolutions and linear layers), so it trains on a 2-core CPU in minutes.
 """
 
 from __future__ import annotations
 
+from typing import Literal
+
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from uns_pose.features.imagenet import EfficientNetLite0, load_shipped_state_dict
 
 STRIDE = 4
 """Input pixels per output cell."""
@@ -71,6 +76,35 @@ class GlobalContext(nn.Module):
         return tokens.transpose(1, 2).reshape(b, c, h, w)
 
 
+Encoder = Literal["scratch", "efficientnet_lite0"]
+
+
+class PretrainedEncoder(nn.Module):
+    """EfficientNet-Lite0's stem and blocks 0-10: (B, 3, S, S) in [0, 1] -> its maps at strides 4,
+    8 and 16 (24, 40 and 112 channels), initialised from the shipped ImageNet weights (``pretrained``;
+    a checkpoint brings its own)."""
+
+    widths = (24, 40, 112)
+    taps = (2, 4, 10)
+
+    def __init__(self, pretrained: bool = True):
+        super().__init__()
+        network = EfficientNetLite0()
+        if pretrained:
+            network.load_state_dict(load_shipped_state_dict("efficientnet_lite0"), strict=True)
+        self._conv_stem, self._bn0 = network._conv_stem, network._bn0
+        self._blocks = network._blocks[: self.taps[-1] + 1]
+
+    def forward(self, images: torch.Tensor) -> list[torch.Tensor]:
+        x = F.relu6(self._bn0(self._conv_stem(EfficientNetLite0.normalise(images))))
+        out = []
+        for i, block in enumerate(self._blocks):
+            x = block(x)
+            if i in self.taps:
+                out.append(x)
+        return out
+
+
 class DenseFeatureNet(nn.Module):
     """Encoder (widths per stage at strides 4, 8, 16) + a :class:`GlobalContext` block on the
     coarsest cells + top-down decoder to stride 4 -> unit features.
@@ -79,14 +113,21 @@ class DenseFeatureNet(nn.Module):
     50 without it, chair 20 vs 15, score AUROC on car 0.80 vs 0.67, at the same training time."""
 
     def __init__(self, out_dim: int = 128, widths: tuple[int, int, int] = (48, 96, 192), stem: int = 32, context: bool = True,
-                 viewpoint_bins: int = AZIMUTH_BINS + ELEVATION_BINS):
+                 viewpoint_bins: int = AZIMUTH_BINS + ELEVATION_BINS, encoder: Encoder = "scratch", pretrained: bool = True):
         super().__init__()
+        self.encoder_name = encoder
+        if encoder == "scratch":
+            self.stem = nn.Sequential(nn.Conv2d(3, stem, 3, stride=2, padding=1, bias=False), nn.BatchNorm2d(stem), nn.ReLU())
+            self.stage1 = nn.Sequential(BasicBlock(stem, widths[0], 2), BasicBlock(widths[0], widths[0]))
+            self.stage2 = nn.Sequential(BasicBlock(widths[0], widths[1], 2), BasicBlock(widths[1], widths[1]))
+            self.stage3 = nn.Sequential(BasicBlock(widths[1], widths[2], 2), BasicBlock(widths[2], widths[2]))
+        elif encoder == "efficientnet_lite0":
+            self.encoder = PretrainedEncoder(pretrained)
+            widths = PretrainedEncoder.widths
+        else:
+            raise ValueError(f"encoder {encoder!r}: expected scratch or efficientnet_lite0")
         self.context = GlobalContext(widths[2]) if context else nn.Identity()
         self.viewpoint = nn.Linear(widths[2], viewpoint_bins)
-        self.stem = nn.Sequential(nn.Conv2d(3, stem, 3, stride=2, padding=1, bias=False), nn.BatchNorm2d(stem), nn.ReLU())
-        self.stage1 = nn.Sequential(BasicBlock(stem, widths[0], 2), BasicBlock(widths[0], widths[0]))
-        self.stage2 = nn.Sequential(BasicBlock(widths[0], widths[1], 2), BasicBlock(widths[1], widths[1]))
-        self.stage3 = nn.Sequential(BasicBlock(widths[1], widths[2], 2), BasicBlock(widths[2], widths[2]))
         self.lateral = nn.ModuleList(nn.Conv2d(w, out_dim, 1) for w in widths)
         # Depthwise-separable: a full 3x3 convolution over 128 channels at stride 4 was ~35 % of the
         # network's MACs and a fifth of a training step (0.85 -> 0.66 s at batch 16, one core); on
@@ -107,9 +148,13 @@ class DenseFeatureNet(nn.Module):
         where the camera stands about the object's up, azimuth and elevation bins (:func:`split_viewpoint`))."""
         if images.ndim != 4 or images.shape[1] != 3 or images.shape[-1] % 16 or images.shape[-2] % 16:
             raise ValueError(f"images: expected (B, 3, H, W) with H, W multiples of 16, got {tuple(images.shape)}")
-        c1 = self.stage1(self.stem((images - self.mean) / self.std))
-        c2 = self.stage2(c1)
-        c3 = self.context(self.stage3(c2))
+        if self.encoder_name == "scratch":
+            c1 = self.stage1(self.stem((images - self.mean) / self.std))
+            c2 = self.stage2(c1)
+            c3 = self.stage3(c2)
+        else:
+            c1, c2, c3 = self.encoder(images)
+        c3 = self.context(c3)
         x = self.lateral[2](c3)
         x = F.interpolate(x, size=c2.shape[-2:], mode="bilinear", align_corners=False) + self.lateral[1](c2)
         x = F.interpolate(x, size=c1.shape[-2:], mode="bilinear", align_corners=False) + self.lateral[0](c1)

@@ -13,12 +13,12 @@ from uns_pose.data.images import read_rgb, write_png
 from uns_pose.devices import resolve_device
 from uns_pose.errors import UnsPoseError
 from uns_pose.execution import ExecutorConfig
-from uns_pose.features.backbone import FeatureConfig, make_extractor
+from uns_pose.features.backbone import FeatureConfig, backbone_family, make_extractor
 from uns_pose.geometry.cameras import default_intrinsics
 from uns_pose.io import atomic_write_json, config_key, load_tensors, read_cache, read_json, save_tensors, to_jsonable
 from uns_pose.pose.augment import build_context_frames
 from uns_pose.pose.checkpoint import FORMAT as CHECKPOINT_FORMAT
-from uns_pose.pose.checkpoint import PoseCheckpoint, load_checkpoint, save_checkpoint
+from uns_pose.pose.checkpoint import PoseCheckpoint, learned_backbone, learned_encoder, load_checkpoint, save_checkpoint
 from uns_pose.pose.config import PoseInferenceConfig, PoseTrainConfig
 from uns_pose.pose.data import build_training_frames
 from uns_pose.pose.inference import PoseEstimator
@@ -32,7 +32,7 @@ def pose_image_size(backbone: str, requested: int | None) -> int:
     """448 for DINOv2 (the paper's 64 x 64 output); 224 for the offline descriptors on CPU."""
     if requested is not None:
         return requested
-    return 224 if backbone == "offline" else 448
+    return 448 if backbone_family(backbone) == "dinov2" else 224
 
 
 @dataclass(frozen=True)
@@ -51,7 +51,7 @@ def pose_network(train: PoseTrainConfig, backbone: str) -> str:
     """``learned`` or ``frozen``: what ``train.network`` resolves to for the alignment's backbone."""
     if train.network != "auto":
         return train.network
-    return "learned" if backbone == "offline" else "frozen"
+    return "frozen" if backbone_family(backbone) == "dinov2" else "learned"
 
 
 def prepare_training(config: TrainStageConfig, *, aligned: AlignStageResult | None = None, progress: bool = True):
@@ -93,7 +93,7 @@ def run_train(config: TrainStageConfig, *, logger: TrainLogger | None = None, on
     aligned = aligned or run_align(config, progress=progress)
     frames, template, extractor = prepare_training(config, aligned=aligned, progress=progress)
     if extractor is None:
-        backbone, dim, use_stem, size = "learned", 0, False, config.train.learned.image_size
+        backbone, dim, use_stem, size = learned_backbone(config.train.learned.encoder), 0, False, config.train.learned.image_size
     else:
         backbone, dim, use_stem, size = extractor.name, extractor.dim, extractor.name == "offline", extractor.config.image_size
 
@@ -157,7 +157,7 @@ def make_estimator(
     """The checkpoint's model with the backbone it was trained on (none for the learned network), on
     ``features.device``."""
     device = resolve_device(features.device)
-    if ckpt.backbone == "learned":
+    if learned_encoder(ckpt.backbone) is not None:
         return PoseEstimator(ckpt.model, ckpt.template, None, False, config, image_size=ckpt.image_size, device=device)
     extractor = make_extractor(replace(features, features=ckpt.backbone, image_size=ckpt.image_size), notify=lambda m: None)
     if extractor.name != ckpt.backbone:

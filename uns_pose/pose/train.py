@@ -393,7 +393,8 @@ def train_learned_model(frames, template: Template, config: PoseTrainConfig = Po
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     # Channels-last convolutions: a training step 3-5 % faster at batch 16 on a 2-core CPU (with the one-product loss).
-    model = NeuralMeshPoseModel(0, len(template.vertices), use_stem=False, learned=True).to(device, memory_format=torch.channels_last)
+    model = NeuralMeshPoseModel(0, len(template.vertices), use_stem=False, learned=True, encoder=learned.encoder)
+    model = model.to(device, memory_format=torch.channels_last)
     model.viewpoint_trained.fill_(learned.viewpoint_weight > 0)
     optimizer = torch.optim.AdamW(model.head.parameters(), lr=learned.lr, weight_decay=learned.weight_decay)
     verts, faces, neighbours, queue = _template_tensors(template, config, model, device)
