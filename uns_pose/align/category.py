@@ -516,8 +516,9 @@ def align_category(
     alpha, tau = close[0]  # a tie goes to the earlier candidate: config's own (alpha, tau) first
     ref, scores, pairwise, losses = chosen_by_variant[(alpha, tau)]
     ties = {"variant": [f"alpha={a:g} tau={t:g}" for a, t in close]} if len(close) > 1 else {}
-    if reference is None and len(reference_ties(scores)) > 1:
-        ties["reference"] = reference_ties(scores)
+    tied_references = reference_ties(scores)
+    if reference is None and len(tied_references) > 1:
+        ties["reference"] = tied_references
     if anchors is not None and anchor_rounds > 1:
         joining = second_round_anchors(pairwise, names, anchors)
         first = set(pairs)
