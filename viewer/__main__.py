@@ -30,8 +30,8 @@ class ViewerArgs:
     port: int = 8080
     """Port; if busy, the next free one is used and printed."""
     features: Backbone = "auto"
-    """``dinov2_s``, ``dinov2_b``, ``dinov2_s_reg``, ``dinov2_b_reg`` (with registers), ``offline`` or ``auto`` (DINOv2-S when
-    its weights can be had, else offline)."""
+    """``dinov2_s``, ``dinov2_b``, ``dinov2_s_reg``, ``dinov2_b_reg`` (with registers), ``imagenet`` (a CNN whose ImageNet
+    weights a PyPI wheel ships), ``offline`` or ``auto`` (DINOv2-S when its weights can be had, else the CNN, else offline)."""
     device: DeviceName = "auto"
     """Where the stages' tensors live (the backbone, pair solving, training, the pose view): CUDA when present."""
     images: Path | None = None

@@ -23,6 +23,7 @@ from viewer.state import (
     camera_views,
     color_legend,
     current_gt_error,
+    features_note,
     mark_failed,
     plausibility_warning,
     repair_note,
@@ -186,6 +187,7 @@ def draw_alignment(server: viser.ViserServer, state: AppState, panel: AlignmentP
 def build_alignment_panel(server: viser.ViserServer, state: AppState, view: InitialView, submit, on_export) -> AlignmentPanel:
     """The panel's controls; ``submit(channel, job)`` runs ``job`` on the worker (latest wins per channel);
     ``on_export()`` writes the exports and returns the line to show the page that asked."""
+    server.gui.add_markdown(features_note(state))
     video = server.gui.add_dropdown("Video (worst first)", state.order, initial_value=state.selected)
     loss = server.gui.add_markdown("")
     warning = server.gui.add_markdown("")

@@ -20,6 +20,7 @@ from uns_pose.data.types import Video
 from uns_pose.devices import resolve_device
 from uns_pose.errors import UnsPoseError
 from uns_pose.eval.alignment import alignment_errors
+from uns_pose.features.backbone import backbone_family
 from uns_pose.features.pca import pca_colors
 from uns_pose.geometry.cameras import camera_centers
 from uns_pose.geometry.transforms import (
@@ -78,6 +79,8 @@ class AppState:
     """{flagged sequence: uns_pose.align.repair.Repair}."""
     ties: dict = field(default_factory=dict)
     """{choice: tied candidates, the chosen first} (:attr:`uns_pose.align.category.CategoryAlignment.ties`)."""
+    backbone: str = "offline"
+    """The features the neural meshes were built from (:class:`uns_pose.features.backbone.FeatureExtractor`'s name)."""
     num_hypotheses: int = 1000
     seed: int = 0
     color_mode: str = COLOR_MODES[0]
@@ -111,7 +114,7 @@ def load_state(config: AlignStageConfig, labels_dir: Path | None = None, *, alig
     state = AppState(config, a.reference, order, dict(a.failure_score), {m.sequence: m for m in meshes}, a.alpha, a.tau,
                      videos=videos, labels=labels, gt_error=alignment_errors(a.reference_from_source, a.reference, labels),
                      symmetry=a.symmetry, failure_score_symmetric=dict(a.failure_score_symmetric), repairs=dict(a.repairs),
-                     ties=dict(a.ties))
+                     ties=dict(a.ties), backbone=aligned.backbone)
     select(state, order[0])
     return state
 
@@ -124,6 +127,13 @@ def video_label(state: AppState, sequence: str) -> str:
     if sequence in state.gt_error:
         text += f" | GT err {state.gt_error[sequence]:.0f}"
     return text
+
+
+def features_note(state: AppState) -> str:
+    """One line naming the features the alignment used, and what they are."""
+    kind = {"dinov2": "DINOv2, the paper's features", "imagenet": "an ImageNet-trained CNN shipped in a PyPI wheel; no DINOv2 weights here",
+            "offline": "hand-crafted descriptors: no DINOv2 weights and no ImageNet CNN here"}[backbone_family(state.backbone)]
+    return f"features: **{state.backbone}** ({kind})"
 
 
 def symmetric(state: AppState) -> bool:

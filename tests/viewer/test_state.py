@@ -176,3 +176,12 @@ def test_the_page_says_what_the_repair_did(states):
                                                  tied=("via v2",))})
     assert repair_note(tie, source).endswith("(tied within the tolerance with via v2: the first in candidate order won)")
 
+
+
+def test_the_page_names_the_features(states):
+    from viewer.state import features_note
+
+    state, _ = states
+    assert features_note(state).startswith(f"features: **{state.backbone}**")
+    assert "ImageNet-trained CNN" in features_note(replace(state, backbone="imagenet_efficientnet_lite0"))
+    assert "hand-crafted" in features_note(replace(state, backbone="offline"))
