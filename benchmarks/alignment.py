@@ -1,7 +1,11 @@
 """Alignment benchmark: ours (automatic variant and reference), the ablations, and two geometric
 peers on the same meshes, per sample category, plus the re-run latency and peak memory.
 
-    python benchmarks/alignment.py [--data sample_data] [--out outputs] [--categories car chair mug] [--features offline] [--thin 6]
+    python benchmarks/alignment.py [--data sample_data] [--out outputs] [--categories car chair mug] [--features offline auto] [--thin 6]
+
+``--features`` takes several backbones: every category is benchmarked with each, one after the
+other, in the same run (the default, ``offline auto``, puts the hand-crafted descriptors beside
+what ``auto`` resolves to here: DINOv2 where its weights are, else the shipped ImageNet CNN).
 
 First, filter rule a on every category's videos, the paper's pixel count beside the object's span
 (the default), including ``--thin`` generated bicycles (thin, well framed) and one far bicycle.
@@ -106,8 +110,8 @@ def filter_table(args) -> None:
             print(filter_rows(Path(root), "bicycle") + " (generated: thin and well framed, plus one far)")
 
 
-def bench_category(category, args):
-    config = AlignStageConfig(category=category, data=args.data, out=args.out, features=FeatureConfig(features=args.features))
+def bench_category(category, args, features: str):
+    config = AlignStageConfig(category=category, data=args.data, out=args.out, features=FeatureConfig(features=features))
     report = prepare_category(config.prepare_config(), progress=False)
     videos = kept_videos(config, report)
     files, failed, backbone = load_neural_meshes(config, videos, report.kept, progress=False)
@@ -287,14 +291,15 @@ def main():
     parser.add_argument("--data", type=Path, default=REPO / "sample_data")
     parser.add_argument("--out", type=Path, default=REPO / "outputs")
     parser.add_argument("--categories", nargs="+", default=["car", "chair", "mug"])
-    parser.add_argument("--features", default="auto")
+    parser.add_argument("--features", nargs="+", default=["offline", "auto"])
     parser.add_argument("--thin", type=int, default=6, help="generated thin, well-framed videos in the filter table (0: none)")
     args = parser.parse_args()
     torch.set_num_threads(2)
     print(f"CPU kernels: {cpu_kernels()}")
     filter_table(args)
     for category in args.categories:
-        bench_category(category, args)
+        for features in args.features:
+            bench_category(category, args, features)
     print(f"\npeak memory (max RSS of this process): {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
 
 

@@ -24,8 +24,12 @@ def test_offline_descriptors_on_the_patch_grid():
 
 
 def test_auto_falls_back_to_offline_with_a_notice(monkeypatch, tmp_path):
+    from uns_pose.features import backbone, imagenet
+
     monkeypatch.setenv("UNS_POSE_OFFLINE", "1")
     monkeypatch.setattr(torch.hub, "get_dir", lambda: str(tmp_path))
+    monkeypatch.setattr(imagenet, "shipped_weights_path", lambda arch: None)  # no ImageNet CNN installed either
+    monkeypatch.setattr(backbone, "_NOTIFIED", set())
     notes = []
     extractor = make_extractor(FeatureConfig(features="auto"), notify=notes.append)
     assert extractor.name == "offline" and len(notes) == 1 and "offline" in notes[0]

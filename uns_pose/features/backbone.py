@@ -17,15 +17,13 @@ import torch
 from uns_pose.devices import DeviceName, resolve_device
 from uns_pose.errors import UnsPoseError
 from uns_pose.features.dinov2 import DinoV2, find_weights, load_dinov2, weights_sources
-from uns_pose.features.imagenet import SHIPPED, ImagenetBackbone, load_imagenet, shipped_weights_path
+from uns_pose.features.imagenet import PREFERENCE, SHIPPED, ImagenetBackbone, installed_architecture, load_imagenet
 from uns_pose.features.offline import DIM as OFFLINE_DIM
 from uns_pose.features.offline import offline_descriptors
 
 Backbone = Literal["auto", "dinov2_s", "dinov2_b", "dinov2_s_reg", "dinov2_b_reg", "imagenet", "imagenet_efficientnet_lite0",
                    "imagenet_mobilenetv2", "offline"]
 BACKBONES: tuple[str, ...] = get_args(Backbone)
-IMAGENET_DEFAULT = "efficientnet_lite0"
-"""The architecture ``imagenet`` (and ``auto`` without DINOv2 weights) means: the one that measured best."""
 
 
 def backbone_family(name: str) -> str:
@@ -49,10 +47,11 @@ class FeatureConfig:
     """Side of the square crop around the object fed to the backbone (a multiple of 14)."""
     crop_margin: float = 1.2
     """Crop side = this x the larger side of the mask's bounding box."""
-    cnn_strides: tuple[int, ...] = (8, 16)
-    """With an ImageNet CNN: the strides of the stages (8, 16, 32) joined into the dense map, each L2-normalised."""
-    cnn_grid_stride: int = 8
-    """With an ImageNet CNN: the stride whose map is the S/14 grid (the crop is resized to this x S/14)."""
+    cnn_strides: tuple[int, ...] | None = None
+    """With an ImageNet CNN: the strides of the stages (8, 16, 32) joined into the dense map, each L2-normalised
+    (default: the architecture's measured choice, ``uns_pose.features.imagenet.DENSE_DEFAULTS``)."""
+    cnn_grid_stride: int | None = None
+    """With an ImageNet CNN: the stride whose map is the S/14 grid (the crop is resized to this x S/14; default: as above)."""
     batch_size: int = 8
     """Frames per backbone batch."""
     bf16: Literal["auto", "on", "off"] = "auto"
@@ -109,9 +108,8 @@ def make_extractor(config: FeatureConfig = FeatureConfig(), *, notify=lambda msg
     if config.features == "offline":
         return FeatureExtractor("offline", None, config)
     if backbone_family(config.features) == "imagenet":
-        arch = IMAGENET_DEFAULT if config.features == "imagenet" else config.features.removeprefix("imagenet_")
-        return FeatureExtractor(f"imagenet_{arch}", load_imagenet(arch, config.weights, config.cnn_strides, config.cnn_grid_stride),
-                                config)
+        arch = (installed_architecture() or PREFERENCE[0]) if config.features == "imagenet" else config.features.removeprefix("imagenet_")
+        return _imagenet_extractor(arch, config, config.weights)
     arch = "dinov2_s" if config.features == "auto" else config.features
     source = find_weights(arch, config.weights)
     if source is not None:
@@ -121,13 +119,18 @@ def make_extractor(config: FeatureConfig = FeatureConfig(), *, notify=lambda msg
     cached, url = weights_sources(arch)
     offline = " (UNS_POSE_OFFLINE is set)" if os.environ.get("UNS_POSE_OFFLINE") else ""
     looked = f"notice: no {arch} weights: looked for {cached}, then {url}{offline or ' (not reachable)'}; "
-    if shipped_weights_path(IMAGENET_DEFAULT) is not None:
-        _notify_once(looked + f"using the ImageNet-trained {IMAGENET_DEFAULT} shipped by {SHIPPED[IMAGENET_DEFAULT].distribution}", notify)
-        return FeatureExtractor(f"imagenet_{IMAGENET_DEFAULT}", load_imagenet(IMAGENET_DEFAULT, None, config.cnn_strides,
-                                                                              config.cnn_grid_stride), config)
-    _notify_once(looked + f"no ImageNet CNN either ({SHIPPED[IMAGENET_DEFAULT].install}); using the offline dense descriptors, "
-                 "whose accuracy is well below DINOv2's", notify)
+    arch = installed_architecture()
+    if arch is not None:
+        _notify_once(looked + f"using the ImageNet-trained {arch} shipped by {SHIPPED[arch].distribution}", notify)
+        return _imagenet_extractor(arch, config)
+    installs = " or ".join(SHIPPED[a].install for a in PREFERENCE)
+    _notify_once(looked + f"no ImageNet CNN either ({installs}); using the offline dense descriptors, whose accuracy is well below "
+                 "DINOv2's", notify)
     return FeatureExtractor("offline", None, config)
+
+
+def _imagenet_extractor(arch: str, config: FeatureConfig, weights: Path | None = None) -> FeatureExtractor:
+    return FeatureExtractor(f"imagenet_{arch}", load_imagenet(arch, weights, config.cnn_strides, config.cnn_grid_stride), config)
 
 
 def _notify_once(message: str, notify) -> None:
