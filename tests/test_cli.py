@@ -29,7 +29,7 @@ def test_string_options_list_and_check_their_choices(capsys):
     _, out, _ = _run_in_process(capsys, "evaluate", "--help")
     assert "{alignment,pose}" in out and "{sample,pascal3d,objectnet3d}" in out
     _, out, _ = _run_in_process(capsys, "align", "--help")
-    assert "{auto,dinov2_s,dinov2_b,dinov2_s_reg,dinov2_b_reg,offline}" in out
+    assert "{auto,dinov2_s,dinov2_b,dinov2_s_reg,dinov2_b_reg,imagenet," in out and "imagenet_mobilenetv2,offline}" in out
     assert "{mean_min,min_min}" in out and "{octahedral,flips,none}" in out and "{auto,all,anchors}" in out
     code, out, err = _run_in_process(capsys, "align", "--align.vertex-distance", "median")
     assert code == 2 and "median" in err + out
