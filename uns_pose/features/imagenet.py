@@ -225,7 +225,8 @@ ARCHITECTURES = {"efficientnet_lite0": EfficientNetLite0, "mobilenetv2": MobileN
 
 class ImagenetBackbone(nn.Module):
     """A pretrained CNN as a dense backbone: :meth:`patch_features` gives (B, D, S/14, S/14) for
-    crops (B, 3, S, S) in [0, 1], D the stage widths summed (efficientnet_lite0: 40 + 112)."""
+    crops (B, 3, S, S) in [0, 1], D the widths of the ``strides`` stages summed (MobileNetV2's
+    default 32 + 96, EfficientNet-Lite0's 112 + 320)."""
 
     def __init__(self, arch: str, network: nn.Module, strides: tuple[int, ...], grid_stride: int):
         super().__init__()
@@ -236,6 +237,7 @@ class ImagenetBackbone(nn.Module):
 
     @torch.no_grad()
     def patch_features(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, D, S/14, S/14) dense features of crops x (B, 3, S, S) in [0, 1] (the DINOv2 patch grid)."""
         grid = x.shape[-1] // 14
         side = self.grid_stride * grid  # the input side at which the grid stride's map is grid x grid
         x = F.interpolate(x, size=(side, side), mode="bilinear", align_corners=False, antialias=True)
