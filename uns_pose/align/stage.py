@@ -69,7 +69,7 @@ class AlignStageConfig(PrepareConfig):
     auto_variant: bool = True
     """Choose the loss variant automatically: with DINOv2 features, (alpha, tau) among a few
     candidates by cycle consistency; with the offline descriptors, uniform weights (tau = inf),
-    since their appearance matches are too weak for the cyclic weighting (see README). Off: use
+    since their appearance matches are too weak for the cyclic weighting (see benchmarks/RESULTS.md). Off: use
     --align.alpha/tau as given."""
     reference: str | None = None
     """Force this reference (default: automatic, or overrides.json)."""
