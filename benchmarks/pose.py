@@ -11,10 +11,13 @@ one default often land within that; so every method is also scored, under our pr
 scenes and viewpoints, the same canonical frames; nothing of them is seen in training).
 
     python benchmarks/pose.py [--categories car chair mug] [--epochs 10] [--learned-epochs N] [--fresh-wild 60] [--out outputs]
-        [--rows all|learned]
+        [--rows all|learned|encoders] [--encoders scratch efficientnet_lite0] [--images N]
 
 ``--rows learned`` trains only the default model (about a third of the time) and skips the frozen
-head, the regression baselines and the coarse-template ablation.
+head, the regression baselines and the coarse-template ablation. ``--rows encoders`` trains the
+learned network once per ``--encoders`` entry (from scratch; from a shipped ImageNet CNN, fine-tuned
+end to end) at the same image budget, beside the frozen backbone + head on the ``--features``
+(the pretrained CNN under ``auto`` without DINOv2 weights).
 """
 
 from __future__ import annotations
@@ -112,31 +115,42 @@ def main():
                         help="passes over the frames (default: the images budget, LearnedNetworkConfig.images)")
     parser.add_argument("--features", default="auto")
     parser.add_argument("--fresh-wild", type=int, default=60, help="extra generated wild images per category (0: none)")
-    parser.add_argument("--rows", choices=("all", "learned"), default="all", help="learned: the default model and its prior ablation only")
+    parser.add_argument("--rows", choices=("all", "learned", "encoders"), default="all",
+                        help="learned: the default model and its prior ablation only; encoders: the learned network per --encoders, "
+                             "and the frozen head")
+    parser.add_argument("--encoders", nargs="+", default=["scratch", "efficientnet_lite0"],
+                        help="the learned network's encoders compared under --rows encoders (the first is also the one timed and "
+                             "used for the object-free check)")
+    parser.add_argument("--images", type=int, default=None, help="the learned network's image budget (default: LearnedNetworkConfig.images)")
     args = parser.parse_args()
     torch.set_num_threads(2)
     print(f"CPU kernels: {cpu_kernels()}")
     rows, timings, shell, absent = [], {}, {}, {}
     everything = args.rows == "all"
+    with_frozen = args.rows in ("all", "encoders")
+    encoders = args.encoders if args.rows == "encoders" else [LearnedNetworkConfig().encoder]
     fresh_dir = tempfile.TemporaryDirectory() if args.fresh_wild else None
     if fresh_dir is not None:
         # Seed 1: the sample is seed 0. One video per category only because the generator writes one.
         make_sample(SampleConfig(out=Path(fresh_dir.name), seed=1, categories=tuple(args.categories), videos_per_category=1,
                                  failing_videos=False, frames_per_video=2, wild_per_category=args.fresh_wild))
     for category in args.categories:
-        train = PoseTrainConfig(epochs=args.epochs, network="frozen", learned=LearnedNetworkConfig(epochs=args.learned_epochs))
+        budget = {} if args.images is None else {"images": args.images}
+        train = PoseTrainConfig(epochs=args.epochs, network="frozen",
+                                learned=LearnedNetworkConfig(epochs=args.learned_epochs, encoder=encoders[0], **budget))
         config = TrainStageConfig(category=category, data=args.data, out=args.out, features=FeatureConfig(features=args.features),
                                   train=train)
-        if everything:
+        if with_frozen:
             frames, template, extractor = prepare_training(config, progress=False)
             use_stem = extractor.name == "offline"
             t0 = time.perf_counter()
             model = train_pose_model(frames, template, extractor.dim, use_stem, config.train, progress=False)
             train_s = time.perf_counter() - t0
+            estimator = PoseEstimator(model, template, extractor, use_stem)
+        if everything:
             t0 = time.perf_counter()
             regressor = train_regressor(frames, extractor.dim, use_stem, config.train, progress=False)
             reg_s = time.perf_counter() - t0
-            estimator = PoseEstimator(model, template, extractor, use_stem)
         learned_config = replace(config, train=replace(train, network="learned"))
         learned_frames, template, _ = prepare_training(learned_config, progress=False)
         t0 = time.perf_counter()
@@ -158,13 +172,26 @@ def main():
 
         without_head = PoseInferenceConfig(viewpoint_weight=0.0, score_viewpoint_weight=0.0)
         no_prior = PoseEstimator(learned_model, template, None, False, without_head, image_size=train.learned.image_size)
-        methods = [("learned dense network (neural mesh, render-and-compare)", as_predict(learned), learned_s, "the image", template),
-                   ("learned dense network, viewpoint prior off (ablation)", as_predict(no_prior), learned_s, "the image", template)]
-        if everything:
+        encoder_name = f"the image, {encoders[0]} encoder"
+        methods = [("learned dense network (neural mesh, render-and-compare)", as_predict(learned), learned_s, encoder_name, template),
+                   ("learned dense network, viewpoint prior off (ablation)", as_predict(no_prior), learned_s, encoder_name, template)]
+        other_timed = []
+        for other_encoder in encoders[1:]:
+            other_config = replace(learned_config, train=replace(learned_config.train,
+                                                                 learned=replace(train.learned, encoder=other_encoder)))
+            t0 = time.perf_counter()
+            other_model = train_learned_model(learned_frames, template, other_config.train, progress=False)
+            other_s = time.perf_counter() - t0
+            other = PoseEstimator(other_model, template, None, False, image_size=train.learned.image_size)
+            methods.append((f"learned dense network, {other_encoder} encoder", as_predict(other), other_s,
+                            f"the image, {other_encoder} encoder", template))
+            other_timed.append((f"learned, {other_encoder} encoder", other))
+        if with_frozen:
             input_name = f"{extractor.name} features" + (" + trainable CNN stem on the image" if use_stem else "")
+            methods.append(("frozen backbone + head (neural mesh, render-and-compare)", as_predict(estimator), train_s, input_name, template))
+        if everything:
             methods += [("learned dense network, the alignment's mesh as template (ablation)", as_predict(coarse), coarse_s, "the image",
                          coarse_template),
-                        ("frozen backbone + head (neural mesh, render-and-compare)", as_predict(estimator), train_s, input_name, template),
                         ("regression baseline (6D head)", regression_predict(regressor, estimator), reg_s, input_name, template),
                         ("regression baseline (6D head on the learned network)", regression_predict(learned_regressor, learned),
                          learned_reg_s, "the image", template)]
@@ -180,7 +207,8 @@ def main():
                       f"train {seconds:.0f} s", file=sys.stderr, flush=True)
         images = [read_rgb(w.image_path) for w in wild[:8]]
         Ks = [w.K for w in wild[:8]]
-        timed = [("learned", learned)] + ([("learned, the alignment's mesh", coarse), ("frozen + head", estimator)] if everything else [])
+        timed = [("learned", learned)] + other_timed + ([("learned, the alignment's mesh", coarse)] if everything else []) \
+            + ([("frozen + head", estimator)] if with_frozen else [])
         for label, est in timed:
             timings[(category, label)] = {b: timing_split(est, images, Ks, b) for b in (1, 8)}
         with tempfile.TemporaryDirectory() as tmp:
