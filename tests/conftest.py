@@ -37,3 +37,15 @@ def tiny_sample(tmp_path_factory) -> Path:
     make_sample(SampleConfig(out=root, categories=("car",), videos_per_category=2, frames_per_video=8, wild_per_category=2,
                              image_sizes=((96, 128),)))
     return root
+
+
+@pytest.fixture(scope="session")
+def five_cars(tmp_path_factory) -> Path:
+    """Five good generated cars (and the three the filters reject), 10 small frames each: enough
+    videos for anchors to leave pairs out."""
+    from uns_pose.synthetic.generate import SampleConfig, make_sample
+
+    root = tmp_path_factory.mktemp("five_cars")
+    make_sample(SampleConfig(out=root, categories=("car",), videos_per_category=5, frames_per_video=10, wild_per_category=1,
+                             image_sizes=((96, 128),)))
+    return root

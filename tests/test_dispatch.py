@@ -22,17 +22,6 @@ AVX512 = "X86_V4 AVX512_ICL AVX512_SPR"
 TIMINGS = {"timings", "key"}  # wall-clock times and the cache key (which holds file times) may differ
 
 
-@pytest.fixture(scope="module")
-def five_cars(tmp_path_factory) -> Path:
-    """Five good generated cars (and the three the filters reject), 10 small frames each."""
-    from uns_pose.synthetic.generate import SampleConfig, make_sample
-
-    root = tmp_path_factory.mktemp("five_cars")
-    make_sample(SampleConfig(out=root, categories=("car",), videos_per_category=5, frames_per_video=10, wild_per_category=1,
-                             image_sizes=((96, 128),)))
-    return root
-
-
 def _uns_pose(args: list[str], avx512_off: bool) -> None:
     env = {k: v for k, v in os.environ.items() if k != "NPY_DISABLE_CPU_FEATURES"}
     if avx512_off:

@@ -1,6 +1,8 @@
 """The app on a real viser server, driven through its typed handles (no browser), and the launcher."""
 
+import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -10,7 +12,8 @@ from tests.browser import free_port
 from tests.viewer.conftest import wait_for
 from uns_pose.errors import UnsPoseError
 from uns_pose.layout import CategoryLayout
-from viewer.__main__ import load, main
+from uns_pose.features.backbone import FeatureConfig
+from viewer.__main__ import ViewerArgs, load, main
 
 
 def test_slider_change_reruns_and_latest_wins(served):
@@ -87,7 +90,9 @@ def test_an_untrained_pose_model_trains_behind_a_served_page(viewer_args, tmp_pa
     from viewer.app import build_app
     from viewer.training import BackgroundTraining
 
-    args = replace(viewer_args, train=replace(viewer_args.train, seed=7))  # the alignment is cached, this model is not
+    args = replace(viewer_args, out=tmp_path / "out", train=replace(viewer_args.train, seed=7))
+    shutil.copytree(viewer_args.out, args.out)
+    shutil.rmtree(CategoryLayout(args.out, args.category).pose_model.parent)  # the alignment is there, no model is
     state, training = load(args, progress=False, background=True)
     assert isinstance(training, BackgroundTraining) and not training.done.is_set()
     recording = CategoryLayout(args.out, args.category).train_recording
@@ -148,3 +153,24 @@ def test_the_page_explains_its_colours_hypotheses_and_implausible_transforms(ser
         shrink = np.diag([0.05, 0.05, 0.05, 1.0])
         state.result = with_changes(state.result, reference_from_source=shrink @ state.result.reference_from_source)
         assert "0.05x the reference's size" in plausibility_warning(state)
+
+
+def test_an_existing_alignment_is_shown_as_made_never_solved_again(five_cars, tmp_path, capsys):
+    """`align --pairs anchors` (one round), then the viewer with its defaults (all pairs): the anchors' result
+    is what the page shows, nothing is re-solved or rewritten, and a notice names the settings."""
+    from uns_pose.cli import main as cli_main
+
+    out = tmp_path / "out"
+    assert cli_main(["align", "--category", "car", "--data", str(five_cars), "--out", str(out), "--features", "offline",
+                     "--pairs", "anchors", "--anchors", "2", "--anchor-rounds", "1"]) == 0
+    layout = CategoryLayout(out, "car")
+    written = {p: (p.stat().st_mtime_ns, p.read_bytes()) for p in layout.alignment_dir.rglob("*") if p.is_file()}
+    solved = json.loads(layout.alignment_summary.read_text())
+    capsys.readouterr()
+    args = ViewerArgs(category="car", data=five_cars, out=out, features=FeatureConfig(features="offline"), pose=False)
+    state, _ = load(args, progress=False)
+    notice = capsys.readouterr().out
+    assert "--pairs anchors (this command: auto)" in notice and "--force" in notice, notice
+    assert {p: (p.stat().st_mtime_ns, p.read_bytes()) for p in layout.alignment_dir.rglob("*") if p.is_file()} == written
+    assert state.reference == solved["reference"] and len(solved["pairwise"]) < len(state.meshes) * (len(state.meshes) - 1)
+    assert len(state.meshes) == 5

@@ -52,6 +52,7 @@ from uns_pose.io import (
     read_cache,
     read_json,
     read_mesh,
+    to_jsonable,
     write_mesh,
 )
 from uns_pose.layout import CategoryLayout
@@ -304,8 +305,64 @@ def _run_align(config: AlignStageConfig, device: torch.device, progress: RunProg
             {"trans": None, "seq": seq, "reference_seq": result.reference, "failure_score": None, "status": "failed", "reason": reason},
         )
     remove_stale_records(layout, set(names) | set(failed))
-    atomic_write_json(summary_path, summary_payload(result, key, backbone, failed))
+    atomic_write_json(summary_path, summary_payload(result, key, backbone, failed) | {"settings": alignment_settings(config)})
     return AlignStageResult(config.category, layout.root, result, failed, backbone, False, meshes, key, aligned_videos, rejected, skipped)
+
+
+SETTINGS = ("filter", "reconstruct", "features", "neural", "align", "auto_variant", "reference", "consensus", "symmetry", "repair", "pairs",
+            "anchors", "anchor_rounds", "all_pairs_up_to")
+"""The options of :class:`AlignStageConfig` that decide an alignment's result (not where it runs)."""
+
+
+def alignment_settings(config: AlignStageConfig) -> dict:
+    """The options that made an alignment (:data:`SETTINGS`; the features without their batch size
+    and device), as ``summary.json`` records them."""
+    settings = to_jsonable({name: getattr(config, name) for name in SETTINGS})
+    settings["features"] = {k: v for k, v in settings["features"].items() if k not in ("batch_size", "device")}
+    return settings
+
+
+def settings_differences(made: dict, asked: dict, prefix: str = "") -> list[str]:
+    """``"--name made (asked)"`` for every option whose value differs between two
+    :func:`alignment_settings`-style records, nested options dotted (``--align.alpha``)."""
+    out = []
+    for name in sorted(set(made) | set(asked)):
+        a, b = made.get(name), asked.get(name)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += settings_differences(a, b, f"{prefix}{name}.")
+        elif a != b:
+            out.append(f"--{prefix}{name.replace('_', '-')} {a} (this command: {b})")
+    return out
+
+
+def existing_alignment(config: AlignStageConfig, *, progress: bool | RunProgress = True) -> tuple[AlignStageResult, list[str]] | None:
+    """The alignment already in ``OUT/<category>/alignment/``, whatever settings made it, with the
+    neural meshes on disk it was computed from — nothing is re-solved or rewritten — and how its
+    settings differ from ``config``'s (:func:`settings_differences`). None when there is none that
+    loads, or one of its videos or meshes is gone (then only :func:`run_align` can make one)."""
+    layout = config.layout
+    summary = read_cache(layout.alignment_summary, read_json)
+    if summary is None:
+        return None
+    try:
+        alignment = alignment_from_summary(summary)
+        failed, backbone, key = dict(summary["failed"]), str(summary["features"]), str(summary["key"])
+    except (KeyError, TypeError, ValueError) as exc:
+        print(f"notice: {layout.alignment_summary} does not load ({exc}); aligning again", flush=True)
+        return None
+    paths = {s: layout.neural_mesh(s) for s in alignment.reference_from_source}
+    if not all(path.is_file() for path in paths.values()):
+        return None
+    report = prepare_category(config.prepare_config(), progress=progress)
+    videos = kept_videos(config, report)
+    if not set(paths) <= set(videos):
+        return None
+    differences = (settings_differences(summary["settings"], alignment_settings(config)) if "settings" in summary
+                   else ["its settings (not recorded by the version that wrote it)"])
+    result = AlignStageResult(config.category, layout.root, alignment, failed, backbone, True, NeuralMeshFiles(paths), key,
+                              {s: videos[s] for s in paths}, {v.sequence: v.reason for v in report.videos if not v.kept},
+                              {v.sequence: v.skipped_frames for v in report.videos if v.skipped_frames})
+    return result, differences
 
 
 def anchors_by_coverage(report, sequences: list[str], k: int) -> list[str]:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from uns_pose.align.stage import AlignStageConfig, AlignStageResult, run_align
+from uns_pose.align.stage import AlignStageConfig, AlignStageResult, run_align, settings_differences
 from uns_pose.data.images import read_rgb, write_png
 from uns_pose.devices import resolve_device
 from uns_pose.errors import UnsPoseError
@@ -149,6 +149,25 @@ def cached_model(config: TrainStageConfig, aligned: AlignStageResult) -> PoseChe
     if config.force or read_cache(layout.train_record, lambda p: read_json(p)["key"]) != train_key(config, aligned.key):
         return None
     return read_cache(layout.pose_model, load_checkpoint)  # damaged, or saved by an older version: None, trained again
+
+
+def existing_model(config: TrainStageConfig, aligned: AlignStageResult) -> tuple[PoseCheckpoint, list[str]] | None:
+    """The pose model already in ``OUT/<category>/pose/``, whatever settings trained it, and how they
+    differ from ``config``'s (``--train.*`` options; "the alignment" when it was trained from
+    another); None when there is none that loads (then only :func:`run_train` can make one)."""
+    layout = config.layout
+    ckpt = read_cache(layout.pose_model, load_checkpoint)
+    if ckpt is None or ckpt.category != config.category:
+        return None
+    record = read_cache(layout.train_record, read_json)
+    if not isinstance(record, dict) or "config" not in record:
+        return ckpt, ["its training settings (not recorded)"]
+    made, asked = record["config"], json.loads(json.dumps(to_jsonable(config)))
+    differences = settings_differences({"train": made.get("train", {}), "pose_image_size": made.get("pose_image_size")},
+                                       {"train": asked["train"], "pose_image_size": asked["pose_image_size"]})
+    if not differences and record.get("key") != train_key(config, aligned.key):
+        differences = ["the alignment it was trained from (an earlier one)"]
+    return ckpt, differences
 
 
 def make_estimator(

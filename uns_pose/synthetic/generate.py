@@ -40,7 +40,7 @@ class SampleConfig:
     seed: int = 0
     """Seed of every random choice."""
     categories: tuple[str, ...] = ("car", "chair", "mug")
-    """Categories to generate (car, chair, mug; also bicycle, a thin object that is not in the sample)."""
+    """Categories to generate (car, chair, mug; also bicycle, a thin object, and bottle and table, symmetric ones, none in the sample)."""
     videos_per_category: int = 12
     """Videos that should pass the filters, per category."""
     failing_videos: bool = True

@@ -313,7 +313,56 @@ def make_bicycle(rng: np.random.Generator) -> list[tuple[trimesh.Trimesh, Materi
     return parts
 
 
-CATEGORIES = {"car": make_car, "chair": make_chair, "mug": make_mug, "bicycle": make_bicycle}
+def make_bottle(rng: np.random.Generator) -> list[tuple[trimesh.Trimesh, Material, bool]]:
+    """A bottle: body, shoulder, neck and cap, all surfaces of revolution about up with materials
+    that are too (plain, noise, or rings about the axis): the same under any turn about up, the case
+    the symmetry estimate must call order infinity. x forward is an arbitrary direction here."""
+    radius = rng.uniform(0.2, 0.32)
+    body_h = radius * rng.uniform(2.2, 3.4)
+    neck_r = radius * rng.uniform(0.3, 0.45)
+    shoulder_h = radius * rng.uniform(0.5, 1.0)
+    neck_h = radius * rng.uniform(0.6, 1.2)
+    glass = Material(_hsv(rng.uniform(), rng.uniform(0.2, 0.8), rng.uniform(0.3, 0.8)), str(rng.choice(["plain", "noise", "rings"])),
+                     rng.uniform(8, 20), rng.uniform(0.05, 0.25))
+    label = Material(_hsv(rng.uniform(), rng.uniform(0.1, 0.6), rng.uniform(0.6, 0.95)), "rings", rng.uniform(10, 30), 0.0)
+    profile = [[0.0, 0.0], [radius, 0.0], [radius, body_h], [neck_r, body_h + shoulder_h], [neck_r, body_h + shoulder_h + neck_h],
+               [0.0, body_h + shoulder_h + neck_h]]
+    parts = [(trimesh.creation.revolve(np.array(profile), sections=32), glass, True)]
+    label_z = body_h * rng.uniform(0.3, 0.5)
+    parts.append((_cylinder(radius * 1.01, body_h * rng.uniform(0.25, 0.4), [0, 0, label_z], sections=32), label, True))
+    cap_h = neck_h * 0.3
+    parts.append((_cylinder(neck_r * 1.15, cap_h, [0, 0, body_h + shoulder_h + neck_h + cap_h / 2], sections=24),
+                  Material(_hsv(rng.uniform(), 0.7, 0.6)), True))
+    return parts
+
+
+def make_table(rng: np.random.Generator) -> list[tuple[trimesh.Trimesh, Material, bool]]:
+    """A rectangular table: top and four legs placed symmetrically, materials without a direction
+    (plain or noise): the same under a half turn about up, the case the symmetry estimate must call
+    order 2 (a square top would be 4)."""
+    length = rng.uniform(1.4, 2.0)
+    width = length * rng.uniform(0.45, 0.7)
+    height = rng.uniform(0.7, 0.9)
+    thick = rng.uniform(0.04, 0.08)
+    top = _random_material(rng, _hsv(rng.uniform(0.03, 0.12), rng.uniform(0.3, 0.7), rng.uniform(0.35, 0.8)), ("plain", "noise"),
+                           (0.05, 0.2), (15, 30))
+    leg_mat = top if rng.uniform() < 0.5 else Material(np.array([0.2, 0.2, 0.22]) * rng.uniform(0.8, 2.5), "noise", 15, 0.05)
+    parts = [(_box([length, width, thick], [0, 0, height - thick / 2]), top, True)]
+    r = rng.uniform(0.03, 0.06)
+    inset = rng.uniform(0.03, 0.12)
+    round_legs = rng.uniform() < 0.5
+    for x in (length / 2 - inset - r, -length / 2 + inset + r):
+        for y in (width / 2 - inset - r, -width / 2 + inset + r):
+            leg = _cylinder(r, height - thick, [x, y, (height - thick) / 2], sections=10) if round_legs \
+                else _box([2 * r, 2 * r, height - thick], [x, y, (height - thick) / 2])
+            parts.append((leg, leg_mat, True))
+    return parts
+
+
+CATEGORIES = {"car": make_car, "chair": make_chair, "mug": make_mug, "bicycle": make_bicycle, "bottle": make_bottle, "table": make_table}
+"""Every category the generator draws: the sample's car, chair and mug; a thin bicycle; and two
+symmetric ones (a bottle, any turn about up; a rectangular table, a half turn) for the symmetry
+estimate."""
 
 
 def make_instance(category: str, rng: np.random.Generator) -> list[tuple[trimesh.Trimesh, Material, bool]]:
