@@ -101,7 +101,7 @@ def shell_predict_seconds(checkpoint: Path, image: Path, out: Path) -> float:
     """Wall time of ``python -m uns_pose predict`` on one image, as a user runs it (imports included)."""
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-m", "uns_pose", "predict", str(image), "--checkpoint", str(checkpoint), "--category",
-                    checkpoint.parent.parent.name, "--out", str(out)], check=True, capture_output=True)
+                    checkpoint.parent.parent.name, "--predictions", str(out)], check=True, capture_output=True)
     return time.perf_counter() - t0
 
 
@@ -170,7 +170,7 @@ def main():
         fresh = read_sample_labels(Path(fresh_dir.name) / "labels", category)[1] if fresh_dir is not None else []
         ref_label = sequences[template.reference]
 
-        without_head = PoseInferenceConfig(viewpoint_weight=0.0, score_viewpoint_weight=0.0)
+        without_head = PoseInferenceConfig(viewpoint_rank_weight=0.0, score_viewpoint_weight=0.0)
         no_prior = PoseEstimator(learned_model, template, None, False, without_head, image_size=train.learned.image_size)
         encoder_name = f"the image, {encoders[0]} encoder"
         methods = [("learned dense network (neural mesh, render-and-compare)", as_predict(learned), learned_s, encoder_name, template),

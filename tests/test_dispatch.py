@@ -48,7 +48,7 @@ def test_alignment_and_pose_are_bit_for_bit_the_same_on_both_numpy_dispatch_path
         _uns_pose(["align", *common], avx512_off)
         _uns_pose(["train", *common, "--train.learned.epochs", "2", "--train.learned.image-size", "64", "--train.frames-per-video", "4"],
                   avx512_off)
-        _uns_pose(["predict", str(image), "--category", "car", "--outputs", str(out), "--out", str(out / "predictions")], avx512_off)
+        _uns_pose(["predict", str(image), "--category", "car", "--out", str(out), "--predictions", str(out / "predictions")], avx512_off)
     a, b = outs[False], outs[True]
     for mesh in sorted((a / "car").glob("*/neural_mesh.npz")):
         with np.load(mesh) as x, np.load(b / mesh.relative_to(a)) as y:

@@ -5,9 +5,11 @@ import torch.nn.functional as F
 import trimesh
 
 from uns_pose.geometry.transforms import rotation_angle_deg
-from uns_pose.pose.config import PoseInferenceConfig
+from uns_pose.pose.config import PoseInferenceConfig, PoseTrainConfig
 from uns_pose.pose.inference import distinct_best, grid_rotations
 from uns_pose.pose.model import NeuralMeshPoseModel, memory_cross_entropy, vmf_loss
+
+T = PoseTrainConfig().temperature
 
 
 def test_head_shapes_and_unit_features():
@@ -27,18 +29,18 @@ def test_vmf_loss_prefers_the_true_vertex_and_masks_neighbours():
     bg = F.normalize(torch.randn(4, C, generator=torch.Generator().manual_seed(1)), dim=1)
     no_mask = torch.zeros(V, V, dtype=torch.bool)
     targets = torch.arange(V)
-    good = vmf_loss(verts, targets, verts, bg, no_mask)
-    bad = vmf_loss(verts.roll(1, 0), targets, verts, bg, no_mask)
+    good = vmf_loss(verts, targets, verts, bg, no_mask, T)
+    bad = vmf_loss(verts.roll(1, 0), targets, verts, bg, no_mask, T)
     assert good < 0.5 < bad
     # A neighbour identical to the target costs nothing once it is masked out of the denominator.
     twins = verts.clone()
     twins[1] = twins[0]
     mask = no_mask.clone()
     mask[0, 1] = mask[1, 0] = True
-    assert vmf_loss(twins[:1], targets[:1], twins, bg, mask) < vmf_loss(twins[:1], targets[:1], twins, bg, no_mask)
+    assert vmf_loss(twins[:1], targets[:1], twins, bg, mask, T) < vmf_loss(twins[:1], targets[:1], twins, bg, no_mask, T)
     # Background pixels matching a background feature are cheap, matching a vertex expensive.
-    assert vmf_loss(verts, targets, verts, bg, no_mask, background_pixels=bg) < vmf_loss(
-        verts, targets, verts, bg, no_mask, background_pixels=verts
+    assert vmf_loss(verts, targets, verts, bg, no_mask, T, background_pixels=bg) < vmf_loss(
+        verts, targets, verts, bg, no_mask, T, background_pixels=verts
     )
 
 

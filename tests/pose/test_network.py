@@ -48,6 +48,6 @@ def test_a_pretrained_encoder_trains_saves_and_predicts(shipped, tiny_sample, tm
     ckpt = load_checkpoint(tmp_path / "car" / "pose" / "model.pt")
     assert ckpt.backbone == "learned_efficientnet_lite0" and ckpt.model.head.encoder_name == "efficientnet_lite0"
     image = sorted((tiny_sample / "wild" / "car").glob("*.jpg"))[0]
-    assert cli_main(["predict", str(image), "--category", "car", "--outputs", str(tmp_path), "--out", str(tmp_path / "pred")]) == 0
+    assert cli_main(["predict", str(image), "--category", "car", "--out", str(tmp_path), "--predictions", str(tmp_path / "pred")]) == 0
     record = json.loads((tmp_path / "pred" / f"{image.stem}.json").read_text())
     assert np.asarray(record["R"]).shape == (3, 3)

@@ -36,7 +36,7 @@ def test_the_learned_network_trains_saves_and_predicts(tiny_sample, tmp_path, ca
     assert ckpt.backbone == "learned" and ckpt.image_size == 64 and not ckpt.use_stem and ckpt.model.learned
     assert bool(ckpt.model.viewpoint_trained)  # the viewpoint head was fitted and is saved as such
     image = sorted((tiny_sample / "wild" / "car").glob("*.jpg"))[0]
-    assert cli_main(["predict", str(image), "--category", "car", "--outputs", str(tmp_path), "--out", str(tmp_path / "pred")]) == 0
+    assert cli_main(["predict", str(image), "--category", "car", "--out", str(tmp_path), "--predictions", str(tmp_path / "pred")]) == 0
     record = json.loads((tmp_path / "pred" / f"{image.stem}.json").read_text())
     assert -1.0 <= record["score"] <= 1.0 and np.asarray(record["R"]).shape == (3, 3)
     if record["score"] > -1:  # an object was found: the pose's viewpoint beside the head's
@@ -75,7 +75,7 @@ def test_rerun_recording_reads_back(trained):
 def test_predict_writes_pose_and_overlay(trained, tmp_path):
     data, out, _ = trained
     images = sorted((data / "wild" / "car").glob("*.jpg"))
-    assert cli_main(["predict", *map(str, images), "--category", "car", "--outputs", str(out), "--out", str(tmp_path)]) == 0
+    assert cli_main(["predict", *map(str, images), "--category", "car", "--out", str(out), "--predictions", str(tmp_path)]) == 0
     record = json.loads((tmp_path / f"{images[0].stem}.json").read_text())
     R = np.asarray(record["R"])
     assert np.allclose(R @ R.T, np.eye(3), atol=1e-5) and len(record["t"]) == 3 and np.asarray(record["K"]).shape == (3, 3)
@@ -92,7 +92,7 @@ def test_odd_images_and_bad_checkpoints(trained, tmp_path):
     cv2.imwrite(str(tmp_path / "deep.png"), base.astype(np.uint16) * 257)
     cv2.imwrite(str(tmp_path / "blank.png"), np.full((120, 160, 3), 127, np.uint8))
     cv2.imwrite(str(tmp_path / "tiny.png"), base[:8, :8])
-    args = ["--category", "car", "--outputs", str(out), "--out", str(tmp_path / "pred")]
+    args = ["--category", "car", "--out", str(out), "--predictions", str(tmp_path / "pred")]
     assert cli_main(["predict", *(str(tmp_path / n) for n in ("gray.png", "rgba.png", "deep.png", "blank.png")), *args]) == 0
     blank = json.loads((tmp_path / "pred" / "blank.json").read_text())
     gray = json.loads((tmp_path / "pred" / "gray.json").read_text())
@@ -115,7 +115,7 @@ def test_odd_images_and_bad_checkpoints(trained, tmp_path):
     # A model of another category is refused by name.
     image = str(tmp_path / "gray.png")
     checkpoint = str(out / "car" / "pose" / "model.pt")
-    assert cli_main(["predict", image, "--category", "chair", "--checkpoint", checkpoint, "--out", str(tmp_path / "pred")]) == 2
+    assert cli_main(["predict", image, "--category", "chair", "--checkpoint", checkpoint, "--predictions", str(tmp_path / "pred")]) == 2
 
 
 def test_predict_fails_per_image_and_keeps_the_good_ones(trained, tmp_path, capsys):
@@ -123,7 +123,7 @@ def test_predict_fails_per_image_and_keeps_the_good_ones(trained, tmp_path, caps
     good = sorted((data / "wild" / "car").glob("*.jpg"))[:2]
     (tmp_path / "notes.jpg").write_text("not an image")
     images = [str(good[0]), str(tmp_path / "notes.jpg"), str(good[1])]
-    code = cli_main(["predict", *images, "--category", "car", "--outputs", str(out), "--out", str(tmp_path / "pred")])
+    code = cli_main(["predict", *images, "--category", "car", "--out", str(out), "--predictions", str(tmp_path / "pred")])
     captured = capsys.readouterr()
     assert code == 2
     assert all((tmp_path / "pred" / f"{p.stem}.json").is_file() and (tmp_path / "pred" / f"{p.stem}_overlay.png").is_file() for p in good)

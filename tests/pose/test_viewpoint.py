@@ -75,9 +75,9 @@ def test_the_prior_follows_the_grid_azimuths_and_interpolates_between_bins():
     np.testing.assert_allclose(np.angle(np.exp(1j * (got[best, 0] - np.pi / 2))), 0, atol=1e-4)
     np.testing.assert_allclose(got[best, 1], np.radians(30.0), atol=1e-4)
     halfway = estimator.viewpoint_prior(log_probs, torch.tensor([[np.pi / 2 + np.pi / 12, np.radians(30.0)]]))
-    assert halfway.item() == pytest.approx(config.viewpoint_weight * -5.0, abs=1e-4)
+    assert halfway.item() == pytest.approx(config.viewpoint_rank_weight * -5.0, abs=1e-4)
     straight_up = estimator.viewpoint_prior(log_probs, torch.tensor([[np.pi / 2, np.pi / 2]]))  # the last bin, no wrap
-    assert straight_up.item() == pytest.approx(config.viewpoint_weight * -10.0, abs=1e-4)
+    assert straight_up.item() == pytest.approx(config.viewpoint_rank_weight * -10.0, abs=1e-4)
     assert not estimator.viewpoint_prior(None, estimator.grid_viewpoints).any()
 
 

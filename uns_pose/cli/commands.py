@@ -214,17 +214,17 @@ def _sample_epoch_metrics(config):
 
 @dataclass(frozen=True)
 class Predict:
-    """Estimate the pose of the category's object in images: OUT/<stem>.json and OUT/<stem>_overlay.png."""
+    """Estimate the pose of the category's object in images: PREDICTIONS/<stem>.json and PREDICTIONS/<stem>_overlay.png."""
 
     images: tyro.conf.Positional[tuple[Path, ...]]
     """Image files."""
     category: str = "car"
-    out: Path = Path("predictions")
+    out: Path = Path("outputs")
+    """Where ``train`` wrote the model (OUT/<category>/pose/model.pt), as for every other command."""
+    predictions: Path = Path("predictions")
     """Where the json files and overlays go."""
-    outputs: Path = Path("outputs")
-    """Where ``train`` wrote the model (OUT/<category>/pose/model.pt)."""
     checkpoint: Path | None = None
-    """A model file (default: OUTPUTS/<category>/pose/model.pt)."""
+    """A model file (default: OUT/<category>/pose/model.pt)."""
     K: tuple[float, float, float, float] | None = None
     """Intrinsics fx fy cx cy (default: principal point at the centre, 55 degree horizontal FOV)."""
     device: DeviceName = "auto"
@@ -239,13 +239,16 @@ class Predict:
         if not self.images:
             raise UnsPoseError("no images given; expected one or more image files")
         K = None if self.K is None else np.array([[self.K[0], 0, self.K[2]], [0, self.K[1], self.K[3]], [0, 0, 1.0]])
-        checkpoint = self.checkpoint or CategoryLayout(self.outputs, self.category).pose_model
-        results = predict_images(list(self.images), checkpoint, self.out, K, FeatureConfig(device=self.device), category=self.category)
+        checkpoint = self.checkpoint or CategoryLayout(self.out, self.category).pose_model
+        results = predict_images(list(self.images), checkpoint, self.predictions, K, FeatureConfig(device=self.device),
+                                 category=self.category)
         for r in results:
             if "error" in r:
                 print(f"error: {r['error']}", file=sys.stderr)
             else:
-                print(f"{r['image']}: score {r['score']:.3f} -> {Path(self.out) / (Path(r['image']).stem + '.json')}")
+                print(f"{r['image']}: score {r['score']:.3f} -> {Path(self.predictions) / (Path(r['image']).stem + '.json')}")
         failed = sum("error" in r for r in results)
+        if failed == len(results):
+            raise UnsPoseError(f"{'the image' if failed == 1 else f'all {failed} images'} failed (listed above); nothing was written")
         if failed:
-            raise UnsPoseError(f"{failed} of {len(results)} images failed (listed above); the others were written to {self.out}")
+            raise UnsPoseError(f"{failed} of {len(results)} images failed (listed above); the others were written to {self.predictions}")

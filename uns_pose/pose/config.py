@@ -36,7 +36,7 @@ class LearnedNetworkConfig:
     """Every object cell of the output grid a target (the vertex of its visible face nearest the cell
     centre), not only the cells where vertices project. Off: no clear
     gain measured (benchmarks/RESULTS.md)."""
-    viewpoint_weight: float = 1.0
+    viewpoint_loss_weight: float = 1.0
     """Weight of the viewpoint head's loss (cross-entropy of the camera's azimuth about up against a
     von Mises over its bins, plus that of its elevation against a Gaussian); 0 turns it off."""
     viewpoint_spread_deg: float = 20.0
@@ -62,7 +62,7 @@ class PoseTrainConfig:
     lr: float = 1e-4
     weight_decay: float = 1e-4
     temperature: float = 0.07
-    """vMF temperature."""
+    """vMF temperature of the training loss; the checkpoint carries it, and inference scores with it."""
     frames_per_video: int = 30
     """Frames used per aligned video (evenly spaced)."""
     zoom: tuple[float, float] = (0.8, 1.2)
@@ -115,9 +115,7 @@ class PoseInferenceConfig:
     """Render-and-compare during refinement on every ``stride``-th cell of the feature grid (2 = 4x fewer pixels)."""
     crop_margin: float = 1.2
     """Crop side = this x the detected object's bounding box."""
-    temperature: float = 0.07
-    """vMF temperature of the foreground likelihood (as in training)."""
-    viewpoint_weight: float = 0.02
+    viewpoint_rank_weight: float = 0.02
     """Weight of the learned network's azimuth log-probability added to the render-and-compare score
     when ranking grid poses and refined candidates (0: the score alone). Scores of a pose and its
     front-back mirror differ by about 0.02 where the features cannot tell them apart, a confident

@@ -25,7 +25,7 @@ from uns_pose.choice import FLOAT32_RTOL, argmin_stable, order_stable
 from uns_pose.features.backbone import FeatureExtractor
 from uns_pose.geometry.crop import box_mask, crop_around_mask, resample
 from uns_pose.geometry.transforms import grid_intrinsics, look_at, rotation_angle_deg
-from uns_pose.pose.config import PoseInferenceConfig
+from uns_pose.pose.config import PoseInferenceConfig, PoseTrainConfig
 from uns_pose.pose.model import NeuralMeshPoseModel
 from uns_pose.pose.network import AZIMUTH_BINS, ELEVATION_BINS, split_viewpoint
 from uns_pose.pose.refine import refine_pose
@@ -79,12 +79,14 @@ class PoseEstimator:
 
     def __init__(self, model: NeuralMeshPoseModel, template: Template, extractor: FeatureExtractor | None, use_stem: bool,
                  config: PoseInferenceConfig = PoseInferenceConfig(), *, image_size: int | None = None,
-                 device: torch.device | str | None = None):
+                 device: torch.device | str | None = None, temperature: float = PoseTrainConfig.temperature):
         """``extractor``: the frozen backbone, None for a learned network (then ``image_size`` is its input side).
+        ``temperature``: the vMF temperature the model was trained with (a checkpoint's ``train_config``).
         ``device``: where the model (moved there), the rendered pose grid and the refinement live;
         None: where the model is. Images come in and poses go out on the CPU."""
         self.device = next(model.parameters()).device if device is None else torch.device(device)
         self.model, self.template, self.extractor, self.use_stem, self.config = model.eval(), template, extractor, use_stem, config
+        self.temperature = temperature
         model.to(self.device)
         self.size = image_size if extractor is None else extractor.config.image_size
         self.verts = torch.tensor(template.vertices - template.center, dtype=torch.float32, device=self.device)
@@ -124,10 +126,10 @@ class PoseEstimator:
         return _interpolate(azimuth[0], a, circular=True) + _interpolate(elevation[0], e, circular=False)
 
     def viewpoint_prior(self, log_probs: torch.Tensor | None, viewpoints: torch.Tensor) -> torch.Tensor:
-        """``viewpoint_weight`` x :meth:`viewpoint_log_prob`: what ranking adds to the render-and-compare score."""
-        if self.config.viewpoint_weight == 0:
+        """``viewpoint_rank_weight`` x :meth:`viewpoint_log_prob`: what ranking adds to the render-and-compare score."""
+        if self.config.viewpoint_rank_weight == 0:
             return viewpoints.new_zeros(len(viewpoints))
-        return self.config.viewpoint_weight * self.viewpoint_log_prob(log_probs, viewpoints)
+        return self.config.viewpoint_rank_weight * self.viewpoint_log_prob(log_probs, viewpoints)
 
     def features(self, crops: np.ndarray, crop_masks: np.ndarray | None = None) -> torch.Tensor:
         """(B, C, G, G) unit features of (B, S, S, 3) uint8 crops (one forward pass for all)."""
@@ -155,7 +157,7 @@ class PoseEstimator:
         e^3, and the clutter near an object then counts as object. With the class prior balanced the
         detected boxes matched the visible object better (mean IoU on the sample's wild images: car
         0.71 -> 0.81, chair 0.52 -> 0.63; chair Acc30 45 -> 60, car unchanged at 80)."""
-        T = self.config.temperature
+        T = self.temperature
         fg = torch.logsumexp(torch.einsum("cij,vc->vij", F_map, self.vertex_f) / T, 0) - np.log(len(self.vertex_f))
         bg = torch.logsumexp(torch.einsum("cij,bc->bij", F_map, self.background_f) / T, 0) - np.log(len(self.background_f))
         return fg - bg

@@ -1,7 +1,7 @@
 """The neural-mesh pose model (paper §3.3): a frozen backbone's features (+ a small trainable CNN
 stem on the image when the backbone is the offline descriptor), three ResNet bottleneck blocks
 [512, 512, 128] with x2 upsampling before the last, unit 128-d features; one learned feature per
-template vertex and learned background features; the vMF cross-entropy with temperature 0.07.
+template vertex and learned background features; the vMF cross-entropy at a temperature (PoseTrainConfig.temperature).
 """
 
 from __future__ import annotations
@@ -184,8 +184,8 @@ def memory_cross_entropy(pixels: torch.Tensor, targets: torch.Tensor, bank: torc
 
 
 def vmf_loss(pixel_features: torch.Tensor, targets: torch.Tensor, vertex_features: torch.Tensor, background_features: torch.Tensor,
-             neighbour_mask: torch.Tensor, queue: torch.Tensor | None = None, background_pixels: torch.Tensor | None = None,
-             temperature: float = 0.07) -> torch.Tensor:
+             neighbour_mask: torch.Tensor, temperature: float, queue: torch.Tensor | None = None,
+             background_pixels: torch.Tensor | None = None) -> torch.Tensor:
     """vMF contrastive cross-entropy (NeMo / paper L_train).
 
     Args:
@@ -194,6 +194,7 @@ def vmf_loss(pixel_features: torch.Tensor, targets: torch.Tensor, vertex_feature
         vertex_features: (V, C) unit; background_features: (Nb, C) unit.
         neighbour_mask: (V, V) bool, True where vertex j is too close to vertex i to be a negative
             (the diagonal must be False: the positive is kept).
+        temperature: the vMF temperature (``PoseTrainConfig.temperature``).
         queue: (Q, C) unit background features of earlier batches, extra negatives.
         background_pixels: (Pb, C) unit features of pixels outside the object, which must prefer a
             background feature over every vertex.

@@ -109,7 +109,8 @@ def run_train(config: TrainStageConfig, *, logger: TrainLogger | None = None, on
         metrics = {}
         last = epoch + 1 == epochs
         if held is not None and ((epoch + 1) % learned.validate_every == 0 or last):
-            errors = heldout_errors(PoseEstimator(model, template, None, False, image_size=size, device=device), held)
+            errors = heldout_errors(PoseEstimator(model, template, None, False, image_size=size, device=device,
+                                                  temperature=config.train.temperature), held)
             heldout.update(sequence=held_name, epoch=epoch + 1, median_deg=float(np.median(errors)),
                            acc30=float((errors < 30).mean() * 100))
             metrics = {"heldout_median_deg": heldout["median_deg"], "heldout_acc30": heldout["acc30"]}
@@ -176,12 +177,14 @@ def make_estimator(
     """The checkpoint's model with the backbone it was trained on (none for the learned network), on
     ``features.device``."""
     device = resolve_device(features.device)
+    temperature = float(ckpt.train_config.get("temperature", PoseTrainConfig.temperature))  # what it was trained with
     if learned_encoder(ckpt.backbone) is not None:
-        return PoseEstimator(ckpt.model, ckpt.template, None, False, config, image_size=ckpt.image_size, device=device)
+        return PoseEstimator(ckpt.model, ckpt.template, None, False, config, image_size=ckpt.image_size, device=device,
+                             temperature=temperature)
     extractor = make_extractor(replace(features, features=ckpt.backbone, image_size=ckpt.image_size), notify=lambda m: None)
     if extractor.name != ckpt.backbone:
         raise UnsPoseError(f"checkpoint was trained on {ckpt.backbone} features, but {extractor.name} is what loads here")
-    return PoseEstimator(ckpt.model, ckpt.template, extractor, ckpt.use_stem, config, device=device)
+    return PoseEstimator(ckpt.model, ckpt.template, extractor, ckpt.use_stem, config, device=device, temperature=temperature)
 
 
 def predict_images(

@@ -233,7 +233,7 @@ def _contrastive_step(model: NeuralMeshPoseModel, optimizer, terms, neighbours: 
     if not targets.numel():
         return queue, False
     vertex_f, background_f = model.normalized_memory()
-    loss = vmf_loss(pix, targets, vertex_f, background_f, neighbours, queue, bg_pixels, config.temperature)
+    loss = vmf_loss(pix, targets, vertex_f, background_f, neighbours, config.temperature, queue, bg_pixels)
     if extra is not None:
         logger.scalar("train/viewpoint_loss", step, float(extra.detach()))
         loss = loss + extra
@@ -395,7 +395,7 @@ def train_learned_model(frames, template: Template, config: PoseTrainConfig = Po
     # Channels-last convolutions: a training step 3-5 % faster at batch 16 on a 2-core CPU (with the one-product loss).
     model = NeuralMeshPoseModel(0, len(template.vertices), use_stem=False, learned=True, encoder=learned.encoder)
     model = model.to(device, memory_format=torch.channels_last)
-    model.viewpoint_trained.fill_(learned.viewpoint_weight > 0)
+    model.viewpoint_trained.fill_(learned.viewpoint_loss_weight > 0)
     optimizer = torch.optim.AdamW(model.head.parameters(), lr=learned.lr, weight_decay=learned.weight_decay)
     verts, faces, neighbours, queue = _template_tensors(template, config, model, device)
     size, n = learned.image_size, len(frames)
@@ -422,8 +422,8 @@ def train_learned_model(frames, template: Template, config: PoseTrainConfig = Po
             if step % 25 == 0:
                 _log_sample(logger, model, step, batch.images[0], terms, size, out)
             extra = None
-            if learned.viewpoint_weight > 0:
-                extra = learned.viewpoint_weight * viewpoint_loss(
+            if learned.viewpoint_loss_weight > 0:
+                extra = learned.viewpoint_loss_weight * viewpoint_loss(
                     logits, viewpoint_targets(template, batch.camera_from_canonical, learned.viewpoint_spread_deg))
             queue, stepped = _contrastive_step(model, optimizer, terms, neighbours, queue, config, logger, step, bar, extra)
             step += stepped
