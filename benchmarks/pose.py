@@ -121,7 +121,8 @@ def main():
     parser.add_argument("--encoders", nargs="+", default=["scratch", "efficientnet_lite0"],
                         help="the learned network's encoders compared under --rows encoders (the first is also the one timed and "
                              "used for the object-free check)")
-    parser.add_argument("--images", type=int, default=None, help="the learned network's image budget (default: LearnedNetworkConfig.images)")
+    parser.add_argument("--images", type=int, default=None,
+                        help="the learned network's image budget (default: LearnedNetworkConfig.images)")
     args = parser.parse_args()
     torch.set_num_threads(2)
     print(f"CPU kernels: {cpu_kernels()}")
@@ -188,7 +189,8 @@ def main():
             other_timed.append((f"learned, {other_encoder} encoder", other))
         if with_frozen:
             input_name = f"{extractor.name} features" + (" + trainable CNN stem on the image" if use_stem else "")
-            methods.append(("frozen backbone + head (neural mesh, render-and-compare)", as_predict(estimator), train_s, input_name, template))
+            methods.append(("frozen backbone + head (neural mesh, render-and-compare)", as_predict(estimator), train_s, input_name,
+                            template))
         if everything:
             methods += [("learned dense network, the alignment's mesh as template (ablation)", as_predict(coarse), coarse_s, "the image",
                          coarse_template),

@@ -17,8 +17,8 @@ TINY_TRAIN = PoseTrainConfig(epochs=1, frames_per_video=4, augment_variants=1, l
 
 @pytest.fixture(scope="session")
 def viewer_args(tiny_sample, tmp_path_factory) -> ViewerArgs:
-    args = ViewerArgs(category="car", data=tiny_sample, out=tmp_path_factory.mktemp("viewer_out"), features=FeatureConfig(features="offline"),
-                      train=TINY_TRAIN)
+    args = ViewerArgs(category="car", data=tiny_sample, out=tmp_path_factory.mktemp("viewer_out"),
+                      features=FeatureConfig(features="offline"), train=TINY_TRAIN)
     load(args, progress=False)  # runs prepare, align and train once; later loads hit the caches
     return args
 

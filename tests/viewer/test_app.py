@@ -11,8 +11,8 @@ from dataclasses import replace
 from tests.browser import free_port
 from tests.viewer.conftest import wait_for
 from uns_pose.errors import UnsPoseError
-from uns_pose.layout import CategoryLayout
 from uns_pose.features.backbone import FeatureConfig
+from uns_pose.layout import CategoryLayout
 from viewer.__main__ import ViewerArgs, load, main
 
 

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 from dataclasses import replace
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -14,6 +13,7 @@ from uns_pose.align.category import solve_pairs
 from uns_pose.align.config import AlignConfig
 from uns_pose.align.distances import pair_terms
 from uns_pose.align.ransac import score_transforms
+from uns_pose.align.stage_config import AlignStageConfig
 from uns_pose.devices import resolve_device
 from uns_pose.errors import UnsPoseError
 from uns_pose.execution import make_executor
@@ -21,9 +21,6 @@ from uns_pose.features.neural_mesh import NeuralMesh
 from uns_pose.io import atomic_write_json, config_key, file_stamp, read_cache, read_json, to_jsonable
 from uns_pose.layout import CategoryLayout
 from uns_pose.progress import RunProgress, run_progress
-
-if TYPE_CHECKING:
-    from uns_pose.align.stage import AlignStageConfig
 
 
 class DiskPairCache:
