@@ -31,12 +31,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from uns_pose.align.category import DEFAULT_VARIANTS, align_category, build_solvers, choose_reference, pairwise_transforms
+from uns_pose.align.category import DEFAULT_VARIANTS, align_category
 from uns_pose.align.config import AlignConfig
 from uns_pose.align.distances import pair_terms
+from uns_pose.align.graph import choose_reference
 from uns_pose.align.peers import open3d_fpfh_ransac_icp, principal_axes_icp
 from uns_pose.align.ransac import PairSolver, correspondence_logits, make_hypotheses, principal_axes_seeds, score_hypotheses, weighted_loss
 from uns_pose.align.repair import RepairConfig
+from uns_pose.align.solvers import build_solvers, pairwise_transforms
 from uns_pose.align.stage import AlignStageConfig, anchors_by_coverage, load_neural_meshes, up_axes, variant_rule
 from uns_pose.data.co3d import read_category, write_annotations
 from uns_pose.data.filters import FilterConfig, filter_video

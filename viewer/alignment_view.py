@@ -12,7 +12,7 @@ import numpy as np
 import trimesh
 import viser
 
-from uns_pose.align.category import describe_tie
+from uns_pose.align.graph import describe_tie
 from viewer.notices import ClientNotices
 from viewer.state import (
     COLOR_MODES,

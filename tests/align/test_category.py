@@ -4,7 +4,7 @@ with chosen edges flipped by 180 degrees (the typical failure of a symmetric sha
 import numpy as np
 import pytest
 
-from uns_pose.align.category import (
+from uns_pose.align.graph import (
     choose_reference,
     consensus_transforms,
     cycle_inconsistency,
@@ -92,7 +92,7 @@ def test_choose_reference_breaks_ties_by_name():
 def test_anchor_pairs_are_n_k_and_paths_go_through_the_anchors():
     from scipy.spatial.transform import Rotation
 
-    from uns_pose.align.category import anchor_pairs, choose_anchors, choose_reference, hubs, paths, transforms_for_reference
+    from uns_pose.align.graph import anchor_pairs, choose_anchors, choose_reference, hubs, paths, transforms_for_reference
     from uns_pose.geometry.transforms import rotation_angle_deg, rotation_of
 
     rng = np.random.default_rng(0)
@@ -125,7 +125,7 @@ def test_anchor_pairs_are_n_k_and_paths_go_through_the_anchors():
 
 
 def test_synchronisation_lets_a_repaired_anchor_vote_where_the_two_step_paths_are_outvoted():
-    from uns_pose.align.category import anchor_pairs, consensus_transforms, synchronise
+    from uns_pose.align.graph import anchor_pairs, consensus_transforms, synchronise
 
     names = [f"v{i}" for i in range(8)]
     rng = np.random.default_rng(3)
@@ -151,7 +151,7 @@ def test_synchronisation_lets_a_repaired_anchor_vote_where_the_two_step_paths_ar
 
 
 def test_the_second_round_of_anchors_replaces_an_anchor_whose_alignments_are_wrong():
-    from uns_pose.align.category import anchor_pairs, consistency_through_anchors, second_round_anchors
+    from uns_pose.align.graph import anchor_pairs, consistency_through_anchors, second_round_anchors
 
     names = [f"v{i}" for i in range(9)]
     rng = np.random.default_rng(5)
@@ -194,7 +194,7 @@ def _turned_graph(seed: int, names: list[str], p_wrong: float = 0.35) -> tuple[d
 
 
 def test_synchronisation_only_lowers_its_cost_and_ends_where_no_video_moves():
-    from uns_pose.align.category import synchronisation_cost, synchronise
+    from uns_pose.align.graph import synchronisation_cost, synchronise
 
     names = [f"v{i}" for i in range(8)]
     for seed in range(10):
@@ -207,7 +207,7 @@ def test_synchronisation_only_lowers_its_cost_and_ends_where_no_video_moves():
 
 
 def test_the_synchronisation_keeps_the_start_of_lowest_cost_among_the_hubs():
-    from uns_pose.align.category import synchronisation_cost, synchronise, synchronised_transforms
+    from uns_pose.align.graph import synchronisation_cost, synchronise, synchronised_transforms
 
     names = [f"v{i}" for i in range(8)]
     for seed in range(40):

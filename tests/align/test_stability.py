@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from uns_pose.align.category import choose_reference, disagreement, paths, reference_ties, second_round_anchors, transforms_for_reference
+from uns_pose.align.graph import choose_reference, disagreement, paths, reference_ties, second_round_anchors, transforms_for_reference
 from uns_pose.align.ransac import PairSolver
 from uns_pose.align.repair import RepairConfig, repair_alignment
 from uns_pose.align.symmetry import disagreement_modulo_symmetry, estimate_symmetry

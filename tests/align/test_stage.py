@@ -5,7 +5,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from uns_pose.align.stage import AlignStageConfig, alignment_from_summary, format_alignment_table, run_align, write_overrides
+from uns_pose.align.stage import AlignStageConfig, format_alignment_table, run_align, write_overrides
+from uns_pose.align.summary import alignment_from_summary
 from uns_pose.cli import main as cli_main
 from uns_pose.data.labels import read_zsp_labels
 from uns_pose.errors import UnsPoseError
@@ -99,8 +100,8 @@ def test_the_sample_mug_is_found_ambiguous_about_up_and_its_correct_videos_are_n
 
 
 def test_a_tied_choice_is_said_in_the_table_and_kept_by_the_summary(tiny_sample, tmp_path):
-    from uns_pose.align.category import describe_tie
-    from uns_pose.align.stage import summary_payload
+    from uns_pose.align.graph import describe_tie
+    from uns_pose.align.summary import summary_payload
     from uns_pose.io import to_jsonable
 
     result = run_align(AlignStageConfig(category="car", data=tiny_sample, out=tmp_path, features=_offline()), progress=False)

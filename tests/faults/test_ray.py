@@ -156,9 +156,9 @@ def test_two_rounds_of_anchors_on_ray_solve_the_second_round_as_tasks_and_equal_
 
 
 def test_ray_scores_the_repairs_pairs_as_this_process_does(three_cars, local_ray):
-    from uns_pose.align.category import pair_loss_of
     from uns_pose.align.config import AlignConfig
     from uns_pose.align.pairs import score_pairs_on_executor
+    from uns_pose.align.solvers import pair_loss_of
     from uns_pose.align.stage import AlignStageConfig
     from uns_pose.features.backbone import FeatureConfig
     from uns_pose.features.neural_mesh import NeuralMesh

@@ -9,10 +9,10 @@ from dataclasses import replace
 
 import numpy as np
 
-from uns_pose.align.category import solve_pairs
 from uns_pose.align.config import AlignConfig
 from uns_pose.align.distances import pair_terms
 from uns_pose.align.ransac import score_transforms
+from uns_pose.align.solvers import solve_pairs
 from uns_pose.align.stage_config import AlignStageConfig
 from uns_pose.devices import resolve_device
 from uns_pose.errors import UnsPoseError
@@ -24,7 +24,7 @@ from uns_pose.progress import RunProgress, run_progress
 
 
 class DiskPairCache:
-    """:class:`uns_pose.align.category.PairCache` in ``alignment/pairs/<source>__<reference>.json``,
+    """:class:`uns_pose.align.solvers.PairCache` in ``alignment/pairs/<source>__<reference>.json``,
     one atomic file per pair, keyed by the pair solver's settings and both neural meshes' files: a
     run stopped (killed, out of memory) after some pairs resumes from the next one."""
 

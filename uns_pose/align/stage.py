@@ -19,22 +19,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from uns_pose.align.category import (
-    DEFAULT_VARIANTS,
-    CategoryAlignment,
-    align_category,
-    aligned_pairs,
-    anchors_with_reference,
-    choose_anchors,
-    describe_tie,
-    hubs,
-    variant_candidates,
-)
+from uns_pose.align.category import DEFAULT_VARIANTS, CategoryAlignment, align_category
 from uns_pose.align.config import AlignConfig
+from uns_pose.align.graph import aligned_pairs, anchors_with_reference, choose_anchors, describe_tie, hubs
 from uns_pose.align.pairs import DiskPairCache, score_pairs_on_executor, solve_missing_pairs
 from uns_pose.align.repair import Repair
+from uns_pose.align.solvers import variant_candidates
 from uns_pose.align.stage_config import AlignStageConfig
-from uns_pose.align.symmetry import SymmetryEstimate
+from uns_pose.align.summary import alignment_from_summary, read_summary, summary_payload
 from uns_pose.data.types import Video
 from uns_pose.devices import resolve_device
 from uns_pose.errors import UnsPoseError
@@ -47,7 +39,6 @@ from uns_pose.io import (
     atomic_write_json,
     config_key,
     file_stamp,
-    json_float,
     read_cache,
     read_json,
     read_mesh,
@@ -211,7 +202,7 @@ def _run_align(config: AlignStageConfig, device: torch.device, progress: RunProg
         [file_stamp(layout.neural_mesh(s)) for s in names],
     )
     summary_path = layout.alignment_summary
-    cached = None if config.force else read_cache(summary_path, _read_summary)
+    cached = None if config.force else read_cache(summary_path, read_summary)
     if cached is not None and cached[0] == key:
         return AlignStageResult(config.category, layout.root, cached[1], failed, backbone, True, meshes, key, aligned_videos, rejected,
                                 skipped)
@@ -351,59 +342,6 @@ def variant_rule(align: AlignConfig, backbone: str, auto: bool) -> tuple[AlignCo
     if backbone_family(backbone) == "offline":
         return replace(align, tau=math.inf), ()
     return align, DEFAULT_VARIANTS
-
-
-def summary_payload(result: CategoryAlignment, key: str, backbone: str, failed: dict) -> dict:
-    return {
-        "key": key,
-        "reference": result.reference,
-        "alpha": result.alpha,
-        "tau": result.tau,
-        "features": backbone,
-        "consensus": result.consensus,
-        "reference_scores": result.reference_scores,
-        "variant_scores": [[a, t, s] for (a, t), s in result.variant_scores.items()],
-        "failure_score": result.failure_score,
-        "failure_score_symmetric": result.failure_score_symmetric,
-        "symmetry_order": result.symmetry_order,
-        "symmetry": None if result.symmetry is None else result.symmetry.to_json(),
-        "repairs": {s: r.to_json() for s, r in result.repairs.items()},
-        "repair_threshold": result.repair_threshold,
-        "ties": result.ties,
-        "loss": result.loss,
-        "failed": failed,
-        "reference_from_source": result.reference_from_source,
-        "pairwise": [[target, source, T] for (target, source), T in result.pairwise.items()],
-    }
-
-
-def _read_summary(path: Path) -> tuple[str, CategoryAlignment]:
-    """(cache key, alignment) of a ``summary.json``; raises when it is malformed or incomplete."""
-    summary = read_json(path)
-    if not {"symmetry", "failure_score_symmetric", "repairs"} <= set(summary):
-        raise KeyError("symmetry and repairs (written since they exist)")
-    return summary["key"], alignment_from_summary(summary)
-
-
-def alignment_from_summary(summary: dict) -> CategoryAlignment:
-    """Rebuild a CategoryAlignment from ``summary.json``."""
-    return CategoryAlignment(
-        reference=summary["reference"],
-        reference_from_source={k: np.asarray(v) for k, v in summary["reference_from_source"].items()},
-        failure_score=summary["failure_score"],
-        loss=summary["loss"],
-        reference_scores=summary["reference_scores"],
-        alpha=float(summary["alpha"]),
-        tau=json_float(summary["tau"]),
-        variant_scores={(float(a), json_float(t)): s for a, t, s in summary["variant_scores"]},
-        pairwise={(t, s): np.asarray(T) for t, s, T in summary["pairwise"]},
-        consensus=bool(summary.get("consensus", True)),
-        symmetry=None if summary.get("symmetry") is None else SymmetryEstimate.from_json(summary["symmetry"]),  # absent: older summaries
-        failure_score_symmetric=summary.get("failure_score_symmetric", summary["failure_score"]),
-        repairs={s: Repair.from_json(s, r) for s, r in summary.get("repairs", {}).items()},
-        repair_threshold=json_float(summary.get("repair_threshold", math.inf)),
-        ties=summary.get("ties", {}),
-    )
 
 
 def _repair_status(repair: Repair) -> str:

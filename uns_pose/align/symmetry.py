@@ -2,7 +2,7 @@
 
 An object that looks the same after a turn of 360/k degrees about its up axis (a bottle: any turn;
 a rectangular table: a half turn) has k equally good alignments, and the paths through other
-videos (:func:`uns_pose.align.category.paths`) then disagree with the chosen transform by turns
+videos (:func:`uns_pose.align.graph.paths`) then disagree with the chosen transform by turns
 about up. This module reads the order k from those disagreements, so it measures what the method
 cannot tell apart with its features and meshes — an object's true symmetry, or a front/back the
 features do not distinguish — and says so instead of reporting every such turn as a failure.

@@ -11,7 +11,8 @@ from typing import Literal
 
 import tyro
 
-from uns_pose.align.stage import AlignStageConfig, alignment_from_summary, format_alignment_table, run_align
+from uns_pose.align.stage import AlignStageConfig, format_alignment_table, run_align
+from uns_pose.align.summary import alignment_from_summary
 from uns_pose.devices import DeviceName
 from uns_pose.errors import UnsPoseError
 from uns_pose.io import atomic_write_json

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from uns_pose.align.category import hubs, transforms_for_reference
+from uns_pose.align.graph import hubs, transforms_for_reference
 from uns_pose.align.symmetry import SymmetryEstimate, angle_modulo_symmetry, fold_name
 from uns_pose.data.labels import SequenceLabel
 from uns_pose.geometry.transforms import rotation_angle_deg, rotation_of
