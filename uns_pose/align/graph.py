@@ -124,10 +124,7 @@ def synchronise(pairwise: dict, names: list[str], reference: str, start: dict[st
     The two-step paths see a video's pairs with the reference only; this lets every pair vote,
     which matters when the pairs are sparse (``--pairs anchors``: a video's transform through an
     anchor whose own transform was repaired). Every move lowers :func:`synchronisation_cost`, so
-    it ends, when a sweep moves nothing (or after ``sweeps``); moving all videos at once from the
-    previous sweep's transforms, as this did before, can cycle: on the sample's mug with 8 anchors
-    it alternated between two states (Acc30 63.6 and 72.7) whose costs, 3975 and 4059, are both
-    above that of the right one (3552, Acc30 100)."""
+    it ends, when a sweep moves nothing (or after ``sweeps``); moving all videos at once can cycle."""
     neighbours = {v: [u for u in names if u != v and (u, v) in pairwise] for v in names}
     current = dict(start)
     current[reference] = np.eye(4)
@@ -154,7 +151,7 @@ def synchronised_transforms(pairwise: dict, names: list[str], reference: str, ca
     relative to the reference, keeping the result of lowest :func:`synchronisation_cost` (ties: the
     earlier start). One start descends to the nearest agreement; near-symmetric objects, whose pairs
     disagree about a turn, have several, and the consensus through another hub often starts in the
-    right one (the sample's mug: 8 anchors 72.7 -> 100 Acc30, every pair 100 as before)."""
+    right one."""
     best = None
     for hub in [reference] + [h for h in hubs(pairwise, names) if h != reference]:
         through = consensus_transforms(pairwise, names, hub, cap_deg)

@@ -58,22 +58,11 @@ class RepairConfig:
 
     adopt: bool = True
     """Replace a flagged video's transform by its best candidate (``--repair.no-adopt``: the
-    candidate is found, scored and reported — table, summary, inspector — and the transform stays).
-    Measured with the offline descriptors on the sample and the generated 24-video car of
-    ``benchmarks/scale.py`` (all pairs, 4 and 8 anchors; Acc30 without -> with adopting, the check
-    of the ambiguous turns included): the sample's car 90.9 -> 100 in all three, chair and mug 100
-    -> 100; the generated car 82.6 -> 87.0, 78.3 -> 87.0 and 82.6 -> 91.3. Eight wrong videos
-    fixed, none right turned: on. (Before the candidates were scored over the whole category, the
-    sample's car with 4 anchors had a right video turned, and before order infinity kept the
-    turn about up, the mug with 4 anchors had one turned by 114 degrees.)"""
+    candidate is found, scored and reported, and the transform stays)."""
     alpha: float | None = 1.0
     """alpha of the loss the candidates are scored with; None: the alignment's. 1 (appearance only):
     the candidates differ mostly by turns about up, which the Chamfer term of a near-symmetric shape
-    cannot tell apart (the reason geometry alone is no alignment variant), so mixing it in only
-    dilutes the appearance evidence. Measured on the sample's car, the one category with wrong
-    videos: at the alignment's alpha = 0.2 the category loss preferred the flip on both wrong
-    videos; at 1 it prefers the right transform on car_000 (0.954 of the flip's), and on car_011
-    still the flip (1.019), while every right video still prefers its own (>= 1.017)."""
+    cannot tell apart."""
     mad_factor: float = 3.0
     """Flagged above median + this x 1.4826 x MAD of the category's failure scores (modulo symmetry)."""
     min_gain: float = 0.02
@@ -82,19 +71,10 @@ class RepairConfig:
     """Search passes when adopting; later ones trust the videos repaired before."""
     max_scoring_videos: int = 32
     """A flagged video's candidates are scored over the trusted videos it was aligned to and, with
-    ``--pairs anchors``, the other trusted ones up to this many in all (their pair terms are built
-    for it, 20-30 ms each here). Measured with 4 anchors (Acc30 over the aligned videos only -> the
-    whole category): the sample's car 90.9 -> 100 (car_011, right, was turned by a gain the 8
-    videos it is aligned to show and the 10 trusted ones do not), chair 100 -> 100 (median error
-    of the repaired chair_003 17 -> 3 deg), mug 90.9 -> 90.9; the generated 24-video car 82.6 -> 87.0
-    (= all pairs)."""
+    ``--pairs anchors``, the other trusted ones up to this many in all (their pair terms are built for it)."""
     ambiguous_turns: bool = True
     """In a category of finite order k > 1, check every video's turns by 360 / k about up
-    (:func:`check_ambiguous_turns`). Measured with the offline descriptors on the sample's car
-    (order 2; alpha = 1 category loss of the half turn over the video's own): the one video the
-    paths agree is flipped (car_000, true error 180 deg) 0.929, the ten right ones 0.998-1.170;
-    chair (order 1) and mug (order infinity) are not checked — on mug six right videos prefer a
-    turn by 2-4 %."""
+    (:func:`check_ambiguous_turns`); order infinity is not checked (its turns' losses are flat)."""
 
 
 @dataclass(frozen=True)

@@ -27,7 +27,7 @@ class AlignStageConfig(PrepareConfig):
     auto_variant: bool = True
     """Choose the loss variant automatically: with DINOv2 features, (alpha, tau) among a few
     candidates by cycle consistency; with the offline descriptors, uniform weights (tau = inf),
-    since their appearance matches are too weak for the cyclic weighting (see benchmarks/RESULTS.md). Off: use
+    since their appearance matches are too weak for the cyclic weighting (see docs/decisions.md). Off: use
     --align.alpha/tau as given."""
     reference: str | None = None
     """Force this reference (default: automatic, or overrides.json)."""
@@ -46,14 +46,9 @@ class AlignStageConfig(PrepareConfig):
     """K, the number of anchors: the videos with the widest viewpoint coverage (filter rule c)."""
     anchor_rounds: int = 2
     """With anchors, 2: the videos most consistent through the first round's anchors join them
-    (at most N K more pairs) before the transforms are synchronised; 1: the coverage anchors only
-    (measured on a generated 24-video category: Acc30 91.3 with 2 rounds for K = 4 and 8, against
-    82.6 and 78.3 with 1; all pairs 91.3)."""
+    (at most N K more pairs) before the transforms are synchronised; 1: the coverage anchors only."""
     all_pairs_up_to: int = 80
-    """``auto`` aligns all pairs up to this many videos, as long as they take minutes: at 0.06-0.16 s
-    per fresh pair on a 2-core CPU (``benchmarks/alignment.py``), 80 videos are 3160 pairs (3-8 min),
-    and the anchors lose accuracy (generated 24-video category: Acc30 78 vs 91 with all pairs);
-    K = 8 anchors keep 300 videos to 2364 pairs instead of 44 850."""
+    """``auto`` aligns all pairs up to this many videos (80: 3160 pairs, minutes on a 2-core CPU), anchors above."""
 
     def prepare_config(self) -> PrepareConfig:
         return PrepareConfig(**{k: getattr(self, k) for k in PrepareConfig.__dataclass_fields__})

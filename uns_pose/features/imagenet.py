@@ -64,10 +64,7 @@ PREFERENCE = ("mobilenetv2", "efficientnet_lite0")
 """The order ``imagenet`` and ``auto`` try the architectures in: the first installed is taken."""
 
 DENSE_DEFAULTS = {"mobilenetv2": ((8, 16), 8), "efficientnet_lite0": ((16, 32), 16)}
-"""{architecture: (stage strides, grid stride)} of its dense map, chosen on the alignment of the sample's car
-(the one category whose front and back the offline descriptors confused): EfficientNet-Lite0's stride 8 + 16
-at grid stride 8 put 4 of 11 cars turned by 180 degrees (Acc30 63.6), as did 8 + 16 + 32; 16 + 32 at grid
-stride 16 gave 100; MobileNetV2's 8 + 16 at grid stride 8 gave 100 at a third of the time (D 128 against 432)."""
+"""{architecture: (stage strides, grid stride)} of its dense map (docs/decisions.md)."""
 
 
 def shipped_weights_path(arch: str) -> Path | None:

@@ -4,9 +4,8 @@ inner loop of hypothesis scoring (``align.ransac``) — and similarity ICP from 
 For H hypotheses and Vs x Vr points the work is H Vs Vr distances (1024 x 240 x 250 = 61 M for a
 500-face pair). ``torch.cdist`` + ``min`` materialises that matrix (245 MB in float32) and spends
 its time writing and re-reading it; the numba kernels (:mod:`uns_pose.geometry.nearest_kernels`)
-sweep one point against the other set at a time, in cache and vectorised (a car pair at one
-thread: 19-31 ms, against 80 ms for the kernel before them and 400-470 ms for ``torch.cdist`` in
-the same runs, ``benchmarks/alignment.py``). Ties go to the lowest index, as ``torch.min`` does."""
+sweep one point against the other set at a time, in cache and vectorised. Ties go to the lowest
+index, as ``torch.min`` does."""
 
 from __future__ import annotations
 

@@ -29,9 +29,7 @@ class AugmentConfig:
     aspect: float = 0.0
     """Largest log-ratio of the horizontal to the vertical scale (uniform in +-aspect; 0: square
     pixels stay square). The intrinsics follow the stretch, so the labels stay exact, and a stretched
-    instance stands in for a wider or taller one of the category. Off: at 0.4, measured as
-    ``random_convolution``, chair 60 / 45 and 63 / 37 -> 55 / 40 and 65 / 32 (held-out video Acc30
-    67 -> 83), mug 60 / 35 and 58 / 33 -> 55 / 45 and 60 / 37."""
+    instance stands in for a wider or taller one of the category. Off: no gain measured."""
     off_centre: float = 0.8
     """How far the object's centre may move from the image centre, as a fraction of the room left."""
     keep_background: float = 0.2
@@ -45,17 +43,11 @@ class AugmentConfig:
     hue: float = 180.0
     """Largest hue rotation in degrees (uniform in +-hue; 180: any colour). A category's instances
     differ in colour and pattern, and with a dozen videos a network that may key on colour learns
-    the instances instead of their parts. Measured with ``train``'s defaults (45 epochs, seed 0,
-    one video held out; image only; one training each) on the sample's 20 wild images and 60 from
-    ``make-sample --seed 1``: +-20 / +-180 gave chair Acc30 45 / 60 and 50 / 63 (Acc15 45 / 45 and
-    28 / 37), car 75 / 70 and 70 / 85 (Acc15 60 / 65 and 53 / 65)."""
+    the instances instead of their parts."""
     random_convolution: float = 0.0
     """Probability of passing the image through a random convolution (RandConv, Xu et al. ICLR 2021:
     a 1x1, 3x3 or 5x5 kernel with Gaussian weights mixing the three channels, blended with the
-    original): colour, contrast and fine texture change while the outlines stay. Off: at 0.5, with
-    ``train``'s defaults (seed 0, one training each), on the sample's 20 and 60 fresh wild images
-    (``make-sample --seed 1``) Acc30 / Acc15 went chair 60 / 45 and 63 / 37 -> 65 / 55 and 60 / 30,
-    mug 60 / 35 and 58 / 33 -> 50 / 40 and 60 / 37: within the spread between trainings."""
+    original): colour, contrast and fine texture change while the outlines stay. Off: no gain measured."""
     grayscale: float = 0.15
     blur: float = 0.25
     noise: float = 0.3

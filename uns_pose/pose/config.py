@@ -19,7 +19,7 @@ class LearnedNetworkConfig:
     epochs: int | None = None
     """Passes over the training frames (each pass a fresh augmentation of every frame); None (the
     default): as many as show the network ``images`` augmented images (:meth:`epochs_for`). The
-    measurements behind the budget are in benchmarks/RESULTS.md."""
+    measurements behind the budget are in docs/decisions.md."""
     images: int = 21_600
     """Augmented training images in all when ``epochs`` is None: 60 passes over the 360 frames of a
     sample category (12 videos x 30), as measured for ``epochs``. A budget in images rather than in
@@ -35,7 +35,7 @@ class LearnedNetworkConfig:
     dense_targets: bool = False
     """Every object cell of the output grid a target (the vertex of its visible face nearest the cell
     centre), not only the cells where vertices project. Off: no clear
-    gain measured (benchmarks/RESULTS.md)."""
+    gain measured (docs/decisions.md)."""
     viewpoint_loss_weight: float = 1.0
     """Weight of the viewpoint head's loss (cross-entropy of the camera's azimuth about up against a
     von Mises over its bins, plus that of its elevation against a Gaussian); 0 turns it off."""
@@ -80,7 +80,7 @@ class PoseTrainConfig:
     than this fraction of its diameter (None: the mesh as the alignment built it — at most 500 faces,
     edges up to 0.4-0.6 of the diameter, 78-252 vertices on the sample — which leaves most of the
     object's cells without a vertex to learn and blurs the rendered features over large faces).
-    Chosen by measurement (benchmarks/RESULTS.md)."""
+    Chosen by measurement (docs/decisions.md)."""
     seed: int = 0
     network: Literal["auto", "learned", "frozen"] = "auto"
     """The pixel features: ``learned`` (a dense network trained end to end from the videos),
@@ -105,7 +105,7 @@ class PoseInferenceConfig:
     """Also refine from the pose ``cv2.solvePnPRansac`` finds on the correspondences the features
     predict (each object cell's most similar vertex), with the template free in position and depth.
     The grid's starts are up to 15 degrees and a wrong depth off, which 30 steps do not always close:
-    this start closes them (benchmarks/RESULTS.md)."""
+    this start closes them (docs/decisions.md)."""
     pnp_error: float = 1.0
     """RANSAC's inlier threshold in feature cells (4 px of the crop)."""
     refine_steps: int = 30

@@ -153,10 +153,7 @@ class PoseEstimator:
         components weighted equally: logmeanexp_v - logmeanexp_b of sim / T.
 
         The sums the training loss compares (logsumexp) carry a prior of V : Nb for the object, which
-        grows with the template: 609 vertices against 32 clutter features on the sample's car is
-        e^3, and the clutter near an object then counts as object. With the class prior balanced the
-        detected boxes matched the visible object better (mean IoU on the sample's wild images: car
-        0.71 -> 0.81, chair 0.52 -> 0.63; chair Acc30 45 -> 60, car unchanged at 80)."""
+        grows with the template, and would let the clutter near an object count as object."""
         T = self.temperature
         fg = torch.logsumexp(torch.einsum("cij,vc->vij", F_map, self.vertex_f) / T, 0) - np.log(len(self.vertex_f))
         bg = torch.logsumexp(torch.einsum("cij,bc->bij", F_map, self.background_f) / T, 0) - np.log(len(self.background_f))

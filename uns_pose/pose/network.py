@@ -107,10 +107,7 @@ class PretrainedEncoder(nn.Module):
 
 class DenseFeatureNet(nn.Module):
     """Encoder (widths per stage at strides 4, 8, 16) + a :class:`GlobalContext` block on the
-    coarsest cells + top-down decoder to stride 4 -> unit features.
-
-    The context block was measured on the sample (30 epochs, seed 0, image only): Acc30 car 55 vs
-    50 without it, chair 20 vs 15, score AUROC on car 0.80 vs 0.67, at the same training time."""
+    coarsest cells + top-down decoder to stride 4 -> unit features."""
 
     def __init__(self, out_dim: int = 128, widths: tuple[int, int, int] = (48, 96, 192), stem: int = 32, context: bool = True,
                  viewpoint_bins: int = AZIMUTH_BINS + ELEVATION_BINS, encoder: Encoder = "scratch", pretrained: bool = True):
@@ -129,9 +126,7 @@ class DenseFeatureNet(nn.Module):
         self.context = GlobalContext(widths[2]) if context else nn.Identity()
         self.viewpoint = nn.Linear(widths[2], viewpoint_bins)
         self.lateral = nn.ModuleList(nn.Conv2d(w, out_dim, 1) for w in widths)
-        # Depthwise-separable: a full 3x3 convolution over 128 channels at stride 4 was ~35 % of the
-        # network's MACs and a fifth of a training step (0.85 -> 0.66 s at batch 16, one core); on
-        # chair, at the same settings, the wild Acc30 stayed within the spread between trainings.
+        # Depthwise-separable: a full 3x3 convolution here was a third of the network's work (docs/decisions.md).
         self.smooth = nn.Sequential(nn.Conv2d(out_dim, out_dim, 3, padding=1, groups=out_dim, bias=False),
                                     nn.Conv2d(out_dim, out_dim, 1, bias=False), nn.BatchNorm2d(out_dim), nn.ReLU(),
                                     nn.Conv2d(out_dim, out_dim, 1))
