@@ -112,7 +112,7 @@ class BackgroundTraining:
             on_error(self.error or "pose training stopped")
 
     def _run(self) -> None:
-        from uns_pose.cli.rerun_log import RerunTrainLogger
+        from uns_pose.pose.recording import RerunTrainLogger
 
         t0 = time.perf_counter()
         recording = RerunTrainLogger(self.config.rerun_out or self.config.layout.train_recording)

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -188,19 +188,9 @@ def _run_align(config: AlignStageConfig, device: torch.device, progress: RunProg
         anchors = anchors_by_coverage(report, names, config.anchors)
     if config.anchor_rounds not in (1, 2):
         raise UnsPoseError(f"anchor_rounds {config.anchor_rounds}: expected 1 or 2")
-    key = config_key(
-        anchors,
-        config.anchor_rounds if anchors is not None else None,
-        config.align,
-        config.auto_variant,
-        config.consensus,
-        config.symmetry,
-        config.repair,
-        reference,
-        sorted(failed),
-        backbone,
-        [file_stamp(layout.neural_mesh(s)) for s in names],
-    )
+    # Every option that decides the result is in the key (alignment_settings), with what they resolved to here.
+    key = config_key(alignment_settings(config), anchors, reference, sorted(failed), backbone,
+                     [file_stamp(layout.neural_mesh(s)) for s in names])
     summary_path = layout.alignment_summary
     cached = None if config.force else read_cache(summary_path, read_summary)
     if cached is not None and cached[0] == key:
@@ -257,15 +247,17 @@ def _run_align(config: AlignStageConfig, device: torch.device, progress: RunProg
     return AlignStageResult(config.category, layout.root, result, failed, backbone, False, meshes, key, aligned_videos, rejected, skipped)
 
 
-SETTINGS = ("filter", "reconstruct", "features", "neural", "align", "auto_variant", "reference", "consensus", "symmetry", "repair", "pairs",
-            "anchors", "anchor_rounds", "all_pairs_up_to")
-"""The options of :class:`AlignStageConfig` that decide an alignment's result (not where it runs)."""
+NOT_IN_KEY = ("category", "data", "out", "force", "execution")
+"""The options of :class:`AlignStageConfig` that say where an alignment goes and how it runs, not
+what it is. Every other option is part of its cache key, a new one included unless added here (the
+rule of every stage's key: list what cannot change the result)."""
 
 
 def alignment_settings(config: AlignStageConfig) -> dict:
-    """The options that made an alignment (:data:`SETTINGS`; the features without their batch size
-    and device), as ``summary.json`` records them."""
-    settings = to_jsonable({name: getattr(config, name) for name in SETTINGS})
+    """The options that made an alignment (every field of :class:`AlignStageConfig` but
+    :data:`NOT_IN_KEY`, the features without their batch size and device): its cache key's
+    config, which ``summary.json`` records."""
+    settings = to_jsonable({f.name: getattr(config, f.name) for f in fields(AlignStageConfig) if f.name not in NOT_IN_KEY})
     settings["features"] = {k: v for k, v in settings["features"].items() if k not in ("batch_size", "device")}
     return settings
 

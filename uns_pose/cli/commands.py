@@ -179,7 +179,7 @@ class Train(TrainStageConfig):
     """Train the single-image pose model of a category from its aligned videos (runs align if needed)."""
 
     def main(self) -> None:
-        from uns_pose.cli.rerun_log import RerunTrainLogger
+        from uns_pose.pose.recording import RerunTrainLogger
 
         rrd = self.rerun_out or self.layout.train_recording
         logger = RerunTrainLogger(rrd)

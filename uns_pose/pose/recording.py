@@ -1,4 +1,4 @@
-"""rerun recordings of training runs (the CLI's implementation of the core's TrainLogger)."""
+"""rerun recordings of training runs: the :class:`uns_pose.pose.train.TrainLogger` that `train` and the viewer record with."""
 
 from __future__ import annotations
 
