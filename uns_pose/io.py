@@ -19,6 +19,7 @@ from typing import Any, Callable, TypeVar
 import numpy as np
 
 from uns_pose.errors import UnsPoseError
+from uns_pose.progress import notice
 
 T = TypeVar("T")
 
@@ -117,7 +118,7 @@ def read_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
 
 
-def read_cache(path: Path, load: Callable[[Path], T], *, notify: Callable[[str], None] = print) -> T | None:
+def read_cache(path: Path, load: Callable[[Path], T], *, notify: Callable[[str], None] | None = None) -> T | None:
     """``load(path)`` for a cache entry; None when it is absent, and None with one notice naming it
     when it is there but does not load (truncated, corrupt, from an older version): every cache
     read treats damage as a miss, so the stage recomputes the entry instead of failing."""
@@ -130,7 +131,7 @@ def read_cache(path: Path, load: Callable[[Path], T], *, notify: Callable[[str],
         reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         if reason.startswith(str(path)):
             reason = reason[len(str(path)) :].lstrip(": ")
-        notify(f"notice: cache {path} does not load ({reason}); recomputing it")
+        (notify or notice)(f"notice: cache {path} does not load ({reason}); recomputing it")
         return None
 
 

@@ -14,10 +14,18 @@ none, a :class:`RunProgress` adds the stage to the caller's bar (see :func:`run_
 
 from __future__ import annotations
 
+import sys
 from contextlib import contextmanager
 from typing import Iterator
 
 from tqdm import tqdm
+
+
+def notice(message: str, *, file=None) -> None:
+    """Print one notice line above any progress bar on the terminal, never glued to the bar's line
+    (``tqdm.write`` clears the bars, writes the line and draws them again); stdout by default."""
+    tqdm.write(message, file=sys.stdout if file is None else file)
+    (sys.stdout if file is None else file).flush()
 
 
 class RunProgress:

@@ -12,6 +12,7 @@ import tyro
 
 from uns_pose.errors import UnsPoseError
 from uns_pose.pose.stage import TrainStageConfig
+from uns_pose.progress import notice
 
 
 @dataclass(frozen=True)
@@ -77,8 +78,8 @@ def load(args: ViewerArgs, *, progress: bool = True, background: bool = False):
 
 def _notice_as_made(what: str, path: Path, differences: list[str]) -> None:
     if differences:
-        print(f"notice: showing the {what} in {path} as it was made, with {'; '.join(differences)}; "
-              "--force recomputes it with this command's settings", flush=True)
+        notice(f"notice: showing the {what} in {path} as it was made, with {'; '.join(differences)}; "
+               "--force recomputes it with this command's settings")
 
 
 def main(argv: list[str] | None = None) -> int:

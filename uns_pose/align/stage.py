@@ -46,7 +46,7 @@ from uns_pose.io import (
     write_mesh,
 )
 from uns_pose.layout import CategoryLayout
-from uns_pose.progress import RunProgress, run_progress
+from uns_pose.progress import RunProgress, notice, run_progress
 from uns_pose.reconstruct.prepare import kept_videos, prepare_category, skipped_frame_lines
 
 
@@ -288,7 +288,7 @@ def existing_alignment(config: AlignStageConfig, *, progress: bool | RunProgress
         alignment = alignment_from_summary(summary)
         failed, backbone, key = dict(summary["failed"]), str(summary["features"]), str(summary["key"])
     except (KeyError, TypeError, ValueError) as exc:
-        print(f"notice: {layout.alignment_summary} does not load ({exc}); aligning again", flush=True)
+        notice(f"notice: {layout.alignment_summary} does not load ({exc}); aligning again")
         return None
     paths = {s: layout.neural_mesh(s) for s in alignment.reference_from_source}
     if not all(path.is_file() for path in paths.values()):

@@ -20,6 +20,7 @@ from uns_pose.features.dinov2 import DinoV2, find_weights, load_dinov2, weights_
 from uns_pose.features.imagenet import PREFERENCE, SHIPPED, ImagenetBackbone, installed_architecture, load_imagenet
 from uns_pose.features.offline import DIM as OFFLINE_DIM
 from uns_pose.features.offline import offline_descriptors
+from uns_pose.progress import notice
 
 Backbone = Literal["auto", "dinov2_s", "dinov2_b", "dinov2_s_reg", "dinov2_b_reg", "imagenet", "imagenet_efficientnet_lite0",
                    "imagenet_mobilenetv2", "offline"]
@@ -101,7 +102,7 @@ class FeatureExtractor:
 _NOTIFIED: set[str] = set()
 
 
-def make_extractor(config: FeatureConfig = FeatureConfig(), *, notify=lambda msg: print(msg, file=sys.stderr)) -> FeatureExtractor:
+def make_extractor(config: FeatureConfig = FeatureConfig(), *, notify=lambda msg: notice(msg, file=sys.stderr)) -> FeatureExtractor:
     """Build the configured extractor; ``auto`` falls back to the offline backend with a notice."""
     if config.features not in BACKBONES:
         raise UnsPoseError(f"features {config.features!r}: expected one of {', '.join(BACKBONES)}")
