@@ -2,7 +2,7 @@
 
 Defaults were chosen on real CO3D frames (``../shared/data/real``): one shared camera (a video has
 one lens), guided matching and lower registration thresholds register frames that pycolmap's
-defaults leave out, without hurting the rotation accuracy (docs/reference.md, the `sfm` command).
+defaults leave out, without hurting the rotation accuracy (docs/cli.md, the `sfm` command).
 """
 
 from __future__ import annotations
