@@ -42,6 +42,9 @@ from viewer.state import (
 SIDE_OFFSET = 1.3
 """Side-by-side copies sit this many reference diameters left and right of the overlay."""
 CAMERAS_PER_VIDEO = 6
+
+REFERENCE_WIRE = (150, 150, 150)
+"""The overlay's reference: a grey wire, the one style no vertex colouring uses."""
 SCENE_LEGEND = ("**In the scene**: centre, the source aligned onto the reference; left, the reference alone; right, the aligned "
                 "source alone (each labelled). Blue frustums: the reference video's cameras; orange: the source's. Red lines: "
                 "the heaviest appearance correspondences.")
@@ -144,8 +147,14 @@ def draw_alignment(server: viser.ViserServer, state: AppState, panel: AlignmentP
         panel.legend.content = weight_legend(state)
         panel.colour_bar.visible = weights_vary(state)
         panel.labels["reference"] = server.scene.add_label("/alignment/labels/reference", f"reference: {state.reference}",
-                                                           position=ref.vertices.mean(0) - offset + 0.6 * d * panel.view.up)
-        server.scene.add_mesh_trimesh("/alignment/overlay/reference", _mesh(ref.vertices, ref.faces, ref_colors))
+                                                           position=ref.vertices.mean(0) - offset + 0.6 * d * panel.view.up,
+                                                           anchor="bottom-center")
+        # In the overlay the reference is a translucent grey wire whatever the colouring, so the
+        # solid source inside it is told apart at a glance; the side-by-side copies carry the colours.
+        server.scene.add_mesh_simple("/alignment/overlay/reference", ref.vertices, ref.faces, color=REFERENCE_WIRE, wireframe=True,
+                                     opacity=0.45)
+        panel.labels["overlay"] = server.scene.add_label("/alignment/labels/overlay", "overlay: reference = grey wire, source = solid",
+                                                         position=ref.vertices.mean(0) + 0.6 * d * panel.view.up, anchor="bottom-center")
         server.scene.add_mesh_trimesh("/alignment/side/reference", _mesh(ref.vertices, ref.faces, ref_colors), position=-offset)
         _draw_cameras(server, state, panel, state.reference, "reference", (60, 60, 200), 0.08 * d, show_cameras)
         if result is None:
@@ -162,7 +171,7 @@ def draw_alignment(server: viser.ViserServer, state: AppState, panel: AlignmentP
         server.scene.add_mesh_trimesh("/alignment/overlay/source", _mesh(moved, src.faces, src_colors))
         server.scene.add_mesh_trimesh("/alignment/side/source", _mesh(moved, src.faces, src_colors), position=offset)
         panel.labels["source"] = server.scene.add_label("/alignment/labels/source", f"source: {state.selected}",
-                                                        position=moved.mean(0) + offset + 0.6 * d * panel.view.up)
+                                                        position=moved.mean(0) + offset + 0.6 * d * panel.view.up, anchor="bottom-center")
         if panel.lines.value:
             server.scene.add_line_segments("/alignment/correspondences", strongest_correspondences(state), colors=(255, 30, 30),
                                            thickness=4, thickness_units="screen")

@@ -34,9 +34,10 @@ from uns_pose.geometry.transforms import (
 )
 from uns_pose.layout import CategoryLayout
 
-COLOR_MODES = ("appearance weight", "geometric weight", "feature PCA")
+COLOR_MODES = ("appearance weight", "geometric weight", "feature PCA", "video colour")
 """Vertex colourings: the cyclic-distance weight of the appearance or of the Euclidean
-correspondences (1 = average), or a PCA of the vertex features fitted on both meshes together."""
+correspondences (1 = average), a PCA of the vertex features fitted on both meshes together, or each
+vertex's mean colour in its video's frames (what a person recognises: a car's tail lights)."""
 
 
 TAU_SLIDER_UNIFORM = 3.0
@@ -114,7 +115,7 @@ def load_state(config: AlignStageConfig, labels_dir: Path | None = None, *, alig
     state = AppState(config, a.reference, order, dict(a.failure_score), {m.sequence: m for m in meshes}, a.alpha, a.tau,
                      videos=videos, labels=labels, gt_error=alignment_errors(a.reference_from_source, a.reference, labels),
                      symmetry=a.symmetry, failure_score_symmetric=dict(a.failure_score_symmetric), repairs=dict(a.repairs),
-                     ties=dict(a.ties), backbone=aligned.backbone)
+                     ties=dict(a.ties), backbone=aligned.backbone, color_mode=default_color_mode(a.tau))
     select(state, order[0])
     return state
 
@@ -239,6 +240,8 @@ def vertex_colors(state: AppState) -> tuple[np.ndarray, np.ndarray | None]:
     """(Vr, 3) and (Vs, 3) uint8 colours of the reference and the selected source (None: no source)."""
     ref = state.meshes[state.reference]
     result = state.result
+    if state.color_mode == "video colour":
+        return video_colors(ref), (video_colors(state.meshes[state.selected]) if result is not None else None)
     if state.color_mode == "feature PCA":
         parts = [ref.mean_features()] + ([state.meshes[state.selected].mean_features()] if result is not None else [])
         colors = pca_colors(np.concatenate(parts))
@@ -279,15 +282,30 @@ def plausibility_warning(state: AppState) -> str | None:
             "plausible (try other alpha / tau, or mark the video failed)")
 
 
+def video_colors(mesh) -> np.ndarray:
+    """(V, 3) uint8 the mesh's vertex colours from its frames; grey for a mesh cached before they were kept."""
+    return mesh.colors if mesh.colors is not None else np.full((len(mesh.vertices), 3), 128, np.uint8)
+
+
+def default_color_mode(tau: float) -> str:
+    """The colouring a page opens with: the video's colours where the weights are uniform (tau = inf:
+    one colour for every vertex says nothing), else the appearance weights."""
+    return "video colour" if math.isinf(tau) else "appearance weight"
+
+
 def weights_vary(state: AppState) -> bool:
     """Whether the colours show weights that differ between vertices (the colour bar applies)."""
-    return state.color_mode != "feature PCA" and not math.isinf(state.tau)
+    return state.color_mode not in ("feature PCA", "video colour") and not math.isinf(state.tau)
 
 
 def weight_legend(state: AppState) -> str:
     """What the vertex colours mean now (the colour bar is shown only when :func:`weights_vary`)."""
     if state.color_mode == "feature PCA":
         return "colours: a PCA of the vertex features fitted on both meshes (similar colour = similar features)"
+    if state.color_mode == "video colour":
+        missing = [s for s in (state.reference, state.selected) if state.meshes[s].colors is None]
+        note = f" ({', '.join(missing)}: cached without colours, grey; --force rebuilds)" if missing else ""
+        return "colours: each vertex's mean colour in its video's frames" + note
     if not weights_vary(state):
         return "uniform weights (tau = inf): every vertex weighs 1, so both meshes have one colour"
     return f"colours: the {state.color_mode} of each vertex, log scale: 1e-3 blue, 1 (average) green, 1e3 yellow"
@@ -320,7 +338,7 @@ def initial_view(state: AppState) -> InitialView:
     center = vertices.mean(0)
     first = camera_centers(video.frames[0].camera_from_world)
     direction = (first - center) / max(np.linalg.norm(first - center), 1e-9)
-    right = np.cross(direction, up)
+    right = np.cross(up, direction)  # the camera looks along -direction: forward x up is the screen's right
     right = right / np.linalg.norm(right) if np.linalg.norm(right) > 1e-6 else video.frames[0].camera_from_world[0, :3]
     extent = diameter(vertices)
     return InitialView(up, center, center + 4.0 * extent * direction, right, extent)

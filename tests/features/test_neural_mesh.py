@@ -124,3 +124,23 @@ def test_neural_mesh_files_read_on_access_and_hold_at_most_capacity(tmp_path):
     paths["s3"].write_bytes(b"damaged")
     with pytest.raises(UnsPoseError, match="s3.npz.*no longer readable"):
         files["s3"]
+
+
+
+def test_vertex_colours_are_the_frames_colours_at_the_projections(tiny_sample, monkeypatch):
+    """Each vertex's colour is the mean of its video's crops at its projections: frames of one
+    colour give every seen vertex that colour, and the unseen ones grey."""
+    from uns_pose.io import read_mesh
+    from uns_pose.reconstruct.prepare import PrepareConfig, kept_videos, prepare_category
+
+    config = PrepareConfig(category="car", data=tiny_sample, out=tiny_sample.parent / "colour_out")
+    report = prepare_category(config, progress=False)
+    video = kept_videos(config, report)[report.kept[0]]
+    vertices, faces = read_mesh(config.layout.mesh(video.sequence))
+    extractor = make_extractor(FeatureConfig(features="offline"))
+    real = build_neural_mesh(video, vertices, faces, extractor)
+    assert real.colors.shape == (len(vertices), 3) and real.colors.dtype == np.uint8 and real.colors[real.seen].std() > 5
+    shape = video.image(0).shape
+    monkeypatch.setattr(type(video), "image", lambda self, j: np.broadcast_to(np.array([200, 30, 40], np.uint8), shape).copy())
+    flat = build_neural_mesh(video, vertices, faces, extractor)
+    assert (flat.colors[flat.seen] == [200, 30, 40]).all() and (flat.colors[~flat.seen] == 128).all()

@@ -142,6 +142,7 @@ def test_the_page_explains_its_colours_hypotheses_and_implausible_transforms(ser
     app.alignment.video.value = state.order[0]
     assert wait_for(lambda: f"**{state.order[0]}** ->" in app.alignment.loss.content)
     assert f"{state.num_hypotheses} RANSAC + " in app.alignment.loss.content and "geometric hypotheses" in app.alignment.loss.content
+    app.alignment.colors.value = "appearance weight"  # the page opens on the videos' colours at tau = inf
     app.alignment.tau.value = 3.0  # the slider's end: tau = inf
     assert wait_for(lambda: app.alignment.legend.content.startswith("uniform weights (tau = inf)"))
     assert not app.alignment.colour_bar.visible

@@ -230,7 +230,11 @@ def test_the_meshes_are_labelled_and_the_colour_legend_follows_tau(served, brows
     # The scene's own labels name the two meshes (WebGL text: read from the scene, not the DOM).
     assert app.worker.wait_idle(300)
     assert {role: label.text for role, label in app.alignment.labels.items()} == {
-        "reference": f"reference: {state.reference}", "source": f"source: {state.order[0]}"}
+        "reference": f"reference: {state.reference}", "source": f"source: {state.order[0]}",
+        "overlay": "overlay: reference = grey wire, source = solid"}
+    # At tau = inf the page opens on the videos' own colours; the weights' legend follows tau.
+    assert wait_for(lambda: page.get_by_text("each vertex's mean colour in its video's frames", exact=False).is_visible())
+    choose(page, "Vertex colours", "appearance weight")
     set_slider(page, "log10 tau (3 = uniform)", 3)
     assert wait_for(lambda: page.get_by_text("uniform weights (tau = inf)", exact=False).is_visible())
     set_slider(page, "log10 tau (3 = uniform)", 0)

@@ -77,6 +77,8 @@ def test_colour_modes(states):
         assert ref.shape == (len(state.meshes[state.reference].vertices), 3) and src.dtype == np.uint8
         seen.append(src)
     assert not np.array_equal(seen[0], seen[2]) and not np.array_equal(seen[1], seen[2])
+    # The video's own colours: what its frames show at each vertex, not a weight or a feature.
+    assert np.array_equal(seen[3], state.meshes[state.selected].colors)
     # The geometric weights are a separate quantity, not the appearance weights again.
     assert not np.allclose(state.result.weights_source, state.result.geometric_weights_source)
 
@@ -106,6 +108,8 @@ def test_cameras_in_the_canonical_frame(states):
         camera_views(state, "car_999")
     view = initial_view(state)
     assert abs(np.linalg.norm(view.up) - 1) < 1e-6 and abs(view.right @ view.up) < 1e-6
+    # "right" is the first camera's right (its x axis, OpenCV), where the panel says the source copy is.
+    assert view.right @ state.videos[state.reference].frames[0].camera_from_world[0, :3] > 0.5
 
 
 def video_centre(camera_from_world):

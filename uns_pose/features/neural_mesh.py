@@ -60,6 +60,7 @@ class NeuralMesh:
     valid: np.ndarray
     view_ids: np.ndarray
     backbone: str
+    colors: np.ndarray | None = None
 
     @property
     def seen(self) -> np.ndarray:
@@ -73,14 +74,16 @@ class NeuralMesh:
 
     def save(self, path: Path) -> None:
         buf = io.BytesIO()
+        colors = {} if self.colors is None else {"colors": self.colors}
         np.savez_compressed(buf, sequence=self.sequence, vertices=self.vertices, faces=self.faces, features=self.features,
-                            valid=self.valid, view_ids=self.view_ids, backbone=self.backbone)
+                            valid=self.valid, view_ids=self.view_ids, backbone=self.backbone, **colors)
         atomic_write_bytes(Path(path), buf.getvalue())
 
     @staticmethod
     def load(path: Path) -> "NeuralMesh":
         with np.load(path, allow_pickle=False) as z:
-            mesh = NeuralMesh(str(z["sequence"]), z["vertices"], z["faces"], z["features"], z["valid"], z["view_ids"], str(z["backbone"]))
+            mesh = NeuralMesh(str(z["sequence"]), z["vertices"], z["faces"], z["features"], z["valid"], z["view_ids"], str(z["backbone"]),
+                              z["colors"] if "colors" in z.files else None)
         V = len(mesh.vertices)
         if mesh.vertices.shape != (V, 3) or mesh.faces.ndim != 2 or mesh.faces.shape[1] != 3 or len(mesh.features) != V \
                 or len(mesh.valid) != V or (len(mesh.faces) and (mesh.faces.min() < 0 or mesh.faces.max() >= V)):
@@ -155,15 +158,17 @@ def sample_grid(feature_map: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
 
 
 def gather_views(video: Video, vertices: np.ndarray, faces: np.ndarray, extractor: FeatureExtractor, frames: np.ndarray,
-                 *, progress: bool = False) -> list[list[tuple[int, torch.Tensor]]]:
-    """Per vertex, the (frame index, (D,) feature) of every frame in ``frames`` that sees it.
+                 *, progress: bool = False) -> tuple[list[list[tuple[int, torch.Tensor]]], np.ndarray]:
+    """Per vertex, the (frame index, (D,) feature) of every frame in ``frames`` that sees it, and
+    the (V, 3) uint8 mean RGB of the crops at its projections (grey, 128, where no frame sees it).
 
     Each frame is cropped around its mask, the backbone gives a g x g grid, and a vertex visible
-    at that grid receives the bilinearly sampled feature at its projection."""
+    at that grid receives the bilinearly sampled feature (and crop colour) at its projection."""
     size = extractor.config.image_size
     verts = torch.tensor(vertices, dtype=torch.float32)
     faces_t = torch.tensor(faces, dtype=torch.long)
     per_vertex: list[list[tuple[int, torch.Tensor]]] = [[] for _ in range(len(vertices))]
+    rgb_sum, seen = torch.zeros(len(vertices), 3, dtype=torch.float64), torch.zeros(len(vertices), dtype=torch.float64)
     batches = [frames[i : i + extractor.config.batch_size] for i in range(0, len(frames), extractor.config.batch_size)]
     for batch in tqdm(batches, desc=f"features {video.sequence}", unit="batch", disable=not progress, leave=False):
         crops, masks, Ks = zip(*(crop_around_mask(video.image(j), video.mask(j), video.frames[j].K, size, extractor.config.crop_margin)
@@ -180,7 +185,11 @@ def gather_views(video: Video, vertices: np.ndarray, faces: np.ndarray, extracto
             sampled = sample_grid(feats[b], uv[idx])
             for k, v in enumerate(idx.tolist()):
                 per_vertex[v].append((int(j), sampled[k]))
-    return per_vertex
+            crop = torch.from_numpy(np.ascontiguousarray(crops[b])).permute(2, 0, 1).float()  # (3, S, S), same cell convention
+            rgb_sum[idx] += sample_grid(crop, uv[idx] * (crop.shape[-1] / grid)).double()
+            seen[idx] += 1
+    colors = torch.where(seen[:, None] > 0, rgb_sum / seen.clamp(min=1)[:, None], 128.0)
+    return per_vertex, colors.round().clamp(0, 255).to(torch.uint8).numpy()
 
 
 def keep_views(per_vertex: list[list[tuple[int, torch.Tensor]]], max_views: int, dim: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -210,7 +219,7 @@ def build_neural_mesh(video: Video, vertices: np.ndarray, faces: np.ndarray, ext
     """Project ``video``'s frames' features onto its mesh (vertices (V, 3) world, faces (F, 3))."""
     if len(vertices) < 4:
         raise UnsPoseError(f"sequence {video.sequence}: mesh has {len(vertices)} vertices, expected at least 4")
-    per_vertex = gather_views(video, vertices, faces, extractor, video.evenly_spaced_frames(config.max_frames), progress=progress)
+    per_vertex, colors = gather_views(video, vertices, faces, extractor, video.evenly_spaced_frames(config.max_frames), progress=progress)
     features, valid, view_ids = keep_views(per_vertex, config.max_views_per_vertex, extractor.dim)
     if not valid.any():
         raise UnsPoseError(f"sequence {video.sequence}: no mesh vertex is visible in any frame (do the cameras match the mesh?)")
@@ -219,4 +228,4 @@ def build_neural_mesh(video: Video, vertices: np.ndarray, faces: np.ndarray, ext
     if not np.isfinite(features).all():
         raise UnsPoseError(f"sequence {video.sequence}: non-finite (NaN) vertex features")
     return NeuralMesh(video.sequence, np.asarray(vertices, np.float64), np.asarray(faces, np.int64), features.astype(np.float16),
-                      valid, view_ids, extractor.name)
+                      valid, view_ids, extractor.name, colors)
