@@ -20,6 +20,7 @@ from viewer.state import (
     AppState,
     InitialView,
     aligned_source,
+    alignment_stage_name,
     camera_views,
     color_legend,
     current_gt_error,
@@ -42,6 +43,10 @@ from viewer.state import (
 SIDE_OFFSET = 1.3
 """Side-by-side copies sit this many reference diameters left and right of the overlay."""
 CAMERAS_PER_VIDEO = 6
+
+ORIGIN_TEXT = {"appearance": "a RANSAC sample of appearance matches", "geometric": "a principal-axes start polished by ICP",
+               "refined": "the best hypothesis refined by gradient descent"}
+"""Where the winning hypothesis came from, in words (:data:`uns_pose.align.ransac.ORIGINS`)."""
 
 REFERENCE_WIRE = (150, 150, 150)
 """The overlay's reference: a grey wire, the one style no vertex colouring uses."""
@@ -180,12 +185,15 @@ def draw_alignment(server: viser.ViserServer, state: AppState, panel: AlignmentP
         _draw_cameras(server, state, panel, state.selected, "source", (200, 120, 40), 0.08 * d, show_cameras)
         gt, note = current_gt_error(state), repair_note(state, state.selected)
         panel.loss.content = (
-            f"**{state.selected}** -> {state.reference}  \nloss {result.loss:.4f} (alpha {state.alpha:g}, tau {state.tau:g}, "
+            f"**{state.selected}** -> {state.reference}: the scene shows this pair solved directly at the sliders' alpha and tau  \n"
+            f"loss {result.loss:.4f} (alpha {state.alpha:g}, tau {state.tau:g}, "
             f"{state.num_hypotheses} RANSAC + {len(result.losses) - state.num_hypotheses} geometric hypotheses, seed {state.seed}, "
-            f"winner: {result.origin})  \n"
+            f"best: {ORIGIN_TEXT.get(result.origin, result.origin)})  \n"
             f"failure score {state.failure_score[state.selected]:.1f} deg"
             + (f" ({state.failure_score_symmetric[state.selected]:.1f} modulo symmetry)" if symmetric(state) else "")
-            + ("" if gt is None else f" | GT error of this transform {gt:.1f} deg")
+            + ("" if gt is None else f"  \nGT error: shown here (this pair solved directly) {gt:.1f} deg"
+               + (f"; the alignment's result ({alignment_stage_name(state)}, the videos table's) "
+                  f"{state.gt_error[state.selected]:.1f} deg" if state.selected in state.gt_error else ""))
             + (f"  \n{state.symmetry.describe()}" if symmetric(state) else "")
             + (f"  \n{note}" if note else "")
             + "".join(f"  \ntie: {describe_tie(choice, tied)}" for choice, tied in state.ties.items())

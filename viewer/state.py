@@ -209,6 +209,15 @@ def current_gt_error(state: AppState) -> float | None:
     return alignment_errors({state.selected: state.result.reference_from_source}, state.reference, state.labels).get(state.selected)
 
 
+def alignment_stage_name(state: AppState) -> str:
+    """Which transform the alignment kept for the selected video: "after the consensus of paths",
+    "after the consensus and the repair" (the repair replaced it), or "the direct pair" (no consensus)."""
+    repair = state.repairs.get(state.selected)
+    consensus = state.config.consensus
+    base = "after the consensus of paths" if consensus else "the direct pair"
+    return f"{base} and the repair" if repair is not None and repair.changed else base
+
+
 def use_as_reference(state: AppState, sequence: str) -> None:
     """Save ``sequence`` as the forced reference (applied on the next align / launch)."""
     overrides = read_overrides(state.layout)
