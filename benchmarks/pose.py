@@ -47,6 +47,7 @@ from uns_pose.pose.regression import LearnedRotationRegressor, train_learned_reg
 from uns_pose.pose.stage import TrainStageConfig, prepare_training
 from uns_pose.pose.template import load_template
 from uns_pose.pose.train import train_learned_model, train_pose_model
+from uns_pose.pose.validate import calibrate_absence
 from uns_pose.synthetic.generate import SampleConfig, make_sample
 
 REPO = Path(__file__).resolve().parents[1]
@@ -220,7 +221,11 @@ def main():
         own = [p.score for p in learned.estimate_many([read_rgb(w.image_path) for w in wild], [w.K for w in wild])]
         strangers = [read_rgb(q) for q in other_category_images(args.data, category)]
         other = [p.score for p in learned.estimate_many(strangers, [default_intrinsics(*im.shape[:2]) for im in strangers])]
-        absent[category] = (absent_auroc(own, other), float(np.mean(np.array(other) < min(own))), len(other))
+        # The threshold `train` sets label-free (its positives here the training frames: the benchmark holds no video out).
+        calibration = calibrate_absence(learned, learned_frames, learned_frames)
+        absent[category] = (absent_auroc(own, other), float(np.mean(np.array(other) < min(own))), len(other), calibration.threshold,
+                            float(np.mean(np.array(other) < calibration.threshold)), float(np.mean(np.array(own) < calibration.threshold)),
+                            calibration.auroc)
     print("\n## Accuracy on sample_data in-the-wild images (20 per category)\n")
     print("protocol `ours`: image + intrinsics only (the model finds the object, estimates translation and scale); "
           "`paper`: ground-truth box and translation, as the official code; `ours, N fresh images`: our protocol on "
@@ -246,11 +251,15 @@ def main():
                   f"{t['end to end']:.3f} |")
     print("\n## Images without the object (the other categories' wild images), learned model\n")
     print("AUROC: the probability that one of the category's images scores above one without its object; "
-          "below all: the share of object-free images that score below every image of the category.\n")
-    print("| category | object-free images | AUROC | below all |")
-    print("|---|---|---|---|")
-    for c, (auroc, below, n) in absent.items():
-        print(f"| {c} | {n} | {auroc:.2f} | {100 * below:.0f} % |")
+          "below all: the share of object-free images that score below every image of the category; threshold: where `train`'s "
+          "label-free calibration says \"no object\" (frames with the object against the same frames with it blurred away), "
+          "with the share of object-free images called empty there and of the category's images wrongly called empty.\n")
+    print("| category | object-free images | AUROC | below all | threshold | object-free called empty | own called empty | "
+          "calibration AUROC |")
+    print("|---|---|---|---|---|---|---|---|")
+    for c, (auroc, below, n, threshold, empty, missed, calib_auroc) in absent.items():
+        print(f"| {c} | {n} | {auroc:.2f} | {100 * below:.0f} % | {threshold:.3f} | {100 * empty:.0f} % | {100 * missed:.0f} % | "
+              f"{calib_auroc:.2f} |")
     print("\n## `python -m uns_pose predict` on one image, from the shell (learned model; imports, checkpoint, pose grid included)\n")
     print("| category | seconds |")
     print("|---|---|")

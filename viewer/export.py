@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from uns_pose.io import atomic_write_json, write_mesh
-from viewer.pose_state import PoseState, describe, overlay
+from viewer.pose_state import PoseState, describe_in, overlay
 from viewer.state import AppState, aligned_source, strongest_correspondences, vertex_colors
 
 
@@ -48,7 +48,7 @@ def export_recording(state: AppState, path: Path, pose_state: PoseState | None =
     if pose_state is not None and pose_state.selected is not None:
         item = pose_state.images[pose_state.selected]
         rec.log("pose/overlay", rr.Image(overlay(pose_state, item)))
-        rec.log("pose/result", rr.AnyValues(image=item.name, description=describe(item)))
+        rec.log("pose/result", rr.AnyValues(image=item.name, description=describe_in(pose_state, item)))
     rec.flush()
     rec.disconnect()
     return path

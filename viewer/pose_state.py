@@ -138,14 +138,29 @@ def overlay(state: PoseState, item: PoseImage, *, show_truth: bool = True) -> np
     return out
 
 
-def describe(item: PoseImage) -> str:
-    """One markdown line: score, error (with labels), timings."""
+def absent_below(state: PoseState) -> float | None:
+    """The score below which the model's label-free calibration says "no object" (None: a model without one)."""
+    absence = state.checkpoint.train_config.get("absence")
+    return None if not absence else float(absence["threshold"])
+
+
+def describe_in(state: PoseState, item: PoseImage) -> str:
+    """:func:`describe` with the model's calibration and category."""
+    return describe(item, absent_below(state), state.checkpoint.category)
+
+
+def describe(item: PoseImage, absent_below: float | None = None, category: str = "object") -> str:
+    """One markdown line: score (and "no <category> found" below the model's calibrated
+    ``absent_below``), error (with labels), timings."""
     p = item.prediction
     if p is None:
         return f"**{item.name}**: not predicted yet"
     if p.score <= -1:
-        return f"**{item.name}**: no object found (score -1)"
+        return f"**{item.name}**: no {category} found (score -1: nothing in the image looks like it)"
     text = f"**{item.name}**: score {p.score:.3f}"
+    if absent_below is not None and p.score < absent_below:
+        text = (f"**{item.name}**: **no {category} found** — score {p.score:.3f}, below {absent_below:.3f}, where this model's own "
+                "calibration puts images without one; the pose shown is its best guess")
     if p.match_score is not None:
         text += f" (render-and-compare {p.match_score:.3f})"
     if item.error_deg is not None:
@@ -155,6 +170,7 @@ def describe(item: PoseImage) -> str:
     text += f", {sum(p.timings.values()):.2f} s"
     if p.viewpoint is not None:
         v = p.viewpoint
-        text += (f"; camera at azimuth {v['azimuth']:.0f}, elevation {v['elevation']:.0f} deg — the viewpoint head says "
-                 f"{v['head_azimuth']:.0f} (p {v['head_azimuth_p']:.2f}), {v['head_elevation']:.0f}")
+        text += (f"; camera at azimuth {v['azimuth']:.0f}, elevation {v['elevation']:.0f} deg, where the network's viewpoint head "
+                 f"puts it at azimuth {v['head_azimuth']:.0f} (its probability {v['head_azimuth_p']:.2f}) and elevation "
+                 f"{v['head_elevation']:.0f}")
     return text

@@ -12,7 +12,7 @@ import trimesh
 import viser
 
 from uns_pose.geometry.transforms import rigid_part
-from viewer.pose_state import PREDICTED_COLOR, TRUE_COLOR, PoseState, add_upload, describe, overlay, predict, true_camera_from_learned
+from viewer.pose_state import PREDICTED_COLOR, TRUE_COLOR, PoseState, add_upload, describe_in, overlay, predict, true_camera_from_learned
 
 NO_IMAGE = "(no test images: upload one)"
 
@@ -51,7 +51,7 @@ def draw_pose(server: viser.ViserServer, state: PoseState, panel: PosePanel) -> 
         legend = "green: predicted template, yellow: detected box"
         if item.label is not None and show_truth:
             legend += ", magenta: ground truth"
-        panel.info.content = describe(item) + "  \n" + legend
+        panel.info.content = describe_in(state, item) + "  \n" + legend
         scale = 0.3 * template.diameter
         p = item.prediction
         cameras = []

@@ -1,8 +1,9 @@
 import numpy as np
+import pytest
 
 from uns_pose.align.category import CategoryAlignment
 from uns_pose.pose.augment import ContextFrames
-from uns_pose.pose.validate import heldout_errors, heldout_sequence, split_frames
+from uns_pose.pose.validate import absence_threshold, heldout_errors, heldout_sequence, split_frames
 
 
 def _alignment(scores: dict) -> CategoryAlignment:
@@ -32,3 +33,13 @@ def test_split_and_errors_against_the_alignment_cameras():
             return [SimpleNamespace(camera_from_object=T) for _ in images]
 
     np.testing.assert_allclose(heldout_errors(Turned(), held), [90.0, 90.0], atol=1e-6)
+
+
+def test_the_absence_threshold_sits_where_the_two_errors_sum_least():
+    present, absent = np.array([0.8, 0.9, 0.85]), np.array([0.5, 0.6])
+    assert absence_threshold(present, absent) == pytest.approx(0.7)  # between the two kinds: no error either way
+    # Overlap: one object scores below an empty image; missing it (1/3) costs less than calling that image an object (1/2).
+    t = absence_threshold(np.array([0.55, 0.8, 0.9]), np.array([0.5, 0.6]))
+    assert t == pytest.approx(0.7)
+    # Nothing separates them: every threshold costs the same, the lowest (call everything an object) wins.
+    assert absence_threshold(np.array([0.5]), np.array([0.5])) < 0.5

@@ -247,7 +247,8 @@ class Predict:
             if "error" in r:
                 print(f"error: {r['error']}", file=sys.stderr)
             else:
-                print(f"{r['image']}: score {r['score']:.3f} -> {Path(self.predictions) / (Path(r['image']).stem + '.json')}")
+                found = "" if r.get("object_found", True) else f", no {self.category} found (score below {r['absent_below']:.3f})"
+                print(f"{r['image']}: score {r['score']:.3f}{found} -> {Path(self.predictions) / (Path(r['image']).stem + '.json')}")
         failed = sum("error" in r for r in results)
         if failed == len(results):
             raise UnsPoseError(f"{'the image' if failed == 1 else f'all {failed} images'} failed (listed above); nothing was written")

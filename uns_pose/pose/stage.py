@@ -25,7 +25,7 @@ from uns_pose.pose.inference import PoseEstimator
 from uns_pose.pose.overlay import draw_overlay
 from uns_pose.pose.template import load_template
 from uns_pose.pose.train import TrainLogger, train_learned_model, train_pose_model
-from uns_pose.pose.validate import heldout_errors, heldout_sequence, split_frames
+from uns_pose.pose.validate import calibrate_absence, heldout_errors, heldout_sequence, split_frames
 
 
 def pose_image_size(backbone: str, requested: int | None) -> int:
@@ -136,8 +136,12 @@ def run_train(config: TrainStageConfig, *, logger: TrainLogger | None = None, on
         model = train_learned_model(frames, template, config.train, **hooks)
     else:
         model = train_pose_model(frames, template, dim, use_stem, config.train, **hooks)
+    absence = None
+    if extractor is None:  # the learned network trains on context frames, whose object can be removed
+        estimator = PoseEstimator(model, template, None, False, image_size=size, device=device, temperature=config.train.temperature)
+        absence = calibrate_absence(estimator, held if held is not None else frames, frames).to_json()
     ckpt = PoseCheckpoint(model, template, backbone, dim, use_stem, size, config.category,
-                          {**to_jsonable(config.train), "trained_epochs": epochs, "training_frames": count})
+                          {**to_jsonable(config.train), "trained_epochs": epochs, "training_frames": count, "absence": absence})
     save_checkpoint(layout.pose_model, ckpt)
     atomic_write_json(layout.train_record, {"key": key, "config": config, "heldout": heldout or None})
     layout.train_state.unlink(missing_ok=True)
@@ -229,11 +233,21 @@ def predict_images(
                 "object_frame": f"canonical frame of {ckpt.category} (reference video {ckpt.template.reference})",
                 "timings": prediction.timings,
                 "viewpoint": prediction.viewpoint,
+                **object_found(prediction.score, ckpt),
             }
             atomic_write_json(Path(out) / f"{path.stem}.json", record)
             write_png(Path(out) / f"{path.stem}_overlay.png", draw_overlay(image, prediction, ckpt.template.vertices, ckpt.template.faces))
             results[path] = json.loads(json.dumps(to_jsonable(record)))
     return [results[Path(path)] for path in images]
+
+
+def object_found(score: float, ckpt: PoseCheckpoint) -> dict:
+    """``{"object_found": bool, "absent_below": threshold}`` from the checkpoint's label-free
+    calibration (:func:`uns_pose.pose.validate.calibrate_absence`); ``{}`` for a model without one."""
+    absence = ckpt.train_config.get("absence")
+    if not absence:
+        return {}
+    return {"object_found": bool(score >= absence["threshold"]), "absent_below": float(absence["threshold"])}
 
 
 def _read_test_image(path: Path) -> np.ndarray:

@@ -1,8 +1,11 @@
-"""Label-free model selection: one aligned video is held out of training, and the pose model's
-image-only estimates on its frames are compared with the cameras the *alignment* gives them (no
-label is involved, so this runs on any category)."""
+"""Label-free checks of a pose model: one aligned video is held out of training, and the model's
+image-only estimates on its frames are compared with the cameras the *alignment* gives them; its
+scores on those frames and on training frames with the object removed set where it says "no
+object" (:func:`calibrate_absence`). No label is involved, so this runs on any category."""
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -39,3 +42,51 @@ def heldout_errors(estimator, frames: ContextFrames, count: int = 6) -> np.ndarr
     predictions = estimator.estimate_many([frames.images[i] for i in index], [frames.K[i] for i in index])
     return np.array([float(rotation_angle_deg(rotation_of(p.camera_from_object), rotation_of(frames.camera_from_canonical[i])))
                      for p, i in zip(predictions, index)])
+
+
+@dataclass(frozen=True)
+class AbsenceCalibration:
+    """Where the pose score says "no object": below ``threshold``, chosen label-free from the
+    model's own scores on frames with the object (``present``) and without it (``absent``).
+
+    Attributes:
+        threshold: the score below which a prediction is reported as "no object found".
+        present, absent: the calibration scores (object in view; the same frames with it removed).
+        auroc: how well the score separates them (1: perfectly; 0.5: chance).
+    """
+
+    threshold: float
+    present: tuple[float, ...]
+    absent: tuple[float, ...]
+    auroc: float
+
+    def to_json(self) -> dict:
+        return {"threshold": self.threshold, "auroc": self.auroc, "present": list(self.present), "absent": list(self.absent)}
+
+
+def calibrate_absence(estimator, with_object: ContextFrames, without_object: ContextFrames, count: int = 24) -> AbsenceCalibration:
+    """Score ``count`` evenly spaced frames of ``with_object`` (the held-out video's, so the model
+    has not fitted them) as they are, and ``count`` of ``without_object`` (training frames) with
+    their object blurred away (:meth:`ContextFrames.background`), and put the threshold where the
+    two kinds of error, a missed object and an empty image called an object, sum least (the lower
+    of equal ones: an object is missed only on clear evidence)."""
+    present_index = evenly_spaced(len(with_object), count)
+    absent_index = evenly_spaced(len(without_object), count)
+    present = [p.score for p in estimator.estimate_many([with_object.images[i] for i in present_index],
+                                                       [with_object.K[i] for i in present_index])]
+    absent = [p.score for p in estimator.estimate_many([without_object.background(i) for i in absent_index],
+                                                      [without_object.K[i] for i in absent_index])]
+    threshold = absence_threshold(np.asarray(present), np.asarray(absent))
+    a, b = np.asarray(present)[:, None], np.asarray(absent)[None, :]
+    auroc = float((a > b).mean() + 0.5 * (a == b).mean())
+    return AbsenceCalibration(threshold, tuple(map(float, present)), tuple(map(float, absent)), auroc)
+
+
+def absence_threshold(present: np.ndarray, absent: np.ndarray) -> float:
+    """The score threshold t (an object is found at score >= t) minimising the miss rate on
+    ``present`` plus the false-alarm rate on ``absent``; candidates are midpoints between sorted
+    distinct scores and the ends, the lowest of equally good ones."""
+    values = np.unique(np.concatenate([present, absent]))
+    candidates = np.concatenate([[values[0] - 1.0], (values[1:] + values[:-1]) / 2, [values[-1] + 1.0]])
+    cost = np.array([(present < t).mean() + (absent >= t).mean() for t in candidates])
+    return float(candidates[int(np.argmin(cost))])  # argmin: the first, i.e. lowest, of equal costs
