@@ -2,10 +2,16 @@
 peers on the same meshes, per sample category, plus the re-run latency and peak memory.
 
     python benchmarks/alignment.py [--data sample_data] [--out outputs] [--categories car chair mug] [--features offline auto] [--thin 6]
+        [--unseen bottle table bicycle] [--unseen-videos 8]
 
 ``--features`` takes several backbones: every category is benchmarked with each, one after the
 other, in the same run (the default, ``offline auto``, puts the hand-crafted descriptors beside
 what ``auto`` resolves to here: DINOv2 where its weights are, else the shipped ImageNet CNN).
+
+``--unseen`` generates categories the sample does not have (``make-sample --seed 7``, 8 videos
+each: a bottle, the same under any turn about up; a rectangular table, under a half turn; a thin
+bicycle) and benchmarks them the same way: the symmetry estimate must find their order, and their
+accuracy is symmetry-aware where the estimate is right.
 
 First, filter rule a on every category's videos, the paper's pixel count beside the object's span
 (the default), including ``--thin`` generated bicycles (thin, well framed) and one far bicycle.
@@ -112,15 +118,16 @@ def filter_table(args) -> None:
             print(filter_rows(Path(root), "bicycle") + " (generated: thin and well framed, plus one far)")
 
 
-def bench_category(category, args, features: str):
-    config = AlignStageConfig(category=category, data=args.data, out=args.out, features=FeatureConfig(features=features))
+def bench_category(category, args, features: str, data: Path | None = None):
+    data = args.data if data is None else data
+    config = AlignStageConfig(category=category, data=data, out=args.out, features=FeatureConfig(features=features))
     report = prepare_category(config.prepare_config(), progress=False)
     videos = kept_videos(config, report)
     files, failed, backbone = load_neural_meshes(config, videos, report.kept, progress=False)
     meshes = list(files.values())
     names = [m.sequence for m in meshes]
     ups = up_axes(videos, names)
-    labels = read_zsp_labels(args.data / "labels")[category]
+    labels = read_zsp_labels(data / "labels")[category]
     print(f"\n## {category}: {len(meshes)} videos, features {backbone}\n")
     print("| method | Acc30 | Acc15 | Acc10 | median (deg) | Acc30 all refs | reference | ms / pair |")
     print("|---|---|---|---|---|---|---|---|")
@@ -295,6 +302,9 @@ def main():
     parser.add_argument("--categories", nargs="+", default=["car", "chair", "mug"])
     parser.add_argument("--features", nargs="+", default=["offline", "auto"])
     parser.add_argument("--thin", type=int, default=6, help="generated thin, well-framed videos in the filter table (0: none)")
+    parser.add_argument("--unseen", nargs="*", default=["bottle", "table", "bicycle"],
+                        help="generated categories the sample does not have, benchmarked like it (none: skip)")
+    parser.add_argument("--unseen-videos", type=int, default=8)
     args = parser.parse_args()
     torch.set_num_threads(2)
     print(f"CPU kernels: {cpu_kernels()}")
@@ -302,6 +312,15 @@ def main():
     for category in args.categories:
         for features in args.features:
             bench_category(category, args, features)
+    if args.unseen:
+        from uns_pose.synthetic.generate import SampleConfig, make_sample
+
+        with tempfile.TemporaryDirectory(prefix="uns_pose_unseen_") as root:
+            make_sample(SampleConfig(out=Path(root), seed=7, categories=tuple(args.unseen), videos_per_category=args.unseen_videos,
+                                     failing_videos=False, wild_per_category=0))
+            for category in args.unseen:
+                for features in args.features:
+                    bench_category(category, args, features, Path(root))
     print(f"\npeak memory (max RSS of this process): {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
 
 

@@ -105,7 +105,7 @@ def test_auto_takes_dinov2_then_the_shipped_cnn_then_the_offline_descriptors(mon
     monkeypatch.setattr(backbone, "_NOTIFIED", set())
     said = []
     extractor = make_extractor(FeatureConfig(), notify=said.append)
-    assert extractor.name == "imagenet_mobilenetv2" and extractor.dim == extractor.model.embed_dim == 32 + 96
+    assert extractor.name == "imagenet_mobilenetv2" and extractor.dim == extractor.model.embed_dim == 96 + 320
     assert len(said) == 1 and "using the ImageNet-trained mobilenetv2" in said[0]
     assert make_extractor(FeatureConfig(features="imagenet")).name == "imagenet_mobilenetv2"  # the preferred one installed
     # without MobileNetV2's package: EfficientNet-Lite0, then without either the offline descriptors

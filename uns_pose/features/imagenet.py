@@ -13,11 +13,11 @@ The architectures are written here so that those state dicts load *strictly* (ev
 from the installed distribution's own file (found through ``importlib.metadata``, never the
 network), after its sha256 is checked, with ``torch.load(weights_only=True)``.
 
-A dense map joins two stages (:data:`DENSE_DEFAULTS`: MobileNetV2's strides 8 and 16, EfficientNet-
-Lite0's 16 and 32), resampled to one grid and each L2 normalised over its channels so that neither
+A dense map joins two stages (:data:`DENSE_DEFAULTS`: strides 16 and 32 for both), resampled
+to one grid and each L2 normalised over its channels so that neither
 outweighs the other. The crop is resized so that the grid stride's map is the S/14 grid every
 consumer of a backbone expects (``FeatureExtractor``'s contract, shared with DINOv2 and the offline
-descriptors): a 448 px crop gives a 32 x 32 map, from 256 px at grid stride 8.
+descriptors): a 448 px crop gives a 32 x 32 map, from 512 px at grid stride 16.
 """
 
 from __future__ import annotations
@@ -63,7 +63,7 @@ SHIPPED = {
 PREFERENCE = ("mobilenetv2", "efficientnet_lite0")
 """The order ``imagenet`` and ``auto`` try the architectures in: the first installed is taken."""
 
-DENSE_DEFAULTS = {"mobilenetv2": ((8, 16), 8), "efficientnet_lite0": ((16, 32), 16)}
+DENSE_DEFAULTS = {"mobilenetv2": ((16, 32), 16), "efficientnet_lite0": ((16, 32), 16)}
 """{architecture: (stage strides, grid stride)} of its dense map (docs/decisions.md)."""
 
 
@@ -223,7 +223,7 @@ ARCHITECTURES = {"efficientnet_lite0": EfficientNetLite0, "mobilenetv2": MobileN
 class ImagenetBackbone(nn.Module):
     """A pretrained CNN as a dense backbone: :meth:`patch_features` gives (B, D, S/14, S/14) for
     crops (B, 3, S, S) in [0, 1], D the widths of the ``strides`` stages summed (MobileNetV2's
-    default 32 + 96, EfficientNet-Lite0's 112 + 320)."""
+    default 96 + 320, EfficientNet-Lite0's 112 + 320)."""
 
     def __init__(self, arch: str, network: nn.Module, strides: tuple[int, ...], grid_stride: int):
         super().__init__()
