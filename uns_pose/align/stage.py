@@ -50,7 +50,7 @@ from uns_pose.progress import RunProgress, notice, run_progress
 from uns_pose.reconstruct.prepare import kept_videos, prepare_category, skipped_frame_lines
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class AlignStageResult:
     """The category alignment, the neural meshes it was computed from, and its cache key (what
     depends on the alignment — the pose model — keys its own cache by it)."""
@@ -194,8 +194,8 @@ def _run_align(config: AlignStageConfig, device: torch.device, progress: RunProg
     summary_path = layout.alignment_summary
     cached = None if config.force else read_cache(summary_path, read_summary)
     if cached is not None and cached[0] == key:
-        return AlignStageResult(config.category, layout.root, cached[1], failed, backbone, True, meshes, key, aligned_videos, rejected,
-                                skipped)
+        return AlignStageResult(category=config.category, out_dir=layout.root, alignment=cached[1], failed=failed, backbone=backbone,
+                                cached=True, meshes=meshes, key=key, videos=aligned_videos, rejected=rejected, skipped_frames=skipped)
     align_config, variants = variant_rule(config.align, backbone, config.auto_variant)
     cache = DiskPairCache(layout, align_config, backbone)
     if config.execution.executor != "local":
@@ -244,7 +244,8 @@ def _run_align(config: AlignStageConfig, device: torch.device, progress: RunProg
         )
     remove_stale_records(layout, set(names) | set(failed))
     atomic_write_json(summary_path, summary_payload(result, key, backbone, failed) | {"settings": alignment_settings(config)})
-    return AlignStageResult(config.category, layout.root, result, failed, backbone, False, meshes, key, aligned_videos, rejected, skipped)
+    return AlignStageResult(category=config.category, out_dir=layout.root, alignment=result, failed=failed, backbone=backbone,
+                            cached=False, meshes=meshes, key=key, videos=aligned_videos, rejected=rejected, skipped_frames=skipped)
 
 
 NOT_IN_KEY = ("category", "data", "out", "force", "execution")
@@ -299,9 +300,10 @@ def existing_alignment(config: AlignStageConfig, *, progress: bool | RunProgress
         return None
     differences = (settings_differences(summary["settings"], alignment_settings(config)) if "settings" in summary
                    else ["its settings (not recorded by the version that wrote it)"])
-    result = AlignStageResult(config.category, layout.root, alignment, failed, backbone, True, NeuralMeshFiles(paths), key,
-                              {s: videos[s] for s in paths}, {v.sequence: v.reason for v in report.videos if not v.kept},
-                              {v.sequence: v.skipped_frames for v in report.videos if v.skipped_frames})
+    result = AlignStageResult(category=config.category, out_dir=layout.root, alignment=alignment, failed=failed, backbone=backbone,
+                              cached=True, meshes=NeuralMeshFiles(paths), key=key, videos={s: videos[s] for s in paths},
+                              rejected={v.sequence: v.reason for v in report.videos if not v.kept},
+                              skipped_frames={v.sequence: v.skipped_frames for v in report.videos if v.skipped_frames})
     return result, differences
 
 
