@@ -41,7 +41,19 @@ class TrainingProgress:
             text += f", loss {self.loss:.3f}"
         if self.heldout_median_deg is not None:
             text += f", held-out video median error {self.heldout_median_deg:.0f}° (against its alignment)"
-        return text + f", {self.elapsed_s:.0f} s"
+        text += f", {_minutes(self.elapsed_s)} so far"
+        left = self.remaining_s()
+        return text + ("" if left is None else f", about {_minutes(left)} to go")
+
+    def remaining_s(self) -> float | None:
+        """Seconds left at the pace so far (None before 2 % of the batches: too early to say)."""
+        if self.fraction < 0.02:
+            return None
+        return self.elapsed_s * (1.0 - self.fraction) / self.fraction
+
+
+def _minutes(seconds: float) -> str:
+    return f"{seconds:.0f} s" if seconds < 90 else f"{seconds / 60:.0f} min"
 
 
 class _ProgressLogger:
