@@ -53,6 +53,7 @@ from uns_pose.devices import cpu_kernels
 from uns_pose.eval.alignment import AccuracyReport, alignment_errors, errors_for_reference
 from uns_pose.features.backbone import FeatureConfig
 from uns_pose.geometry.nearest import nearest_by_cdist, nearest_under_similarities
+from uns_pose.layout import DataLayout
 from uns_pose.reconstruct.prepare import kept_videos, prepare_category
 
 REPO = Path(__file__).resolve().parents[1]
@@ -127,7 +128,7 @@ def bench_category(category, args, features: str, data: Path | None = None):
     meshes = list(files.values())
     names = [m.sequence for m in meshes]
     ups = up_axes(videos, names)
-    labels = read_zsp_labels(data / "labels")[category]
+    labels = read_zsp_labels(DataLayout(data).labels)[category]
     print(f"\n## {category}: {len(meshes)} videos, features {backbone}\n")
     print("| method | Acc30 | Acc15 | Acc10 | median (deg) | Acc30 all refs | reference | ms / pair |")
     print("|---|---|---|---|---|---|---|---|")

@@ -30,6 +30,7 @@ from uns_pose.data.images import read_rgb
 from uns_pose.data.labels import read_sample_labels
 from uns_pose.features.backbone import FeatureConfig, FeatureExtractor
 from uns_pose.features.dinov2 import DinoV2
+from uns_pose.layout import DataLayout
 from uns_pose.pose.config import LearnedNetworkConfig, PoseTrainConfig
 from uns_pose.pose.inference import PoseEstimator
 from uns_pose.pose.stage import TrainStageConfig, prepare_training
@@ -127,7 +128,7 @@ def pose_rows(args, devices: list[str]) -> None:
                               train=PoseTrainConfig(network="learned", learned=learned))
     frames, template, _ = prepare_training(config, progress=False)
     frames = frames.select(np.arange(min(args.pose_frames, len(frames))))
-    _, wild = read_sample_labels(args.data / "labels", args.category)
+    _, wild = read_sample_labels(DataLayout(args.data).labels, args.category)
     images = [(read_rgb(w.image_path), w.K) for w in wild[:5]]
     print(f"\n| pose model (learned network, {learned.image_size} px) | device | s |\n|---|---|---|")
     for device in devices:

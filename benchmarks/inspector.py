@@ -26,7 +26,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))  # the browser driver lives with the tests, outside the installed package
 
 from tests.browser import choose, chromium, free_port, launch_viewer, open_page, set_slider, show_view, wait_for_line  # noqa: E402
-from uns_pose.layout import CategoryLayout  # noqa: E402
+from uns_pose.layout import CategoryLayout, DataLayout  # noqa: E402
 
 
 def launch(args, port: int) -> tuple[subprocess.Popen, float, str]:
@@ -83,7 +83,7 @@ def main() -> None:
     print(f"| warm (caches) | {warm:.1f} |\n")
     summary = json.loads(CategoryLayout(args.out, args.category).alignment_summary.read_text())
     sequences, reference = sorted(summary["failure_score"]), summary["reference"]
-    images = sorted(p.name for p in (args.data / "wild" / args.category).glob("*.jpg"))
+    images = sorted(p.name for p in DataLayout(args.data).wild_images(args.category).glob("*.jpg"))
     try:
         with chromium() as context:
             t0 = time.perf_counter()
@@ -104,7 +104,7 @@ def main() -> None:
             for name in images[1 : args.repeats + 1]:  # the first one is estimated at launch
                 t0 = time.perf_counter()
                 choose(page, "Test image", name)
-                page.locator(f"text=/{name}: (score|no object)/").first.wait_for(timeout=120_000)
+                page.locator(f"text=/{name}: (score|no .* found)/").first.wait_for(timeout=120_000)
                 pose.append(time.perf_counter() - t0)
             print("| in the page | n | median (ms) | max (ms) |\n|---|---|---|---|")
             print(f"| page load to controls | 1 | {1000 * load:.0f} | {1000 * load:.0f} |")

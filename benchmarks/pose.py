@@ -40,6 +40,7 @@ from uns_pose.eval.pose import as_predict, evaluate_wild, failure_auroc
 from uns_pose.features.backbone import FeatureConfig
 from uns_pose.geometry.cameras import default_intrinsics
 from uns_pose.geometry.crop import box_mask, crop_around_mask
+from uns_pose.layout import DataLayout
 from uns_pose.pose.checkpoint import PoseCheckpoint, save_checkpoint
 from uns_pose.pose.config import LearnedNetworkConfig, PoseInferenceConfig, PoseTrainConfig
 from uns_pose.pose.inference import PoseEstimator
@@ -168,8 +169,8 @@ def main():
             coarse_model = train_learned_model(learned_frames, coarse_template, learned_config.train, progress=False)
             coarse_s = time.perf_counter() - t0
             coarse = PoseEstimator(coarse_model, coarse_template, None, False, image_size=train.learned.image_size)
-        sequences, wild = read_sample_labels(args.data / "labels", category)
-        fresh = read_sample_labels(Path(fresh_dir.name) / "labels", category)[1] if fresh_dir is not None else []
+        sequences, wild = read_sample_labels(DataLayout(args.data).labels, category)
+        fresh = read_sample_labels(DataLayout(fresh_dir.name).labels, category)[1] if fresh_dir is not None else []
         ref_label = sequences[template.reference]
 
         without_head = PoseInferenceConfig(viewpoint_rank_weight=0.0, score_viewpoint_weight=0.0)

@@ -34,6 +34,7 @@ from uns_pose.data.labels import read_sample_labels
 from uns_pose.eval.alignment import alignment_errors
 from uns_pose.execution import ExecutorConfig
 from uns_pose.features.backbone import FeatureConfig
+from uns_pose.layout import DataLayout
 from uns_pose.reconstruct.prepare import kept_videos, prepare_category
 from uns_pose.synthetic.generate import SampleConfig, make_sample
 
@@ -118,7 +119,7 @@ def one_configuration(data: Path, out: Path, executor: ExecutorConfig, pairs: st
     t2 = time.perf_counter()
     result = run_align(config, progress=False)  # prepare and meshes cached now: the pairs and the category
     t3 = time.perf_counter()
-    sequences, _ = read_sample_labels(data / "labels", "car")
+    sequences, _ = read_sample_labels(DataLayout(data).labels, "car")
     errors = alignment_errors(result.alignment.reference_from_source, result.alignment.reference, sequences)
     solved = len(list((out / "car" / "alignment" / "pairs").glob("*.json")))
     return [t1 - t0, t2 - t1, t3 - t2, solved, 100 * float(np.mean([e < 30 for e in errors.values()]))]

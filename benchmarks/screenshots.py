@@ -21,6 +21,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))  # the browser driver lives with the tests, outside the installed package
 
 from tests.browser import choose, chromium, free_port, launch_viewer, open_page, show_view, wait_for_line  # noqa: E402
+from uns_pose.layout import DataLayout  # noqa: E402
 
 VIEWPORT = (1400, 900)
 
@@ -53,10 +54,10 @@ def main() -> None:
             page.wait_for_timeout(3000)
             page.screenshot(path=str(args.to / "alignment.png"))
             show_view(page, "Pose")
-            images = sorted(p.name for p in (args.data / "wild" / args.category).glob("*.jpg"))
+            images = sorted(p.name for p in DataLayout(args.data).wild_images(args.category).glob("*.jpg"))
             if images:
                 choose(page, "Test image", images[min(1, len(images) - 1)])
-                page.locator("text=/: (score|no object)/").first.wait_for(timeout=300_000)
+                page.locator("text=/: (score|no .* found)/").first.wait_for(timeout=300_000)
                 page.wait_for_timeout(3000)
             page.screenshot(path=str(args.to / "pose.png"))
         print(f"wrote {args.to / 'alignment.png'} and {args.to / 'pose.png'} after {time.perf_counter() - t0:.1f} s")

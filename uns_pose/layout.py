@@ -121,3 +121,34 @@ class CategoryLayout:
     @property
     def exports_dir(self) -> Path:
         return self.root / "exports"
+
+
+@dataclass(frozen=True)
+class DataLayout:
+    """A data root: CO3D's layout (``<category>/<sequence>/``) plus, where it has them, the
+    evaluation-only files this project reads beside it. Only evaluation code and the generator open
+    the label paths.
+
+    ```
+    DATA/<category>/frame_annotations.jgz, sequence_annotations.jgz, <sequence>/...   CO3D
+    DATA/labels/<category>/<sequence>.json       ZSP-style alignment labels
+    DATA/labels/<category>/wild/<stem>.json      single-image pose labels
+    DATA/wild/<category>/<stem>.jpg              in-the-wild test images
+    ```
+    """
+
+    root: Path
+
+    @property
+    def labels(self) -> Path:
+        """The label root (``read_zsp_labels`` / ``read_sample_labels`` take it)."""
+        return Path(self.root) / "labels"
+
+    def category_labels(self, category: str) -> Path:
+        return self.labels / category
+
+    def wild_labels(self, category: str) -> Path:
+        return self.category_labels(category) / "wild"
+
+    def wild_images(self, category: str) -> Path:
+        return Path(self.root) / "wild" / category

@@ -11,6 +11,7 @@ from pathlib import Path
 import tyro
 
 from uns_pose.errors import UnsPoseError
+from uns_pose.layout import DataLayout
 from uns_pose.pose.stage import TrainStageConfig
 from uns_pose.progress import notice
 
@@ -51,7 +52,7 @@ def load(args: ViewerArgs, *, progress: bool = True, background: bool = False):
     from viewer.training import BackgroundTraining
 
     config = args.stage_config()
-    labels = args.labels or Path(args.data) / "labels"
+    labels = args.labels or DataLayout(args.data).labels
     found = None if config.force else existing_alignment(config, progress=progress)
     if found is None:
         aligned = run_align(config, progress=progress)  # once: the alignment view and the pose model both start from it
@@ -61,7 +62,7 @@ def load(args: ViewerArgs, *, progress: bool = True, background: bool = False):
     state = load_state(config, labels, aligned=aligned, progress=progress)
     if not args.pose:
         return state, None
-    images = args.images or Path(args.data) / "wild" / args.category
+    images = args.images or DataLayout(args.data).wild_images(args.category)
     found = None if config.force else existing_model(config, aligned)
     if found is None and background:
         print(f"training the {args.category} pose model in the background (progress in the page's Pose view)", flush=True)

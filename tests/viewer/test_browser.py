@@ -88,7 +88,7 @@ def test_pose_overlay_appears_and_export_reads_back(served, browser):
     name = pose_state.order[1]
     choose(page, "Test image", name)
     assert wait_for(lambda: page.get_by_text(f"{name}: score", exact=False).count() > 0
-                    or page.get_by_text(f"{name}: no object", exact=False).count() > 0)
+                    or page.get_by_text(f"{name}: no car found", exact=False).count() > 0)
     h, w = pose_state.images[name].image.shape[:2]
     sizes = page.locator("img").evaluate_all("els => els.map(e => [e.naturalHeight, e.naturalWidth])")
     assert [h, w] in sizes, sizes  # the overlay image is in the page at the test image's size

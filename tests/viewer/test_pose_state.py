@@ -16,7 +16,7 @@ def test_test_images_predict_with_error_from_labels(states):
     predict(pose_state, item.name)
     assert item.prediction.camera_from_object.shape == (4, 4) and pose_state.selected == item.name
     assert item.error_deg is None or 0 <= item.error_deg <= 180
-    assert "score" in describe(item) or "no object" in describe(item)
+    assert "score" in describe(item) or "no object found" in describe(item)
     if item.prediction.viewpoint is not None:  # a learned model with its head: the two viewpoints side by side
         assert "viewpoint head puts it at azimuth" in describe(item)
     # Below the model's calibrated threshold the page says there is no object, above it it does not.

@@ -16,7 +16,7 @@ from uns_pose.align.summary import alignment_from_summary
 from uns_pose.devices import DeviceName
 from uns_pose.errors import UnsPoseError
 from uns_pose.io import atomic_write_json
-from uns_pose.layout import CategoryLayout
+from uns_pose.layout import CategoryLayout, DataLayout
 from uns_pose.pose.stage import TrainStageConfig, run_train
 from uns_pose.reconstruct.prepare import PrepareConfig, format_table, prepare_category
 from uns_pose.reconstruct.sfm import SfmConfig, extract_video_frames, run_sfm, write_sfm_video
@@ -129,7 +129,7 @@ class Evaluate:
         from uns_pose.data.labels import read_zsp_labels
         from uns_pose.eval.alignment import evaluate_category_alignment, format_evaluation
 
-        labels_dir = self.labels or Path(self.data) / "labels"
+        labels_dir = self.labels or DataLayout(self.data).labels
         labels = read_zsp_labels(labels_dir)
         results = []
         for category in self.category:
@@ -162,7 +162,7 @@ class Evaluate:
             ckpt = load_checkpoint(CategoryLayout(self.out, category).pose_model)
             predict = as_predict(make_estimator(ckpt))
             if self.dataset == "sample":
-                sequences, wild = read_sample_labels(Path(self.data) / "labels", category)
+                sequences, wild = read_sample_labels(DataLayout(self.data).labels, category)
                 rows = [
                     (protocol, evaluate_wild(predict, wild, sequences[ckpt.template.reference], ckpt.template.center, protocol)[0])
                     for protocol in ("ours", "paper")
@@ -183,7 +183,7 @@ class Train(TrainStageConfig):
 
         rrd = self.rerun_out or self.layout.train_recording
         logger = RerunTrainLogger(rrd)
-        on_epoch = _sample_epoch_metrics(self) if (Path(self.data) / "labels" / self.category / "wild").is_dir() else None
+        on_epoch = _sample_epoch_metrics(self) if DataLayout(self.data).wild_labels(self.category).is_dir() else None
         ckpt, path, heldout = run_train(self, logger=logger, on_epoch=on_epoch)
         logger.close()
         trained = ckpt.train_config
@@ -201,7 +201,7 @@ def _sample_epoch_metrics(config):
     from uns_pose.eval.pose import as_predict, evaluate_wild
     from uns_pose.pose.stage import make_estimator
 
-    sequences, wild = read_sample_labels(Path(config.data) / "labels", config.category)
+    sequences, wild = read_sample_labels(DataLayout(config.data).labels, config.category)
 
     def on_epoch(epoch, ckpt):
         if ckpt.template.reference not in sequences:

@@ -24,6 +24,7 @@ from uns_pose.data.images import write_jpeg, write_png, write_point_cloud
 from uns_pose.data.types import Frame, Video
 from uns_pose.geometry.transforms import image_axes, look_at, rotation_of, similarity_scale
 from uns_pose.io import atomic_write_json
+from uns_pose.layout import DataLayout
 from uns_pose.synthetic.render import SceneRenderer
 from uns_pose.synthetic.scene import Material, Scene, _box, make_background, make_instance
 
@@ -238,9 +239,9 @@ def make_wild_image(
         view = _renderer(parts + background + occluders, rng).render(cam, K, (h, w), rng)
         if silhouette.mean() >= 0.01 and view.mask.sum() >= min_visible * silhouette.sum():
             break
-    image_path = root / "wild" / category / f"{stem}.jpg"
+    image_path = DataLayout(root).wild_images(category) / f"{stem}.jpg"
     write_jpeg(image_path, view.rgb, config.jpeg_quality)
-    label_dir = root / "labels" / category / "wild"
+    label_dir = DataLayout(root).wild_labels(category)
     write_png(label_dir / f"{stem}_mask.png", view.mask.astype(np.uint8) * 255)
     return {
         "R": cam[:3, :3].tolist(),
@@ -259,7 +260,7 @@ def make_sample(config: SampleConfig = SampleConfig()) -> None:
     root = Path(config.out)
     kinds = ["good"] * config.videos_per_category + (["far", "offcenter", "narrow"] if config.failing_videos else [])
     for c_index, category in enumerate(config.categories):
-        for stale in (root / category, root / "labels" / category, root / "wild" / category):
+        for stale in (root / category, DataLayout(root).category_labels(category), DataLayout(root).wild_images(category)):
             shutil.rmtree(stale, ignore_errors=True)
         videos, transforms = [], {}
         names = []
@@ -274,7 +275,7 @@ def make_sample(config: SampleConfig = SampleConfig()) -> None:
         reference = names[0]
         for name, wfc in transforms.items():
             atomic_write_json(
-                root / "labels" / category / f"{name}.json",
+                DataLayout(root).category_labels(category) / f"{name}.json",
                 {
                     "trans": wfc @ np.linalg.inv(transforms[reference]),
                     "seq": name,
@@ -286,4 +287,4 @@ def make_sample(config: SampleConfig = SampleConfig()) -> None:
             rng = np.random.default_rng([config.seed, c_index, 10_000 + i])
             stem = f"{category}_wild_{i:03d}"
             label = make_wild_image(root, category, stem, rng, config)
-            atomic_write_json(root / "labels" / category / "wild" / f"{stem}.json", label)
+            atomic_write_json(DataLayout(root).wild_labels(category) / f"{stem}.json", label)
