@@ -20,14 +20,12 @@ from uns_pose.eval.pose import learned_to_true, rotation_error
 from uns_pose.geometry.cameras import default_intrinsics
 from uns_pose.pose.checkpoint import PoseCheckpoint
 from uns_pose.pose.inference import PoseEstimator, PosePrediction
-from uns_pose.pose.overlay import draw_box, draw_wireframe
+from uns_pose.pose.overlay import draw_box, draw_pose, draw_silhouette
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".webp")
 PREDICTED_COLOR = (40, 230, 40)
 TRUE_COLOR = (255, 60, 200)
 BOX_COLOR = (255, 210, 0)
-WIREFRAME_OPACITY = 0.55
-"""Wireframes are blended in, so the object stays visible under them."""
 
 
 @dataclass
@@ -123,18 +121,18 @@ def true_camera_from_learned(state: PoseState, item: PoseImage) -> np.ndarray | 
 
 
 def overlay(state: PoseState, item: PoseImage, *, show_truth: bool = True) -> np.ndarray:
-    """(H, W, 3) the whole image with the detected box (yellow), the predicted template wireframe
-    (green) and, with a label and ``show_truth``, the true one (magenta); thin and translucent."""
+    """(H, W, 3) the whole image with the detected box (yellow), the predicted template's outline
+    (green) with the object's axes and, with a label and ``show_truth``, the true outline (magenta)."""
     template = state.checkpoint.template
     out = item.image
     truth = true_camera_from_learned(state, item) if show_truth else None
     if truth is not None:
-        out = draw_wireframe(out, truth, item.K, template.vertices, template.faces, TRUE_COLOR, WIREFRAME_OPACITY)
+        out = draw_silhouette(out, truth, item.K, template.vertices, template.faces, TRUE_COLOR)
     p = item.prediction
     if p is not None and p.box is not None:
         out = draw_box(out, p.box, BOX_COLOR)
     if p is not None and p.score > -1:
-        out = draw_wireframe(out, p.camera_from_object, item.K, template.vertices, template.faces, PREDICTED_COLOR, WIREFRAME_OPACITY)
+        out = draw_pose(out, p.camera_from_object, item.K, template.vertices, template.faces, PREDICTED_COLOR)
     return out
 
 

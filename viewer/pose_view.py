@@ -48,9 +48,9 @@ def draw_pose(server: viser.ViserServer, state: PoseState, panel: PosePanel) -> 
     show_truth = panel.truth.value
     with server.atomic():
         panel.overlay.image = overlay(state, item, show_truth=show_truth)
-        legend = "green: predicted template, yellow: detected box"
+        legend = "green: the predicted template's outline, with its axes (red forward, green left, blue up); yellow: the detected box"
         if item.label is not None and show_truth:
-            legend += ", magenta: ground truth"
+            legend += "; magenta: ground truth (the true outline)"
         panel.info.content = describe_in(state, item) + "  \n" + legend
         scale = 0.3 * template.diameter
         p = item.prediction

@@ -65,3 +65,22 @@ def test_a_template_edge_outside_its_range_is_refused_in_one_line(tmp_path, edge
 
     with pytest.raises(UnsPoseError, match=f"template edge {edge}: expected a fraction"):
         load_template(tmp_path, CategoryLayout(tmp_path, "car"), edge)
+
+
+def test_pose_overlay_outlines_the_silhouette_draws_the_axes_and_clips_the_box():
+    from uns_pose.pose.overlay import AXIS_COLORS, draw_axes, draw_box, draw_silhouette
+
+    box = trimesh.creation.box(extents=(2.0, 1.0, 1.0))
+    K = np.array([[100.0, 0, 64], [0, 100, 64], [0, 0, 1]])
+    pose = np.eye(4)
+    pose[2, 3] = 6.0
+    blank = np.zeros((128, 128, 3), np.uint8)
+    outline = draw_silhouette(blank, pose, K, np.asarray(box.vertices), np.asarray(box.faces)).sum(-1) > 0
+    # The box's front face spans x in [64 - 100/6, 64 + 100/6] at depth 5.5..6.5: only its border is drawn, not its inside.
+    assert outline[64, 64 - 18 : 64 - 14].any() and not outline[60:68, 60:68].any()
+    axes = draw_axes(blank, pose, K, np.zeros(3), 1.0)
+    # x points right in the image (the camera looks along +z), so red pixels lie right of the centre.
+    red = (axes == AXIS_COLORS[0]).all(-1)
+    assert red[:, 70:].any() and not red[:, :58].any()
+    clipped = draw_box(blank, (-20, -10, 60, 200)).sum(-1) > 0
+    assert clipped[0, 10] and clipped[127, 10] and clipped[50, 0]  # the edges off the image are drawn along its border

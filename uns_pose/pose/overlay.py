@@ -1,4 +1,6 @@
-"""Pose overlays: the template's wireframe drawn over an image in a given pose."""
+"""Pose overlays: the template drawn over an image in a given pose, as its silhouette's outline
+and the object's axes (forward, left, up), which read at a glance where a dense wireframe hides
+the object; the wireframe of its shape edges remains for close inspection."""
 
 from __future__ import annotations
 
@@ -35,19 +37,71 @@ def draw_wireframe(image: np.ndarray, camera_from_object: np.ndarray, K: np.ndar
     return out if opacity >= 1 else cv2.addWeighted(out, opacity, image, 1 - opacity, 0)
 
 
-def draw_box(image: np.ndarray, box: tuple, color=(255, 210, 0)) -> np.ndarray:
-    """(H, W, 3) uint8 copy of ``image`` with the rectangle ``box`` (x0, y0, x1, y1) pixels."""
+AXIS_COLORS = ((230, 40, 40), (40, 200, 40), (50, 110, 255))
+"""RGB of the object's x (forward), y (left) and z (up) axes."""
+
+
+def draw_silhouette(image: np.ndarray, camera_from_object: np.ndarray, K: np.ndarray, vertices: np.ndarray, faces: np.ndarray,
+                    color=(0, 255, 0)) -> np.ndarray:
+    """(H, W, 3) uint8 copy of ``image`` with the outline of the mesh's silhouette under
+    ``camera_from_object`` (4, 4) and ``K`` (3, 3); unchanged if any vertex is behind the camera.
+    vertices (V, 3) object frame, faces (F, 3)."""
     out = image.copy()
-    x0, y0, x1, y1 = (int(round(v)) for v in box)
+    uv, depth = project_points(vertices, camera_from_object, K)
+    if (depth <= 0).any():
+        return out
+    h, w = image.shape[:2]
+    pad = np.array([w, h])  # the silhouette may leave the image: drawn on a larger canvas, then cropped
+    mask = np.zeros((3 * h, 3 * w), np.uint8)
+    triangles = np.round(uv[faces] + pad).astype(np.int32)  # (F, 3, 2)
+    cv2.fillPoly(mask, list(triangles), 255)
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    canvas = np.zeros((3 * h, 3 * w, 3), np.uint8)
+    canvas[h : 2 * h, w : 2 * w] = out
+    cv2.drawContours(canvas, contours, -1, color, max(1, round(min(h, w) / 250)), cv2.LINE_AA)
+    return canvas[h : 2 * h, w : 2 * w].copy()
+
+
+def draw_axes(image: np.ndarray, camera_from_object: np.ndarray, K: np.ndarray, center: np.ndarray, length: float) -> np.ndarray:
+    """(H, W, 3) uint8 copy of ``image`` with the object's x (forward, red), y (left, green) and z
+    (up, blue) axes from ``center`` (3,), ``length`` long (object units); unchanged if behind the camera."""
+    out = image.copy()
+    ends = np.asarray(center, float)[None] + np.vstack([np.zeros(3), length * np.eye(3)])
+    uv, depth = project_points(ends, camera_from_object, K)
+    if (depth <= 0).any():
+        return out
+    thickness = max(1, round(min(image.shape[:2]) / 150))
+    for axis in np.argsort(-depth[1:]):  # the farthest first, so the nearest axis is drawn on top
+        cv2.arrowedLine(out, tuple(int(x) for x in uv[0]), tuple(int(x) for x in uv[axis + 1]), AXIS_COLORS[axis], thickness,
+                        cv2.LINE_AA, tipLength=0.15)
+    return out
+
+
+def draw_pose(image: np.ndarray, camera_from_object: np.ndarray, K: np.ndarray, vertices: np.ndarray, faces: np.ndarray,
+              color=(0, 255, 0)) -> np.ndarray:
+    """:func:`draw_silhouette` and :func:`draw_axes` (from the template's bounding-box centre, half
+    its largest extent long): where the object is and which way it faces."""
+    lo, hi = vertices.min(0), vertices.max(0)
+    out = draw_silhouette(image, camera_from_object, K, vertices, faces, color)
+    return draw_axes(out, camera_from_object, K, (lo + hi) / 2, 0.5 * float((hi - lo).max()))
+
+
+def draw_box(image: np.ndarray, box: tuple, color=(255, 210, 0)) -> np.ndarray:
+    """(H, W, 3) uint8 copy of ``image`` with the rectangle ``box`` (x0, y0, x1, y1) pixels, clipped
+    to the image (a box that runs off the edge is drawn along it)."""
+    out = image.copy()
+    h, w = image.shape[:2]
+    x0, x1 = (int(np.clip(round(v), 0, w - 1)) for v in (box[0], box[2]))
+    y0, y1 = (int(np.clip(round(v), 0, h - 1)) for v in (box[1], box[3]))
     cv2.rectangle(out, (x0, y0), (x1, y1), color, max(1, round(min(image.shape[:2]) / 200)), cv2.LINE_AA)
     return out
 
 
 def draw_overlay(image: np.ndarray, prediction: PosePrediction, template_vertices: np.ndarray, faces: np.ndarray,
-                 color=(0, 255, 0), opacity: float = 0.55) -> np.ndarray:
-    """The detected box and the template's wireframe in the predicted pose over the image (RGB
-    uint8); the image alone if no object was found."""
+                 color=(0, 255, 0)) -> np.ndarray:
+    """The detected box and the template in the predicted pose (:func:`draw_pose`) over the image
+    (RGB uint8); the image alone if no object was found."""
     out = image.copy() if prediction.box is None else draw_box(image, prediction.box)
     if prediction.score <= -1:
         return out
-    return draw_wireframe(out, prediction.camera_from_object, prediction.K, template_vertices, faces, color, opacity)
+    return draw_pose(out, prediction.camera_from_object, prediction.K, template_vertices, faces, color)
