@@ -175,3 +175,13 @@ def test_an_existing_alignment_is_shown_as_made_never_solved_again(five_cars, tm
     assert {p: (p.stat().st_mtime_ns, p.read_bytes()) for p in layout.alignment_dir.rglob("*") if p.is_file()} == written
     assert state.reference == solved["reference"] and len(solved["pairwise"]) < len(state.meshes) * (len(state.meshes) - 1)
     assert len(state.meshes) == 5
+
+
+def test_an_existing_pose_model_is_shown_as_trained_with_the_settings_that_differ(viewer_args, capsys):
+    load(viewer_args, progress=False)
+    capsys.readouterr()
+    other = replace(viewer_args, train=replace(viewer_args.train, seed=viewer_args.train.seed + 3))
+    state, pose_state = load(other, progress=False, background=True)
+    notice = capsys.readouterr().out
+    assert pose_state.__class__.__name__ == "PoseState"  # the model OUT holds, not a new training
+    assert f"--train.seed {viewer_args.train.seed} (this command: {viewer_args.train.seed + 3})" in notice, notice

@@ -143,7 +143,7 @@ def run_train(config: TrainStageConfig, *, logger: TrainLogger | None = None, on
     ckpt = PoseCheckpoint(model, template, backbone, dim, use_stem, size, config.category,
                           {**to_jsonable(config.train), "trained_epochs": epochs, "training_frames": count, "absence": absence})
     save_checkpoint(layout.pose_model, ckpt)
-    atomic_write_json(layout.train_record, {"key": key, "config": config, "heldout": heldout or None})
+    atomic_write_json(layout.train_record, {"key": key, "config": config, "heldout": heldout or None, "alignment_key": aligned.key})
     layout.train_state.unlink(missing_ok=True)
     return ckpt, layout.pose_model, heldout or None
 
@@ -170,8 +170,8 @@ def existing_model(config: TrainStageConfig, aligned: AlignStageResult) -> tuple
     made, asked = record["config"], json.loads(json.dumps(to_jsonable(config)))
     differences = settings_differences({"train": made.get("train", {}), "pose_image_size": made.get("pose_image_size")},
                                        {"train": asked["train"], "pose_image_size": asked["pose_image_size"]})
-    if not differences and record.get("key") != train_key(config, aligned.key):
-        differences = ["the alignment it was trained from (an earlier one)"]
+    if record.get("alignment_key", aligned.key) != aligned.key:
+        differences.append("an earlier alignment than the one shown")
     return ckpt, differences
 
 
