@@ -7,16 +7,19 @@ from __future__ import annotations
 
 import threading
 import traceback
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
+import numpy as np
+import trimesh
 import viser
 
 from uns_pose.errors import UnsPoseError
+from uns_pose.geometry.transforms import camera_up
 from viewer.alignment_view import AlignmentPanel, build_alignment_panel
 from viewer.export import export_alignment_json, export_meshes, export_recording
 from viewer.pose_state import PoseState
 from viewer.pose_view import PosePanel, build_pose_panel
-from viewer.state import AppState, initial_view
+from viewer.state import AppState, initial_view, video_colors
 from viewer.training import BackgroundTraining
 
 VIEWS = ("Alignment", "Pose")
@@ -86,6 +89,8 @@ class Inspector:
     """{view: FrameHandle} of each view's scene."""
     training: viser.GuiProgressBarHandle | None = None
     """The Pose view's progress bar while the model trains in the background."""
+    preview: dict = field(default_factory=dict)
+    """{"template" | "axes" | "label": scene handle} of what the Pose view shows while the model trains."""
 
     def show(self, name: str) -> None:
         """Show view ``name``'s controls and scene, hide the other's."""
@@ -145,17 +150,38 @@ def _pose_panel(server: viser.ViserServer, pose_state: PoseState, panels: Inspec
     return build_pose_panel(server, pose_state, panels.worker.submit, lambda: panels.show("Pose"))
 
 
+def _draw_template_preview(server: viser.ViserServer, training: BackgroundTraining) -> dict:
+    """While the model trains, the Pose view's scene shows what it learns to find: the reference's
+    mesh in the canonical frame (the reference video's world), in its video's colours, with the
+    frame's axes (x red, y green, z blue) and a label above it (along the cameras' up)."""
+    reference = training.aligned.alignment.reference
+    mesh = training.aligned.meshes[reference]
+    colors = video_colors(mesh)
+    preview = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
+    preview.visual.vertex_colors = np.c_[colors, np.full(len(colors), 255, np.uint8)]
+    size = float(np.ptp(mesh.vertices, axis=0).max())
+    center = mesh.vertices.mean(0)
+    up = camera_up(training.aligned.videos[reference].camera_from_world)
+    return {"template": server.scene.add_mesh_trimesh("/pose/training/template", preview),
+            "axes": server.scene.add_frame("/pose/training/axes", axes_length=0.6 * size, axes_radius=0.01 * size, position=center),
+            "label": server.scene.add_label("/pose/training/label", f"the template: {reference}'s mesh in the canonical frame "
+                                            "(training...)", position=center + 0.6 * size * up, anchor="bottom-center")}
+
+
 def _show_training(server: viser.ViserServer, training: BackgroundTraining, panels: Inspector) -> None:
     """A progress bar and a line of text in the Pose view; its controls replace them when the
     model is ready (the alignment view stays live throughout)."""
     panels.training = server.gui.add_progress_bar(0.0, animated=True)
     line = server.gui.add_markdown(f"**Training the pose model** in the background: {training.progress.describe()}")
+    panels.preview = _draw_template_preview(server, training)
 
     def on_progress(progress) -> None:
         panels.training.value = 100.0 * progress.fraction
         line.content = f"**Training the pose model** in the background: {progress.describe()}"
 
     def on_done(pose_state: PoseState) -> None:
+        server.scene.remove_by_name("/pose/training")
+        panels.preview = {}
         panels.training.visible = False
         line.content = f"Pose model trained ({training.progress.describe()})."
         with panels.folders["Pose"]:

@@ -103,12 +103,13 @@ def test_an_untrained_pose_model_trains_behind_a_served_page(viewer_args, tmp_pa
     try:
         app = build_app(server, state, training)
         assert app.pose is None and app.training.visible  # the page is up, the pose view says it is training
+        assert set(app.preview) == {"template", "axes", "label"} and state.reference in app.preview["label"].text  # and shows the template
         app.alignment.alpha.value = 1.0  # and the alignment tab is live
         assert wait_for(lambda: state.alpha == 1.0)
         training.start()
         assert training.done.wait(600) and training.error is None
         assert wait_for(lambda: app.pose is not None)
-        assert not app.training.visible and seen and seen[-1].fraction == 1.0
+        assert not app.training.visible and seen and seen[-1].fraction == 1.0 and not app.preview
         assert recording.is_file()  # the viewer records its training as `train` does
         app.pose.image.value = training.result.order[0]
         assert wait_for(lambda: training.result.order[0] in app.pose.info.content)
