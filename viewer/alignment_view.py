@@ -113,7 +113,9 @@ def video_table(state: AppState) -> str:
         if with_repair:
             row += f" {_repair_cell(state.repairs.get(s))} |"
         rows.append(row)
-    head = "" if state.symmetry is None else f"**Symmetry**: {state.symmetry.describe()}\n\n"
+    head = "" if state.symmetry is None else (
+        f"**Symmetry**: {state.symmetry.describe()}. (A path is a video's alignment through another video; where paths "
+        "disagree by turns about up, the method cannot tell those turns apart, and errors are also given modulo them.)\n\n")
     return head + "\n".join(rows)
 
 
