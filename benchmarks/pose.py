@@ -215,6 +215,8 @@ def main():
             + ([("frozen + head", estimator)] if with_frozen else [])
         for label, est in timed:
             timings[(category, label)] = {b: timing_split(est, images, Ks, b) for b in (1, 8)}
+            print(f"[{category}] {label}: end to end {timings[(category, label)][1]['end to end']:.3f} s per image at batch 1, "
+                  f"{timings[(category, label)][8]['end to end']:.3f} at batch 8", file=sys.stderr, flush=True)
         with tempfile.TemporaryDirectory() as tmp:
             ckpt = Path(tmp) / category / "pose" / "model.pt"
             save_checkpoint(ckpt, PoseCheckpoint(learned_model, template, "learned", 0, False, train.learned.image_size, category, {}))
@@ -227,6 +229,8 @@ def main():
         absent[category] = (absent_auroc(own, other), float(np.mean(np.array(other) < min(own))), len(other), calibration.threshold,
                             float(np.mean(np.array(other) < calibration.threshold)), float(np.mean(np.array(own) < calibration.threshold)),
                             calibration.auroc)
+        print(f"[{category}] object-free: AUROC {absent[category][0]:.2f}, threshold {calibration.threshold:.3f}, object-free called "
+              f"empty {100 * absent[category][4]:.0f} %, own called empty {100 * absent[category][5]:.0f} %", file=sys.stderr, flush=True)
     print("\n## Accuracy on sample_data in-the-wild images (20 per category)\n")
     print("protocol `ours`: image + intrinsics only (the model finds the object, estimates translation and scale); "
           "`paper`: ground-truth box and translation, as the official code; `ours, N fresh images`: our protocol on "

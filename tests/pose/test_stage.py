@@ -32,8 +32,8 @@ def test_the_learned_network_trains_saves_and_predicts(tiny_sample, tmp_path, ca
     ckpt = load_checkpoint(tmp_path / "car" / "pose" / "model.pt")
     frames = ckpt.train_config["training_frames"]
     # the learned network's epochs, not the frozen head's
-    assert f"(learned features, 64 px, 2 epochs over {frames} frames)" in capsys.readouterr().out
-    assert ckpt.backbone == "learned" and ckpt.image_size == 64 and not ckpt.use_stem and ckpt.model.learned
+    assert f"(learned_efficientnet_lite0 features, 64 px, 2 epochs over {frames} frames)" in capsys.readouterr().out
+    assert ckpt.backbone == "learned_efficientnet_lite0" and ckpt.image_size == 64 and not ckpt.use_stem and ckpt.model.learned
     assert bool(ckpt.model.viewpoint_trained)  # the viewpoint head was fitted and is saved as such
     image = sorted((tiny_sample / "wild" / "car").glob("*.jpg"))[0]
     assert cli_main(["predict", str(image), "--category", "car", "--out", str(tmp_path), "--predictions", str(tmp_path / "pred")]) == 0

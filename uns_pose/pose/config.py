@@ -12,9 +12,9 @@ from uns_pose.pose.augment import AugmentConfig
 class LearnedNetworkConfig:
     """The dense feature network learned from the aligned videos."""
 
-    encoder: Literal["scratch", "efficientnet_lite0"] = "scratch"
-    """Its encoder: ``scratch`` (a small ResNet) or ``efficientnet_lite0`` (EfficientNet-Lite0's first
-    blocks from the ImageNet weights its PyPI package ships, fine-tuned end to end)."""
+    encoder: Literal["scratch", "efficientnet_lite0"] = "efficientnet_lite0"
+    """Its encoder: ``efficientnet_lite0`` (EfficientNet-Lite0's first blocks from the ImageNet
+    weights its PyPI package ships, fine-tuned end to end) or ``scratch`` (a small ResNet)."""
 
     epochs: int | None = None
     """Passes over the training frames (each pass a fresh augmentation of every frame); None (the
