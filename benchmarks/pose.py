@@ -41,7 +41,7 @@ from uns_pose.features.backbone import FeatureConfig
 from uns_pose.geometry.cameras import default_intrinsics
 from uns_pose.geometry.crop import box_mask, crop_around_mask
 from uns_pose.layout import DataLayout
-from uns_pose.pose.checkpoint import PoseCheckpoint, save_checkpoint
+from uns_pose.pose.checkpoint import PoseCheckpoint, learned_backbone, save_checkpoint
 from uns_pose.pose.config import LearnedNetworkConfig, PoseInferenceConfig, PoseTrainConfig
 from uns_pose.pose.inference import PoseEstimator
 from uns_pose.pose.regression import LearnedRotationRegressor, train_learned_regressor, train_regressor
@@ -219,7 +219,9 @@ def main():
                   f"{timings[(category, label)][8]['end to end']:.3f} at batch 8", file=sys.stderr, flush=True)
         with tempfile.TemporaryDirectory() as tmp:
             ckpt = Path(tmp) / category / "pose" / "model.pt"
-            save_checkpoint(ckpt, PoseCheckpoint(learned_model, template, "learned", 0, False, train.learned.image_size, category, {}))
+            save_checkpoint(ckpt, PoseCheckpoint(model=learned_model, template=template, backbone=learned_backbone(encoders[0]),
+                                                 backbone_dim=0, use_stem=False, image_size=train.learned.image_size, category=category,
+                                                 train_config={}))
             shell[category] = shell_predict_seconds(ckpt, wild[0].image_path, Path(tmp) / "predictions")
         own = [p.score for p in learned.estimate_many([read_rgb(w.image_path) for w in wild], [w.K for w in wild])]
         strangers = [read_rgb(q) for q in other_category_images(args.data, category)]

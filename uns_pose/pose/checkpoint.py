@@ -18,7 +18,7 @@ FORMAT = "uns_pose.pose/4"
 smoothing convolution is depthwise-separable."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class PoseCheckpoint:
     model: NeuralMeshPoseModel
     template: Template
@@ -85,13 +85,6 @@ def load_checkpoint(path: Path) -> PoseCheckpoint:
         model.load_state_dict(payload["state_dict"], strict=True)
     except RuntimeError as exc:
         raise UnsPoseError(f"{path}: checkpoint does not match the model ({str(exc).splitlines()[0]})") from None
-    return PoseCheckpoint(
-        model.eval(),
-        template,
-        payload["backbone"],
-        payload["backbone_dim"],
-        payload["use_stem"],
-        payload["image_size"],
-        payload["category"],
-        payload["train_config"],
-    )
+    return PoseCheckpoint(model=model.eval(), template=template, backbone=payload["backbone"], backbone_dim=payload["backbone_dim"],
+                          use_stem=payload["use_stem"], image_size=payload["image_size"], category=payload["category"],
+                          train_config=payload["train_config"])

@@ -115,7 +115,9 @@ def run_train(config: TrainStageConfig, *, logger: TrainLogger | None = None, on
                            acc30=float((errors < 30).mean() * 100))
             metrics = {"heldout_median_deg": heldout["median_deg"], "heldout_acc30": heldout["acc30"]}
         if on_epoch is not None:
-            metrics.update(on_epoch(epoch, PoseCheckpoint(model, template, backbone, dim, use_stem, size, config.category, {})) or {})
+            metrics.update(on_epoch(epoch, PoseCheckpoint(model=model, template=template, backbone=backbone, backbone_dim=dim,
+                                                           use_stem=use_stem, image_size=size, category=config.category,
+                                                           train_config={})) or {})
         return metrics
 
     layout = config.layout
@@ -140,8 +142,9 @@ def run_train(config: TrainStageConfig, *, logger: TrainLogger | None = None, on
     if extractor is None:  # the learned network trains on context frames, whose object can be removed
         estimator = PoseEstimator(model, template, None, False, image_size=size, device=device, temperature=config.train.temperature)
         absence = calibrate_absence(estimator, held if held is not None else frames, frames).to_json()
-    ckpt = PoseCheckpoint(model, template, backbone, dim, use_stem, size, config.category,
-                          {**to_jsonable(config.train), "trained_epochs": epochs, "training_frames": count, "absence": absence})
+    ckpt = PoseCheckpoint(model=model, template=template, backbone=backbone, backbone_dim=dim, use_stem=use_stem, image_size=size,
+                          category=config.category, train_config={**to_jsonable(config.train), "trained_epochs": epochs,
+                                                                  "training_frames": count, "absence": absence})
     save_checkpoint(layout.pose_model, ckpt)
     atomic_write_json(layout.train_record, {"key": key, "config": config, "heldout": heldout or None, "alignment_key": aligned.key})
     layout.train_state.unlink(missing_ok=True)
