@@ -10,4 +10,5 @@ def test_the_progress_line_says_how_long_is_left_at_the_pace_so_far():
     quarter = TrainingProgress(fraction=0.25, epoch=15, epochs=60, loss=1.2, elapsed_s=150)
     assert quarter.remaining_s() == 450
     assert quarter.describe() == "epoch 15/60, loss 1.200, 2 min so far, about 8 min to go"
-    assert "45 s so far" in TrainingProgress(fraction=0.5, epoch=1, epochs=2, elapsed_s=45).describe()
+    halfway = TrainingProgress(fraction=0.5, epoch=1, epochs=2, elapsed_s=45)  # a recorded number, not a clock
+    assert "45 s so far" in halfway.describe()
