@@ -136,15 +136,9 @@ def overlay(state: PoseState, item: PoseImage, *, show_truth: bool = True) -> np
     return out
 
 
-def absent_below(state: PoseState) -> float | None:
-    """The score below which the model's label-free calibration says "no object" (None: a model without one)."""
-    absence = state.checkpoint.train_config.get("absence")
-    return None if not absence else float(absence["threshold"])
-
-
 def describe_in(state: PoseState, item: PoseImage) -> str:
     """:func:`describe` with the model's calibration and category."""
-    return describe(item, absent_below(state), state.checkpoint.category)
+    return describe(item, state.checkpoint.absent_below, state.checkpoint.category)
 
 
 def describe(item: PoseImage, absent_below: float | None = None, category: str = "object") -> str:

@@ -29,6 +29,13 @@ class PoseCheckpoint:
     category: str
     train_config: dict
 
+    @property
+    def absent_below(self) -> float | None:
+        """The score below which this model reports "no object" (its label-free calibration,
+        :func:`uns_pose.pose.validate.calibrate_absence`); None for a model trained without one."""
+        absence = self.train_config.get("absence")
+        return None if not absence else float(absence["threshold"])
+
 
 def learned_backbone(encoder: str) -> str:
     """The checkpoint's ``backbone`` of a learned network: ``learned`` (from scratch) or ``learned_<encoder>``."""

@@ -151,14 +151,6 @@ def run_train(config: TrainStageConfig, *, logger: TrainLogger | None = None, on
     return ckpt, layout.pose_model, heldout or None
 
 
-def cached_model(config: TrainStageConfig, aligned: AlignStageResult) -> PoseCheckpoint | None:
-    """The saved model when it was trained with this config from this alignment, else None."""
-    layout = config.layout
-    if config.force or read_cache(layout.train_record, lambda p: read_json(p)["key"]) != train_key(config, aligned.key):
-        return None
-    return read_cache(layout.pose_model, load_checkpoint)  # damaged, or saved by an older version: None, trained again
-
-
 def existing_model(config: TrainStageConfig, aligned: AlignStageResult) -> tuple[PoseCheckpoint, list[str]] | None:
     """The pose model already in ``OUT/<category>/pose/``, whatever settings trained it, and how they
     differ from ``config``'s (``--train.*`` options; "the alignment" when it was trained from
@@ -245,12 +237,10 @@ def predict_images(
 
 
 def object_found(score: float, ckpt: PoseCheckpoint) -> dict:
-    """``{"object_found": bool, "absent_below": threshold}`` from the checkpoint's label-free
-    calibration (:func:`uns_pose.pose.validate.calibrate_absence`); ``{}`` for a model without one."""
-    absence = ckpt.train_config.get("absence")
-    if not absence:
-        return {}
-    return {"object_found": bool(score >= absence["threshold"]), "absent_below": float(absence["threshold"])}
+    """``{"object_found": bool, "absent_below": threshold}`` by the checkpoint's label-free
+    calibration (:attr:`PoseCheckpoint.absent_below`); ``{}`` for a model without one."""
+    threshold = ckpt.absent_below
+    return {} if threshold is None else {"object_found": bool(score >= threshold), "absent_below": threshold}
 
 
 def _read_test_image(path: Path) -> np.ndarray:
