@@ -300,6 +300,10 @@ def existing_alignment(config: AlignStageConfig, *, progress: bool | RunProgress
         return None
     differences = (settings_differences(summary["settings"], alignment_settings(config)) if "settings" in summary
                    else ["its settings (not recorded by the version that wrote it)"])
+    unaligned = [s for s in report.kept if s not in paths and s not in failed]
+    if unaligned:
+        more = ", ..." if len(unaligned) > 3 else ""
+        differences.append(f"{len(unaligned)} video(s) kept now but not in it ({', '.join(unaligned[:3])}{more})")
     result = AlignStageResult(category=config.category, out_dir=layout.root, alignment=alignment, failed=failed, backbone=backbone,
                               cached=True, meshes=NeuralMeshFiles(paths), key=key, videos={s: videos[s] for s in paths},
                               rejected={v.sequence: v.reason for v in report.videos if not v.kept},
