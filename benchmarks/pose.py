@@ -48,7 +48,7 @@ from uns_pose.pose.regression import LearnedRotationRegressor, train_learned_reg
 from uns_pose.pose.stage import TrainStageConfig, prepare_training
 from uns_pose.pose.template import load_template
 from uns_pose.pose.train import train_learned_model, train_pose_model
-from uns_pose.pose.validate import calibrate_absence
+from uns_pose.pose.validate import calibrate_absence, separation_auroc
 from uns_pose.synthetic.generate import SampleConfig, make_sample
 
 REPO = Path(__file__).resolve().parents[1]
@@ -91,12 +91,6 @@ def timing_split(estimator: PoseEstimator, images: list[np.ndarray], Ks: list[np
 def other_category_images(data: Path, category: str) -> list[Path]:
     """The other sample categories' wild images: pictures without an object of ``category``."""
     return sorted(p for folder in (data / "wild").iterdir() if folder.is_dir() and folder.name != category for p in folder.glob("*.jpg"))
-
-
-def absent_auroc(own: list[float], other: list[float]) -> float:
-    """Probability that an image of the category scores above an image without it (ties half)."""
-    a, b = np.asarray(own)[:, None], np.asarray(other)[None, :]
-    return float((a > b).mean() + 0.5 * (a == b).mean())
 
 
 def shell_predict_seconds(checkpoint: Path, image: Path, out: Path) -> float:
@@ -228,7 +222,7 @@ def main():
         other = [p.score for p in learned.estimate_many(strangers, [default_intrinsics(*im.shape[:2]) for im in strangers])]
         # The threshold `train` sets label-free (its positives here the training frames: the benchmark holds no video out).
         calibration = calibrate_absence(learned, learned_frames, learned_frames)
-        absent[category] = (absent_auroc(own, other), float(np.mean(np.array(other) < min(own))), len(other), calibration.threshold,
+        absent[category] = (separation_auroc(own, other), float(np.mean(np.array(other) < min(own))), len(other), calibration.threshold,
                             float(np.mean(np.array(other) < calibration.threshold)), float(np.mean(np.array(own) < calibration.threshold)),
                             calibration.auroc)
         print(f"[{category}] object-free: AUROC {absent[category][0]:.2f}, threshold {calibration.threshold:.3f}, object-free called "

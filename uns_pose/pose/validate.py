@@ -77,9 +77,13 @@ def calibrate_absence(estimator, with_object: ContextFrames, without_object: Con
     absent = [p.score for p in estimator.estimate_many([without_object.background(i) for i in absent_index],
                                                       [without_object.K[i] for i in absent_index])]
     threshold = absence_threshold(np.asarray(present), np.asarray(absent))
-    a, b = np.asarray(present)[:, None], np.asarray(absent)[None, :]
-    auroc = float((a > b).mean() + 0.5 * (a == b).mean())
-    return AbsenceCalibration(threshold, tuple(map(float, present)), tuple(map(float, absent)), auroc)
+    return AbsenceCalibration(threshold, tuple(map(float, present)), tuple(map(float, absent)), separation_auroc(present, absent))
+
+
+def separation_auroc(higher: list[float], lower: list[float]) -> float:
+    """Probability that a score of ``higher`` exceeds one of ``lower`` (ties count half)."""
+    a, b = np.asarray(higher)[:, None], np.asarray(lower)[None, :]
+    return float((a > b).mean() + 0.5 * (a == b).mean())
 
 
 def absence_threshold(present: np.ndarray, absent: np.ndarray) -> float:
