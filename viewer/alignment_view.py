@@ -119,7 +119,8 @@ def video_table(state: AppState) -> str:
     return head + "\n".join(rows)
 
 
-def _mesh(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray) -> trimesh.Trimesh:
+def colored_mesh(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray) -> trimesh.Trimesh:
+    """A trimesh of vertices (V, 3) and faces (F, 3) with opaque vertex colours (V, 3) uint8, for the scene."""
     mesh = trimesh.Trimesh(vertices, faces, process=False)
     mesh.visual.vertex_colors = np.c_[colors, np.full(len(colors), 255, np.uint8)]
     return mesh
@@ -162,7 +163,7 @@ def draw_alignment(server: viser.ViserServer, state: AppState, panel: AlignmentP
                                      opacity=0.45)
         panel.labels["overlay"] = server.scene.add_label("/alignment/labels/overlay", "overlay: reference = grey wire, source = solid",
                                                          position=ref.vertices.mean(0) + 0.6 * d * panel.view.up, anchor="bottom-center")
-        server.scene.add_mesh_trimesh("/alignment/side/reference", _mesh(ref.vertices, ref.faces, ref_colors), position=-offset)
+        server.scene.add_mesh_trimesh("/alignment/side/reference", colored_mesh(ref.vertices, ref.faces, ref_colors), position=-offset)
         _draw_cameras(server, state, panel, state.reference, "reference", (60, 60, 200), 0.08 * d, show_cameras)
         if result is None:
             for path in ("/alignment/overlay/source", "/alignment/side/source", "/alignment/correspondences", "/alignment/labels/source",
@@ -175,8 +176,8 @@ def draw_alignment(server: viser.ViserServer, state: AppState, panel: AlignmentP
             return
         src = state.meshes[state.selected]
         moved = aligned_source(state)
-        server.scene.add_mesh_trimesh("/alignment/overlay/source", _mesh(moved, src.faces, src_colors))
-        server.scene.add_mesh_trimesh("/alignment/side/source", _mesh(moved, src.faces, src_colors), position=offset)
+        server.scene.add_mesh_trimesh("/alignment/overlay/source", colored_mesh(moved, src.faces, src_colors))
+        server.scene.add_mesh_trimesh("/alignment/side/source", colored_mesh(moved, src.faces, src_colors), position=offset)
         panel.labels["source"] = server.scene.add_label("/alignment/labels/source", f"source: {state.selected}",
                                                         position=moved.mean(0) + offset + 0.6 * d * panel.view.up, anchor="bottom-center")
         if panel.lines.value:

@@ -10,12 +10,11 @@ import traceback
 from dataclasses import dataclass, field
 
 import numpy as np
-import trimesh
 import viser
 
 from uns_pose.errors import UnsPoseError
 from uns_pose.geometry.transforms import camera_up
-from viewer.alignment_view import AlignmentPanel, build_alignment_panel
+from viewer.alignment_view import AlignmentPanel, build_alignment_panel, colored_mesh
 from viewer.export import export_alignment_json, export_meshes, export_recording
 from viewer.pose_state import PoseState
 from viewer.pose_view import PosePanel, build_pose_panel
@@ -156,9 +155,7 @@ def _draw_template_preview(server: viser.ViserServer, training: BackgroundTraini
     frame's axes (x red, y green, z blue) and a label above it (along the cameras' up)."""
     reference = training.aligned.alignment.reference
     mesh = training.aligned.meshes[reference]
-    colors = video_colors(mesh)
-    preview = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
-    preview.visual.vertex_colors = np.c_[colors, np.full(len(colors), 255, np.uint8)]
+    preview = colored_mesh(mesh.vertices, mesh.faces, video_colors(mesh))
     size = float(np.ptp(mesh.vertices, axis=0).max())
     center = mesh.vertices.mean(0)
     up = camera_up(training.aligned.videos[reference].camera_from_world)
