@@ -161,9 +161,9 @@ def bench_category(category, args, features: str, data: Path | None = None):
         picked = anchors_by_coverage(report, names, anchors)
         result = align_category(meshes, align_config, variants=candidates, solvers=solvers, progress=False, up=ups, anchors=picked,
                                 anchor_rounds=rounds)
-        chosen = result.reference_from_source
-        acc = AccuracyReport.from_errors(alignment_errors(chosen, result.reference, labels).values())
-        symmetric = AccuracyReport.from_errors(alignment_errors(chosen, result.reference, labels, result.symmetry).values())
+        transforms = result.reference_from_source
+        acc = AccuracyReport.from_errors(alignment_errors(transforms, result.reference, labels).values())
+        symmetric = AccuracyReport.from_errors(alignment_errors(transforms, result.reference, labels, result.symmetry).values())
         print(f"| ours with --pairs anchors --anchors {anchors}{' --anchor-rounds 1' if rounds == 1 else ''} "
               f"({len(result.pairwise) // 2} of {len(solvers)} pairs; symmetry-aware Acc30 {symmetric.acc30:.1f}) | "
               f"{acc.acc30:.1f} | {acc.acc15:.1f} | {acc.acc10:.1f} | {acc.median:.1f} | | {result.reference} | |")
@@ -255,8 +255,8 @@ def pair_cost_table(meshes, solvers, peer_ms: dict, pairs: int = 10) -> None:
     """A fresh pair's cost split, the kernel beside the torch.cdist way, and the cached alpha/tau
     re-score beside the bare gather + weighted sum it cannot beat, on the first ``pairs`` pairs."""
     by_name = {m.sequence: m for m in meshes}
-    chosen = list(solvers)[:pairs]
-    print(f"\npair cost, median over {len(chosen)} pairs (ms; 1 and 2 threads, this run):\n")
+    timed_pairs = list(solvers)[:pairs]
+    print(f"\npair cost, median over {len(timed_pairs)} pairs (ms; 1 and 2 threads, this run):\n")
     print("| step | 1 thread | 2 threads |\n|---|---|---|")
     rows = {}
     for threads in (1, 2):
@@ -265,7 +265,7 @@ def pair_cost_table(meshes, solvers, peer_ms: dict, pairs: int = 10) -> None:
                                 "neighbours: numba kernel",
                                 "neighbours: torch.cdist + min (before)", "fresh pair in all", "re-score 1024 hypotheses (alpha, tau)",
                                 "re-score: full softmax (before)", "bare gather + weighted sum (floor)")}
-        for source, reference in chosen:
+        for source, reference in timed_pairs:
             solver = solvers[(source, reference)]
             terms, hyps = solver.terms, solver.hypotheses
             cost["pair terms"].append(_median_ms(lambda: pair_terms(by_name[source], by_name[reference]), 3))

@@ -130,14 +130,14 @@ def pose_rows(args, devices: list[str]) -> None:
     frames = frames.select(np.arange(min(args.pose_frames, len(frames))))
     _, wild = read_sample_labels(DataLayout(args.data).labels, args.category)
     images = [(read_rgb(w.image_path), w.K) for w in wild[:5]]
-    print(f"\n| pose model (learned network, {learned.image_size} px) | device | s |\n|---|---|---|")
+    print(f"\n| pose model (learned network, {PoseTrainConfig().crop_size('learned')} px) | device | s |\n|---|---|---|")
     for device in devices:
         t0 = time.perf_counter()
         model = train_learned_model(frames, template, config.train, progress=False, device=device)
         if device == "cuda":
             torch.cuda.synchronize()
         epoch = time.perf_counter() - t0
-        estimator = PoseEstimator(model, template, None, False, image_size=learned.image_size, device=device)
+        estimator = PoseEstimator(model, template, image_size=PoseTrainConfig().crop_size("learned"), device=device)
         per_image = timed(lambda: [estimator.estimate(image, K) for image, K in images], args.repeats) / len(images)
         print(f"| one training epoch over {len(frames)} frames | {device} | {epoch:.1f} |")
         print(f"| one image's pose, end to end (detect, features, grid, refine) | {device} | {per_image:.3f} |")

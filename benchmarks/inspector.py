@@ -18,20 +18,18 @@ import json
 import shutil
 import statistics
 import subprocess
-import sys
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))  # the browser driver lives with the tests, outside the installed package
+from uns_pose.layout import CategoryLayout, DataLayout
+from viewer.headless import choose, chromium, free_port, launch_viewer, open_page, set_slider, show_view, wait_for_line
 
-from tests.browser import choose, chromium, free_port, launch_viewer, open_page, set_slider, show_view, wait_for_line  # noqa: E402
-from uns_pose.layout import CategoryLayout, DataLayout  # noqa: E402
+REPO = Path(__file__).resolve().parents[1]
 
 
 def launch(args, port: int) -> tuple[subprocess.Popen, float, str]:
     return launch_viewer(["--category", args.category, "--data", str(args.data), "--out", str(args.out), "--features", args.features],
-                         port)
+                         port, cwd=REPO)
 
 
 def wait_text(page, text: str, timeout: float = 120.0) -> float:

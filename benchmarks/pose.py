@@ -42,7 +42,7 @@ from uns_pose.geometry.cameras import default_intrinsics
 from uns_pose.geometry.crop import box_mask, crop_around_mask
 from uns_pose.layout import DataLayout
 from uns_pose.pose.checkpoint import PoseCheckpoint, learned_backbone, save_checkpoint
-from uns_pose.pose.config import LearnedNetworkConfig, PoseInferenceConfig, PoseTrainConfig
+from uns_pose.pose.config import FrozenHeadConfig, LearnedNetworkConfig, PoseInferenceConfig, PoseTrainConfig
 from uns_pose.pose.inference import PoseEstimator
 from uns_pose.pose.regression import LearnedRotationRegressor, train_learned_regressor, train_regressor
 from uns_pose.pose.stage import TrainStageConfig, prepare_training
@@ -62,7 +62,7 @@ def regression_predict(regressor, estimator: PoseEstimator):
             box = estimator.locate(image, K)  # shared detector: the baseline has none of its own
         if box is None:
             return np.eye(4), -1.0
-        crop, _, _ = crop_around_mask(image, box_mask(box, *image.shape[:2]), K, estimator.size, estimator.config.crop_margin)
+        crop, _, _ = crop_around_mask(image, box_mask(box, *image.shape[:2]), K, estimator.size, estimator.crop_margin)
         with torch.no_grad():
             img = torch.from_numpy(crop[None]).permute(0, 3, 1, 2).float() / 255.0
             if isinstance(regressor, LearnedRotationRegressor):
@@ -133,7 +133,7 @@ def main():
                                  failing_videos=False, frames_per_video=2, wild_per_category=args.fresh_wild))
     for category in args.categories:
         budget = {} if args.images is None else {"images": args.images}
-        train = PoseTrainConfig(epochs=args.epochs, network="frozen",
+        train = PoseTrainConfig(frozen=FrozenHeadConfig(epochs=args.epochs), network="frozen",
                                 learned=LearnedNetworkConfig(epochs=args.learned_epochs, encoder=encoders[0], **budget))
         config = TrainStageConfig(category=category, data=args.data, out=args.out, features=FeatureConfig(features=args.features),
                                   train=train)
@@ -143,7 +143,7 @@ def main():
             t0 = time.perf_counter()
             model = train_pose_model(frames, template, extractor.dim, use_stem, config.train, progress=False)
             train_s = time.perf_counter() - t0
-            estimator = PoseEstimator(model, template, extractor, use_stem)
+            estimator = PoseEstimator(model, template, extractor=extractor, use_stem=use_stem)
         if everything:
             t0 = time.perf_counter()
             regressor = train_regressor(frames, extractor.dim, use_stem, config.train, progress=False)
@@ -153,7 +153,7 @@ def main():
         t0 = time.perf_counter()
         learned_model = train_learned_model(learned_frames, template, learned_config.train, progress=False)
         learned_s = time.perf_counter() - t0
-        learned = PoseEstimator(learned_model, template, None, False, image_size=train.learned.image_size)
+        learned = PoseEstimator(learned_model, template, image_size=train.crop_size("learned"))
         if everything:
             t0 = time.perf_counter()
             learned_regressor = train_learned_regressor(learned_frames, learned_config.train, progress=False)
@@ -162,13 +162,13 @@ def main():
             t0 = time.perf_counter()
             coarse_model = train_learned_model(learned_frames, coarse_template, learned_config.train, progress=False)
             coarse_s = time.perf_counter() - t0
-            coarse = PoseEstimator(coarse_model, coarse_template, None, False, image_size=train.learned.image_size)
+            coarse = PoseEstimator(coarse_model, coarse_template, image_size=train.crop_size("learned"))
         sequences, wild = read_sample_labels(DataLayout(args.data).labels, category)
         fresh = read_sample_labels(DataLayout(fresh_dir.name).labels, category)[1] if fresh_dir is not None else []
         ref_label = sequences[template.reference]
 
         without_head = PoseInferenceConfig(viewpoint_rank_weight=0.0, score_viewpoint_weight=0.0)
-        no_prior = PoseEstimator(learned_model, template, None, False, without_head, image_size=train.learned.image_size)
+        no_prior = PoseEstimator(learned_model, template, config=without_head, image_size=train.crop_size("learned"))
         encoder_name = f"the image, {encoders[0]} encoder"
         methods = [("learned dense network (neural mesh, render-and-compare)", as_predict(learned), learned_s, encoder_name, template),
                    ("learned dense network, viewpoint prior off (ablation)", as_predict(no_prior), learned_s, encoder_name, template)]
@@ -179,7 +179,7 @@ def main():
             t0 = time.perf_counter()
             other_model = train_learned_model(learned_frames, template, other_config.train, progress=False)
             other_s = time.perf_counter() - t0
-            other = PoseEstimator(other_model, template, None, False, image_size=train.learned.image_size)
+            other = PoseEstimator(other_model, template, image_size=train.crop_size("learned"))
             methods.append((f"learned dense network, {other_encoder} encoder", as_predict(other), other_s,
                             f"the image, {other_encoder} encoder", template))
             other_timed.append((f"learned, {other_encoder} encoder", other))
@@ -214,7 +214,7 @@ def main():
         with tempfile.TemporaryDirectory() as tmp:
             ckpt = Path(tmp) / category / "pose" / "model.pt"
             save_checkpoint(ckpt, PoseCheckpoint(model=learned_model, template=template, backbone=learned_backbone(encoders[0]),
-                                                 backbone_dim=0, use_stem=False, image_size=train.learned.image_size, category=category,
+                                                 backbone_dim=0, use_stem=False, image_size=train.crop_size("learned"), category=category,
                                                  train_config={}))
             shell[category] = shell_predict_seconds(ckpt, wild[0].image_path, Path(tmp) / "predictions")
         own = [p.score for p in learned.estimate_many([read_rgb(w.image_path) for w in wild], [w.K for w in wild])]

@@ -132,10 +132,10 @@ def fit_cost_model(runs: list[Run]) -> tuple[str, float, float, float]:
     terms kept non-negative (the category-level work grows faster than the pairs, which an
     unconstrained fit over two sizes turned into a negative constant)."""
     label = "ray (1 CPU)" if any(r.executor == "ray (1 CPU)" for r in runs) else "local"
-    chosen = [r for r in runs if r.executor == label]
-    per_video = float(np.median([(r.prepare_s + r.meshes_s) / r.videos for r in chosen]))
-    A = np.array([[r.pairs_solved, 1.0] for r in chosen])
-    per_pair, constant = nnls(A, np.array([r.align_s for r in chosen]))[0]
+    runs_of_executor = [r for r in runs if r.executor == label]
+    per_video = float(np.median([(r.prepare_s + r.meshes_s) / r.videos for r in runs_of_executor]))
+    A = np.array([[r.pairs_solved, 1.0] for r in runs_of_executor])
+    per_pair, constant = nnls(A, np.array([r.align_s for r in runs_of_executor]))[0]
     return label, per_video, float(per_pair), float(constant)
 
 

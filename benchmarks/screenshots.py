@@ -13,15 +13,13 @@ seconds each step took.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))  # the browser driver lives with the tests, outside the installed package
+from uns_pose.layout import DataLayout
+from viewer.headless import choose, chromium, free_port, launch_viewer, open_page, show_view, wait_for_line
 
-from tests.browser import choose, chromium, free_port, launch_viewer, open_page, show_view, wait_for_line  # noqa: E402
-from uns_pose.layout import DataLayout  # noqa: E402
+REPO = Path(__file__).resolve().parents[1]
 
 VIEWPORT = (1400, 900)
 
@@ -37,7 +35,7 @@ def main() -> None:
     args.to.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     proc, served, out = launch_viewer(["--category", args.category, "--data", str(args.data), "--out", str(args.out),
-                                       "--features", args.features], port := free_port())
+                                       "--features", args.features], port := free_port(), cwd=REPO)
     print(f"served after {served:.1f} s")
     try:
         if "training the" in out:

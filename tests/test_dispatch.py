@@ -45,7 +45,7 @@ def test_alignment_and_pose_are_bit_for_bit_the_same_on_both_numpy_dispatch_path
         out = outs[avx512_off] = tmp_path / ("avx512_off" if avx512_off else "default")
         common = ["--category", "car", "--data", str(five_cars), "--out", str(out), "--features", "offline"]
         _uns_pose(["align", *common], avx512_off)
-        _uns_pose(["train", *common, "--train.learned.epochs", "2", "--train.learned.image-size", "64", "--train.frames-per-video", "4"],
+        _uns_pose(["train", *common, "--train.learned.epochs", "2", "--train.image-size", "64", "--train.frames-per-video", "4"],
                   avx512_off)
         _uns_pose(["predict", str(image), "--category", "car", "--out", str(out), "--predictions", str(out / "predictions")], avx512_off)
     a, b = outs[False], outs[True]

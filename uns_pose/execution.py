@@ -18,7 +18,7 @@ from __future__ import annotations
 import socket
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, Protocol
 
 from uns_pose.errors import UnsPoseError
 
@@ -40,8 +40,20 @@ class ExecutorConfig:
     waiting in the driver's memory."""
 
 
+class Executor(Protocol):
+    """Runs a stage's tasks and hands back their results as they finish."""
+
+    in_process: bool
+    """True when the tasks run in the caller's process (then a stage may keep state between them)."""
+
+    def map(self, fn: Callable, args: Sequence[tuple], names: Sequence[str], *, desc: str,
+            gpu: bool = False) -> Iterator[tuple[int, object]]: ...
+
+
 class LocalExecutor:
     """Every task in this process, in order."""
+
+    in_process = True
 
     def map(self, fn: Callable, args: Sequence[tuple], names: Sequence[str], *, desc: str,
             gpu: bool = False) -> Iterator[tuple[int, object]]:
@@ -59,6 +71,8 @@ class LocalExecutor:
 class RayExecutor:
     """Every task a Ray task (``num_gpus=1`` for GPU work when the cluster has GPUs), at most
     ``max_in_flight`` at a time, handed back as they finish."""
+
+    in_process = False
 
     def __init__(self, config: ExecutorConfig):
         try:
@@ -136,7 +150,7 @@ def _call(fn: Callable, item: tuple) -> tuple[bool, object]:
         return False, exc
 
 
-def make_executor(config: ExecutorConfig = ExecutorConfig()) -> LocalExecutor | RayExecutor:
+def make_executor(config: ExecutorConfig = ExecutorConfig()) -> Executor:
     """The executor ``config`` names."""
     if config.executor == "local":
         return LocalExecutor()

@@ -43,6 +43,8 @@ from viewer.state import (
 SIDE_OFFSET = 1.3
 """Side-by-side copies sit this many reference diameters left and right of the overlay."""
 CAMERAS_PER_VIDEO = 6
+CORRESPONDENCES = 40
+"""The heaviest appearance correspondences drawn."""
 
 ORIGIN_TEXT = {"appearance": "a RANSAC sample of appearance matches", "geometric": "a principal-axes start polished by ICP",
                "refined": "the best hypothesis refined by gradient descent"}
@@ -51,11 +53,12 @@ ORIGIN_TEXT = {"appearance": "a RANSAC sample of appearance matches", "geometric
 REFERENCE_WIRE = (150, 150, 150)
 """The overlay's reference: a grey wire, the one style no vertex colouring uses."""
 SCENE_LEGEND = ("**In the scene**: centre, the source aligned onto the reference; left, the reference alone; right, the aligned "
-                "source alone (each labelled). Blue frustums: the reference video's cameras; orange: the source's. Red lines: "
-                "the heaviest appearance correspondences.")
+                "source alone (each labelled). Blue frustums: the reference video's cameras; orange: the source's. Lines from "
+                "the right copy to the left: the heaviest appearance correspondences (yellow the heaviest, red the least); "
+                "parallel lines join like parts, crossing ones a turned or mirrored match.")
 
 
-@dataclass
+@dataclass(kw_only=True)
 class AlignmentPanel:
     """The alignment panel's handles (tests and scripts drive the page through them)."""
 
@@ -181,8 +184,10 @@ def draw_alignment(server: viser.ViserServer, state: AppState, panel: AlignmentP
         panel.labels["source"] = server.scene.add_label("/alignment/labels/source", f"source: {state.selected}",
                                                         position=moved.mean(0) + offset + 0.6 * d * panel.view.up, anchor="bottom-center")
         if panel.lines.value:
-            server.scene.add_line_segments("/alignment/correspondences", strongest_correspondences(state), colors=(255, 30, 30),
-                                           thickness=4, thickness_units="screen")
+            # Between the side-by-side copies, not inside the overlay: there the two ends nearly meet and
+            # the solid source hides them. A flipped source shows as lines that cross over.
+            segments, colors = strongest_correspondences(state, CORRESPONDENCES, offset, -offset)
+            server.scene.add_line_segments("/alignment/correspondences", segments, colors=colors, thickness=3, thickness_units="screen")
         else:
             server.scene.remove_by_name("/alignment/correspondences")
         _draw_cameras(server, state, panel, state.selected, "source", (200, 120, 40), 0.08 * d, show_cameras)
@@ -211,6 +216,14 @@ def build_alignment_panel(server: viser.ViserServer, state: AppState, view: Init
     video = server.gui.add_dropdown("Video (worst first)", state.order, initial_value=state.selected)
     loss = server.gui.add_markdown("")
     warning = server.gui.add_markdown("")
+    # The colours and their key first, so the colour bar is in view without scrolling.
+    with server.gui.add_folder("Display"):
+        colors = server.gui.add_dropdown("Vertex colours", COLOR_MODES, initial_value=state.color_mode)
+        legend = server.gui.add_markdown("")
+        colour_bar = server.gui.add_image(color_legend(), label="correspondence weight (1 = average)")
+        cameras = server.gui.add_checkbox("Camera frustums", True)
+        lines = server.gui.add_checkbox("Correspondences", True, hint=f"the {CORRESPONDENCES} heaviest appearance correspondences")
+        server.gui.add_markdown(SCENE_LEGEND)
     with server.gui.add_folder("Actions") as actions:
         as_ref = server.gui.add_button("Use as reference")
         failed = server.gui.add_button("Mark failed")
@@ -222,17 +235,27 @@ def build_alignment_panel(server: viser.ViserServer, state: AppState, view: Init
         hyps = server.gui.add_slider("hypotheses", 50, 2000, 50, state.num_hypotheses,
                                      hint="RANSAC samples; the geometric seeds (--align.geometric-hypotheses) come on top")
         seed = server.gui.add_slider("seed", 0, 20, 1, state.seed)
-    with server.gui.add_folder("Display"):
-        server.gui.add_markdown(SCENE_LEGEND)
-        colors = server.gui.add_dropdown("Vertex colours", COLOR_MODES, initial_value=state.color_mode)
-        legend = server.gui.add_markdown("")
-        colour_bar = server.gui.add_image(color_legend(), label="weight: 1e-3 (blue) - 1 (green) - 1e3 (yellow); 1 = average")
-        cameras = server.gui.add_checkbox("Camera frustums", True)
-        lines = server.gui.add_checkbox("Correspondences", True, hint="the 40 heaviest appearance correspondences, red")
     with server.gui.add_folder("Videos", expand_by_default=False):
         server.gui.add_markdown(video_table(state))
-    panel = AlignmentPanel(video, alpha, tau, hyps, seed, colors, cameras, lines, legend, colour_bar, warning, loss, as_ref, failed, export,
-                           ClientNotices(server, actions), view)
+    panel = AlignmentPanel(
+        video=video,
+        alpha=alpha,
+        tau=tau,
+        hypotheses=hyps,
+        seed=seed,
+        colors=colors,
+        cameras=cameras,
+        lines=lines,
+        legend=legend,
+        colour_bar=colour_bar,
+        warning=warning,
+        loss=loss,
+        use_as_reference=as_ref,
+        mark_failed=failed,
+        export=export,
+        notices=ClientNotices(server, actions),
+        view=view,
+    )
 
     def redraw() -> None:
         draw_alignment(server, state, panel)

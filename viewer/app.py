@@ -14,12 +14,13 @@ import viser
 
 from uns_pose.errors import UnsPoseError
 from uns_pose.geometry.transforms import camera_up
+from uns_pose.pose.template import frame_axes
 from viewer.alignment_view import AlignmentPanel, build_alignment_panel, colored_mesh
 from viewer.export import export_alignment_json, export_meshes, export_recording
 from viewer.pose_state import PoseState
-from viewer.pose_view import PosePanel, build_pose_panel
+from viewer.pose_view import PosePanel, add_template_axes, build_pose_panel
 from viewer.state import AppState, initial_view, video_colors
-from viewer.training import BackgroundTraining
+from viewer.training import BackgroundTraining, upcoming_images
 
 VIEWS = ("Alignment", "Pose")
 """The page's views; each has a control folder and a scene root (``/alignment``, ``/pose``)."""
@@ -72,10 +73,11 @@ class LatestWins:
                     self._cond.notify_all()
 
 
-@dataclass
+@dataclass(kw_only=True)
 class Inspector:
     """The page's handles: the view switch, the error line, both panels, the worker."""
 
+    server: viser.ViserServer
     view: viser.GuiButtonGroupHandle
     """"Alignment" | "Pose": which controls and which 3D scene the page shows (one switch for both)."""
     status: viser.GuiMarkdownHandle
@@ -89,16 +91,27 @@ class Inspector:
     training: viser.GuiProgressBarHandle | None = None
     """The Pose view's progress bar while the model trains in the background."""
     preview: dict = field(default_factory=dict)
-    """{"template" | "axes" | "label": scene handle} of what the Pose view shows while the model trains."""
+    """{"template" | "forward" | "up" | "label": scene handle} of what the Pose view shows while the model trains."""
+    heldout: viser.GuiImageHandle | None = None
+    """While the model trains: the held-out video's frames with the model's current poses (hidden before the first check)."""
 
-    def show(self, name: str) -> None:
-        """Show view ``name``'s controls and scene, hide the other's."""
+    def show(self, name: str, clients: list | None = None) -> None:
+        """Show view ``name``'s controls and scene, hide the other's, and frame the 3D view of
+        ``clients`` (None: every client) on it: the alignment's first view, or the template and
+        the selected image's cameras."""
         if name not in VIEWS:
             raise UnsPoseError(f"view {name!r}: expected one of {', '.join(VIEWS)}")
         for key in VIEWS:
             self.folders[key].visible = self.roots[key].visible = key == name
         if self.view.value != name:
             self.view.value = name
+        if name == "Pose" and self.pose is not None:
+            self.pose.frame(clients)
+        elif name == "Alignment":
+            view = self.alignment.view
+            for client in self.server.get_clients().values() if clients is None else clients:
+                with client.atomic():  # position first: viser moves look_at along with a new position
+                    client.camera.position, client.camera.look_at = view.position, view.look_at
 
 
 def build_app(server: viser.ViserServer, state: AppState, pose_state: PoseState | BackgroundTraining | None = None) -> Inspector:
@@ -128,11 +141,13 @@ def build_app(server: viser.ViserServer, state: AppState, pose_state: PoseState 
     with folders["Alignment"]:
         server.gui.add_markdown(VIEW_HEADINGS["Alignment"])
         alignment = build_alignment_panel(server, state, view, worker.submit, export)
-    panels = Inspector(switch, status, alignment, None, worker, folders, roots)
+    panels = Inspector(
+        server=server, view=switch, status=status, alignment=alignment, pose=None, worker=worker, folders=folders, roots=roots
+    )
 
     @switch.on_click
-    def _(_event) -> None:
-        panels.show(switch.value)
+    def _(event) -> None:
+        panels.show(switch.value, [event.client] if event.client is not None else None)
 
     with folders["Pose"]:
         server.gui.add_markdown(VIEW_HEADINGS["Pose"])
@@ -152,7 +167,7 @@ def _pose_panel(server: viser.ViserServer, pose_state: PoseState, panels: Inspec
 def _draw_template_preview(server: viser.ViserServer, training: BackgroundTraining) -> dict:
     """While the model trains, the Pose view's scene shows what it learns to find: the reference's
     mesh in the canonical frame (the reference video's world), in its video's colours, with the
-    frame's axes (x red, y green, z blue) and a label above it (along the cameras' up)."""
+    template's forward, left and up (the overlays' red, green and blue arrows) and a label below it."""
     reference = training.aligned.alignment.reference
     mesh = training.aligned.meshes[reference]
     preview = colored_mesh(mesh.vertices, mesh.faces, video_colors(mesh))
@@ -160,29 +175,44 @@ def _draw_template_preview(server: viser.ViserServer, training: BackgroundTraini
     center = mesh.vertices.mean(0)
     up = camera_up(training.aligned.videos[reference].camera_from_world)
     return {"template": server.scene.add_mesh_trimesh("/pose/training/template", preview),
-            "axes": server.scene.add_frame("/pose/training/axes", axes_length=0.6 * size, axes_radius=0.01 * size, position=center),
+            **add_template_axes(server, "/pose/training/axes", center, frame_axes(up), 0.6 * size),
             "label": server.scene.add_label("/pose/training/label", f"the template: {reference}'s mesh in the canonical frame "
-                                            "(training...)", position=center + 0.6 * size * up, anchor="bottom-center")}
+                                            "(training...)", position=center - 0.6 * size * up, anchor="top-center")}
 
 
 def _show_training(server: viser.ViserServer, training: BackgroundTraining, panels: Inspector) -> None:
-    """A progress bar and a line of text in the Pose view; its controls replace them when the
-    model is ready (the alignment view stays live throughout)."""
+    """A progress bar, a line of text, the test images to come and, as the epochs pass, the held-out
+    video's frames with the model's current poses in the Pose view; its controls replace them when
+    the model is ready (the alignment view stays live throughout)."""
     panels.training = server.gui.add_progress_bar(0.0, animated=True)
     line = server.gui.add_markdown(f"**Training the pose model** in the background: {training.progress.describe()}")
     panels.preview = _draw_template_preview(server, training)
+    upcoming = upcoming_images(training.images)
+    waiting = [] if upcoming is None else [server.gui.add_markdown("The test images it will then be run on:"),
+                                          server.gui.add_image(upcoming, label="test images")]
+    heldout_caption = server.gui.add_markdown("The held-out video's frames and their poses show here after the first check.")
+    heldout_image = server.gui.add_image(np.full((8, 8, 3), 255, np.uint8), label="held-out frames", visible=False)
+    panels.heldout = heldout_image
+    shown = {"epoch": None}
 
     def on_progress(progress) -> None:
         panels.training.value = 100.0 * progress.fraction
         line.content = f"**Training the pose model** in the background: {progress.describe()}"
+        if progress.heldout is not None and progress.heldout[0] != shown["epoch"]:
+            shown["epoch"], heldout_caption.content, heldout_image.image = progress.heldout
+            heldout_image.visible = True
 
     def on_done(pose_state: PoseState) -> None:
         server.scene.remove_by_name("/pose/training")
         panels.preview = {}
         panels.training.visible = False
+        for handle in (*waiting, heldout_caption, heldout_image):
+            handle.remove()
         line.content = f"Pose model trained ({training.progress.describe()})."
         with panels.folders["Pose"]:
             panels.pose = _pose_panel(server, pose_state, panels)
+        if panels.view.value == "Pose":  # a user waiting on the view sees the first image framed at once
+            panels.worker.submit("pose", lambda: panels.pose.frame(None))
 
     def on_error(message: str) -> None:
         panels.training.visible = False

@@ -32,7 +32,7 @@ def export_recording(state: AppState, path: Path, pose_state: PoseState | None =
         T = result.reference_from_source
         rec.log("alignment/overlay/source", rr.Mesh3D(vertex_positions=aligned_source(state).astype(np.float32),
                                                       triangle_indices=src.faces.astype(np.uint32), vertex_colors=src_colors))
-        rec.log("alignment/correspondences", rr.LineStrips3D(strongest_correspondences(state).astype(np.float32)))
+        rec.log("alignment/correspondences", rr.LineStrips3D(strongest_correspondences(state)[0].astype(np.float32)))
         rec.log(
             "alignment/transform",
             rr.AnyValues(

@@ -132,7 +132,7 @@ def overlay(state: PoseState, item: PoseImage, *, show_truth: bool = True) -> np
     if p is not None and p.box is not None:
         out = draw_box(out, p.box, BOX_COLOR)
     if p is not None and p.score > -1:
-        out = draw_pose(out, p.camera_from_object, item.K, template.vertices, template.faces, PREDICTED_COLOR)
+        out = draw_pose(out, p.camera_from_object, item.K, template, PREDICTED_COLOR)
     return out
 
 

@@ -10,6 +10,7 @@ import threading
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from uns_pose.align.ransac import PairAlignment, PairSolver
@@ -54,7 +55,7 @@ def slider_to_tau(value: float) -> float:
     return math.inf if value >= TAU_SLIDER_UNIFORM else 10.0**value
 
 
-@dataclass
+@dataclass(kw_only=True)
 class AppState:
     """Everything the alignment view shows, and the cached solvers behind the live RANSAC rerun."""
 
@@ -112,10 +113,24 @@ def load_state(config: AlignStageConfig, labels_dir: Path | None = None, *, alig
     order = sorted((s for s in a.failure_score if s != a.reference), key=lambda s: -a.failure_score[s]) + [a.reference]
     videos = {s: v for s, v in aligned.videos.items() if s in a.reference_from_source}
     labels = read_labels(labels_dir, config.category)
-    state = AppState(config, a.reference, order, dict(a.failure_score), {m.sequence: m for m in meshes}, a.alpha, a.tau,
-                     videos=videos, labels=labels, gt_error=alignment_errors(a.reference_from_source, a.reference, labels),
-                     symmetry=a.symmetry, failure_score_symmetric=dict(a.failure_score_symmetric), repairs=dict(a.repairs),
-                     ties=dict(a.ties), backbone=aligned.backbone, color_mode=default_color_mode(a.tau))
+    state = AppState(
+        config=config,
+        reference=a.reference,
+        order=order,
+        failure_score=dict(a.failure_score),
+        meshes={m.sequence: m for m in meshes},
+        alpha=a.alpha,
+        tau=a.tau,
+        videos=videos,
+        labels=labels,
+        gt_error=alignment_errors(a.reference_from_source, a.reference, labels),
+        symmetry=a.symmetry,
+        failure_score_symmetric=dict(a.failure_score_symmetric),
+        repairs=dict(a.repairs),
+        ties=dict(a.ties),
+        backbone=aligned.backbone,
+        color_mode=default_color_mode(a.tau),
+    )
     select(state, order[0])
     return state
 
@@ -240,9 +255,24 @@ def weight_colors(weights: np.ndarray) -> np.ndarray:
     return rgb.astype(np.uint8)
 
 
-def color_legend(height: int = 24, width: int = 256) -> np.ndarray:
-    """(height, width, 3) uint8 colour bar of :func:`weight_colors` (left: weight 1e-3, right: 1e3)."""
-    return np.repeat(weight_colors(10.0 ** np.linspace(-3, 3, width))[None], height, 0)
+LEGEND_TICKS = {-3: "1e-3", -2: "0.01", -1: "0.1", 0: "1", 1: "10", 2: "100", 3: "1e3"}
+"""log10 weight: label of the colour bar's ticks."""
+
+
+def color_legend(height: int = 24, width: int = 256, ticks: bool = True) -> np.ndarray:
+    """(height, width, 3) uint8 colour bar of :func:`weight_colors` (left: weight 1e-3, right: 1e3),
+    with a tick and its label under it per power of ten (``ticks``: 20 px more, white)."""
+    bar = np.repeat(weight_colors(10.0 ** np.linspace(-3, 3, width))[None], height, 0)
+    if not ticks:
+        return bar
+    scale = np.full((20, width, 3), 255, np.uint8)
+    for power, text in LEGEND_TICKS.items():
+        x = round((power + 3) / 6 * (width - 1))
+        scale[:5, max(0, x - 1) : x + 1] = 60
+        (w, _), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.35, 1)
+        left = int(np.clip(x - w / 2, 0, width - w))
+        cv2.putText(scale, text, (left, 17), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (40, 40, 40), 1, cv2.LINE_AA)
+    return np.concatenate([bar, scale])
 
 
 def vertex_colors(state: AppState) -> tuple[np.ndarray, np.ndarray | None]:
@@ -320,11 +350,18 @@ def weight_legend(state: AppState) -> str:
     return f"colours: the {state.color_mode} of each vertex, log scale: 1e-3 blue, 1 (average) green, 1e3 yellow"
 
 
-def strongest_correspondences(state: AppState, k: int = 40) -> np.ndarray:
-    """(k, 2, 3) segments from the aligned source to the reference for the k heaviest correspondences."""
+def strongest_correspondences(state: AppState, k: int = 40, source_offset: np.ndarray | float = 0.0,
+                              reference_offset: np.ndarray | float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """(k, 2, 3) segments from the aligned source (moved by ``source_offset`` (3,)) to the reference
+    (moved by ``reference_offset``) for the k heaviest correspondences, heaviest first, and their
+    (k, 2, 3) uint8 colours: yellow for the heaviest, through orange, to red for the k-th."""
     result = state.result
-    top = result.correspondences[np.argsort(-result.correspondence_weights)[:k]]
-    return np.stack([aligned_source(state)[top[:, 0]], state.meshes[state.reference].vertices[top[:, 1]]], 1)
+    top = result.correspondences[np.argsort(-result.correspondence_weights, kind="stable")[:k]]
+    segments = np.stack([aligned_source(state)[top[:, 0]] + source_offset, state.meshes[state.reference].vertices[top[:, 1]]
+                         + reference_offset], 1)
+    rank = np.linspace(0.0, 1.0, len(top))[:, None]
+    colors = np.round((1 - rank) * np.array([255, 230, 40]) + rank * np.array([230, 30, 30])).astype(np.uint8)
+    return segments, np.repeat(colors[:, None], 2, 1)
 
 
 @dataclass(frozen=True)

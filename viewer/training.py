@@ -12,11 +12,19 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
 
+import cv2
+import numpy as np
+
 from uns_pose.align.stage import AlignStageResult
+from uns_pose.data.images import read_rgb
 from uns_pose.errors import UnsPoseError
+from uns_pose.pose.overlay import draw_pose
 from uns_pose.pose.stage import TrainStageConfig, make_estimator, run_train
 from uns_pose.pose.train import TeeLogger
-from viewer.pose_state import PoseState, load_pose_state
+from viewer.pose_state import IMAGE_SUFFIXES, PREDICTED_COLOR, PoseState, load_pose_state
+
+STRIP_HEIGHT = 128
+"""Pixel height of the training panel's image strips."""
 
 
 @dataclass(frozen=True)
@@ -31,6 +39,9 @@ class TrainingProgress:
     heldout_median_deg: float | None = None
     """Median error on the held-out video against its alignment cameras (label-free), when checked."""
     elapsed_s: float = 0.0
+    heldout: tuple[int, str, np.ndarray] | None = None
+    """(epoch, caption, (H, W, 3) uint8 strip) of the latest held-out check: a few of the held-out
+    video's frames with the model's current pose drawn on them."""
 
     def describe(self) -> str:
         """One markdown line."""
@@ -56,6 +67,39 @@ def _minutes(seconds: float) -> str:
     return f"{seconds:.0f} s" if seconds < 90 else f"{seconds / 60:.0f} min"
 
 
+def image_strip(images: list[np.ndarray], height: int = STRIP_HEIGHT) -> np.ndarray:
+    """(height, W, 3) uint8: ``images`` (each (H, W, 3) uint8) scaled to ``height`` and side by side, 4 px apart."""
+    parts = []
+    for image in images:
+        scaled = cv2.resize(image, (max(1, round(image.shape[1] * height / image.shape[0])), height), interpolation=cv2.INTER_AREA)
+        parts += [scaled, np.full((height, 4, 3), 255, np.uint8)]
+    return np.concatenate(parts[:-1], 1) if parts else np.full((height, 1, 3), 255, np.uint8)
+
+
+def heldout_strip(frames, check, template, count: int = 4) -> tuple[str, np.ndarray]:
+    """(caption, strip) of the first ``count`` frames of a held-out check
+    (:class:`uns_pose.pose.validate.HeldOutCheck`) with the predicted outline and axes."""
+    shown = range(min(count, len(check.index)))
+    drawn = [draw_pose(frames.images[check.index[j]], check.predictions[j].camera_from_object, frames.K[check.index[j]], template,
+                       PREDICTED_COLOR) for j in shown]
+    errors = ", ".join(f"{check.errors[j]:.0f}°" for j in shown)
+    return f"errors {errors} against the alignment's cameras (green: the model's pose now)", image_strip(drawn)
+
+
+def upcoming_images(images_dir: Path | None, count: int = 4) -> np.ndarray | None:
+    """A strip of the first ``count`` test images the model will be run on, None when there are none."""
+    if images_dir is None or not Path(images_dir).is_dir():
+        return None
+    paths = sorted(p for p in Path(images_dir).iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)[:count]
+    images = []
+    for path in paths:
+        try:
+            images.append(read_rgb(path))
+        except UnsPoseError:
+            continue  # the pose view reports it when the model is ready
+    return image_strip(images) if images else None
+
+
 class _ProgressLogger:
     """The training loop's logger that turns its calls into :class:`TrainingProgress` updates."""
 
@@ -65,6 +109,12 @@ class _ProgressLogger:
     def _update(self, **changes) -> None:
         self.state = replace(self.state, elapsed_s=time.perf_counter() - self.t0, **changes)
         self.publish(self.state)
+
+    def heldout(self, epoch: int, frames, check, template) -> None:
+        """``run_train``'s ``on_heldout``: the check's frames with their poses, for the page."""
+        caption, strip = heldout_strip(frames, check, template)
+        sequence = frames.sequences[check.index[0]] if len(check.index) else ""
+        self._update(heldout=(epoch, f"held-out video {sequence} after epoch {epoch}: {caption}", strip))
 
     def scalar(self, name, step, value):
         if name == "train/loss":
@@ -128,8 +178,9 @@ class BackgroundTraining:
 
         t0 = time.perf_counter()
         recording = RerunTrainLogger(self.config.rerun_out or self.config.layout.train_recording)
+        page = _ProgressLogger(self._publish)
         try:
-            ckpt, path, _ = run_train(self.config, aligned=self.aligned, logger=TeeLogger(recording, _ProgressLogger(self._publish)),
+            ckpt, path, _ = run_train(self.config, aligned=self.aligned, logger=TeeLogger(recording, page), on_heldout=page.heldout,
                                       progress=False)
             self.result = load_pose_state(ckpt, make_estimator(ckpt, self.config.features), self.images, self.labels,
                                           self.sequence_labels)

@@ -18,8 +18,8 @@ def _mesh(name="a", seed=0, views=3, dim=8):
     V = len(m.vertices)
     base = rng.normal(size=(V, 1, dim))
     feats = base + 0.01 * rng.normal(size=(V, views, dim))
-    return NeuralMesh(name, np.asarray(m.vertices, float), np.asarray(m.faces), feats.astype(np.float16),
-                      np.ones((V, views), bool), np.tile(np.arange(views, dtype=np.int32), (V, 1)), "test")
+    return NeuralMesh(sequence=name, vertices=np.asarray(m.vertices, float), faces=np.asarray(m.faces), features=feats.astype(np.float16),
+                      valid=np.ones((V, views), bool), view_ids=np.tile(np.arange(views, dtype=np.int32), (V, 1)), backbone="test")
 
 
 def _transformed_copy(mesh, seed=1):
@@ -30,7 +30,15 @@ def _transformed_copy(mesh, seed=1):
     perm = rng.permutation(len(mesh.vertices))
     inv = np.argsort(perm)
     verts = (mesh.vertices @ S[:3, :3].T + S[:3, 3])[perm]
-    return NeuralMesh("b", verts, inv[mesh.faces], mesh.features[perm], mesh.valid[perm], mesh.view_ids[perm], "test"), S
+    return NeuralMesh(
+        sequence="b",
+        vertices=verts,
+        faces=inv[mesh.faces],
+        features=mesh.features[perm],
+        valid=mesh.valid[perm],
+        view_ids=mesh.view_ids[perm],
+        backbone="test",
+    ), S
 
 
 def test_identical_meshes_have_zero_cyclic_distance():
@@ -79,16 +87,43 @@ def test_rescoring_for_alpha_and_tau_reuses_the_hypotheses():
 
 def test_bad_pairs():
     mesh = _mesh()
-    tiny = NeuralMesh("tiny", mesh.vertices[:3], np.zeros((0, 3), int), mesh.features[:3], mesh.valid[:3], mesh.view_ids[:3], "test")
+    tiny = NeuralMesh(
+        sequence="tiny",
+        vertices=mesh.vertices[:3],
+        faces=np.zeros((0, 3), int),
+        features=mesh.features[:3],
+        valid=mesh.valid[:3],
+        view_ids=mesh.view_ids[:3],
+        backbone="test",
+    )
     with pytest.raises(UnsPoseError, match="at least 4"):
         pair_terms(tiny, mesh)
-    unseen = NeuralMesh("unseen", mesh.vertices, mesh.faces, mesh.features, np.zeros_like(mesh.valid), mesh.view_ids, "test")
+    unseen = NeuralMesh(
+        sequence="unseen",
+        vertices=mesh.vertices,
+        faces=mesh.faces,
+        features=mesh.features,
+        valid=np.zeros_like(mesh.valid),
+        view_ids=mesh.view_ids,
+        backbone="test",
+    )
     with pytest.raises(UnsPoseError, match="no vertex was seen"):
         pair_terms(unseen, mesh)
     bad = mesh.features.copy()
     bad[0, 0, 0] = np.nan
     with pytest.raises(UnsPoseError, match="NaN"):
-        pair_terms(NeuralMesh("nan", mesh.vertices, mesh.faces, bad, mesh.valid, mesh.view_ids, "test"), mesh)
+        pair_terms(
+            NeuralMesh(
+                sequence="nan",
+                vertices=mesh.vertices,
+                faces=mesh.faces,
+                features=bad,
+                valid=mesh.valid,
+                view_ids=mesh.view_ids,
+                backbone="test",
+            ),
+            mesh,
+        )
 
 
 def _naive_feature_distances(fa, va, fb, vb, mode):

@@ -145,8 +145,15 @@ def _nudged(mesh: NeuralMesh, rng) -> NeuralMesh:
     up = rng.random(features.shape) < 0.5
     features = np.where(up, np.nextafter(features, np.float32(np.inf)), np.nextafter(features, np.float32(-np.inf)))
     vertices = mesh.vertices + 1e-12 * np.abs(mesh.vertices).max() * rng.normal(size=mesh.vertices.shape)
-    return NeuralMesh(mesh.sequence, vertices, mesh.faces, np.where(mesh.valid[..., None], features, 0), mesh.valid, mesh.view_ids,
-                      mesh.backbone)
+    return NeuralMesh(
+        sequence=mesh.sequence,
+        vertices=vertices,
+        faces=mesh.faces,
+        features=np.where(mesh.valid[..., None], features, 0),
+        valid=mesh.valid,
+        view_ids=mesh.view_ids,
+        backbone=mesh.backbone,
+    )
 
 
 def test_a_pair_keeps_its_winning_hypothesis_when_its_inputs_move_by_float_noise(tiny_sample, tmp_path):

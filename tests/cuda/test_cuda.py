@@ -57,6 +57,6 @@ def test_learned_pose_model_trains_and_estimates_on_cuda(tmp_path):
     assert next(model.parameters()).is_cuda
     wild = read_sample_labels(SAMPLE / "labels", "car")[1][0]
     image = read_rgb(wild.image_path)
-    on_gpu = PoseEstimator(model, template, None, False, image_size=learned.image_size, device="cuda").estimate(image, wild.K)
-    on_cpu = PoseEstimator(model, template, None, False, image_size=learned.image_size, device="cpu").estimate(image, wild.K)
+    on_gpu = PoseEstimator(model, template, image_size=PoseTrainConfig().crop_size("learned"), device="cuda").estimate(image, wild.K)
+    on_cpu = PoseEstimator(model, template, image_size=PoseTrainConfig().crop_size("learned"), device="cpu").estimate(image, wild.K)
     assert on_gpu.score == pytest.approx(on_cpu.score, abs=1e-2)

@@ -73,8 +73,19 @@ def test_evaluation_loops_call_predict_with_the_protocol_inputs(tmp_path):
     assert set(calls[0]) == {"box", "translation"}
 
     # PASCAL3D+-style objects: a rotation per box; the learned frame maps through the reference label.
-    objects = [AnnotatedObject(label.image_path, "toy", (10, 10, 50, 50), label.camera_from_object[:3, :3], 4.0, False, False, False)
-               for label in labels]
+    objects = [
+        AnnotatedObject(
+            image_path=label.image_path,
+            category="toy",
+            bbox=(10, 10, 50, 50),
+            rotation=label.camera_from_object[:3, :3],
+            distance=4.0,
+            truncated=False,
+            occluded=False,
+            difficult=False,
+        )
+        for label in labels
+    ]
     calls.clear()
     report, errors = evaluate_annotated(predict, objects, learned_from_object)
     assert report.n == 3 and max(errors) < 1e-4 and calls[0] == {"box": (10, 10, 50, 50)}

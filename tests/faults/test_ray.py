@@ -157,7 +157,7 @@ def test_two_rounds_of_anchors_on_ray_solve_the_second_round_as_tasks_and_equal_
 
 def test_ray_scores_the_repairs_pairs_as_this_process_does(three_cars, local_ray):
     from uns_pose.align.config import AlignConfig
-    from uns_pose.align.pairs import score_pairs_on_executor
+    from uns_pose.align.pairs import DiskPairCache, ExecutorPairTasks
     from uns_pose.align.solvers import pair_loss_of
     from uns_pose.align.stage import AlignStageConfig
     from uns_pose.features.backbone import FeatureConfig
@@ -175,7 +175,9 @@ def test_ray_scores_the_repairs_pairs_as_this_process_does(three_cars, local_ray
         T = np.tile(np.eye(4), (3, 1, 1))
         T[:, :3, 3] = rng.normal(scale=0.05, size=(3, 3))
         requests.append((source, target, T))
-    got = score_pairs_on_executor(config, requests, AlignConfig(), 1.0, float("inf"), progress=False)
+    tasks = ExecutorPairTasks(config, make_executor(config.execution), DiskPairCache(config.layout, AlignConfig(), "offline"),
+                              progress=False)
+    got = tasks.score(requests, 1.0, float("inf"))
     here = pair_loss_of({}, 1.0, float("inf"), meshes, AlignConfig())  # no solvers: every pair from its terms, as the tasks do
     for (source, target, T), loss in zip(requests, got):
         np.testing.assert_allclose(loss, here(source, target, T), rtol=1e-6, err_msg=f"{source} -> {target}")

@@ -18,7 +18,7 @@ from uns_pose.layout import CategoryLayout
 
 def _train_command(data, out):
     return [sys.executable, "-m", "uns_pose", "train", "--category", "car", "--data", str(data), "--out", str(out), "--features", "offline",
-            "--train.learned.epochs", "10", "--train.learned.image-size", "64", "--train.frames-per-video", "4"]
+            "--train.learned.epochs", "10", "--train.image-size", "64", "--train.frames-per-video", "4"]
 
 
 def test_a_killed_training_resumes_and_ends_as_an_uninterrupted_one(tiny_sample, tmp_path):

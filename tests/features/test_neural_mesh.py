@@ -97,9 +97,9 @@ def test_neural_mesh_on_a_sample_video(tiny_sample, tmp_path):
 def _small_mesh(sequence: str, seed: int) -> NeuralMesh:
     rng = np.random.default_rng(seed)
     valid = rng.random((5, 3)) < 0.7
-    return NeuralMesh(sequence, rng.normal(size=(5, 3)), np.array([[0, 1, 2], [2, 3, 4]]),
-                      (rng.normal(size=(5, 3, 4)) * valid[..., None]).astype(np.float16), valid,
-                      np.where(valid, 0, -1).astype(np.int32), "offline")
+    return NeuralMesh(sequence=sequence, vertices=rng.normal(size=(5, 3)), faces=np.array([[0, 1, 2], [2, 3, 4]]),
+                      features=(rng.normal(size=(5, 3, 4)) * valid[..., None]).astype(np.float16), valid=valid,
+                      view_ids=np.where(valid, 0, -1).astype(np.int32), backbone="offline")
 
 
 def test_neural_mesh_files_read_on_access_and_hold_at_most_capacity(tmp_path):

@@ -24,7 +24,7 @@ def _estimator(subdivisions: int = 2) -> PoseEstimator:
     template = Template(v, np.asarray(m.faces), np.array([0, 0, 1.0]), v.mean(0), float(pdist(v).max()), "ref")
     torch.manual_seed(0)
     model = NeuralMeshPoseModel(0, len(v), use_stem=False, learned=True)
-    return PoseEstimator(model, template, None, False, PoseInferenceConfig(refine_steps=4), image_size=128)
+    return PoseEstimator(model, template, config=PoseInferenceConfig(refine_steps=4), image_size=128)
 
 
 def _distinct_features(estimator: PoseEstimator) -> None:

@@ -77,7 +77,9 @@ def test_estimator_runs_end_to_end_with_a_given_box(stride):
     extractor = make_extractor(FeatureConfig(features="offline", image_size=112))
     torch.manual_seed(0)
     model = NeuralMeshPoseModel(extractor.dim, len(v), use_stem=True).eval()
-    estimator = PoseEstimator(model, template, extractor, True, PoseInferenceConfig(refine_steps=4, refine_stride=stride))
+    estimator = PoseEstimator(
+        model, template, extractor=extractor, use_stem=True, config=PoseInferenceConfig(refine_steps=4, refine_stride=stride)
+    )
     image = (np.random.default_rng(0).random((96, 128, 3)) * 255).astype(np.uint8)
     K = np.array([[100.0, 0, 64], [0, 100.0, 48], [0, 0, 1]])
     p = estimator.estimate(image, K, box=(30, 20, 100, 80))

@@ -44,7 +44,7 @@ def test_a_pretrained_encoder_trains_saves_and_predicts(shipped, tiny_sample, tm
 
     args = ["--category", "car", "--data", str(tiny_sample), "--out", str(tmp_path), "--features", "offline"]
     assert cli_main(["train", *args, "--train.learned.encoder", "efficientnet_lite0", "--train.learned.epochs", "1",
-                     "--train.learned.image-size", "64", "--train.frames-per-video", "4"]) == 0
+                     "--train.image-size", "64", "--train.frames-per-video", "4"]) == 0
     ckpt = load_checkpoint(tmp_path / "car" / "pose" / "model.pt")
     assert ckpt.backbone == "learned_efficientnet_lite0" and ckpt.model.head.encoder_name == "efficientnet_lite0"
     image = sorted((tiny_sample / "wild" / "car").glob("*.jpg"))[0]

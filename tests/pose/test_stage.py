@@ -16,9 +16,31 @@ def trained(tiny_sample, tmp_path_factory):
     rrd = out / "run.rrd"
     # Two epochs over 4 frames a video train too few of a subdivided template's vertices for its
     # scores to mean anything: the alignment's mesh as it is.
-    code = cli_main(["train", "--category", "car", "--data", str(tiny_sample), "--out", str(out), "--features", "offline",
-                     "--train.network", "frozen", "--pose-image-size", "112", "--train.epochs", "2", "--train.template-edge", "None",
-                     "--train.frames-per-video", "4", "--rerun-out", str(rrd)])
+    code = cli_main(
+        [
+            "train",
+            "--category",
+            "car",
+            "--data",
+            str(tiny_sample),
+            "--out",
+            str(out),
+            "--features",
+            "offline",
+            "--train.network",
+            "frozen",
+            "--train.image-size",
+            "112",
+            "--train.frozen.epochs",
+            "2",
+            "--train.template-edge",
+            "None",
+            "--train.frames-per-video",
+            "4",
+            "--rerun-out",
+            str(rrd),
+        ]
+    )
     assert code == 0
     return tiny_sample, out, rrd
 
@@ -27,7 +49,7 @@ def test_the_learned_network_trains_saves_and_predicts(tiny_sample, tmp_path, ca
     """The default with the offline descriptors: a dense network trained end to end from the frames."""
     rrd = tmp_path / "learned.rrd"
     args = ["--category", "car", "--data", str(tiny_sample), "--out", str(tmp_path), "--features", "offline"]
-    assert cli_main(["train", *args, "--train.learned.epochs", "2", "--train.learned.image-size", "64", "--train.frames-per-video", "4",
+    assert cli_main(["train", *args, "--train.learned.epochs", "2", "--train.image-size", "64", "--train.frames-per-video", "4",
                      "--rerun-out", str(rrd)]) == 0
     ckpt = load_checkpoint(tmp_path / "car" / "pose" / "model.pt")
     frames = ckpt.train_config["training_frames"]

@@ -6,7 +6,7 @@ import trimesh
 
 from uns_pose.geometry.transforms import diameter
 from uns_pose.pose.overlay import draw_wireframe, outline_edges
-from uns_pose.pose.template import subdivide
+from uns_pose.pose.template import Template, subdivide
 from uns_pose.reconstruct.alpha_shape import is_closed_manifold
 
 
@@ -78,9 +78,16 @@ def test_pose_overlay_outlines_the_silhouette_draws_the_axes_and_clips_the_box()
     outline = draw_silhouette(blank, pose, K, np.asarray(box.vertices), np.asarray(box.faces)).sum(-1) > 0
     # The box's front face spans x in [64 - 100/6, 64 + 100/6] at depth 5.5..6.5: only its border is drawn, not its inside.
     assert outline[64, 64 - 18 : 64 - 14].any() and not outline[60:68, 60:68].any()
-    axes = draw_axes(blank, pose, K, np.zeros(3), 1.0)
+    axes = draw_axes(blank, pose, K, np.zeros(3), np.eye(3))
     # x points right in the image (the camera looks along +z), so red pixels lie right of the centre.
     red = (axes == AXIS_COLORS[0]).all(-1)
     assert red[:, 70:].any() and not red[:, :58].any()
+    # The template's frame: forward and left horizontal, up its up; right-handed.
+    template = Template(np.zeros((1, 3)), np.zeros((0, 3), int), np.array([0.3, -0.8, 0.5]) / np.linalg.norm([0.3, -0.8, 0.5]),
+                        np.zeros(3), 1.0, "v")
+    forward, left, up = template.axes
+    np.testing.assert_allclose(template.axes @ template.axes.T, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(np.cross(forward, left), up, atol=1e-12)
+    np.testing.assert_allclose(up, template.up)
     clipped = draw_box(blank, (-20, -10, 60, 200)).sum(-1) > 0
     assert clipped[0, 10] and clipped[127, 10] and clipped[50, 0]  # the edges off the image are drawn along its border

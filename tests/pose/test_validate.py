@@ -7,7 +7,15 @@ from uns_pose.pose.validate import absence_threshold, heldout_errors, heldout_se
 
 
 def _alignment(scores: dict) -> CategoryAlignment:
-    return CategoryAlignment("r", {s: np.eye(4) for s in scores}, scores, {s: 0.0 for s in scores}, {}, 0.2, float("inf"))
+    return CategoryAlignment(
+        reference="r",
+        reference_from_source={s: np.eye(4) for s in scores},
+        failure_score=scores,
+        loss={s: 0.0 for s in scores},
+        reference_scores={},
+        alpha=0.2,
+        tau=float("inf"),
+    )
 
 
 def test_the_most_consistent_non_reference_video_is_held_out():

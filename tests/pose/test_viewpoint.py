@@ -58,8 +58,8 @@ def test_the_prior_follows_the_grid_azimuths_and_interpolates_between_bins():
     template = _box_template()
     config = PoseInferenceConfig(refine_steps=2)
     torch.manual_seed(0)
-    estimator = PoseEstimator(NeuralMeshPoseModel(0, len(template.vertices), use_stem=False, learned=True), template, None, False,
-                              config, image_size=64)
+    estimator = PoseEstimator(NeuralMeshPoseModel(0, len(template.vertices), use_stem=False, learned=True), template,
+                              config=config, image_size=64)
     # the grid runs over elevations, then azimuths, then rolls; each pose's camera at its azimuth
     expected = np.tile(np.repeat(np.linspace(0, 2 * np.pi, config.azimuths, endpoint=False), len(config.in_plane)),
                        len(config.elevations))
@@ -107,7 +107,7 @@ def test_an_untrained_viewpoint_head_is_no_prior():
     template = _box_template()
     torch.manual_seed(0)
     model = NeuralMeshPoseModel(0, len(template.vertices), use_stem=False, learned=True)
-    estimator = PoseEstimator(model, template, None, False, PoseInferenceConfig(refine_steps=2), image_size=64)
+    estimator = PoseEstimator(model, template, config=PoseInferenceConfig(refine_steps=2), image_size=64)
     crops = (np.random.default_rng(0).random((2, 64, 64, 3)) * 255).astype(np.uint8)
     assert estimator.features_and_viewpoint(crops)[1] is None  # a model built but not trained with the head
     model.viewpoint_trained.fill_(True)
@@ -134,7 +134,7 @@ def test_the_score_adds_the_heads_log_probability_of_the_chosen_pose():
     model.viewpoint_trained.fill_(True)
     image = np.random.default_rng(0).integers(0, 255, (96, 96, 3)).astype(np.uint8)
     K = np.array([[80.0, 0, 48], [0, 80.0, 48], [0, 0, 1]])
-    predictions = [PoseEstimator(model, template, None, False, PoseInferenceConfig(refine_steps=2, score_viewpoint_weight=w),
+    predictions = [PoseEstimator(model, template, config=PoseInferenceConfig(refine_steps=2, score_viewpoint_weight=w),
                                  image_size=64).estimate(image, K, box=(10, 10, 80, 80)) for w in (0.0, 0.02, 0.05)]
     plain, light, heavy = predictions
     assert plain.score == plain.match_score

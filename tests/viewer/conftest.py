@@ -7,12 +7,13 @@ import time
 
 import pytest
 
-from tests.browser import free_port
 from uns_pose.features.backbone import FeatureConfig
-from uns_pose.pose.config import LearnedNetworkConfig, PoseTrainConfig
+from uns_pose.pose.config import FrozenHeadConfig, LearnedNetworkConfig, PoseTrainConfig
 from viewer.__main__ import ViewerArgs, load
+from viewer.headless import free_port
 
-TINY_TRAIN = PoseTrainConfig(epochs=1, frames_per_video=4, augment_variants=1, learned=LearnedNetworkConfig(epochs=1, image_size=64))
+TINY_TRAIN = PoseTrainConfig(image_size=64, frozen=FrozenHeadConfig(epochs=1), frames_per_video=4, augment_variants=1,
+                             learned=LearnedNetworkConfig(epochs=1))
 
 
 @pytest.fixture(scope="session")

@@ -8,12 +8,12 @@ import sys
 import time
 from dataclasses import replace
 
-from tests.browser import free_port
 from tests.viewer.conftest import wait_for
 from uns_pose.errors import UnsPoseError
 from uns_pose.features.backbone import FeatureConfig
 from uns_pose.layout import CategoryLayout
 from viewer.__main__ import ViewerArgs, load, main
+from viewer.headless import free_port
 
 
 def test_slider_change_reruns_and_latest_wins(served):
@@ -103,13 +103,18 @@ def test_an_untrained_pose_model_trains_behind_a_served_page(viewer_args, tmp_pa
     try:
         app = build_app(server, state, training)
         assert app.pose is None and app.training.visible  # the page is up, the pose view says it is training
-        assert set(app.preview) == {"template", "axes", "label"} and state.reference in app.preview["label"].text  # and shows the template
+        assert (
+            set(app.preview) == {"template", "forward", "up", "label"} and state.reference in app.preview["label"].text
+        )  # and shows the template
         app.alignment.alpha.value = 1.0  # and the alignment tab is live
         assert wait_for(lambda: state.alpha == 1.0)
         training.start()
         assert training.done.wait(600) and training.error is None
         assert wait_for(lambda: app.pose is not None)
         assert not app.training.visible and seen and seen[-1].fraction == 1.0 and not app.preview
+        # as it trained, the page was sent the held-out video's frames with the model's poses on them
+        checked = [p.heldout for p in seen if p.heldout is not None]
+        assert checked and checked[-1][2].ndim == 3 and "held-out video" in checked[-1][1]
         assert recording.is_file()  # the viewer records its training as `train` does
         app.pose.image.value = training.result.order[0]
         assert wait_for(lambda: training.result.order[0] in app.pose.info.content)

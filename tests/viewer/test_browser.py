@@ -9,8 +9,8 @@ import os
 import numpy as np
 import pytest
 
-from tests.browser import CHROMIUM, choose, chromium, open_page, set_slider, show_view, slider_box
 from tests.viewer.conftest import wait_for
+from viewer.headless import CHROMIUM, choose, chromium, open_page, set_slider, show_view, slider_box
 
 pytestmark = pytest.mark.browser
 
@@ -46,6 +46,28 @@ def differing(a: np.ndarray, b: np.ndarray) -> float:
 def settled(shots: list[np.ndarray], frames: int = 3) -> bool:
     """Whether the last ``frames`` screenshots are the same scene (the page has finished redrawing)."""
     return len(shots) >= frames and all(differing(shots[-1], s) < 0.001 for s in shots[-frames:-1])
+
+
+def newest_client(server):
+    """The client handle of the page opened last."""
+    return server.get_clients()[max(server.get_clients())]
+
+
+def on_screen(page, server, points: np.ndarray) -> np.ndarray:
+    """(N,) whether world points (N, 3) project inside the newest page's 3D view and left of its
+    control panel, from the camera the page reports (viser's camera: OpenCV axes, vertical fov)."""
+    import viser
+
+    camera = newest_client(server).camera
+    R = viser.transforms.SO3(np.asarray(camera.wxyz)).as_matrix()  # camera -> world
+    p = (np.asarray(points, float) - camera.position) @ R
+    f = camera.image_height / 2 / np.tan(camera.fov / 2)
+    u = f * p[:, 0] / p[:, 2] + camera.image_width / 2
+    v = f * p[:, 1] / p[:, 2] + camera.image_height / 2
+    panel = page.locator(".mantine-Paper-root", has=page.get_by_text("View", exact=True)).first.bounding_box()
+    canvas = page.locator("canvas").first.bounding_box()
+    right = (panel["x"] - canvas["x"]) * camera.image_width / canvas["width"]  # the panel floats over the canvas
+    return (p[:, 2] > 0) & (u >= 0) & (u < right) & (v >= 0) & (v < camera.image_height)
 
 
 def drawn(shot: np.ndarray, fraction: float = 0.01) -> bool:
@@ -94,6 +116,14 @@ def test_pose_overlay_appears_and_export_reads_back(served, browser):
     assert [h, w] in sizes, sizes  # the overlay image is in the page at the test image's size
     # The view is framed on the template and the cameras: they are on screen (not a blank view).
     assert wait_for(lambda: drawn(scene_pixels(page), 0.005))
+    server, template = app.server, pose_state.checkpoint.template
+    assert wait_for(lambda: np.allclose(newest_client(server).camera.look_at, template.center, atol=1e-3 * template.diameter))
+    assert app.worker.wait_idle(300)
+    labels = app.pose.labels
+    assert {name: label.text for name, label in labels.items()} == {
+        "forward": "template forward", "up": "template up", "predicted": "predicted camera", "truth": "true camera"}
+    # the template, both cameras and every label inside the view, none under the panel
+    assert wait_for(lambda: on_screen(page, server, np.stack([template.center, *[label.position for label in labels.values()]])).all())
 
     show_view(page, "Alignment")
     page.get_by_text("Export rerun recording + meshes + JSON").click()
@@ -240,4 +270,24 @@ def test_the_meshes_are_labelled_and_the_colour_legend_follows_tau(served, brows
     set_slider(page, "log10 tau (3 = uniform)", 0)
     assert wait_for(lambda: page.get_by_text("log scale: 1e-3 blue", exact=False).is_visible()
                     and page.get_by_text("uniform weights (tau = inf)", exact=False).count() == 0)
+    page.close()
+
+
+def test_at_1280_by_900_the_labels_sit_in_view_and_the_colour_bar_needs_no_scrolling(served, browser):
+    server, app, state, _, url = served
+    page = open_page(browser, url)
+    page.set_viewport_size({"width": 1280, "height": 900})
+    choose(page, "Video (worst first)", state.order[0])
+    assert wait_for(lambda: page.get_by_text(f"{state.order[0]} -> {state.reference}", exact=False).count() > 0)
+    assert app.worker.wait_idle(300)
+    labels = app.alignment.labels
+    assert set(labels) == {"reference", "source", "overlay"}
+    # every copy's label is in the 3D view and left of the control panel, at the page's first view
+    assert wait_for(lambda: on_screen(page, server, np.stack([label.position for label in labels.values()])).all())
+    choose(page, "Vertex colours", "appearance weight")
+    set_slider(page, "log10 tau (3 = uniform)", 0)
+    assert wait_for(lambda: app.alignment.colour_bar.visible and page.get_by_text("log scale: 1e-3 blue", exact=False).is_visible())
+    bar = page.locator("img").evaluate_all(
+        "els => els.filter(e => e.naturalWidth === 256 && e.naturalHeight === 44).map(e => e.getBoundingClientRect().bottom)")
+    assert len(bar) == 1 and 0 < bar[0] <= 900, bar  # the colour bar with its ticks, visible without scrolling
     page.close()

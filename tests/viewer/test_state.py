@@ -87,8 +87,12 @@ def test_weight_colors_and_legend():
     c = weight_colors(np.array([1e-4, 1.0, 1e4, np.nan]))
     assert c.shape == (4, 3) and c.dtype == np.uint8
     assert c[0, 2] > c[0, 0] and c[2, 0] > c[2, 2]
-    legend = color_legend(10, 50)
+    legend = color_legend(10, 50, ticks=False)
     assert legend.shape == (10, 50, 3) and (legend[0, 0] == c[0]).all() and (legend[0, -1] == c[2]).all()
+    ticked = color_legend(24, 256)
+    assert ticked.shape == (44, 256, 3) and (ticked[:24] == color_legend(24, 256, ticks=False)).all()
+    # a dark tick under each power of ten, 1 (the average) in the middle
+    assert (ticked[24:29, [0, 42, 85, 128, 170, 212, 254]] < 100).all() and (ticked[24:29, 100] == 255).all()
 
 
 def test_cameras_in_the_canonical_frame(states):
@@ -163,21 +167,25 @@ def test_the_page_says_what_the_repair_did(states):
     source = next(s for s in state.order if s != state.reference)
     assert repair_note(state, source) is None and "repair" not in video_table(state)
     half_turn = np.diag([-1.0, -1.0, 1.0, 1.0])
-    repaired = replace(state, repairs={source: Repair(source, np.eye(4), half_turn, 0.8, 0.6, "turn 180 about up", adopted=True)})
+
+    def with_repair(after=half_turn, loss_after=0.6, candidate="turn 180 about up", **kwargs):
+        repair = Repair(sequence=source, before=np.eye(4), after=after, loss_before=0.8, loss_after=loss_after, candidate=candidate,
+                        **kwargs)
+        return replace(state, repairs={source: repair})
+
+    repaired = with_repair(adopted=True)
     assert "repaired: turn 180 about up" in video_table(repaired)
     note = repair_note(repaired, source)
     assert "0.800 -> 0.600" in note and "180 deg from the transform before repair" in note
-    suggested = replace(state, repairs={source: Repair(source, np.eye(4), half_turn, 0.8, 0.6, "turn 180 about up")})
+    suggested = with_repair()
     assert "flagged; suggests turn 180 about up" in video_table(suggested)
     assert "is 180 deg from this transform, not adopted" in repair_note(suggested, source)
-    kept = replace(state, repairs={source: Repair(source, np.eye(4), np.eye(4), 0.8, 0.8, "kept")})
+    kept = with_repair(after=np.eye(4), loss_after=0.8, candidate="kept")
     assert "flagged, kept" in video_table(kept) and repair_note(kept, source).startswith("flagged by its failure score; kept")
-    turned = replace(state, repairs={source: Repair(source, np.eye(4), half_turn, 0.8, 0.6, "turn 180 about up", adopted=True,
-                                                    reason="ambiguous turn")})
+    turned = with_repair(adopted=True, reason="ambiguous turn")
     assert "turned: turn 180 about up" in video_table(turned)
     assert repair_note(turned, source).startswith("turned: the category is ambiguous about up")
-    tie = replace(state, repairs={source: Repair(source, np.eye(4), half_turn, 0.8, 0.6, "turn 180 about up", adopted=True,
-                                                 tied=("via v2",))})
+    tie = with_repair(adopted=True, tied=("via v2",))
     assert repair_note(tie, source).endswith("(tied within the tolerance with via v2: the first in candidate order won)")
 
 

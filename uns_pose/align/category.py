@@ -20,7 +20,7 @@ failure score is an outlier are offered a repair (:mod:`uns_pose.align.repair`).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -44,6 +44,7 @@ from uns_pose.align.solvers import (
     LazySolvers,
     Meshes,
     PairCache,
+    PairTasks,
     by_sequence,
     oriented_pair_losses,
     pair_loss_of,
@@ -61,7 +62,7 @@ Geometry alone (alpha = 0) is not a candidate: it cannot break a shape's symmetr
 alignments can be wrong yet cycle-consistent (all flipped alike), which fools the criterion."""
 
 
-@dataclass(frozen=True)
+@dataclass(kw_only=True, frozen=True)
 class CategoryAlignment:
     """Every video's transform into the reference's world (= the canonical frame).
 
@@ -119,8 +120,7 @@ def align_category(
     repair: RepairConfig = RepairConfig(),
     device: torch.device | str = "cpu",
     anchor_rounds: int = 2,
-    before_solving: Callable[[list[tuple[str, str]], list[tuple[float, float]]], None] | None = None,
-    score_pairs: Callable[[list[tuple[str, str, np.ndarray]], float, float], list[np.ndarray]] | None = None,
+    tasks: PairTasks | None = None,
 ) -> CategoryAlignment:
     """Align all ``meshes`` (>= 2; a list, or {sequence: mesh} read as the pairs need them) into one frame.
 
@@ -140,11 +140,9 @@ def align_category(
             videos most consistent through the anchors join them (:func:`second_round_anchors`;
             at most N K more pairs, solved at the chosen variant) before the transforms are
             synchronised; 1: the first round only.
-        before_solving: called with the second round's pairs and its [(alpha, tau)] before they
-            are read (the stage's Ray executor solves them into ``cache`` there).
-        score_pairs: ``score_pairs(requests, alpha, tau)``, the repair's :data:`PairLosses` at that
-            alpha and tau (the stage's Ray executor scores the check of the ambiguous turns' screen
-            as tasks; default: here, pair by pair).
+        tasks: where pair work runs when not here (:class:`uns_pose.align.solvers.PairTasks`, the
+            stage's Ray executor): the second round's pairs are solved into ``cache`` and the
+            repair's pair losses scored there; default: here, pair by pair.
         up: (3,) up of the reference's world, for the symmetry estimate; the stage passes the mean
             image-up of each candidate reference's cameras as {sequence: (3,)}. With it, the videos
             the failure score flags are repaired (``repair``).
@@ -185,8 +183,8 @@ def align_category(
         first = set(pairs)
         more = [p for p in aligned_pairs(names, anchors + joining) if p not in first]
         if more:
-            if before_solving is not None:
-                before_solving(more, [(alpha, tau)])
+            if tasks is not None:
+                tasks.solve(more, [(alpha, tau)])
             if built_here:
                 solvers.extend(more)
             elif not all(p in solvers for p in more):
@@ -194,18 +192,18 @@ def align_category(
             extra = variant_pairwise(solvers, [(alpha, tau)], config.refine, cache=cache, progress=progress, release=built_here,
                                      pairs=more)[(alpha, tau)]
             pairwise, losses = pairwise | extra[0], losses | extra[1]
-    chosen = transforms_for_reference(pairwise, names, ref, consensus)
-    failure = disagreement(pairwise, names, ref, chosen)
+    reference_from_source = transforms_for_reference(pairwise, names, ref, consensus)
+    failure = disagreement(pairwise, names, ref, reference_from_source)
     found, failure_symmetric, repairs, threshold = None, dict(failure), {}, math.inf
     if up is not None:
         repair_alpha = alpha if repair.alpha is None else repair.alpha
-        found, chosen, failure_symmetric, repairs, threshold = _symmetry_and_repair(
-            pairwise, names, ref, chosen, failure, up[ref] if isinstance(up, Mapping) else up, meshes[ref].vertices.mean(0),
+        found, reference_from_source, failure_symmetric, repairs, threshold = _symmetry_and_repair(
+            pairwise, names, ref, reference_from_source, failure, up[ref] if isinstance(up, Mapping) else up, meshes[ref].vertices.mean(0),
             pair_loss_of(solvers, repair_alpha, tau, meshes, config, device), symmetry, repair,
-            None if score_pairs is None else oriented_pair_losses(score_pairs, solvers, repair_alpha, tau))
+            None if tasks is None else oriented_pair_losses(tasks.score, solvers, repair_alpha, tau))
     return CategoryAlignment(
         reference=ref,
-        reference_from_source=chosen,
+        reference_from_source=reference_from_source,
         failure_score=failure,
         loss={s: (0.0 if s == ref else losses[(ref, s)]) for s in names},
         reference_scores=scores,
@@ -222,23 +220,34 @@ def align_category(
     )
 
 
-def _symmetry_and_repair(pairwise: dict, names: list[str], reference: str, chosen: dict, failure: dict, up: np.ndarray,
+def _symmetry_and_repair(pairwise: dict, names: list[str], reference: str, reference_from_source: dict, failure: dict, up: np.ndarray,
                          center: np.ndarray, pair_loss: PairLoss, symmetry: SymmetryConfig, repair: RepairConfig,
                          pair_losses: PairLosses | None = None):
     """The symmetry estimate, the failure scores modulo it, and the repair of the flagged videos
     (``failure`` is updated in place for the videos whose transform the repair replaced)."""
     others = [s for s in names if s != reference]
     source_paths = {s: paths(pairwise, names, reference, s) for s in others}
-    found = estimate_symmetry({s: chosen[s] for s in others}, source_paths, up, symmetry)
-    failure_symmetric = {reference: 0.0} | disagreement_modulo_symmetry({s: chosen[s] for s in others}, source_paths, found)
-    chosen, repairs, threshold = repair_alignment(chosen, {s: failure_symmetric[s] for s in others}, pairwise, reference, pair_loss,
-                                                  found.up, center, found.order, repair, pair_losses)
+    found = estimate_symmetry({s: reference_from_source[s] for s in others}, source_paths, up, symmetry)
+    failure_symmetric = {reference: 0.0} | disagreement_modulo_symmetry({s: reference_from_source[s] for s in others}, source_paths, found)
+    reference_from_source, repairs, threshold = repair_alignment(
+        reference_from_source,
+        {s: failure_symmetric[s] for s in others},
+        pairwise,
+        reference,
+        pair_loss,
+        found.up,
+        center,
+        found.order,
+        repair,
+        pair_losses,
+    )
     changed = [s for s, r in repairs.items() if r.changed]
     if changed:
-        again = disagreement(pairwise, names, reference, chosen)
+        again = disagreement(pairwise, names, reference, reference_from_source)
         failure.update({s: again[s] for s in changed})
-        failure_symmetric.update(disagreement_modulo_symmetry({s: chosen[s] for s in changed}, {s: source_paths[s] for s in changed},
-                                                              found))
-    return found, chosen, failure_symmetric, repairs, threshold
+        failure_symmetric.update(
+            disagreement_modulo_symmetry({s: reference_from_source[s] for s in changed}, {s: source_paths[s] for s in changed}, found)
+        )
+    return found, reference_from_source, failure_symmetric, repairs, threshold
 
 

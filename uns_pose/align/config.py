@@ -13,10 +13,9 @@ class AlignConfig:
     alpha: float = 0.2
     """Weight of the appearance term: L = (1 - alpha) D*geo + alpha D*app."""
     tau: float = 0.01
-    """Temperature of the cyclic weights in the paper's formula rho = -(d_i + d_j) / (2 tau (D_s + D_r)),
-    w = softmax(rho). Small = few, cycle-consistent correspondences; ``inf`` = uniform weights (the
-    one encoding of that case: ``math.inf`` in code, ``inf`` on the command line, ``"inf"`` in JSON).
-    (We read the official tau = 100 as the sharpness 1 / tau.)"""
+    """Temperature of the cyclic weights w = softmax(-(d_i + d_j) / (2 tau (D_s + D_r))): small = few,
+    cycle-consistent correspondences; ``inf`` = uniform weights (``inf`` on the command line and in
+    JSON). The official code's tau = 100 is its sharpness 1 / tau (docs/conventions.md)."""
     vertex_distance: Literal["mean_min", "min_min"] = "mean_min"
     """Distance between two vertices' view-feature sets: ``mean_min`` (symmetric mean of nearest
     view distances, the official default) or ``min_min`` (the ablation)."""

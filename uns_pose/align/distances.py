@@ -68,7 +68,7 @@ def vertex_feature_distances(features_a: torch.Tensor, valid_a: torch.Tensor, fe
     return torch.where(seen, 0.5 * (mean_a + mean_b), inf)
 
 
-@dataclass(frozen=True)
+@dataclass(kw_only=True, frozen=True)
 class PairTerms:
     """What a pair needs that does not depend on the transform.
 
@@ -129,7 +129,16 @@ def pair_terms(source: NeuralMesh, reference: NeuralMesh, mode: str = "mean_min"
     cyc_s = torch.where((psi_s >= 0) & (back_s >= 0), (vs - vs[back_s.clamp(min=0)]).norm(dim=1), inf)
     back_r = psi_s[psi_r.clamp(min=0)]
     cyc_r = torch.where((psi_r >= 0) & (back_r >= 0), (vr - vr[back_r.clamp(min=0)]).norm(dim=1), inf)
-    return PairTerms(vs, vr, psi_s, psi_r, cyc_s, cyc_r, Ns, Nr)
+    return PairTerms(
+        source=vs,
+        reference=vr,
+        psi_source=psi_s,
+        psi_reference=psi_r,
+        cyclic_source=cyc_s,
+        cyclic_reference=cyc_r,
+        normalise_source=Ns,
+        normalise_reference=Nr,
+    )
 
 
 def validity(cyclic_i: torch.Tensor, cyclic_j: torch.Tensor, tau: float) -> torch.Tensor:

@@ -35,8 +35,8 @@ def hubs(pairwise: dict, names: list[str]) -> list[str]:
 
 def anchor_pairs(names: list[str], anchors: list[str]) -> list[tuple[str, str]]:
     """The pairs (names[i], names[j]), i < j, with at least one anchor: N K - K (K + 1) / 2 of them."""
-    chosen = set(anchors)
-    return [(a, b) for a, b in combinations(names, 2) if a in chosen or b in chosen]
+    anchor_set = set(anchors)
+    return [(a, b) for a, b in combinations(names, 2) if a in anchor_set or b in anchor_set]
 
 
 def aligned_pairs(names: list[str], anchors: list[str] | None) -> list[tuple[str, str]]:
@@ -171,15 +171,15 @@ def transforms_for_reference(pairwise: dict, names: list[str], reference: str, c
     return {s: (np.eye(4) if s == reference else pairwise[(reference, s)]) for s in names}
 
 
-def disagreement(pairwise: dict, names: list[str], reference: str, chosen: dict[str, np.ndarray]) -> dict[str, float]:
-    """{source: median angle (degrees) between its chosen transform and all paths r <- (k <-) s}."""
+def disagreement(pairwise: dict, names: list[str], reference: str, reference_from_source: dict[str, np.ndarray]) -> dict[str, float]:
+    """{source: median angle (degrees) between its transform ``reference_from_source[s]`` and all paths r <- (k <-) s}."""
     out = {}
     for s in names:
         if s == reference:
             out[s] = 0.0
             continue
         candidates = paths(pairwise, names, reference, s)
-        out[s] = float(np.median(rotation_angle_deg(rotation_of(chosen[s])[None], rotation_of(np.stack(candidates)))))
+        out[s] = float(np.median(rotation_angle_deg(rotation_of(reference_from_source[s])[None], rotation_of(np.stack(candidates)))))
     return out
 
 

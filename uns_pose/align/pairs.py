@@ -1,6 +1,6 @@
 """The pairs of a category on disk and on the executor: :class:`DiskPairCache`, one atomic file
-per solved pair, :func:`solve_missing_pairs`, the pairs it lacks as executor tasks, and
-:func:`score_pairs_on_executor`, the repair's pair losses at given transforms as executor tasks."""
+per solved pair, and :class:`ExecutorPairTasks`, the pairs it lacks and the repair's pair losses
+as executor tasks."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from uns_pose.align.solvers import solve_pairs
 from uns_pose.align.stage_config import AlignStageConfig
 from uns_pose.devices import resolve_device
 from uns_pose.errors import UnsPoseError
-from uns_pose.execution import make_executor
+from uns_pose.execution import Executor
 from uns_pose.features.neural_mesh import NeuralMesh
 from uns_pose.io import atomic_write_json, config_key, file_stamp, read_cache, read_json, to_jsonable
 from uns_pose.layout import CategoryLayout
@@ -63,58 +63,63 @@ class DiskPairCache:
         self._records[(source, reference)] = to_jsonable(results)  # as a later read would give it
 
 
-def solve_missing_pairs(config: AlignStageConfig, pairs: list[tuple[str, str]],
-                        candidates: list[tuple[float, float]], cache: DiskPairCache, *, progress: bool | RunProgress = True) -> None:
-    """Every pair the cache does not answer at every (alpha, tau) of ``candidates``, solved as
-    executor tasks of ``--pairs-per-task`` pairs (each worker reads the neural meshes from their
-    caches) and written to the cache as each task finishes."""
-    missing = [p for p in pairs if any(cache.get(*p, a, t) is None for a, t in candidates)]
-    chunk = max(1, config.execution.pairs_per_task)
-    chunks = [missing[i : i + chunk] for i in range(0, len(missing), chunk)]
-    executor = make_executor(config.execution)
-    tasks = [(config, c, cache.config, candidates) for c in chunks]
-    names = [f"pairs {c[0][0]}..{c[-1][1]}" for c in chunks]
-    with run_progress(progress, f"align pairs {config.category}") as bar:
-        bar.stage("pairs solved", len(missing))
-        for index, result in executor.map(_solve_chunk, tasks, names, desc=f"align pairs {config.category}"):
-            if isinstance(result, UnsPoseError):
-                raise result
-            for src, ref, alpha, tau, T, loss in result:
-                cache.put(src, ref, alpha, tau, T, loss)
-            bar.tick("pairs solved", len(chunks[index]))
+class ExecutorPairTasks:
+    """:class:`uns_pose.align.solvers.PairTasks` on the configured executor (Ray), as tasks of
+    ``--pairs-per-task`` pairs; each worker reads the neural meshes from their caches, so the
+    driver builds no pair terms."""
+
+    def __init__(self, config: AlignStageConfig, executor: Executor, cache: DiskPairCache, *, progress: bool | RunProgress = True):
+        self.config, self.executor, self.cache, self.progress = config, executor, cache, progress
+
+    def _chunks(self, pairs: list) -> list[list]:
+        size = max(1, self.config.execution.pairs_per_task)
+        return [pairs[i : i + size] for i in range(0, len(pairs), size)]
+
+    def solve(self, pairs: list[tuple[str, str]], candidates: list[tuple[float, float]]) -> None:
+        """Every pair the cache does not answer at every (alpha, tau) of ``candidates``, solved and
+        written to the cache as each task finishes."""
+        config, cache = self.config, self.cache
+        missing = [p for p in pairs if any(cache.get(*p, a, t) is None for a, t in candidates)]
+        chunks = self._chunks(missing)
+        tasks = [(config, c, cache.config, candidates) for c in chunks]
+        names = [f"pairs {c[0][0]}..{c[-1][1]}" for c in chunks]
+        with run_progress(self.progress, f"align pairs {config.category}") as bar:
+            bar.stage("pairs solved", len(missing))
+            for index, result in self.executor.map(_solve_chunk, tasks, names, desc=f"align pairs {config.category}"):
+                if isinstance(result, UnsPoseError):
+                    raise result
+                for src, ref, alpha, tau, T, loss in result:
+                    cache.put(src, ref, alpha, tau, T, loss)
+                bar.tick("pairs solved", len(chunks[index]))
+
+    def score(self, requests: list[tuple[str, str, np.ndarray]], alpha: float, tau: float) -> list[np.ndarray]:
+        """[(N,) loss of each request's pair at its transforms (N, 4, 4) target <- source] (the
+        check of the ambiguous turns scores every aligned pair, which the driver never solved)."""
+        config = self.config
+        by_pair: dict = {}
+        for index, (source, target, _) in enumerate(requests):
+            by_pair.setdefault((source, target), []).append(index)
+        chunks = self._chunks(list(by_pair))
+        tasks = [(config, [(s, t, [requests[i][2] for i in by_pair[(s, t)]]) for s, t in c], self.cache.config, alpha, tau)
+                 for c in chunks]
+        names = [f"pair losses {c[0][0]}..{c[-1][1]}" for c in chunks]
+        out: list = [None] * len(requests)
+        with run_progress(self.progress, f"repair {config.category}") as bar:
+            bar.stage("pairs scored", len(by_pair))
+            for index, result in self.executor.map(_score_chunk, tasks, names, desc=f"repair {config.category}"):
+                if isinstance(result, UnsPoseError):
+                    raise result
+                for pair, losses in zip(chunks[index], result):
+                    for i, loss in zip(by_pair[pair], losses):
+                        out[i] = loss
+                bar.tick("pairs scored", len(chunks[index]))
+        return out
 
 
 def _solve_chunk(config: AlignStageConfig, pairs: list[tuple[str, str]], align: AlignConfig, candidates) -> list[tuple]:
     """A Ray task: the chunk's pairs from the neural meshes cached under ``config.out``."""
     return solve_pairs(_cached_meshes(config, {s for pair in pairs for s in pair}), pairs, align, candidates,
                        resolve_device(config.features.device))
-
-
-def score_pairs_on_executor(config: AlignStageConfig, requests: list[tuple[str, str, np.ndarray]], align: AlignConfig, alpha: float,
-                            tau: float, *, progress: bool | RunProgress = True) -> list[np.ndarray]:
-    """[(N,) loss of each request's pair at its transforms (N, 4, 4) target <- source], computed as
-    executor tasks of ``--pairs-per-task`` pairs from the neural meshes' caches: the pair terms are
-    built on the workers, so the driver builds none (the check of the ambiguous turns scores every
-    aligned pair, which with Ray the driver never solved)."""
-    by_pair: dict = {}
-    for index, (source, target, _) in enumerate(requests):
-        by_pair.setdefault((source, target), []).append(index)
-    pairs = list(by_pair)
-    chunk = max(1, config.execution.pairs_per_task)
-    chunks = [pairs[i : i + chunk] for i in range(0, len(pairs), chunk)]
-    tasks = [(config, [(s, t, [requests[i][2] for i in by_pair[(s, t)]]) for s, t in c], align, alpha, tau) for c in chunks]
-    names = [f"pair losses {c[0][0]}..{c[-1][1]}" for c in chunks]
-    out: list = [None] * len(requests)
-    with run_progress(progress, f"repair {config.category}") as bar:
-        bar.stage("pairs scored", len(pairs))
-        for index, result in make_executor(config.execution).map(_score_chunk, tasks, names, desc=f"repair {config.category}"):
-            if isinstance(result, UnsPoseError):
-                raise result
-            for pair, losses in zip(chunks[index], result):
-                for i, loss in zip(by_pair[pair], losses):
-                    out[i] = loss
-            bar.tick("pairs scored", len(chunks[index]))
-    return out
 
 
 def _score_chunk(config: AlignStageConfig, chunk: list[tuple[str, str, list[np.ndarray]]], align: AlignConfig, alpha: float,

@@ -77,7 +77,7 @@ class RepairConfig:
     (:func:`check_ambiguous_turns`); order infinity is not checked (its turns' losses are flat)."""
 
 
-@dataclass(frozen=True)
+@dataclass(kw_only=True, frozen=True)
 class Repair:
     """One flagged video: its transform and category loss, and its best candidate's.
 
@@ -126,9 +126,17 @@ class Repair:
     def from_json(sequence: str, record: dict) -> "Repair":
         """The repair :meth:`to_json` wrote for ``sequence`` (records from before ``adopted`` existed
         were written when every best candidate was adopted, and before ``reason`` only flagged videos were)."""
-        return Repair(sequence, np.asarray(record["before"], float), np.asarray(record["after"], float), float(record["loss_before"]),
-                      float(record["loss_after"]), record["candidate"], bool(record.get("adopted", record["candidate"] != "kept")),
-                      record.get("reason", "flagged"), tuple(record.get("tied", ())))
+        return Repair(
+            sequence=sequence,
+            before=np.asarray(record["before"], float),
+            after=np.asarray(record["after"], float),
+            loss_before=float(record["loss_before"]),
+            loss_after=float(record["loss_after"]),
+            candidate=record["candidate"],
+            adopted=bool(record.get("adopted", record["candidate"] != "kept")),
+            reason=record.get("reason", "flagged"),
+            tied=tuple(record.get("tied", ())),
+        )
 
 
 def flag_threshold(scores: dict[str, float], mad_factor: float = 3.0) -> float:
@@ -153,14 +161,14 @@ def symmetry_turns(order: float) -> list[float]:
     return [360.0 / order * i for i in range(1, int(order))] if 1 < order < math.inf else []
 
 
-def candidates_for(source: str, chosen: dict, pairwise: dict, reference: str, trusted: list[str], up: np.ndarray,
+def candidates_for(source: str, reference_from_source: dict, pairwise: dict, reference: str, trusted: list[str], up: np.ndarray,
                    center: np.ndarray, order: float) -> dict[str, np.ndarray]:
     """{name: (4, 4) reference_from_source} of the candidates of ``source`` (module doc)."""
-    current = chosen[source]
+    current = reference_from_source[source]
     out = {"kept": current, "direct": pairwise[(reference, source)]}
     for k in trusted:
         if k not in (reference, source):
-            out[f"via {k}"] = chosen[k] @ pairwise[(k, source)]
+            out[f"via {k}"] = reference_from_source[k] @ pairwise[(k, source)]
     if math.isinf(order):
         # Any turn about up is as good as another to the paths, and the appearance cannot be trusted to
         # pick one (on the sample's mug six right videos prefer some turn by 2-4 %): each candidate
@@ -184,11 +192,11 @@ def scoring_partners(source: str, aligned: list[str], trusted: list[str], config
     return aligned + rest[:max(0, config.max_scoring_videos - len(aligned))]
 
 
-def category_losses(candidates: dict[str, np.ndarray], chosen: dict, trusted: dict[str, list[str]],
+def category_losses(candidates: dict[str, np.ndarray], reference_from_source: dict, trusted: dict[str, list[str]],
                     pair_losses: PairLosses) -> dict[str, np.ndarray]:
     """{source: (N,) sum over k in trusted[source] of the pair (k, source)'s loss at k <- source =
     T_k^-1 C, for its candidates C (N, 4, 4)}, every pair of every source in one ``pair_losses`` call."""
-    requests = [(s, k, np.linalg.inv(chosen[k])[None] @ C) for s, C in candidates.items() for k in trusted[s] if k != s]
+    requests = [(s, k, np.linalg.inv(reference_from_source[k])[None] @ C) for s, C in candidates.items() for k in trusted[s] if k != s]
     total = {s: np.zeros(len(C)) for s, C in candidates.items()}
     for (s, _, _), loss in zip(requests, pair_losses(requests)):
         total[s] += loss
@@ -200,18 +208,18 @@ def one_by_one(pair_loss: PairLoss) -> PairLosses:
     return lambda requests: [pair_loss(*request) for request in requests]
 
 
-def category_loss(source: str, candidates: np.ndarray, chosen: dict, trusted: list[str], pair_loss: PairLoss) -> np.ndarray:
+def category_loss(source: str, candidates: np.ndarray, reference_from_source: dict, trusted: list[str], pair_loss: PairLoss) -> np.ndarray:
     """(N,) :func:`category_losses` of one video."""
-    return category_losses({source: candidates}, chosen, {source: trusted}, one_by_one(pair_loss))[source]
+    return category_losses({source: candidates}, reference_from_source, {source: trusted}, one_by_one(pair_loss))[source]
 
 
-def repair_alignment(chosen: dict, scores: dict, pairwise: dict, reference: str, pair_loss: PairLoss, up: np.ndarray,
+def repair_alignment(reference_from_source: dict, scores: dict, pairwise: dict, reference: str, pair_loss: PairLoss, up: np.ndarray,
                      center: np.ndarray, order: float = 1, config: RepairConfig = RepairConfig(),
                      pair_losses: PairLosses | None = None) -> tuple[dict, dict[str, Repair], float]:
     """Repair the flagged videos of one category alignment.
 
     Args:
-        chosen: {sequence: (4, 4) reference_from_source}, the reference included (identity).
+        reference_from_source: {sequence: (4, 4)}, the reference included (identity).
         scores: {sequence: failure score modulo the symmetry}, the reference excluded.
         pairwise: {(target, source): (4, 4)} of the chosen variant.
         pair_loss: the pairs' loss at given transforms (:data:`PairLoss`).
@@ -228,9 +236,9 @@ def repair_alignment(chosen: dict, scores: dict, pairwise: dict, reference: str,
     ranked = sorted(scores)  # worst first; failure scores equal within the tolerance in name order
     ranked = [ranked[i] for i in order_stable([-scores[s] for s in ranked], FLOAT64_RTOL, 180.0)]
     flagged = [s for s in ranked if scores[s] > threshold and s != reference]
-    out = dict(chosen)
+    out = dict(reference_from_source)
     repairs: dict[str, Repair] = {}
-    unflagged = [s for s in chosen if s not in flagged]
+    unflagged = [s for s in reference_from_source if s not in flagged]
     trusted = unflagged
     for _ in range(config.rounds if config.adopt else 1):
         for s in flagged:
@@ -241,13 +249,23 @@ def repair_alignment(chosen: dict, scores: dict, pairwise: dict, reference: str,
                 # "kept" is always the alignment's own transform, so before and after are scored
                 # together against the others as they stand; the earlier pick competes under its name.
                 current = named.pop("kept")
-                named = {"kept": chosen[s], earlier.candidate: current} | {n: C for n, C in named.items() if n != earlier.candidate}
+                named = {"kept": reference_from_source[s], earlier.candidate: current} | {
+                    n: C for n, C in named.items() if n != earlier.candidate
+                }
             names = list(named)
             losses = category_loss(s, np.stack([named[n] for n in names]), out, scoring_partners(s, partners, trusted, config), pair_loss)
             best = argmin_stable(losses, FLOAT32_RTOL)  # a tie keeps the alignment's transform (index 0)
             pick = best if losses[best] <= (1.0 - config.min_gain) * losses[0] else 0
-            repairs[s] = Repair(s, chosen[s], named[names[pick]], float(losses[0]), float(losses[pick]), names[pick], config.adopt,
-                                tied=tuple(names[i] for i in tied(losses, FLOAT32_RTOL) if i != best))
+            repairs[s] = Repair(
+                sequence=s,
+                before=reference_from_source[s],
+                after=named[names[pick]],
+                loss_before=float(losses[0]),
+                loss_after=float(losses[pick]),
+                candidate=names[pick],
+                adopted=config.adopt,
+                tied=tuple(names[i] for i in tied(losses, FLOAT32_RTOL) if i != best),
+            )
             if config.adopt:
                 out[s] = named[names[pick]]
         trusted = unflagged + [s for s in flagged if repairs[s].changed]
@@ -256,8 +274,18 @@ def repair_alignment(chosen: dict, scores: dict, pairwise: dict, reference: str,
     return out, repairs, threshold
 
 
-def check_ambiguous_turns(chosen: dict, pairwise: dict, reference: str, pair_loss: PairLoss, up: np.ndarray, center: np.ndarray,
-                          order: float, config: RepairConfig, repairs: dict[str, Repair], pair_losses: PairLosses | None = None) -> dict:
+def check_ambiguous_turns(
+    reference_from_source: dict,
+    pairwise: dict,
+    reference: str,
+    pair_loss: PairLoss,
+    up: np.ndarray,
+    center: np.ndarray,
+    order: float,
+    config: RepairConfig,
+    repairs: dict[str, Repair],
+    pair_losses: PairLosses | None = None,
+) -> dict:
     """Score every video's turns about up (:func:`symmetry_turns`) by the category loss against
     every other video aligned to it (all of them, or with ``--pairs anchors`` the anchors), and
     adopt the best where it lowers that loss by ``min_gain`` — with ``--pairs anchors`` only when
@@ -276,13 +304,13 @@ def check_ambiguous_turns(chosen: dict, pairwise: dict, reference: str, pair_los
     added to ``repairs`` (in place) with reason "ambiguous turn".
 
     Args:
-        chosen: {sequence: (4, 4) reference_from_source}.
+        reference_from_source: {sequence: (4, 4)}.
         order: finite, > 1.
 
     Returns:
-        the transforms after the check (``chosen``'s unless ``config.adopt``).
+        the transforms after the check (``reference_from_source``'s unless ``config.adopt``).
     """
-    out = dict(chosen)
+    out = dict(reference_from_source)
     turns = {f"turn {d:g} about up": _turn(up, center, d) for d in symmetry_turns(order)}
     names = ["kept", *turns]
 
@@ -303,7 +331,7 @@ def check_ambiguous_turns(chosen: dict, pairwise: dict, reference: str, pair_los
         best = argmin_stable(losses, FLOAT32_RTOL)
         return best != 0 and losses[best] <= (1.0 - config.min_gain) * losses[0]
 
-    unturned = [s for s in chosen if s != reference and s not in repairs]
+    unturned = [s for s in reference_from_source if s != reference and s not in repairs]
     for _ in range(config.rounds if config.adopt else 1):
         first = screened(unturned)
         turned = []
@@ -319,8 +347,17 @@ def check_ambiguous_turns(chosen: dict, pairwise: dict, reference: str, pair_los
                 if not gains(losses):
                     continue
             best = argmin_stable(losses, FLOAT32_RTOL)
-            repairs[s] = Repair(s, out[s], turns[names[best]] @ out[s], float(losses[0]), float(losses[best]), names[best],
-                                config.adopt, "ambiguous turn", tuple(names[i] for i in tied(losses, FLOAT32_RTOL) if i != best))
+            repairs[s] = Repair(
+                sequence=s,
+                before=out[s],
+                after=turns[names[best]] @ out[s],
+                loss_before=float(losses[0]),
+                loss_after=float(losses[best]),
+                candidate=names[best],
+                adopted=config.adopt,
+                reason="ambiguous turn",
+                tied=tuple(names[i] for i in tied(losses, FLOAT32_RTOL) if i != best),
+            )
             if config.adopt:
                 out[s] = repairs[s].after
                 turned.append(s)

@@ -38,6 +38,20 @@ class PairCache(Protocol):
     def put(self, source: str, reference: str, alpha: float, tau: float, reference_from_source: np.ndarray, loss: float) -> None: ...
 
 
+class PairTasks(Protocol):
+    """Pair work run elsewhere than in this process (Ray tasks): the pairs are solved into the
+    :class:`PairCache` before they are read, and the repair's pair losses computed there too.
+    An in-process run has none; then the solvers built here do both and keep their pair terms."""
+
+    def solve(self, pairs: list[tuple[str, str]], candidates: list[tuple[float, float]]) -> None:
+        """Every (source, reference) of ``pairs`` solved into the cache at each (alpha, tau) of ``candidates``."""
+        ...
+
+    def score(self, requests: list[tuple[str, str, np.ndarray]], alpha: float, tau: float) -> list[np.ndarray]:
+        """[(N,) loss of each request's pair at its transforms (N, 4, 4) target <- source]."""
+        ...
+
+
 class LazySolvers(Mapping):
     """{(source, reference): PairSolver} for every pair i < j of ``meshes`` (or only those with one
     of ``anchors``), each built on first use (the expensive, alpha/tau-free part): pairs answered

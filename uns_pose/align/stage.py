@@ -22,7 +22,7 @@ import torch
 from uns_pose.align.category import DEFAULT_VARIANTS, CategoryAlignment, align_category
 from uns_pose.align.config import AlignConfig
 from uns_pose.align.graph import aligned_pairs, anchors_with_reference, choose_anchors, describe_tie, hubs
-from uns_pose.align.pairs import DiskPairCache, score_pairs_on_executor, solve_missing_pairs
+from uns_pose.align.pairs import DiskPairCache, ExecutorPairTasks
 from uns_pose.align.repair import Repair
 from uns_pose.align.solvers import variant_candidates
 from uns_pose.align.stage_config import AlignStageConfig
@@ -198,23 +198,15 @@ def _run_align(config: AlignStageConfig, device: torch.device, progress: RunProg
                                 cached=True, meshes=meshes, key=key, videos=aligned_videos, rejected=rejected, skipped_frames=skipped)
     align_config, variants = variant_rule(config.align, backbone, config.auto_variant)
     cache = DiskPairCache(layout, align_config, backbone)
-    if config.execution.executor != "local":
-        # Ray solves the pairs into the cache first; a local run solves them inside align_category,
-        # whose solvers keep their pair terms for the repair's category loss instead of rebuilding them.
-        pairs = aligned_pairs(names, anchors_with_reference(names, anchors, reference))
-        solve_missing_pairs(config, pairs, variant_candidates(align_config, variants), cache, progress=progress)
-
-    def solve_on_executor(pairs, candidates):  # the second round of anchors: its pairs as tasks too
-        solve_missing_pairs(config, pairs, candidates, cache, progress=progress)
-
-    def score_on_executor(requests, alpha, tau):  # the repair's screen of every video, as tasks too
-        return score_pairs_on_executor(config, requests, align_config, alpha, tau, progress=progress)
-
+    executor = make_executor(config.execution)
+    # In this process align_category solves the pairs itself, and its solvers keep their pair terms
+    # for the repair's category loss; elsewhere (Ray) the pairs are solved into the cache first.
+    tasks = None if executor.in_process else ExecutorPairTasks(config, executor, cache, progress=progress)
+    if tasks is not None:
+        tasks.solve(aligned_pairs(names, anchors_with_reference(names, anchors, reference)), variant_candidates(align_config, variants))
     result = align_category(meshes, align_config, variants=variants, reference=reference, consensus=config.consensus, progress=progress,
                             cache=cache, anchors=anchors, up=up_axes(videos, names), symmetry=config.symmetry,
-                            repair=config.repair, device=device, anchor_rounds=config.anchor_rounds,
-                            before_solving=None if config.execution.executor == "local" else solve_on_executor,
-                            score_pairs=None if config.execution.executor == "local" else score_on_executor)
+                            repair=config.repair, device=device, anchor_rounds=config.anchor_rounds, tasks=tasks)
     for seq in meshes:
         mesh = meshes[seq]
         T = result.reference_from_source[mesh.sequence]

@@ -25,10 +25,9 @@ class AlignStageConfig(PrepareConfig):
     neural: NeuralMeshConfig = field(default_factory=NeuralMeshConfig)
     align: AlignConfig = field(default_factory=AlignConfig)
     auto_variant: bool = True
-    """Choose the loss variant automatically: with DINOv2 features, (alpha, tau) among a few
-    candidates by cycle consistency; with the offline descriptors, uniform weights (tau = inf),
-    since their appearance matches are too weak for the cyclic weighting (see docs/decisions.md). Off: use
-    --align.alpha/tau as given."""
+    """Choose the loss variant: (alpha, tau) among a few candidates by cycle consistency, or uniform
+    weights (tau = inf) with the offline descriptors, too weak for the cyclic weighting
+    (docs/decisions.md). Off: --align.alpha/tau as given."""
     reference: str | None = None
     """Force this reference (default: automatic, or overrides.json)."""
     consensus: bool = True

@@ -104,11 +104,11 @@ def angle_modulo_symmetry(R_a: np.ndarray, R_b: np.ndarray, up: np.ndarray, orde
     return rotation_angle_deg(turned, R_b[..., None, :, :]).min(-1)
 
 
-def path_disagreements(chosen: dict, candidates: dict) -> tuple[np.ndarray, np.ndarray]:
-    """Angles (degrees) and unit axes (P, 3) of D = R_path R_chosen^T, the turn taking each video's
-    chosen rotation to each of its paths; ``chosen`` {source: (4, 4)}, ``candidates`` {source: list
+def path_disagreements(reference_from_source: dict, candidates: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Angles (degrees) and unit axes (P, 3) of D = R_path R^T, the turn taking each video's
+    rotation to each of its paths; ``reference_from_source`` {source: (4, 4)}, ``candidates`` {source: list
     of (4, 4)} (the reference left out of both)."""
-    turns = [rotation_of(P) @ rotation_of(chosen[s]).T for s, paths in candidates.items() for P in paths]
+    turns = [rotation_of(P) @ rotation_of(reference_from_source[s]).T for s, paths in candidates.items() for P in paths]
     if not turns:
         return np.zeros(0), np.zeros((0, 3))
     rotvec = Rotation.from_matrix(np.stack(turns)).as_rotvec()
@@ -116,16 +116,18 @@ def path_disagreements(chosen: dict, candidates: dict) -> tuple[np.ndarray, np.n
     return np.degrees(angle), rotvec / np.maximum(angle, 1e-12)[:, None]
 
 
-def estimate_symmetry(chosen: dict, candidates: dict, up: np.ndarray, config: SymmetryConfig = SymmetryConfig()) -> SymmetryEstimate:
+def estimate_symmetry(
+    reference_from_source: dict, candidates: dict, up: np.ndarray, config: SymmetryConfig = SymmetryConfig()
+) -> SymmetryEstimate:
     """The order of the category's ambiguity about ``up`` from its path disagreements (module doc).
 
     Args:
-        chosen: {source: (4, 4) reference_from_source} of the alignment (reference excluded).
+        reference_from_source: {source: (4, 4)} of the alignment (reference excluded).
         candidates: {source: [(4, 4) reference_from_source of each path]}.
         up: (3,) the reference world's up (e.g. :func:`uns_pose.geometry.transforms.camera_up` of its cameras).
     """
     up = np.asarray(up, float) / np.linalg.norm(up)
-    angle, axis = path_disagreements(chosen, candidates)
+    angle, axis = path_disagreements(reference_from_source, candidates)
     big = angle > config.big_deg
     ambiguous = float(big.mean()) if len(angle) else 0.0
     if not big.any():
@@ -149,11 +151,11 @@ def estimate_symmetry(chosen: dict, candidates: dict, up: np.ndarray, config: Sy
     return SymmetryEstimate(order, up, ambiguous, alignment, on_grid)
 
 
-def disagreement_modulo_symmetry(chosen: dict, candidates: dict, symmetry: SymmetryEstimate) -> dict[str, float]:
-    """{source: median over its paths of the angle to its chosen rotation modulo the symmetry}: the
+def disagreement_modulo_symmetry(reference_from_source: dict, candidates: dict, symmetry: SymmetryEstimate) -> dict[str, float]:
+    """{source: median over its paths of the angle to its rotation modulo the symmetry}: the
     failure score with the turns the symmetry allows forgiven (equal to the plain one for order 1)."""
     out = {}
     for s, paths in candidates.items():
         R = rotation_of(np.stack(paths))
-        out[s] = float(np.median(angle_modulo_symmetry(rotation_of(chosen[s])[None], R, symmetry.up, symmetry.order)))
+        out[s] = float(np.median(angle_modulo_symmetry(rotation_of(reference_from_source[s])[None], R, symmetry.up, symmetry.order)))
     return out

@@ -33,10 +33,8 @@ class FilterConfig:
     foreground fraction). Pixels measure thinness as much as distance: a bicycle or a chair fills
     few pixels of a frame it spans."""
     min_span: float = 0.30
-    """Rule a (span): minimum mean object span, as a fraction of the image diagonal. The span a
-    compact object has at the paper's 10 % coverage: span / sqrt(coverage) is 0.78 for a disc and
-    1.10 for a 2:1 box in a 4:3 frame, and measured 0.91-1.14 (median 1.0) on the sample's compact
-    car and mug videos; 0.30 = 0.95 x sqrt(0.10)."""
+    """Rule a (span): minimum mean object span, as a fraction of the image diagonal: the span a
+    compact object has at the paper's 10 % coverage (docs/decisions.md)."""
     min_mask_coverage: float = 0.10
     """Rule a (pixels): minimum mean fraction of foreground pixels over all frames."""
     central_fraction: float = 0.60

@@ -35,7 +35,7 @@ def viewpoint_rotation(azimuth_deg: float, elevation_deg: float, theta_deg: floa
     return np.diag([1.0, -1.0, -1.0]) @ R if opencv else R
 
 
-@dataclass(frozen=True)
+@dataclass(kw_only=True, frozen=True)
 class AnnotatedObject:
     """One annotated object: image, class, box (x1, y1, x2, y2), camera_from_object rotation, flags."""
 
@@ -81,14 +81,14 @@ def read_annotations(root: Path, categories: list[str] | None = None) -> list[An
             bbox = tuple(float(x) for x in np.atleast_1d(_field(obj, "bbox"))[:4])
             out.append(
                 AnnotatedObject(
-                    image,
-                    cls,
-                    bbox,
-                    viewpoint_rotation(az, el, th),
-                    float(_field(vp, "distance", 0.0) or 0.0),
-                    bool(_field(obj, "truncated", 0)),
-                    bool(_field(obj, "occluded", 0)),
-                    bool(_field(obj, "difficult", 0)),
+                    image_path=image,
+                    category=cls,
+                    bbox=bbox,
+                    rotation=viewpoint_rotation(az, el, th),
+                    distance=float(_field(vp, "distance", 0.0) or 0.0),
+                    truncated=bool(_field(obj, "truncated", 0)),
+                    occluded=bool(_field(obj, "occluded", 0)),
+                    difficult=bool(_field(obj, "difficult", 0)),
                 )
             )
     return out

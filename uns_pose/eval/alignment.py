@@ -59,7 +59,7 @@ def errors_for_reference(pairwise: dict, names: list[str], reference: str, label
     return alignment_errors(transforms_for_reference(pairwise, names, reference, consensus), reference, labels)
 
 
-@dataclass(frozen=True)
+@dataclass(kw_only=True, frozen=True)
 class CategoryEvaluation:
     """Alignment accuracy of one category: the automatic reference and random references."""
 
@@ -87,17 +87,25 @@ def evaluate_category_alignment(category: str, reference: str, pairwise: dict, l
     alignment's own {sequence: reference_from_source} (after its repair); without them the chosen
     reference's are recomputed from the pairs like the random references'."""
     names = sorted({s for _, s in pairwise} | {t for t, _ in pairwise})
-    chosen = transforms if transforms is not None else transforms_for_reference(pairwise, names, reference, consensus)
-    errors = alignment_errors(chosen, reference, labels)
+    reference_from_source = transforms if transforms is not None else transforms_for_reference(pairwise, names, reference, consensus)
+    errors = alignment_errors(reference_from_source, reference, labels)
     rng = np.random.default_rng(seed)
     labelled = [n for n in hubs(pairwise, names) if n in labels]  # a reference needs a pair with every video
     others = list(rng.choice(labelled, size=min(n_random, len(labelled)), replace=False)) if labelled else []
     random = tuple(AccuracyReport.from_errors(errors_for_reference(pairwise, names, r, labels, consensus).values()) for r in others)
     symmetric = None
     if symmetry is not None:
-        symmetric = AccuracyReport.from_errors(alignment_errors(chosen, reference, labels, symmetry).values())
-    return CategoryEvaluation(category, reference, AccuracyReport.from_errors(errors.values()), tuple(others), random, errors, symmetric,
-                              1 if symmetry is None else symmetry.order)
+        symmetric = AccuracyReport.from_errors(alignment_errors(reference_from_source, reference, labels, symmetry).values())
+    return CategoryEvaluation(
+        category=category,
+        reference=reference,
+        automatic=AccuracyReport.from_errors(errors.values()),
+        random_references=tuple(others),
+        random=random,
+        errors=errors,
+        symmetric=symmetric,
+        symmetry_order=1 if symmetry is None else symmetry.order,
+    )
 
 
 def format_evaluation(results: list[CategoryEvaluation]) -> str:

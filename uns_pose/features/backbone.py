@@ -37,17 +37,17 @@ class FeatureConfig:
     """Dense features for neural meshes."""
 
     features: Backbone = "auto"
-    """``dinov2_s``, ``dinov2_b``, their versions with registers ``dinov2_s_reg``, ``dinov2_b_reg``; ``imagenet`` (an
-    ImageNet-trained CNN whose weights ship in a PyPI wheel: ``imagenet_efficientnet_lite0``, ``imagenet_mobilenetv2``);
-    ``offline`` (hand-crafted descriptors); or ``auto`` (DINOv2-S if its weights can be had, else the CNN if its package
-    is installed, else offline)."""
+    """``dinov2_s``/``_b`` (``_reg``: with registers); ``imagenet`` (``imagenet_mobilenetv2``, ``imagenet_efficientnet_lite0``:
+    ImageNet CNNs whose weights ship in PyPI wheels); ``offline`` (hand-crafted descriptors); ``auto``: DINOv2-S where
+    its weights can be had, else the CNN where its package is installed, else offline."""
     weights: Path | None = None
     """An official DINOv2 checkpoint (``dinov2_vits14_pretrain.pth``, ``dinov2_vits14_reg4_pretrain.pth``, ...); else the
     torch hub cache or the official URL."""
     image_size: int = 448
     """Side of the square crop around the object fed to the backbone (a multiple of 14)."""
     crop_margin: float = 1.2
-    """Crop side = this x the larger side of the mask's bounding box."""
+    """Crop side = this x the larger side of the object's box: the neural meshes' frames and the pose
+    model's, in training and in inference (its checkpoint carries it)."""
     cnn_strides: tuple[int, ...] | None = None
     """With an ImageNet CNN: the strides of the stages (8, 16, 32) joined into the dense map, each L2-normalised
     (default: the architecture's measured choice, ``uns_pose.features.imagenet.DENSE_DEFAULTS``)."""

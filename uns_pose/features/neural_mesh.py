@@ -41,7 +41,7 @@ class NeuralMeshConfig:
     """Standardise each feature channel over the video (helps hand-crafted features; harmless for DINOv2)."""
 
 
-@dataclass(frozen=True)
+@dataclass(kw_only=True, frozen=True)
 class NeuralMesh:
     """Mesh + per-vertex view features.
 
@@ -82,8 +82,16 @@ class NeuralMesh:
     @staticmethod
     def load(path: Path) -> "NeuralMesh":
         with np.load(path, allow_pickle=False) as z:
-            mesh = NeuralMesh(str(z["sequence"]), z["vertices"], z["faces"], z["features"], z["valid"], z["view_ids"], str(z["backbone"]),
-                              z["colors"] if "colors" in z.files else None)
+            mesh = NeuralMesh(
+                sequence=str(z["sequence"]),
+                vertices=z["vertices"],
+                faces=z["faces"],
+                features=z["features"],
+                valid=z["valid"],
+                view_ids=z["view_ids"],
+                backbone=str(z["backbone"]),
+                colors=z["colors"] if "colors" in z.files else None,
+            )
         V = len(mesh.vertices)
         if mesh.vertices.shape != (V, 3) or mesh.faces.ndim != 2 or mesh.faces.shape[1] != 3 or len(mesh.features) != V \
                 or len(mesh.valid) != V or (len(mesh.faces) and (mesh.faces.min() < 0 or mesh.faces.max() >= V)):
@@ -227,5 +235,13 @@ def build_neural_mesh(video: Video, vertices: np.ndarray, faces: np.ndarray, ext
         features = standardize_views(features, valid)
     if not np.isfinite(features).all():
         raise UnsPoseError(f"sequence {video.sequence}: non-finite (NaN) vertex features")
-    return NeuralMesh(video.sequence, np.asarray(vertices, np.float64), np.asarray(faces, np.int64), features.astype(np.float16),
-                      valid, view_ids, extractor.name, colors)
+    return NeuralMesh(
+        sequence=video.sequence,
+        vertices=np.asarray(vertices, np.float64),
+        faces=np.asarray(faces, np.int64),
+        features=features.astype(np.float16),
+        valid=valid,
+        view_ids=view_ids,
+        backbone=extractor.name,
+        colors=colors,
+    )

@@ -9,7 +9,9 @@ import numpy as np
 import torch
 
 from uns_pose.errors import UnsPoseError
+from uns_pose.features.backbone import FeatureConfig
 from uns_pose.io import load_tensors, save_tensors
+from uns_pose.pose.config import PoseTrainConfig
 from uns_pose.pose.model import NeuralMeshPoseModel
 from uns_pose.pose.template import Template
 
@@ -28,6 +30,16 @@ class PoseCheckpoint:
     image_size: int
     category: str
     train_config: dict
+
+    @property
+    def crop_margin(self) -> float:
+        """Crop side / the object's box side of the frames it was trained on (``--features.crop-margin``)."""
+        return float(self.train_config.get("crop_margin", FeatureConfig.crop_margin))
+
+    @property
+    def temperature(self) -> float:
+        """The vMF temperature it was trained with, which inference scores with."""
+        return float(self.train_config.get("temperature", PoseTrainConfig.temperature))
 
     @property
     def absent_below(self) -> float | None:

@@ -21,17 +21,14 @@ class LearnedNetworkConfig:
     default): as many as show the network ``images`` augmented images (:meth:`epochs_for`). The
     measurements behind the budget are in docs/decisions.md."""
     images: int = 21_600
-    """Augmented training images in all when ``epochs`` is None: 60 passes over the 360 frames of a
-    sample category (12 videos x 30), as measured for ``epochs``. A budget in images rather than in
-    epochs keeps the training time of a category with hundreds of videos that of the sample's (the
-    passes fall, each one over more instances), and gives a category of few videos more passes."""
+    """Augmented training images in all when ``epochs`` is None. A budget in images, not epochs, keeps
+    a category of hundreds of videos as quick to train as one of a dozen, and gives one of few
+    videos more passes (docs/decisions.md)."""
     batch_size: int = 16
     lr: float = 2e-3
     """Peak AdamW learning rate (linear warm-up, then cosine decay to 5 % of it)."""
     warmup_epochs: float = 1.0
     weight_decay: float = 1e-4
-    image_size: int = 128
-    """Side of the square training and inference crops (a multiple of 16); features at a quarter of it."""
     dense_targets: bool = False
     """Every object cell of the output grid a target (the vertex of its visible face nearest the cell
     centre), not only the cells where vertices project. Off: no clear
@@ -54,13 +51,23 @@ class LearnedNetworkConfig:
 
 
 @dataclass(frozen=True)
-class PoseTrainConfig:
-    """Training the neural-mesh pose model from aligned videos."""
+class FrozenHeadConfig:
+    """The trained head on a frozen backbone (the paper's pose model; ``--train.network frozen``)."""
 
     epochs: int = 10
     batch_size: int = 8
     lr: float = 1e-4
     weight_decay: float = 1e-4
+
+
+@dataclass(frozen=True)
+class PoseTrainConfig:
+    """Training the neural-mesh pose model from aligned videos."""
+
+    image_size: int | None = None
+    """Side of the square crops the pose network sees in training and inference; None: 128 for the
+    learned network (a multiple of 16), 448 for a frozen DINOv2 (the paper's 64 x 64 features), 224
+    for the frozen offline descriptors."""
     temperature: float = 0.07
     """vMF temperature of the training loss; the checkpoint carries it, and inference scores with it."""
     frames_per_video: int = 30
@@ -76,17 +83,23 @@ class PoseTrainConfig:
     neighbour_radius: float = 0.06
     """Vertices closer than this fraction of the template diameter are not negatives of each other."""
     template_edge: float | None = 0.1
-    """The pose template is the reference video's mesh with its faces split until no edge is longer
-    than this fraction of its diameter (None: the mesh as the alignment built it — at most 500 faces,
-    edges up to 0.4-0.6 of the diameter, 78-252 vertices on the sample — which leaves most of the
-    object's cells without a vertex to learn and blurs the rendered features over large faces).
-    Chosen by measurement (docs/decisions.md)."""
+    """The pose template is the reference's mesh with its faces split until no edge is longer than
+    this fraction of its diameter (None: the alignment's coarse mesh, whose large faces leave most
+    object cells without a vertex to learn; docs/decisions.md)."""
     seed: int = 0
     network: Literal["auto", "learned", "frozen"] = "auto"
     """The pixel features: ``learned`` (a dense network trained end to end from the videos),
     ``frozen`` (the paper's frozen backbone + a trained head), ``auto`` (frozen with DINOv2 weights,
     learned with the offline descriptors)."""
     learned: LearnedNetworkConfig = field(default_factory=LearnedNetworkConfig)
+    frozen: FrozenHeadConfig = field(default_factory=FrozenHeadConfig)
+
+    def crop_size(self, network: str, backbone_family: str = "") -> int:
+        """``image_size``, or its default for ``network`` (``learned``/``frozen``) on a backbone of
+        ``backbone_family`` (:func:`uns_pose.features.backbone.backbone_family`)."""
+        if self.image_size is not None:
+            return self.image_size
+        return 128 if network == "learned" else 448 if backbone_family == "dinov2" else 224
 
 
 @dataclass(frozen=True)
@@ -102,10 +115,9 @@ class PoseInferenceConfig:
     """Refine this many best grid poses (at least 45 degrees apart) and keep the best: a single
     start often sits in the mirror basin of a near-symmetric object."""
     pnp_start: bool = True
-    """Also refine from the pose ``cv2.solvePnPRansac`` finds on the correspondences the features
-    predict (each object cell's most similar vertex), with the template free in position and depth.
-    The grid's starts are up to 15 degrees and a wrong depth off, which 30 steps do not always close:
-    this start closes them (docs/decisions.md)."""
+    """Also refine from the pose ``cv2.solvePnPRansac`` finds on the predicted correspondences (each
+    object cell's most similar vertex): the grid's starts can be 15 degrees and a wrong depth off,
+    more than the refinement closes (docs/decisions.md)."""
     pnp_error: float = 1.0
     """RANSAC's inlier threshold in feature cells (4 px of the crop)."""
     refine_steps: int = 30
@@ -113,17 +125,13 @@ class PoseInferenceConfig:
     refine_lr: float = 2e-2
     refine_stride: int = 1
     """Render-and-compare during refinement on every ``stride``-th cell of the feature grid (2 = 4x fewer pixels)."""
-    crop_margin: float = 1.2
-    """Crop side = this x the detected object's bounding box."""
     viewpoint_rank_weight: float = 0.02
-    """Weight of the learned network's azimuth log-probability added to the render-and-compare score
-    when ranking grid poses and refined candidates (0: the score alone). Scores of a pose and its
-    front-back mirror differ by about 0.02 where the features cannot tell them apart, a confident
-    head's log-probabilities by 2-5, so 0.02 lets a confident head decide and an unsure one not."""
+    """Weight of the viewpoint head's azimuth log-probability added to the render-and-compare score
+    when ranking poses (0: the score alone): small enough that only a confident head overrules the
+    features between a pose and its front-back mirror (docs/decisions.md)."""
     score_viewpoint_weight: float = 0.05
-    """Weight of the viewpoint head's log-probability of the chosen pose's azimuth and elevation in
-    the reported score (0: the render-and-compare score alone). The render-and-compare score of a
-    pose in the mirror basin is nearly that of the right one, while the head, which sees the whole
-    object, often disagrees with the wrong pose; and an image without the object gets a flat head."""
+    """Weight of the viewpoint head's log-probability of the chosen pose in the reported score (0: the
+    render-and-compare score alone): the head, which sees the whole object, often disagrees with a
+    pose in the mirror basin, which render-and-compare scores nearly as high (docs/decisions.md)."""
     min_foreground: float = 0.002
     """Below this foreground share of the image the object counts as absent (score -1)."""

@@ -22,7 +22,7 @@ import torch
 import torch.nn.functional as F
 
 from uns_pose.choice import FLOAT32_RTOL, argmin_stable, order_stable
-from uns_pose.features.backbone import FeatureExtractor
+from uns_pose.features.backbone import FeatureConfig, FeatureExtractor
 from uns_pose.geometry.crop import box_mask, crop_around_mask, resample
 from uns_pose.geometry.transforms import grid_intrinsics, look_at, rotation_angle_deg
 from uns_pose.pose.config import PoseInferenceConfig, PoseTrainConfig
@@ -77,16 +77,18 @@ def grid_rotations(up: np.ndarray, config: PoseInferenceConfig) -> torch.Tensor:
 class PoseEstimator:
     """A trained model + template + backbone, with the pose grid rendered once."""
 
-    def __init__(self, model: NeuralMeshPoseModel, template: Template, extractor: FeatureExtractor | None, use_stem: bool,
-                 config: PoseInferenceConfig = PoseInferenceConfig(), *, image_size: int | None = None,
-                 device: torch.device | str | None = None, temperature: float = PoseTrainConfig.temperature):
-        """``extractor``: the frozen backbone, None for a learned network (then ``image_size`` is its input side).
-        ``temperature``: the vMF temperature the model was trained with (a checkpoint's ``train_config``).
+    def __init__(self, model: NeuralMeshPoseModel, template: Template, *, extractor: FeatureExtractor | None = None,
+                 use_stem: bool = False, config: PoseInferenceConfig = PoseInferenceConfig(), image_size: int | None = None,
+                 crop_margin: float = FeatureConfig.crop_margin, device: torch.device | str | None = None,
+                 temperature: float = PoseTrainConfig.temperature):
+        """``extractor``: the frozen backbone (``use_stem``: the model also reads the image), None for a
+        learned network (then ``image_size`` is its input side). ``crop_margin`` and ``temperature``:
+        those the model was trained with (:class:`uns_pose.pose.checkpoint.PoseCheckpoint`'s).
         ``device``: where the model (moved there), the rendered pose grid and the refinement live;
         None: where the model is. Images come in and poses go out on the CPU."""
         self.device = next(model.parameters()).device if device is None else torch.device(device)
         self.model, self.template, self.extractor, self.use_stem, self.config = model.eval(), template, extractor, use_stem, config
-        self.temperature = temperature
+        self.temperature, self.crop_margin = temperature, crop_margin
         model.to(self.device)
         self.size = image_size if extractor is None else extractor.config.image_size
         self.verts = torch.tensor(template.vertices - template.center, dtype=torch.float32, device=self.device)
@@ -100,7 +102,7 @@ class PoseEstimator:
         self.rotations = rotations.to(self.device)
         # Nominal crop camera: the template's bounding sphere fills 1 / margin of the crop.
         self.K_nominal = torch.tensor([[self.grid, 0, self.grid / 2], [0, self.grid, self.grid / 2], [0, 0, 1.0]], device=self.device)
-        self.depth_nominal = config.crop_margin * template.diameter
+        self.depth_nominal = crop_margin * template.diameter
         with torch.no_grad():
             self.rendered = render_grid(self.verts, self.faces, self.vertex_f, self.rotations,
                                         torch.tensor([0, 0, self.depth_nominal], device=self.device), self.K_nominal, self.grid)
@@ -194,7 +196,7 @@ class PoseEstimator:
         if not found:
             return results
         t0 = time.perf_counter()
-        crops = [crop_around_mask(images[i], box_mask(boxes[i], *images[i].shape[:2]), Ks[i], self.size, self.config.crop_margin)
+        crops = [crop_around_mask(images[i], box_mask(boxes[i], *images[i].shape[:2]), Ks[i], self.size, self.crop_margin)
                  for i in found]
         F_maps, log_probs = self.features_and_viewpoint(np.stack([c[0] for c in crops]))
         timings = {"detect": detect, "features": (time.perf_counter() - t0) / len(found)}
@@ -257,7 +259,7 @@ class PoseEstimator:
         the object is then seen at the scale it was trained at, and the box tightens."""
         boxes: list = [None] * len(images)
         regions: list = [np.ones(im.shape[:2], np.float32) for im in images]
-        for margin in (1.0, self.config.crop_margin * 1.25):
+        for margin in (1.0, self.crop_margin * 1.25):
             active = [i for i in range(len(images)) if regions[i] is not None]
             if not active:
                 break

@@ -10,6 +10,7 @@ import trimesh
 
 from uns_pose.geometry.cameras import project_points
 from uns_pose.pose.inference import PosePrediction
+from uns_pose.pose.template import Template
 
 
 def outline_edges(vertices: np.ndarray, faces: np.ndarray, min_angle_deg: float = 1.0) -> np.ndarray:
@@ -38,7 +39,7 @@ def draw_wireframe(image: np.ndarray, camera_from_object: np.ndarray, K: np.ndar
 
 
 AXIS_COLORS = ((230, 40, 40), (40, 200, 40), (50, 110, 255))
-"""RGB of the object's x (forward), y (left) and z (up) axes."""
+"""RGB of the template's forward, left and up axes (:attr:`uns_pose.pose.template.Template.axes`)."""
 
 
 def draw_silhouette(image: np.ndarray, camera_from_object: np.ndarray, K: np.ndarray, vertices: np.ndarray, faces: np.ndarray,
@@ -62,11 +63,11 @@ def draw_silhouette(image: np.ndarray, camera_from_object: np.ndarray, K: np.nda
     return canvas[h : 2 * h, w : 2 * w].copy()
 
 
-def draw_axes(image: np.ndarray, camera_from_object: np.ndarray, K: np.ndarray, center: np.ndarray, length: float) -> np.ndarray:
-    """(H, W, 3) uint8 copy of ``image`` with the object's x (forward, red), y (left, green) and z
-    (up, blue) axes from ``center`` (3,), ``length`` long (object units); unchanged if behind the camera."""
+def draw_axes(image: np.ndarray, camera_from_object: np.ndarray, K: np.ndarray, center: np.ndarray, axes: np.ndarray) -> np.ndarray:
+    """(H, W, 3) uint8 copy of ``image`` with three arrows from ``center`` (3,) along the rows of
+    ``axes`` (3, 3; forward red, left green, up blue; object units); unchanged if behind the camera."""
     out = image.copy()
-    ends = np.asarray(center, float)[None] + np.vstack([np.zeros(3), length * np.eye(3)])
+    ends = np.asarray(center, float)[None] + np.vstack([np.zeros(3), axes])
     uv, depth = project_points(ends, camera_from_object, K)
     if (depth <= 0).any():
         return out
@@ -77,13 +78,11 @@ def draw_axes(image: np.ndarray, camera_from_object: np.ndarray, K: np.ndarray, 
     return out
 
 
-def draw_pose(image: np.ndarray, camera_from_object: np.ndarray, K: np.ndarray, vertices: np.ndarray, faces: np.ndarray,
-              color=(0, 255, 0)) -> np.ndarray:
-    """:func:`draw_silhouette` and :func:`draw_axes` (from the template's bounding-box centre, half
-    its largest extent long): where the object is and which way it faces."""
-    lo, hi = vertices.min(0), vertices.max(0)
-    out = draw_silhouette(image, camera_from_object, K, vertices, faces, color)
-    return draw_axes(out, camera_from_object, K, (lo + hi) / 2, 0.5 * float((hi - lo).max()))
+def draw_pose(image: np.ndarray, camera_from_object: np.ndarray, K: np.ndarray, template: Template, color=(0, 255, 0)) -> np.ndarray:
+    """:func:`draw_silhouette` and :func:`draw_axes` (the template's forward, left and up from its
+    centre, half its diameter long): where the object is and which way it faces."""
+    out = draw_silhouette(image, camera_from_object, K, template.vertices, template.faces, color)
+    return draw_axes(out, camera_from_object, K, template.center, 0.5 * template.diameter * template.axes)
 
 
 def draw_box(image: np.ndarray, box: tuple, color=(255, 210, 0)) -> np.ndarray:
@@ -97,11 +96,10 @@ def draw_box(image: np.ndarray, box: tuple, color=(255, 210, 0)) -> np.ndarray:
     return out
 
 
-def draw_overlay(image: np.ndarray, prediction: PosePrediction, template_vertices: np.ndarray, faces: np.ndarray,
-                 color=(0, 255, 0)) -> np.ndarray:
+def draw_overlay(image: np.ndarray, prediction: PosePrediction, template: Template, color=(0, 255, 0)) -> np.ndarray:
     """The detected box and the template in the predicted pose (:func:`draw_pose`) over the image
     (RGB uint8); the image alone if no object was found."""
     out = image.copy() if prediction.box is None else draw_box(image, prediction.box)
     if prediction.score <= -1:
         return out
-    return draw_pose(out, prediction.camera_from_object, prediction.K, template_vertices, faces, color)
+    return draw_pose(out, prediction.camera_from_object, prediction.K, template, color)

@@ -41,14 +41,15 @@ def train_regressor(frames: TrainingFrames, backbone_dim: int, use_stem: bool, c
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     model = RotationRegressor(backbone_dim, use_stem=use_stem)
-    opt = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    head = config.frozen
+    opt = torch.optim.Adam(model.parameters(), lr=head.lr, weight_decay=head.weight_decay)
     targets = torch.tensor(rotation_of(frames.camera_from_canonical), dtype=torch.float32)
     n = len(frames.K)
-    for epoch in tqdm(range(config.epochs), desc="regression baseline", unit="epoch", disable=not progress):
+    for epoch in tqdm(range(head.epochs), desc="regression baseline", unit="epoch", disable=not progress):
         model.train()
         order = rng.permutation(n)
-        for i in range(0, n, config.batch_size):
-            index = order[i : i + config.batch_size]
+        for i in range(0, n, head.batch_size):
+            index = order[i : i + head.batch_size]
             batch = make_batch(frames, index, rng, config)
             R = model(batch.features, batch.images if use_stem else None)
             loss = F.mse_loss(R, targets[index])
@@ -89,7 +90,7 @@ def train_learned_regressor(frames, config: PoseTrainConfig = PoseTrainConfig(),
         model.train()
         order = rng.permutation(n)
         for i in range(0, n, learned.batch_size):
-            batch = augmented_batch(frames, order[i : i + learned.batch_size], rng, learned)
+            batch = augmented_batch(frames, order[i : i + learned.batch_size], rng, learned.augment, config.crop_size("learned"))
             targets = torch.tensor(rotation_of(batch.camera_from_canonical.double().numpy()), dtype=torch.float32)
             set_lr(opt, learned.lr * cosine_schedule(step, total, warmup))
             loss = F.mse_loss(model(batch.images), targets)

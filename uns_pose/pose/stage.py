@@ -25,14 +25,7 @@ from uns_pose.pose.inference import PoseEstimator
 from uns_pose.pose.overlay import draw_overlay
 from uns_pose.pose.template import load_template
 from uns_pose.pose.train import TrainLogger, train_learned_model, train_pose_model
-from uns_pose.pose.validate import calibrate_absence, heldout_errors, heldout_sequence, split_frames
-
-
-def pose_image_size(backbone: str, requested: int | None) -> int:
-    """448 for DINOv2 (the paper's 64 x 64 output); 224 for the offline descriptors on CPU."""
-    if requested is not None:
-        return requested
-    return 448 if backbone_family(backbone) == "dinov2" else 224
+from uns_pose.pose.validate import calibrate_absence, check_heldout, heldout_sequence, split_frames
 
 
 @dataclass(frozen=True)
@@ -40,9 +33,6 @@ class TrainStageConfig(AlignStageConfig):
     """Train the single-image pose model of a category from its aligned videos (runs align if needed)."""
 
     train: PoseTrainConfig = field(default_factory=PoseTrainConfig)
-    pose_image_size: int | None = None
-    """Crop side fed to the frozen backbone for the pose model (default: 448 with DINOv2, 224 offline);
-    the learned network's is ``--train.learned.image-size``."""
     rerun_out: Path | None = None
     """Where the training recording goes (default: OUT/<category>/pose/train.rrd)."""
 
@@ -64,11 +54,12 @@ def prepare_training(config: TrainStageConfig, *, aligned: AlignStageResult | No
     alignment = aligned.alignment
     videos = [v for s, v in aligned.videos.items() if s in alignment.reference_from_source]
     template = load_template(Path(config.data), config.layout, config.train.template_edge)
-    if pose_network(config.train, aligned.backbone) == "learned":
+    network = pose_network(config.train, aligned.backbone)
+    size = config.train.crop_size(network, backbone_family(aligned.backbone))
+    if network == "learned":
         frames = build_context_frames(videos, alignment.reference_from_source, config.train.frames_per_video,
-                                      context_size=2 * config.train.learned.image_size, progress=progress)
+                                      context_size=2 * size, progress=progress)
         return frames, template, None
-    size = pose_image_size(aligned.backbone, config.pose_image_size)
     extractor = make_extractor(replace(config.features, features=aligned.backbone, image_size=size))
     frames = build_training_frames(videos, alignment.reference_from_source, extractor, config.train.frames_per_video,
                                    config.train.augment_variants, config.train.seed, progress=progress)
@@ -84,16 +75,18 @@ def train_key(config: TrainStageConfig, alignment_key: str) -> str:
     return config_key(same, alignment_key, CHECKPOINT_FORMAT)
 
 
-def run_train(config: TrainStageConfig, *, logger: TrainLogger | None = None, on_epoch=None, aligned: AlignStageResult | None = None,
-              progress: bool = True) -> tuple[PoseCheckpoint, Path, dict | None]:
-    """Train and save ``OUT/<category>/pose/model.pt``; ``on_epoch(epoch, checkpoint)`` may return metrics to log.
+def run_train(config: TrainStageConfig, *, logger: TrainLogger | None = None, on_epoch=None, on_heldout=None,
+              aligned: AlignStageResult | None = None, progress: bool = True) -> tuple[PoseCheckpoint, Path, dict | None]:
+    """Train and save ``OUT/<category>/pose/model.pt``; ``on_epoch(epoch, checkpoint)`` may return
+    metrics to log; ``on_heldout(epoch, frames, check, template)`` gets each check of the held-out
+    video (its :class:`ContextFrames`, a :class:`uns_pose.pose.validate.HeldOutCheck`).
 
     Returns the checkpoint, its path and the last held-out check (sequence, epoch, median_deg,
     acc30) or None when no video was held out."""
     aligned = aligned or run_align(config, progress=progress)
     frames, template, extractor = prepare_training(config, aligned=aligned, progress=progress)
     if extractor is None:
-        backbone, dim, use_stem, size = learned_backbone(config.train.learned.encoder), 0, False, config.train.learned.image_size
+        backbone, dim, use_stem, size = learned_backbone(config.train.learned.encoder), 0, False, config.train.crop_size("learned")
     else:
         backbone, dim, use_stem, size = extractor.name, extractor.dim, extractor.name == "offline", extractor.config.image_size
 
@@ -103,14 +96,18 @@ def run_train(config: TrainStageConfig, *, logger: TrainLogger | None = None, on
     frames, held = split_frames(frames, held_name)
     heldout = {}
     count = len(frames.K)  # training frames (both kinds of frames hold one K each)
-    epochs = learned.epochs_for(count) if extractor is None else config.train.epochs
+    epochs = learned.epochs_for(count) if extractor is None else config.train.frozen.epochs
+    margin = config.features.crop_margin
 
     def wrap(epoch, model):
         metrics = {}
         last = epoch + 1 == epochs
         if held is not None and ((epoch + 1) % learned.validate_every == 0 or last):
-            errors = heldout_errors(PoseEstimator(model, template, None, False, image_size=size, device=device,
-                                                  temperature=config.train.temperature), held)
+            check = check_heldout(PoseEstimator(model, template, image_size=size, crop_margin=margin, device=device,
+                                                temperature=config.train.temperature), held)
+            errors = check.errors
+            if on_heldout is not None:
+                on_heldout(epoch + 1, held, check, template)
             heldout.update(sequence=held_name, epoch=epoch + 1, median_deg=float(np.median(errors)),
                            acc30=float((errors < 30).mean() * 100))
             metrics = {"heldout_median_deg": heldout["median_deg"], "heldout_acc30": heldout["acc30"]}
@@ -140,11 +137,11 @@ def run_train(config: TrainStageConfig, *, logger: TrainLogger | None = None, on
         model = train_pose_model(frames, template, dim, use_stem, config.train, **hooks)
     absence = None
     if extractor is None:  # the learned network trains on context frames, whose object can be removed
-        estimator = PoseEstimator(model, template, None, False, image_size=size, device=device, temperature=config.train.temperature)
+        estimator = PoseEstimator(model, template, image_size=size, crop_margin=margin, device=device, temperature=config.train.temperature)
         absence = calibrate_absence(estimator, held if held is not None else frames, frames).to_json()
     ckpt = PoseCheckpoint(model=model, template=template, backbone=backbone, backbone_dim=dim, use_stem=use_stem, image_size=size,
                           category=config.category, train_config={**to_jsonable(config.train), "trained_epochs": epochs,
-                                                                  "training_frames": count, "absence": absence})
+                                                                  "training_frames": count, "absence": absence, "crop_margin": margin})
     save_checkpoint(layout.pose_model, ckpt)
     atomic_write_json(layout.train_record, {"key": key, "config": config, "heldout": heldout or None, "alignment_key": aligned.key})
     layout.train_state.unlink(missing_ok=True)
@@ -163,8 +160,7 @@ def existing_model(config: TrainStageConfig, aligned: AlignStageResult) -> tuple
     if not isinstance(record, dict) or "config" not in record:
         return ckpt, ["its training settings (not recorded)"]
     made, asked = record["config"], json.loads(json.dumps(to_jsonable(config)))
-    differences = settings_differences({"train": made.get("train", {}), "pose_image_size": made.get("pose_image_size")},
-                                       {"train": asked["train"], "pose_image_size": asked["pose_image_size"]})
+    differences = settings_differences({"train": made.get("train", {})}, {"train": asked["train"]})
     if record.get("alignment_key", aligned.key) != aligned.key:
         differences.append("an earlier alignment than the one shown")
     return ckpt, differences
@@ -175,15 +171,15 @@ def make_estimator(
 ) -> PoseEstimator:
     """The checkpoint's model with the backbone it was trained on (none for the learned network), on
     ``features.device``."""
-    device = resolve_device(features.device)
-    temperature = float(ckpt.train_config.get("temperature", PoseTrainConfig.temperature))  # what it was trained with
+    # What it was trained with: the crops' margin and the vMF temperature.
+    trained = dict(config=config, crop_margin=ckpt.crop_margin, device=resolve_device(features.device), temperature=ckpt.temperature)
     if learned_encoder(ckpt.backbone) is not None:
-        return PoseEstimator(ckpt.model, ckpt.template, None, False, config, image_size=ckpt.image_size, device=device,
-                             temperature=temperature)
-    extractor = make_extractor(replace(features, features=ckpt.backbone, image_size=ckpt.image_size), notify=lambda m: None)
+        return PoseEstimator(ckpt.model, ckpt.template, image_size=ckpt.image_size, **trained)
+    extractor = make_extractor(replace(features, features=ckpt.backbone, image_size=ckpt.image_size, crop_margin=ckpt.crop_margin),
+                               notify=lambda m: None)
     if extractor.name != ckpt.backbone:
         raise UnsPoseError(f"checkpoint was trained on {ckpt.backbone} features, but {extractor.name} is what loads here")
-    return PoseEstimator(ckpt.model, ckpt.template, extractor, ckpt.use_stem, config, device=device, temperature=temperature)
+    return PoseEstimator(ckpt.model, ckpt.template, extractor=extractor, use_stem=ckpt.use_stem, **trained)
 
 
 def predict_images(
@@ -231,7 +227,7 @@ def predict_images(
                 **object_found(prediction.score, ckpt),
             }
             atomic_write_json(Path(out) / f"{path.stem}.json", record)
-            write_png(Path(out) / f"{path.stem}_overlay.png", draw_overlay(image, prediction, ckpt.template.vertices, ckpt.template.faces))
+            write_png(Path(out) / f"{path.stem}_overlay.png", draw_overlay(image, prediction, ckpt.template))
             results[path] = json.loads(json.dumps(to_jsonable(record)))
     return [results[Path(path)] for path in images]
 

@@ -26,6 +26,12 @@ def horizontal_axes(up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return x, np.cross(up, x)
 
 
+def frame_axes(up: np.ndarray) -> np.ndarray:
+    """(3, 3) unit rows forward, left, up: :func:`horizontal_axes` (azimuth 0 and 90) and ``up`` (3,), right-handed."""
+    forward, left = horizontal_axes(up)
+    return np.stack([forward, left, up / np.linalg.norm(up)])
+
+
 def viewpoint_angles(offsets: np.ndarray, up: np.ndarray) -> np.ndarray:
     """(N, 2) radians, where cameras stand: azimuth in [-pi, pi) about ``up`` (3,) from
     :func:`horizontal_axes`' first axis, and elevation in [-pi/2, pi/2] above the horizontal plane,
@@ -54,6 +60,12 @@ class Template:
         A, t = camera_from_canonical[:, :3, :3], camera_from_canonical[:, :3, 3]
         angles = viewpoint_angles(-np.linalg.solve(A, t[..., None])[..., 0] - self.center, self.up)
         return angles[:, 0], angles[:, 1]
+
+    @property
+    def axes(self) -> np.ndarray:
+        """(3, 3) unit rows: forward (azimuth 0, :func:`horizontal_axes`' first axis), left (azimuth
+        90) and up — the frame the overlays draw and the viewpoints are measured in."""
+        return frame_axes(self.up)
 
     def neighbour_mask(self, radius: float) -> np.ndarray:
         """(V, V) True where two different vertices are closer than ``radius`` x diameter."""

@@ -122,16 +122,17 @@ def train_pose_model(frames: TrainingFrames, template: Template, backbone_dim: i
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     model = NeuralMeshPoseModel(backbone_dim, len(template.vertices), use_stem=use_stem).to(device)
-    optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    head = config.frozen
+    optimizer = torch.optim.Adam(model.parameters(), lr=head.lr, weight_decay=head.weight_decay)
     verts, faces, neighbours, queue = _template_tensors(template, config, model, device)
     size = frames.images.shape[2]
     n = len(frames.K)
-    per_epoch = -(-n // config.batch_size)
+    per_epoch = -(-n // head.batch_size)
     first, step, queue = restore_training(resume, model, optimizer, rng, queue)
     logger.template(step, template.vertices, template.faces, model.normalized_memory()[0].detach().cpu().numpy())
-    for epoch in range(first, config.epochs):
+    for epoch in range(first, head.epochs):
         model.train()
-        bar = _epoch_batches(rng, n, config.batch_size, epoch, config.epochs, progress)
+        bar = _epoch_batches(rng, n, head.batch_size, epoch, head.epochs, progress)
         for i, index in enumerate(bar):
             batch = make_batch(frames, index, rng, config).to(verts.device)
             out = model(batch.features, batch.images if use_stem else None)  # (B, C, G, G)
@@ -141,7 +142,7 @@ def train_pose_model(frames: TrainingFrames, template: Template, backbone_dim: i
                 _log_sample(logger, model, step, batch.images[0], terms, size, out)
             queue, stepped = _contrastive_step(model, optimizer, terms, neighbours, queue, config, logger, step, bar)
             step += stepped
-            logger.progress(epoch * per_epoch + i + 1, per_epoch * config.epochs, epoch + 1, config.epochs)
+            logger.progress(epoch * per_epoch + i + 1, per_epoch * head.epochs, epoch + 1, head.epochs)
         _end_epoch(model, template, logger, step, epoch, on_epoch)
         if save_state is not None:
             save_state(training_state(epoch + 1, step, model, optimizer, rng, queue))
@@ -330,12 +331,12 @@ def pixel_targets(out: torch.Tensor, camera_from_canonical: torch.Tensor, K: tor
     return pix, targets, coords, clutter
 
 
-def augmented_batch(frames, index: np.ndarray, rng: np.random.Generator, learned) -> Batch:
+def augmented_batch(frames, index: np.ndarray, rng: np.random.Generator, augment_config, size: int) -> Batch:
     """Frames ``index`` of :class:`uns_pose.pose.augment.ContextFrames` as freshly augmented training
-    images at ``learned.image_size`` (``masks`` (B, S, S): the unoccluded object; no backbone features)."""
+    images of ``size`` px (``masks`` (B, S, S): the unoccluded object; no backbone features)."""
     from uns_pose.pose.augment import augment
 
-    samples = [augment(frames, int(i), learned.image_size, rng, learned.augment) for i in index]
+    samples = [augment(frames, int(i), size, rng, augment_config) for i in index]
     images = torch.from_numpy(np.stack([s.image for s in samples])).permute(0, 3, 1, 2).float() / 255.0
     return Batch(None, images, torch.from_numpy(np.stack([s.visible for s in samples])),
                  torch.tensor(np.stack([s.camera_from_canonical for s in samples]), dtype=torch.float32),
@@ -398,7 +399,7 @@ def train_learned_model(frames, template: Template, config: PoseTrainConfig = Po
     model.viewpoint_trained.fill_(learned.viewpoint_loss_weight > 0)
     optimizer = torch.optim.AdamW(model.head.parameters(), lr=learned.lr, weight_decay=learned.weight_decay)
     verts, faces, neighbours, queue = _template_tensors(template, config, model, device)
-    size, n = learned.image_size, len(frames)
+    size, n = config.crop_size("learned"), len(frames)
     epochs, per_epoch = learned.epochs_for(n), -(-n // learned.batch_size)
     total, warmup = per_epoch * epochs, max(1, int(per_epoch * learned.warmup_epochs))
     first, step, queue = restore_training(resume, model, optimizer, rng, queue)
@@ -406,7 +407,7 @@ def train_learned_model(frames, template: Template, config: PoseTrainConfig = Po
 
     def make(index: np.ndarray) -> tuple[Batch, list | None]:
         """The augmented batch and, unless the targets are dense, its correspondences (both off the main thread)."""
-        batch = augmented_batch(frames, index, rng, learned)
+        batch = augmented_batch(frames, index, rng, learned.augment, size)
         return batch, None if learned.dense_targets else batch_correspondences(batch, cpu_verts, cpu_faces, size, grid)
 
     logger.template(step, template.vertices, template.faces, model.normalized_memory()[0].detach().cpu().numpy())

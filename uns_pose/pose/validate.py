@@ -35,13 +35,30 @@ def split_frames(frames, sequence: str | None) -> tuple:
     return frames.select(np.flatnonzero(~held)), frames.select(np.flatnonzero(held))
 
 
-def heldout_errors(estimator, frames: ContextFrames, count: int = 6) -> np.ndarray:
-    """Rotation errors (degrees) of ``estimator`` (image and intrinsics only) on ``count`` evenly
-    spaced held-out frames against their alignment-derived canonical cameras."""
-    index = evenly_spaced(len(frames), count)
+@dataclass(frozen=True)
+class HeldOutCheck:
+    """The model's image-only estimates on evenly spaced held-out frames, against the cameras the
+    alignment gives them. index (N,) into the held-out frames; predictions: N PosePrediction;
+    errors (N,) degrees."""
+
+    index: np.ndarray
+    predictions: list
+    errors: np.ndarray
+
+
+def check_heldout(estimator, frames: ContextFrames, count: int = 6) -> HeldOutCheck:
+    """:class:`HeldOutCheck` of ``estimator`` (image and intrinsics only) on ``count`` evenly spaced
+    frames of ``frames``."""
+    index = np.asarray(evenly_spaced(len(frames), count))
     predictions = estimator.estimate_many([frames.images[i] for i in index], [frames.K[i] for i in index])
-    return np.array([float(rotation_angle_deg(rotation_of(p.camera_from_object), rotation_of(frames.camera_from_canonical[i])))
-                     for p, i in zip(predictions, index)])
+    errors = np.array([float(rotation_angle_deg(rotation_of(p.camera_from_object), rotation_of(frames.camera_from_canonical[i])))
+                       for p, i in zip(predictions, index)])
+    return HeldOutCheck(index, predictions, errors)
+
+
+def heldout_errors(estimator, frames: ContextFrames, count: int = 6) -> np.ndarray:
+    """(count,) rotation errors (degrees) of :func:`check_heldout`."""
+    return check_heldout(estimator, frames, count).errors
 
 
 @dataclass(frozen=True)

@@ -58,7 +58,7 @@ class PrepareConfig:
         return CategoryLayout(self.out, self.category)
 
 
-@dataclass(frozen=True)
+@dataclass(kw_only=True, frozen=True)
 class VideoReport:
     """What ``prepare`` did with one video (one row of the printed table)."""
 
@@ -173,21 +173,43 @@ def _filter_and_reconstruct(video: Video, config: PrepareConfig) -> VideoReport:
     damaged = damaged_frames(video)
     usable = len(video) - len(damaged)
     if usable < config.min_frames:
-        return VideoReport(video.sequence, False, f"only {usable} of {len(video)} frames are readable (at least {config.min_frames} "
-                           "needed)", skipped_frames=damaged, seconds=time.perf_counter() - start)
+        return VideoReport(
+            sequence=video.sequence,
+            kept=False,
+            reason=f"only {usable} of {len(video)} frames are readable (at least {config.min_frames} needed)",
+            skipped_frames=damaged,
+            seconds=time.perf_counter() - start,
+        )
     video = without_frames(video, damaged)
     masks = [video.mask(i) for i in range(len(video))]
     verdict = filter_video(video, masks, config.filter)
     rules = verdict.to_json()["rules"]
     if not verdict.kept:
-        return VideoReport(video.sequence, False, verdict.reason, rules, skipped_frames=damaged, seconds=time.perf_counter() - start)
+        return VideoReport(
+            sequence=video.sequence,
+            kept=False,
+            reason=verdict.reason,
+            rules=rules,
+            skipped_frames=damaged,
+            seconds=time.perf_counter() - start,
+        )
     points, _ = video.point_cloud()
     mesh = reconstruct_mesh(points, video.camera_from_world, video.K, masks, config.reconstruct, name=video.sequence)
     write_point_cloud(layout.points_clean(video.sequence), mesh.points_clean)
     write_mesh(layout.mesh(video.sequence), mesh.vertices, mesh.faces)
-    return VideoReport(video.sequence, True, "kept", rules, skipped_frames=damaged, points_in=mesh.points_in, points_kept=mesh.points_kept,
-                       faces=int(len(mesh.faces)), watertight=mesh.watertight, seconds=time.perf_counter() - start,
-                       timings={k: round(v, 4) for k, v in mesh.timings.items()})
+    return VideoReport(
+        sequence=video.sequence,
+        kept=True,
+        reason="kept",
+        rules=rules,
+        skipped_frames=damaged,
+        points_in=mesh.points_in,
+        points_kept=mesh.points_kept,
+        faces=int(len(mesh.faces)),
+        watertight=mesh.watertight,
+        seconds=time.perf_counter() - start,
+        timings={k: round(v, 4) for k, v in mesh.timings.items()},
+    )
 
 
 def prepare_category(config: PrepareConfig, *, progress: bool | RunProgress = True) -> PrepareReport:
@@ -197,7 +219,7 @@ def prepare_category(config: PrepareConfig, *, progress: bool | RunProgress = Tr
     layout = config.layout
     category = read_category(Path(config.data), config.category)
     reports: dict[str, VideoReport] = {
-        name: VideoReport(name, False, f"error: {msg}", error=msg) for name, msg in category.errors.items()
+        name: VideoReport(sequence=name, kept=False, reason=f"error: {msg}", error=msg) for name, msg in category.errors.items()
     }
 
     def save() -> None:
@@ -215,7 +237,11 @@ def prepare_category(config: PrepareConfig, *, progress: bool | RunProgress = Tr
         for index, result in executor.map(prepare_video, [(v, config) for v in videos], [v.sequence for v in videos],
                                           desc=f"prepare {config.category}"):
             name = videos[index].sequence
-            reports[name] = VideoReport(name, False, f"error: {result}", error=str(result)) if isinstance(result, UnsPoseError) else result
+            reports[name] = (
+                VideoReport(sequence=name, kept=False, reason=f"error: {result}", error=str(result))
+                if isinstance(result, UnsPoseError)
+                else result
+            )
             save()
             bar.tick("prepare")
     save()

@@ -60,7 +60,7 @@ class SfmConfig:
     """Seed of pycolmap's RANSAC and mapper."""
 
 
-@dataclass(frozen=True)
+@dataclass(kw_only=True, frozen=True)
 class SfmResult:
     """Registered frames and sparse points.
 
@@ -243,8 +243,16 @@ def _read_reconstruction(model, names: list[str]) -> SfmResult:
         dist.append(float(cam.params[extra[0]]) if extra else 0.0)
     points = np.array([p.xyz for p in model.points3D.values()], dtype=np.float64).reshape(-1, 3)
     colors = np.array([p.color for p in model.points3D.values()], dtype=np.uint8).reshape(-1, 3)
-    return SfmResult(reg_names, np.stack(cams), np.stack(Ks), np.array(sizes), points, colors,
-                     [n for n in names if n not in registered], np.array(dist))
+    return SfmResult(
+        image_names=reg_names,
+        camera_from_world=np.stack(cams),
+        K=np.stack(Ks),
+        image_sizes=np.array(sizes),
+        points=points,
+        colors=colors,
+        unregistered=[n for n in names if n not in registered],
+        distortion=np.array(dist),
+    )
 
 
 def _mask_for(masks_dir: Path, image_name: str) -> Path:

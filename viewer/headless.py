@@ -1,7 +1,7 @@
-"""Drive the inspector's page in headless Chromium: a helper of the browser tests and of
-``benchmarks/inspector.py`` (not part of the installed package).
+"""Drive the inspector's page in headless Chromium: the browser tests', ``benchmarks/inspector.py``'s
+and ``benchmarks/screenshots.py``'s helper.
 
-Needs Debian's ``chromium`` and Python ``playwright`` (installed with
+Needs Debian's ``chromium`` and Python ``playwright`` (``pip install 'uns-pose[test]'`` with
 ``PLAYWRIGHT_SKIP_BROWSER_DOWNLOAD=1``; the system browser is used)."""
 
 from __future__ import annotations
@@ -18,9 +18,6 @@ from pathlib import Path
 CHROMIUM = Path(os.environ.get("UNS_POSE_CHROMIUM", "/usr/lib/chromium/chromium"))
 FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
          "--disable-component-update", "--disable-sync", "--enable-unsafe-swiftshader")
-
-
-REPO = Path(__file__).resolve().parents[1]
 
 
 def free_port() -> int:
@@ -78,11 +75,11 @@ def show_view(page, name: str) -> None:
     page.get_by_role("button", name=name, exact=True).click()
 
 
-def launch_viewer(arguments: list[str], port: int) -> tuple[subprocess.Popen, float, str]:
-    """Start ``python -m viewer ARGUMENTS --port PORT``; return the process, the seconds until it
-    printed its URL, and its output so far (raises SystemExit with that output if it exits first)."""
+def launch_viewer(arguments: list[str], port: int, cwd: Path | None = None) -> tuple[subprocess.Popen, float, str]:
+    """Start ``python -m viewer ARGUMENTS --port PORT`` in ``cwd``; return the process, the seconds
+    until it printed its URL, and its output so far (raises SystemExit with that output if it exits first)."""
     t0 = time.perf_counter()
-    proc = subprocess.Popen([sys.executable, "-m", "viewer", *arguments, "--port", str(port)], cwd=REPO, stdout=subprocess.PIPE,
+    proc = subprocess.Popen([sys.executable, "-m", "viewer", *arguments, "--port", str(port)], cwd=cwd, stdout=subprocess.PIPE,
                             stderr=subprocess.DEVNULL, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
     lines = []
     for line in proc.stdout:
