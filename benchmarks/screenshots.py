@@ -1,27 +1,45 @@
-"""The README's screenshots of the inspector's two views, taken in headless Chromium from a real
-launch so they stay current:
+"""The inspector's screenshots for the README and docs/inspector.md, taken in headless Chromium at
+1280x900 from a real launch so they stay current:
 
     python benchmarks/screenshots.py [--category car] [--data sample_data] [--out /tmp/uns_pose_screenshots] [--to docs/images]
 
-Launches ``python -m viewer`` on OUT (kept between runs, so a second run reuses the caches; a
-first run waits for the pose model that trains behind the page), opens the page at 1400x900,
-waits until the alignment scene has drawn, saves ``alignment.png``, switches to the Pose view,
-picks the first test image, waits for its pose, and saves ``pose.png``. Prints the paths and the
-seconds each step took.
+Launches ``python -m viewer`` on OUT (kept between runs, so a second run reuses the caches) and saves:
+
+- ``pose_training.png`` (when the model is not trained yet): the Pose view while it trains, once the
+  first held-out check has drawn the model's current poses;
+- ``alignment.png``: the alignment view on the worst video, in the videos' own colours;
+- ``alignment_flip.png``: the first video that, solved with geometry alone (alpha = 0), comes out
+  turned by more than 150 degrees against its labels, as the inspector shows such a flip;
+- ``pose.png``: the Pose view on the second test image, after training.
+
+Prints the paths and the seconds each step took.
 """
 
 from __future__ import annotations
 
 import argparse
+import re
 import time
 from pathlib import Path
 
 from uns_pose.layout import DataLayout
-from viewer.headless import choose, chromium, free_port, launch_viewer, open_page, show_view, wait_for_line
+from viewer.headless import choose, chromium, free_port, launch_viewer, open_page, set_slider, show_view, wait_for_line
 
 REPO = Path(__file__).resolve().parents[1]
 
-VIEWPORT = (1400, 900)
+VIEWPORT = (1280, 900)
+SHOWN_ERROR = re.compile(r"shown here \(this pair solved directly\) ([0-9.]+) deg")
+
+
+def settle(page, ms: int = 3000) -> None:
+    """Give the scene's meshes (GLBs) a moment to reach WebGL after the text that announced them."""
+    page.wait_for_timeout(ms)
+
+
+def shown_error(page) -> float | None:
+    """The page's GT error of the pair on screen, None without labels."""
+    found = SHOWN_ERROR.search(page.locator("body").inner_text())
+    return None if found is None else float(found.group(1))
 
 
 def main() -> None:
@@ -30,38 +48,74 @@ def main() -> None:
     parser.add_argument("--data", type=Path, default=REPO / "sample_data")
     parser.add_argument("--out", type=Path, default=Path("/tmp/uns_pose_screenshots"))
     parser.add_argument("--features", default="auto")
-    parser.add_argument("--to", type=Path, default=REPO / "docs" / "images", help="folder the two PNGs are written to")
+    parser.add_argument("--to", type=Path, default=REPO / "docs" / "images", help="folder the PNGs are written to")
     args = parser.parse_args()
     args.to.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     proc, served, out = launch_viewer(["--category", args.category, "--data", str(args.data), "--out", str(args.out),
                                        "--features", args.features], port := free_port(), cwd=REPO)
     print(f"served after {served:.1f} s")
+    written = []
     try:
-        if "training the" in out:
-            wait_for_line(proc, "trained the")
-            print(f"pose model trained behind the page after {time.perf_counter() - t0:.1f} s")
         with chromium(viewport=VIEWPORT) as context:
             page = open_page(context, f"http://127.0.0.1:{port}")
             close = page.locator(".mantine-Notification-root button")  # headless Chromium's "software WebGL" toast
             if close.count():
                 close.first.click()
-            # The alignment scene has drawn when its loss line and the scene labels are there; give the
-            # meshes' GLBs a moment to reach WebGL after the text.
+            if "training the" in out:
+                show_view(page, "Pose")
+                page.get_by_text("after epoch", exact=False).first.wait_for(timeout=3_600_000)
+                settle(page)
+                page.screenshot(path=str(path := args.to / "pose_training.png"))
+                written.append(path)
+                print(f"{path} after {time.perf_counter() - t0:.1f} s")
+                show_view(page, "Alignment")
             page.get_by_text("RANSAC +", exact=False).first.wait_for(timeout=300_000)
-            page.wait_for_timeout(3000)
-            page.screenshot(path=str(args.to / "alignment.png"))
+            choose(page, "Vertex colours", "video colour")
+            page.get_by_text("each vertex's mean colour", exact=False).first.wait_for(timeout=300_000)
+            settle(page)
+            page.screenshot(path=str(path := args.to / "alignment.png"))
+            written.append(path)
+            videos = page.locator("xpath=//*[normalize-space(text())='Video (worst first)']/ancestor::*[.//input][1]//input").first
+            set_slider(page, "alpha", 0)
+            page.get_by_text("alpha 0,", exact=False).first.wait_for(timeout=300_000)
+            options = _video_options(page, videos)
+            for name in options:
+                choose(page, "Video (worst first)", name)
+                page.get_by_text(f"{name} -> ", exact=False).first.wait_for(timeout=300_000)
+                page.wait_for_timeout(500)
+                error = shown_error(page)
+                if error is not None and error > 150:
+                    settle(page)
+                    page.screenshot(path=str(path := args.to / "alignment_flip.png"))
+                    written.append(path)
+                    print(f"{path}: {name} solved with alpha = 0 is {error:.1f} deg off its labels")
+                    break
+            else:
+                print("no video comes out flipped with alpha = 0: alignment_flip.png not taken")
+            if "training the" in out:
+                wait_for_line(proc, "trained the")
+                print(f"pose model trained behind the page after {time.perf_counter() - t0:.1f} s")
             show_view(page, "Pose")
             images = sorted(p.name for p in DataLayout(args.data).wild_images(args.category).glob("*.jpg"))
             if images:
                 choose(page, "Test image", images[min(1, len(images) - 1)])
                 page.locator("text=/: (score|no .* found)/").first.wait_for(timeout=300_000)
-                page.wait_for_timeout(3000)
-            page.screenshot(path=str(args.to / "pose.png"))
-        print(f"wrote {args.to / 'alignment.png'} and {args.to / 'pose.png'} after {time.perf_counter() - t0:.1f} s")
+                settle(page)
+            page.screenshot(path=str(path := args.to / "pose.png"))
+            written.append(path)
+        print(f"wrote {', '.join(map(str, written))} after {time.perf_counter() - t0:.1f} s")
     finally:
         proc.kill()
         proc.wait()
+
+
+def _video_options(page, dropdown) -> list[str]:
+    """The names the video dropdown offers, worst failure score first."""
+    dropdown.click()
+    names = page.get_by_role("option").all_inner_texts()
+    page.keyboard.press("Escape")
+    return [n.strip() for n in names if n.strip()]
 
 
 if __name__ == "__main__":
