@@ -32,7 +32,9 @@ SHOWN_ERROR = re.compile(r"shown here \(this pair solved directly\) ([0-9.]+) de
 
 
 def settle(page, ms: int = 3000) -> None:
-    """Give the scene's meshes (GLBs) a moment to reach WebGL after the text that announced them."""
+    """Give the scene's meshes (GLBs) a moment to reach WebGL after the text that announced them,
+    with the mouse off the controls (no tooltip in the picture)."""
+    page.mouse.move(VIEWPORT[0] // 2, VIEWPORT[1] - 5)
     page.wait_for_timeout(ms)
 
 
@@ -58,56 +60,71 @@ def main() -> None:
     written = []
     try:
         with chromium(viewport=VIEWPORT) as context:
-            page = open_page(context, f"http://127.0.0.1:{port}")
-            close = page.locator(".mantine-Notification-root button")  # headless Chromium's "software WebGL" toast
-            if close.count():
-                close.first.click()
+            page = _open(context, port)
             if "training the" in out:
                 show_view(page, "Pose")
                 page.get_by_text("after epoch", exact=False).first.wait_for(timeout=3_600_000)
                 settle(page)
-                page.screenshot(path=str(path := args.to / "pose_training.png"))
-                written.append(path)
-                print(f"{path} after {time.perf_counter() - t0:.1f} s")
+                written.append(_shoot(page, args.to / "pose_training.png", t0))
                 show_view(page, "Alignment")
             page.get_by_text("RANSAC +", exact=False).first.wait_for(timeout=300_000)
             choose(page, "Vertex colours", "video colour")
             page.get_by_text("each vertex's mean colour", exact=False).first.wait_for(timeout=300_000)
             settle(page)
-            page.screenshot(path=str(path := args.to / "alignment.png"))
-            written.append(path)
-            videos = page.locator("xpath=//*[normalize-space(text())='Video (worst first)']/ancestor::*[.//input][1]//input").first
-            set_slider(page, "alpha", 0)
-            page.get_by_text("alpha 0,", exact=False).first.wait_for(timeout=300_000)
-            options = _video_options(page, videos)
-            for name in options:
-                choose(page, "Video (worst first)", name)
-                page.get_by_text(f"{name} -> ", exact=False).first.wait_for(timeout=300_000)
-                page.wait_for_timeout(500)
-                error = shown_error(page)
-                if error is not None and error > 150:
-                    settle(page)
-                    page.screenshot(path=str(path := args.to / "alignment_flip.png"))
-                    written.append(path)
-                    print(f"{path}: {name} solved with alpha = 0 is {error:.1f} deg off its labels")
-                    break
-            else:
-                print("no video comes out flipped with alpha = 0: alignment_flip.png not taken")
-            if "training the" in out:
-                wait_for_line(proc, "trained the")
-                print(f"pose model trained behind the page after {time.perf_counter() - t0:.1f} s")
+            written.append(_shoot(page, args.to / "alignment.png", t0))
+            flip = _shoot_a_flip(page, args.to / "alignment_flip.png", t0)
+            written += [flip] if flip else []
+        # The page is closed while the model trains: software WebGL would take a core all the while.
+        if "training the" in out:
+            wait_for_line(proc, "trained the")
+            print(f"pose model trained behind the page after {time.perf_counter() - t0:.1f} s")
+        with chromium(viewport=VIEWPORT) as context:
+            page = _open(context, port)
             show_view(page, "Pose")
             images = sorted(p.name for p in DataLayout(args.data).wild_images(args.category).glob("*.jpg"))
             if images:
                 choose(page, "Test image", images[min(1, len(images) - 1)])
                 page.locator("text=/: (score|no .* found)/").first.wait_for(timeout=300_000)
-                settle(page)
-            page.screenshot(path=str(path := args.to / "pose.png"))
-            written.append(path)
+            settle(page)
+            written.append(_shoot(page, args.to / "pose.png", t0))
         print(f"wrote {', '.join(map(str, written))} after {time.perf_counter() - t0:.1f} s")
     finally:
         proc.kill()
         proc.wait()
+
+
+def _open(context, port: int):
+    """The inspector in a new tab, without headless Chromium's "software WebGL" toast."""
+    page = open_page(context, f"http://127.0.0.1:{port}")
+    close = page.locator(".mantine-Notification-root button")
+    if close.count():
+        close.first.click()
+    return page
+
+
+def _shoot(page, path: Path, t0: float) -> Path:
+    page.screenshot(path=str(path))
+    print(f"{path} after {time.perf_counter() - t0:.1f} s")
+    return path
+
+
+def _shoot_a_flip(page, path: Path, t0: float) -> Path | None:
+    """With alpha = 0 (geometry alone), the first video whose pair comes out more than 150 degrees
+    off its labels, photographed; None when none does."""
+    set_slider(page, "alpha", 0)
+    page.get_by_text("alpha 0,", exact=False).first.wait_for(timeout=300_000)
+    dropdown = page.locator("xpath=//*[normalize-space(text())='Video (worst first)']/ancestor::*[.//input][1]//input").first
+    for name in _video_options(page, dropdown):
+        choose(page, "Video (worst first)", name)
+        page.get_by_text(f"{name} -> ", exact=False).first.wait_for(timeout=300_000)
+        page.wait_for_timeout(500)
+        error = shown_error(page)
+        if error is not None and error > 150:
+            settle(page)
+            print(f"{name} solved with alpha = 0 is {error:.1f} deg off its labels")
+            return _shoot(page, path, t0)
+    print("no video comes out flipped with alpha = 0: no flip photographed")
+    return None
 
 
 def _video_options(page, dropdown) -> list[str]:
