@@ -15,10 +15,10 @@ import viser
 from uns_pose.errors import UnsPoseError
 from uns_pose.geometry.transforms import camera_up
 from uns_pose.pose.template import frame_axes
-from viewer.alignment_view import AlignmentPanel, build_alignment_panel, colored_mesh
+from viewer.alignment_view import SIDE_OFFSET, AlignmentPanel, build_alignment_panel, colored_mesh
 from viewer.export import export_alignment_json, export_meshes, export_recording
 from viewer.pose_state import PoseState
-from viewer.pose_view import PosePanel, add_template_axes, build_pose_panel
+from viewer.pose_view import PosePanel, add_template_axes, build_pose_panel, frame_view
 from viewer.state import AppState, initial_view, video_colors
 from viewer.training import BackgroundTraining, upcoming_images
 
@@ -91,7 +91,8 @@ class Inspector:
     training: viser.GuiProgressBarHandle | None = None
     """The Pose view's progress bar while the model trains in the background."""
     preview: dict = field(default_factory=dict)
-    """{"template" | "forward" | "up" | "label": scene handle} of what the Pose view shows while the model trains."""
+    """What the Pose view shows while the model trains: {"template" | "forward" | "up" | "label": scene
+    handle, "frame": (centre (3,), up (3,), size) to frame the view on}."""
     heldout: viser.GuiImageHandle | None = None
     """While the model trains: the held-out video's frames with the model's current poses (hidden before the first check)."""
 
@@ -107,6 +108,8 @@ class Inspector:
             self.view.value = name
         if name == "Pose" and self.pose is not None:
             self.pose.frame(clients)
+        elif name == "Pose" and self.preview:
+            frame_view(self.server, *self.preview["frame"], [], clients)  # the template being trained, centred
         elif name == "Alignment":
             view = self.alignment.view
             for client in self.server.get_clients().values() if clients is None else clients:
@@ -118,7 +121,7 @@ def build_app(server: viser.ViserServer, state: AppState, pose_state: PoseState 
     """Build the inspector on ``server``. The pose view shows ``pose_state``; a training still under way
     (progress bar, then the view's controls when it ends); or, with None, that there is no model."""
     server.gui.configure_theme(control_width="large")
-    view = initial_view(state)
+    view = initial_view(state, SIDE_OFFSET)
     server.scene.set_up_direction(view.up)
     server.initial_camera.look_at = view.look_at
     server.initial_camera.position = view.position
@@ -174,7 +177,7 @@ def _draw_template_preview(server: viser.ViserServer, training: BackgroundTraini
     size = float(np.ptp(mesh.vertices, axis=0).max())
     center = mesh.vertices.mean(0)
     up = camera_up(training.aligned.videos[reference].camera_from_world)
-    return {"template": server.scene.add_mesh_trimesh("/pose/training/template", preview),
+    return {"frame": (center, up, size), "template": server.scene.add_mesh_trimesh("/pose/training/template", preview),
             **add_template_axes(server, "/pose/training/axes", center, frame_axes(up), 0.6 * size),
             "label": server.scene.add_label("/pose/training/label", f"the template: {reference}'s mesh in the canonical frame "
                                             "(training...)", position=center - 0.6 * size * up, anchor="top-center")}

@@ -367,8 +367,8 @@ def strongest_correspondences(state: AppState, k: int = 40, source_offset: np.nd
 @dataclass(frozen=True)
 class InitialView:
     """The page's first camera, each (3,) in the canonical frame: the reference video's mean
-    image-up, the reference mesh's centre, a camera position in its first frame's direction, and
-    the screen's right (where the side-by-side copies go)."""
+    image-up, the point it looks at, a camera position in the reference's first frame's direction,
+    the screen's right (where the side-by-side copies go), and the reference's diameter."""
 
     up: np.ndarray
     look_at: np.ndarray
@@ -377,7 +377,14 @@ class InitialView:
     diameter: float
 
 
-def initial_view(state: AppState) -> InitialView:
+VIEW_DISTANCE = 3.0
+"""The first view's distance from what it looks at, in reference diameters."""
+
+
+def initial_view(state: AppState, shift: float = 0.0) -> InitialView:
+    """The first view of the reference, looking ``shift`` diameters right of its centre (the page
+    passes the side copies' offset, so the overlay and both copies sit left of the control panel
+    that covers the screen's right)."""
     video: Video = state.videos[state.reference]
     up = camera_up(video.camera_from_world)
     vertices = state.meshes[state.reference].vertices
@@ -387,7 +394,8 @@ def initial_view(state: AppState) -> InitialView:
     right = np.cross(up, direction)  # the camera looks along -direction: forward x up is the screen's right
     right = right / np.linalg.norm(right) if np.linalg.norm(right) > 1e-6 else video.frames[0].camera_from_world[0, :3]
     extent = diameter(vertices)
-    return InitialView(up, center, center + 4.0 * extent * direction, right, extent)
+    look_at = center + shift * extent * right
+    return InitialView(up, look_at, look_at + VIEW_DISTANCE * extent * direction, right, extent)
 
 
 @dataclass(frozen=True)

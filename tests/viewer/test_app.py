@@ -103,8 +103,9 @@ def test_an_untrained_pose_model_trains_behind_a_served_page(viewer_args, tmp_pa
     try:
         app = build_app(server, state, training)
         assert app.pose is None and app.training.visible  # the page is up, the pose view says it is training
+        assert app.heldout is not None and not app.heldout.visible  # two videos: none is held out, so no check to show
         assert (
-            set(app.preview) == {"template", "forward", "up", "label"} and state.reference in app.preview["label"].text
+            set(app.preview) == {"frame", "template", "forward", "up", "label"} and state.reference in app.preview["label"].text
         )  # and shows the template
         app.alignment.alpha.value = 1.0  # and the alignment tab is live
         assert wait_for(lambda: state.alpha == 1.0)
@@ -112,9 +113,6 @@ def test_an_untrained_pose_model_trains_behind_a_served_page(viewer_args, tmp_pa
         assert training.done.wait(600) and training.error is None
         assert wait_for(lambda: app.pose is not None)
         assert not app.training.visible and seen and seen[-1].fraction == 1.0 and not app.preview
-        # as it trained, the page was sent the held-out video's frames with the model's poses on them
-        checked = [p.heldout for p in seen if p.heldout is not None]
-        assert checked and checked[-1][2].ndim == 3 and "held-out video" in checked[-1][1]
         assert recording.is_file()  # the viewer records its training as `train` does
         app.pose.image.value = training.result.order[0]
         assert wait_for(lambda: training.result.order[0] in app.pose.info.content)
@@ -191,3 +189,37 @@ def test_an_existing_pose_model_is_shown_as_trained_with_the_settings_that_diffe
     notice = capsys.readouterr().out
     assert pose_state.__class__.__name__ == "PoseState"  # the model OUT holds, not a new training
     assert f"--train.seed {viewer_args.train.seed} (this command: {viewer_args.train.seed + 3})" in notice, notice
+
+
+def test_a_held_out_check_reaches_the_page_as_frames_with_their_poses():
+    import numpy as np
+    import trimesh
+
+    from uns_pose.pose.augment import ContextFrames
+    from uns_pose.pose.template import Template
+    from uns_pose.pose.validate import check_heldout
+    from viewer.training import STRIP_HEIGHT, _ProgressLogger
+
+    n = 3
+    camera = np.eye(4)
+    camera[2, 3] = 5.0
+    K = np.array([[60.0, 0, 32], [0, 60, 32], [0, 0, 1]])
+    frames = ContextFrames(np.full((n, 64, 64, 3), 90, np.uint8), np.zeros((n, 64, 64), np.uint8), np.stack([K] * n),
+                           np.stack([camera] * n), np.zeros((n, 4)), ["held"] * n)
+    box = trimesh.creation.box(extents=(2.0, 1.0, 1.0))
+    template = Template(np.asarray(box.vertices), np.asarray(box.faces), np.array([0.0, 0.0, 1.0]), np.zeros(3), 2.45, "ref")
+
+    class Turned:  # an estimator that is always 90 degrees off about z
+        def estimate_many(self, images, Ks):
+            from types import SimpleNamespace
+
+            T = camera.copy()
+            T[:2, :2] = [[0, -1], [1, 0]]
+            return [SimpleNamespace(camera_from_object=T) for _ in images]
+
+    published = []
+    _ProgressLogger(published.append).heldout(5, frames, check_heldout(Turned(), frames, 2), template)
+    epoch, caption, strip = published[-1].heldout
+    assert epoch == 5 and caption.startswith("held-out video held after epoch 5: errors 90°, 90°")
+    assert strip.shape == (STRIP_HEIGHT, 2 * STRIP_HEIGHT + 4, 3)
+    assert (strip[:, :STRIP_HEIGHT] != 90).any(-1).mean() > 0.01  # the predicted outline and axes are drawn on the frame
