@@ -10,7 +10,7 @@ Launches ``python -m viewer`` on OUT (kept between runs, so a second run reuses 
 - ``alignment.png``: the alignment view on the worst video, in the videos' own colours;
 - ``alignment_flip.png``: the first video that, solved with geometry alone (alpha = 0), comes out
   turned by more than 150 degrees against its labels, as the inspector shows such a flip;
-- ``pose.png``: the Pose view on the second test image, after training.
+- ``pose.png``: the Pose view after training, on the first test image the model finds its object in.
 
 Prints the paths and the seconds each step took.
 """
@@ -81,10 +81,12 @@ def main() -> None:
         with chromium(viewport=VIEWPORT) as context:
             page = _open(context, port)
             show_view(page, "Pose")
-            images = sorted(p.name for p in DataLayout(args.data).wild_images(args.category).glob("*.jpg"))
-            if images:
-                choose(page, "Test image", images[min(1, len(images) - 1)])
-                page.locator("text=/: (score|no .* found)/").first.wait_for(timeout=300_000)
+            # The first test image the model finds its object in (the page says "no car found" of the others).
+            for name in sorted(p.name for p in DataLayout(args.data).wild_images(args.category).glob("*.jpg"))[:8]:
+                choose(page, "Test image", name)
+                page.locator(f"text=/{re.escape(name)}: (score|no .* found)/").first.wait_for(timeout=300_000)
+                if page.get_by_text(f"{name}: score", exact=False).count():
+                    break
             settle(page)
             written.append(_shoot(page, args.to / "pose.png", t0))
         print(f"wrote {', '.join(map(str, written))} after {time.perf_counter() - t0:.1f} s")
@@ -120,11 +122,17 @@ def _shoot_a_flip(page, path: Path, t0: float) -> Path | None:
         page.wait_for_timeout(500)
         error = shown_error(page)
         if error is not None and error > 150:
+            _click_checkbox(page, "Camera frustums")  # off: the meshes' colours and the crossing lines in full view
             settle(page)
             print(f"{name} solved with alpha = 0 is {error:.1f} deg off its labels")
             return _shoot(page, path, t0)
     print("no video comes out flipped with alpha = 0: no flip photographed")
     return None
+
+
+def _click_checkbox(page, label: str) -> None:
+    page.locator(f"xpath=//*[normalize-space(text())='{label}']/ancestor::*[.//input[@type='checkbox']][1]"
+                 "//input[@type='checkbox']").first.click()
 
 
 def _video_options(page, dropdown) -> list[str]:

@@ -56,9 +56,8 @@ class FeatureConfig:
     batch_size: int = 8
     """Frames per backbone batch."""
     bf16: Literal["auto", "on", "off"] = "auto"
-    """bfloat16 autocast of the backbone on CPU: ``auto`` where the CPU computes bf16 natively (oneDNN
-    reports it: AVX512-BF16 / AMX), where it measured 3.4x faster than fp32 with patch features within
-    4e-6 in cosine (``benchmarks/gpu.py``); on CUDA the backbone always runs in bf16 autocast."""
+    """bfloat16 autocast of the DINOv2 backbone on CPU: ``auto`` where the CPU computes bf16 natively
+    (AVX512-BF16 / AMX, as oneDNN reports; benchmarks/RESULTS.md); on CUDA it always runs in bf16."""
     device: DeviceName = "auto"
     """Where every stage's tensors live — the backbone, the pair solving, pose training and inference:
     ``cpu``, ``cuda`` or ``auto`` (CUDA when present; ``cuda`` without one is refused)."""

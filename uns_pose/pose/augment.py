@@ -27,9 +27,8 @@ class AugmentConfig:
     object_size: tuple[float, float] = (0.3, 0.95)
     """Side of the object's bounding box as a fraction of the image side (uniform)."""
     aspect: float = 0.0
-    """Largest log-ratio of the horizontal to the vertical scale (uniform in +-aspect; 0: square
-    pixels stay square). The intrinsics follow the stretch, so the labels stay exact, and a stretched
-    instance stands in for a wider or taller one of the category. Off: no gain measured."""
+    """Largest log-ratio of the horizontal to the vertical scale (uniform in +-aspect; 0: off, see
+    docs/decisions.md): a stretched instance stands in for a wider or taller one (the intrinsics follow)."""
     off_centre: float = 0.8
     """How far the object's centre may move from the image centre, as a fraction of the room left."""
     keep_background: float = 0.2
@@ -45,9 +44,8 @@ class AugmentConfig:
     differ in colour and pattern, and with a dozen videos a network that may key on colour learns
     the instances instead of their parts."""
     random_convolution: float = 0.0
-    """Probability of passing the image through a random convolution (RandConv, Xu et al. ICLR 2021:
-    a 1x1, 3x3 or 5x5 kernel with Gaussian weights mixing the three channels, blended with the
-    original): colour, contrast and fine texture change while the outlines stay. Off: no gain measured."""
+    """Probability of passing the image through a random convolution (RandConv, Xu et al. ICLR 2021):
+    colour, contrast and fine texture change while the outlines stay (0: off, see docs/decisions.md)."""
     grayscale: float = 0.15
     blur: float = 0.25
     noise: float = 0.3
