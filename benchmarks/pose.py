@@ -36,7 +36,7 @@ import torch
 from uns_pose.data.images import read_rgb
 from uns_pose.data.labels import read_sample_labels
 from uns_pose.devices import cpu_kernels
-from uns_pose.eval.pose import as_predict, evaluate_wild, failure_auroc
+from uns_pose.eval.pose import as_predict, evaluate_wild, failure_auroc, other_category_images, timing_split
 from uns_pose.features.backbone import FeatureConfig
 from uns_pose.geometry.cameras import default_intrinsics
 from uns_pose.geometry.crop import box_mask, crop_around_mask
@@ -73,24 +73,6 @@ def regression_predict(regressor, estimator: PoseEstimator):
         T[:3, :3] = R
         return T, 0.0
     return predict
-
-
-STEPS = ("detect", "features", "template_matching", "refine")
-
-
-def timing_split(estimator: PoseEstimator, images: list[np.ndarray], Ks: list[np.ndarray], batch: int) -> dict:
-    """Seconds per image of each step of :meth:`PoseEstimator.estimate_many` (image in, pose out,
-    the network run on ``batch`` images at a time), and end to end."""
-    estimator.estimate_many(images[:1], Ks[:1])  # warm-up: first-call allocations are not the method's time
-    t0 = time.perf_counter()
-    predictions = estimator.estimate_many(images, Ks, batch_size=batch)
-    split = {k: float(np.mean([p.timings.get(k, 0.0) for p in predictions])) for k in STEPS}
-    return {**split, "end to end": (time.perf_counter() - t0) / len(images)}
-
-
-def other_category_images(data: Path, category: str) -> list[Path]:
-    """The other sample categories' wild images: pictures without an object of ``category``."""
-    return sorted(p for folder in (data / "wild").iterdir() if folder.is_dir() and folder.name != category for p in folder.glob("*.jpg"))
 
 
 def shell_predict_seconds(checkpoint: Path, image: Path, out: Path) -> float:

@@ -10,7 +10,9 @@ loop here calls, so any estimator (ours, a baseline) is evaluated the same way."
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -22,6 +24,9 @@ from uns_pose.eval.alignment import AccuracyReport
 from uns_pose.geometry.cameras import default_intrinsics
 from uns_pose.geometry.crop import mask_box
 from uns_pose.geometry.transforms import rotation_angle_deg, rotation_of, similarity_scale
+
+if TYPE_CHECKING:
+    from uns_pose.pose.inference import PoseEstimator
 
 
 def as_predict(estimator):
@@ -112,3 +117,21 @@ def evaluate_annotated(predict, objects: list[AnnotatedObject], learned_from_dat
         T, _ = predict(image, default_intrinsics(*image.shape[:2]), box=obj.bbox)
         errors.append(float(rotation_angle_deg(rotation_of(T) @ W, obj.rotation)))
     return AccuracyReport.from_errors(errors), errors
+
+
+STEPS = ("detect", "features", "template_matching", "refine")
+
+
+def timing_split(estimator: "PoseEstimator", images: list[np.ndarray], Ks: list[np.ndarray], batch: int) -> dict:
+    """Seconds per image of each step of :meth:`PoseEstimator.estimate_many` (image in, pose out,
+    the network run on ``batch`` images at a time), and end to end."""
+    estimator.estimate_many(images[:1], Ks[:1])  # warm-up: first-call allocations are not the method's time
+    t0 = time.perf_counter()
+    predictions = estimator.estimate_many(images, Ks, batch_size=batch)
+    split = {k: float(np.mean([p.timings.get(k, 0.0) for p in predictions])) for k in STEPS}
+    return {**split, "end to end": (time.perf_counter() - t0) / len(images)}
+
+
+def other_category_images(data: Path, category: str) -> list[Path]:
+    """The other sample categories' wild images: pictures without an object of ``category``."""
+    return sorted(p for folder in (data / "wild").iterdir() if folder.is_dir() and folder.name != category for p in folder.glob("*.jpg"))
