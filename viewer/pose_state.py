@@ -69,13 +69,19 @@ def load_pose_state(checkpoint: PoseCheckpoint, estimator: PoseEstimator, images
     reference_label = sequence_labels.get(checkpoint.template.reference)
     state = PoseState(checkpoint, estimator, learned_from_object=None if reference_label is None else learned_to_true(reference_label))
     labels = _labels_by_image(labels_dir, checkpoint.category)
-    if images_dir is not None and Path(images_dir).is_dir():
-        for path in sorted(p for p in Path(images_dir).iterdir() if p.suffix.lower() in IMAGE_SUFFIXES):
-            image = read_rgb(path)
-            label = labels.get(path.resolve())
-            K = label.K if label is not None else default_intrinsics(*image.shape[:2])
-            _add(state, PoseImage(path.name, image, K, label))
+    for path in image_files(images_dir):
+        image = read_rgb(path)
+        label = labels.get(path.resolve())
+        K = label.K if label is not None else default_intrinsics(*image.shape[:2])
+        _add(state, PoseImage(path.name, image, K, label))
     return state
+
+
+def image_files(images_dir: Path | None) -> list[Path]:
+    """The image files of ``images_dir`` in name order (none when it is None or not a folder)."""
+    if images_dir is None or not Path(images_dir).is_dir():
+        return []
+    return sorted(p for p in Path(images_dir).iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
 
 
 def _add(state: PoseState, item: PoseImage) -> PoseImage:

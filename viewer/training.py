@@ -21,7 +21,7 @@ from uns_pose.errors import UnsPoseError
 from uns_pose.pose.overlay import draw_pose
 from uns_pose.pose.stage import TrainStageConfig, make_estimator, run_train
 from uns_pose.pose.train import TeeLogger
-from viewer.pose_state import IMAGE_SUFFIXES, PREDICTED_COLOR, PoseState, load_pose_state
+from viewer.pose_state import PREDICTED_COLOR, PoseState, image_files, load_pose_state
 
 STRIP_HEIGHT = 128
 """Pixel height of the training panel's image strips."""
@@ -88,11 +88,8 @@ def heldout_strip(frames, check, template, count: int = 4) -> tuple[str, np.ndar
 
 def upcoming_images(images_dir: Path | None, count: int = 4) -> np.ndarray | None:
     """A strip of the first ``count`` test images the model will be run on, None when there are none."""
-    if images_dir is None or not Path(images_dir).is_dir():
-        return None
-    paths = sorted(p for p in Path(images_dir).iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)[:count]
     images = []
-    for path in paths:
+    for path in image_files(images_dir)[:count]:
         try:
             images.append(read_rgb(path))
         except UnsPoseError:
