@@ -18,7 +18,7 @@ from uns_pose.pose.template import frame_axes
 from viewer.alignment_view import SIDE_OFFSET, AlignmentPanel, build_alignment_panel, colored_mesh
 from viewer.export import export_alignment_json, export_meshes, export_recording
 from viewer.pose_state import PoseState
-from viewer.pose_view import PosePanel, add_template_axes, build_pose_panel, frame_view
+from viewer.pose_view import PosePanel, add_template_axes, build_pose_panel, frame_view, point_cameras
 from viewer.state import AppState, initial_view, video_colors
 from viewer.training import BackgroundTraining, upcoming_images
 
@@ -111,10 +111,7 @@ class Inspector:
         elif name == "Pose" and self.preview:
             frame_view(self.server, *self.preview["frame"], [], clients)  # the template being trained, centred
         elif name == "Alignment":
-            view = self.alignment.view
-            for client in self.server.get_clients().values() if clients is None else clients:
-                with client.atomic():  # position first: viser moves look_at along with a new position
-                    client.camera.position, client.camera.look_at = view.position, view.look_at
+            point_cameras(self.server, self.alignment.view.position, self.alignment.view.look_at, clients)
 
 
 def build_app(server: viser.ViserServer, state: AppState, pose_state: PoseState | BackgroundTraining | None = None) -> Inspector:

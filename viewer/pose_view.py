@@ -113,11 +113,15 @@ def frame_view(server: viser.ViserServer, center: np.ndarray, up: np.ndarray, di
     up = np.asarray(up, float) / np.linalg.norm(up)
     # From beside and above the cameras' side, 1.6x the farthest camera's distance: viser's 75-degree view holds them all.
     direction = side + 0.8 * np.cross(up, side) + 0.6 * up
-    position = center + 1.6 * reach * direction / np.linalg.norm(direction)
+    point_cameras(server, center + 1.6 * reach * direction / np.linalg.norm(direction), center, clients)
+
+
+def point_cameras(server: viser.ViserServer, position: np.ndarray, look_at: np.ndarray, clients: list | None = None) -> None:
+    """Move the 3D view of ``clients`` (None: every client) to ``position`` (3,), looking at ``look_at`` (3,)."""
     for client in server.get_clients().values() if clients is None else clients:
         with client.atomic():  # position first: viser moves look_at along with a new position
             client.camera.position = position
-            client.camera.look_at = center
+            client.camera.look_at = look_at
 
 
 def build_pose_panel(server: viser.ViserServer, state: PoseState, submit, on_selected) -> PosePanel:

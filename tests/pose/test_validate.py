@@ -3,7 +3,7 @@ import pytest
 
 from uns_pose.align.category import CategoryAlignment
 from uns_pose.pose.augment import ContextFrames
-from uns_pose.pose.validate import absence_threshold, heldout_errors, heldout_sequence, split_frames
+from uns_pose.pose.validate import absence_threshold, check_heldout, heldout_sequence, split_frames
 
 
 def _alignment(scores: dict) -> CategoryAlignment:
@@ -40,7 +40,7 @@ def test_split_and_errors_against_the_alignment_cameras():
             T[:2, :2] = [[0, -1], [1, 0]]
             return [SimpleNamespace(camera_from_object=T) for _ in images]
 
-    np.testing.assert_allclose(heldout_errors(Turned(), held), [90.0, 90.0], atol=1e-6)
+    np.testing.assert_allclose(check_heldout(Turned(), held).errors, [90.0, 90.0], atol=1e-6)
 
 
 def test_the_absence_threshold_sits_where_the_two_errors_sum_least():

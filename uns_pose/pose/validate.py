@@ -56,10 +56,6 @@ def check_heldout(estimator, frames: ContextFrames, count: int = 6) -> HeldOutCh
     return HeldOutCheck(index, predictions, errors)
 
 
-def heldout_errors(estimator, frames: ContextFrames, count: int = 6) -> np.ndarray:
-    """(count,) rotation errors (degrees) of :func:`check_heldout`."""
-    return check_heldout(estimator, frames, count).errors
-
 
 @dataclass(frozen=True)
 class AbsenceCalibration:
