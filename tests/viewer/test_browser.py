@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import io
 import os
+import time
 
 import numpy as np
 import pytest
@@ -217,15 +218,20 @@ def test_a_minute_of_random_edits_from_two_tabs_keeps_memory_flat(served, browse
     before = _rss_mb()
     received = []
     app.alignment.alpha.on_update(lambda event: received.append(event.target.value))
-    for page, seed in ((first, 3), (second, 4)):  # both tabs edit at once for a minute
-        _start_soak(page, 60, seed)
-    for page in (first, second):
-        page.evaluate("() => window.soak")
+    # Both tabs edit at once, ten seconds at a time, for at least a minute and until over 100 alpha
+    # edits reached the server: a loaded machine fires the page's timers less often.
+    rounds, deadline = 0, time.monotonic() + 900
+    while rounds < 6 or len(received) <= 100:
+        assert time.monotonic() < deadline, f"only {len(received)} alpha edits reached the server in 15 minutes"
+        for page, seed in ((first, 3 + 2 * rounds), (second, 4 + 2 * rounds)):
+            _start_soak(page, 10, seed)
+        for page in (first, second):
+            page.evaluate("() => window.soak")
+        rounds += 1
     assert app.worker.wait_idle(300)
     gc.collect()
     growth = _rss_mb() - before
-    assert len(received) > 100, len(received)  # the edits did reach the server
-    assert growth < 50, f"RSS grew by {growth:.0f} MB over a minute of edits"
+    assert growth < 50, f"RSS grew by {growth:.0f} MB over {rounds * 10} s of edits"
     set_slider(first, "seed", 9)  # and the page still answers
     assert wait_for(lambda: state.seed == 9)
     first.close()
