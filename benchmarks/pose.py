@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from uns_pose.align.stage import run_align
 from uns_pose.data.images import read_rgb
 from uns_pose.data.labels import read_sample_labels
 from uns_pose.devices import cpu_kernels
@@ -44,11 +45,12 @@ from uns_pose.layout import DataLayout
 from uns_pose.pose.checkpoint import PoseCheckpoint, learned_backbone, save_checkpoint
 from uns_pose.pose.config import FrozenHeadConfig, LearnedNetworkConfig, PoseInferenceConfig, PoseTrainConfig
 from uns_pose.pose.inference import PoseEstimator
+from uns_pose.pose.presence import AppearanceEmbedder, PresenceCheck, build_appearance_bank
 from uns_pose.pose.regression import LearnedRotationRegressor, train_learned_regressor, train_regressor
 from uns_pose.pose.stage import TrainStageConfig, prepare_training
 from uns_pose.pose.template import load_template
 from uns_pose.pose.train import train_learned_model, train_pose_model
-from uns_pose.pose.validate import calibrate_absence, separation_auroc
+from uns_pose.pose.validate import separation_auroc
 from uns_pose.synthetic.generate import SampleConfig, make_sample
 
 REPO = Path(__file__).resolve().parents[1]
@@ -104,7 +106,7 @@ def main():
     args = parser.parse_args()
     torch.set_num_threads(2)
     print(f"CPU kernels: {cpu_kernels()}")
-    rows, timings, shell, absent = [], {}, {}, {}
+    rows, timings, shell, absent = [], {}, {}, []
     everything = args.rows == "all"
     with_frozen = args.rows in ("all", "encoders")
     encoders = args.encoders if args.rows == "encoders" else [LearnedNetworkConfig().encoder]
@@ -199,16 +201,26 @@ def main():
                                                  backbone_dim=0, use_stem=False, image_size=train.crop_size("learned"), category=category,
                                                  train_config={}))
             shell[category] = shell_predict_seconds(ckpt, wild[0].image_path, Path(tmp) / "predictions")
-        own = [p.score for p in learned.estimate_many([read_rgb(w.image_path) for w in wild], [w.K for w in wild])]
+        # The presence check `train` builds label-free (this benchmark trains on every video, so its bank holds all of them).
+        aligned = run_align(learned_config, progress=False)
+        embedder = AppearanceEmbedder()
+        bank = build_appearance_bank([v for sq, v in aligned.videos.items() if sq in aligned.alignment.reference_from_source],
+                                     embedder, train.presence, FeatureConfig.crop_margin, progress=False)
+        checked = PoseEstimator(learned_model, template, image_size=train.crop_size("learned"),
+                                presence=PresenceCheck(bank, embedder, FeatureConfig.crop_margin))
+        own = checked.estimate_many([read_rgb(w.image_path) for w in wild], [w.K for w in wild])
         strangers = [read_rgb(q) for q in other_category_images(args.data, category)]
-        other = [p.score for p in learned.estimate_many(strangers, [default_intrinsics(*im.shape[:2]) for im in strangers])]
-        # The threshold `train` sets label-free (its positives here the training frames: the benchmark holds no video out).
-        calibration = calibrate_absence(learned, learned_frames, learned_frames)
-        absent[category] = (separation_auroc(own, other), float(np.mean(np.array(other) < min(own))), len(other), calibration.threshold,
-                            float(np.mean(np.array(other) < calibration.threshold)), float(np.mean(np.array(own) < calibration.threshold)),
-                            calibration.auroc)
-        print(f"[{category}] object-free: AUROC {absent[category][0]:.2f}, threshold {calibration.threshold:.3f}, object-free called "
-              f"empty {100 * absent[category][4]:.0f} %, own called empty {100 * absent[category][5]:.0f} %", file=sys.stderr, flush=True)
+        other = checked.estimate_many(strangers, [default_intrinsics(*im.shape[:2]) for im in strangers])
+        for signal, value, threshold in (("appearance (the presence check)", lambda p: -1.0 if p.appearance is None else p.appearance,
+                                          bank.threshold), ("pose score (ablation)", lambda p: p.score, None)):
+            own_v, other_v = np.array([value(p) for p in own]), np.array([value(p) for p in other])
+            empty = "-" if threshold is None else f"{100 * np.mean(other_v < threshold):.0f} %"
+            missed = "-" if threshold is None else f"{100 * np.mean(own_v < threshold):.0f} %"
+            absent.append((category, signal, len(other), separation_auroc(list(own_v), list(other_v)), np.mean(other_v < own_v.min()),
+                           "-" if threshold is None else f"{threshold:.3f}", empty, missed,
+                           "-" if threshold is None else f"{bank.auroc:.2f}"))
+            print(f"[{category}] object-free, {signal}: AUROC {absent[-1][3]:.2f}, called empty {empty}, own called empty {missed}",
+                  file=sys.stderr, flush=True)
     print("\n## Accuracy on sample_data in-the-wild images (20 per category)\n")
     print("protocol `ours`: image + intrinsics only (the model finds the object, estimates translation and scale); "
           "`paper`: ground-truth box and translation, as the official code; `ours, N fresh images`: our protocol on "
@@ -233,16 +245,16 @@ def main():
             print(f"| {c} | {label} | {b} | {t['detect']:.3f} | {t['features']:.3f} | {t['template_matching']:.3f} | {t['refine']:.3f} | "
                   f"{t['end to end']:.3f} |")
     print("\n## Images without the object (the other categories' wild images), learned model\n")
-    print("AUROC: the probability that one of the category's images scores above one without its object; "
-          "below all: the share of object-free images that score below every image of the category; threshold: where `train`'s "
-          "label-free calibration says \"no object\" (frames with the object against the same frames with it blurred away), "
-          "with the share of object-free images called empty there and of the category's images wrongly called empty.\n")
-    print("| category | object-free images | AUROC | below all | threshold | object-free called empty | own called empty | "
+    print("AUROC: the probability that one of the category's images scores above one without its object; below all: the "
+          "share of object-free images that score below every image of the category; threshold: where `train`'s label-free "
+          "calibration says \"no object\" (training frames against another video's bank frames, and the same frames with the "
+          "object blurred away), with the share of object-free images called empty there and of the category's images wrongly "
+          "called empty.\n")
+    print("| category | signal | object-free images | AUROC | below all | threshold | object-free called empty | own called empty | "
           "calibration AUROC |")
-    print("|---|---|---|---|---|---|---|---|")
-    for c, (auroc, below, n, threshold, empty, missed, calib_auroc) in absent.items():
-        print(f"| {c} | {n} | {auroc:.2f} | {100 * below:.0f} % | {threshold:.3f} | {100 * empty:.0f} % | {100 * missed:.0f} % | "
-              f"{calib_auroc:.2f} |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for c, signal, n, auroc, below, threshold, empty, missed, calib_auroc in absent:
+        print(f"| {c} | {signal} | {n} | {auroc:.2f} | {100 * below:.0f} % | {threshold} | {empty} | {missed} | {calib_auroc} |")
     print("\n## `python -m uns_pose predict` on one image, from the shell (learned model; imports, checkpoint, pose grid included)\n")
     print("| category | seconds |")
     print("|---|---|")

@@ -57,9 +57,10 @@ def main() -> None:
             own_records = predict_images(own, path, Path(tmp) / "own", category=category)
             other_records = predict_images(other, path, Path(tmp) / "other", category=category)
         images, Ks = [read_rgb(w.image_path) for w in wild[:8]], [w.K for w in wild[:8]]
+        threshold = None if ckpt.presence is None else ckpt.presence.threshold
         seconds = {b: timing_split(estimator, images, Ks, b)["end to end"] for b in (1, 8)}
         rows.append((category, report, sum(map(given_a_pose, own_records)), len(own_records),
-                     sum(not given_a_pose(r) for r in other_records), len(other_records), ckpt.absent_below, seconds))
+                     sum(not given_a_pose(r) for r in other_records), len(other_records), threshold, seconds))
         print(f"[{category}] done", file=sys.stderr, flush=True)
     print("\n## Trained models as saved (our protocol; `predict` at the model's own threshold)\n")
     print("| category | Acc30 | Acc15 | median (deg) | own images given a pose | object-free images called empty | threshold | "

@@ -143,22 +143,27 @@ def overlay(state: PoseState, item: PoseImage, *, show_truth: bool = True) -> np
 
 
 def describe_in(state: PoseState, item: PoseImage) -> str:
-    """:func:`describe` with the model's calibration and category."""
-    return describe(item, state.checkpoint.absent_below, state.checkpoint.category)
+    """:func:`describe` with the model's appearance threshold and category."""
+    presence = state.checkpoint.presence
+    return describe(item, None if presence is None else presence.threshold, state.checkpoint.category)
 
 
-def describe(item: PoseImage, absent_below: float | None = None, category: str = "object") -> str:
-    """One markdown line: score (and "no <category> found" below the model's calibrated
-    ``absent_below``), error (with labels), timings."""
+def describe(item: PoseImage, appearance_threshold: float | None = None, category: str = "object") -> str:
+    """One markdown line: score (and "no <category> found" where the crop looks less like the
+    training objects than the model's calibrated ``appearance_threshold``), error (with labels), timings."""
     p = item.prediction
     if p is None:
         return f"**{item.name}**: not predicted yet"
     if p.score <= -1:
-        return f"**{item.name}**: no {category} found (score -1: nothing in the image looks like it)"
+        return f"**{item.name}**: no {category} found (the model's features found no object in the image)"
     text = f"**{item.name}**: score {p.score:.3f}"
-    if absent_below is not None and p.score < absent_below:
-        text = (f"**{item.name}**: **no {category} found** — score {p.score:.3f}, below {absent_below:.3f}, where this model's own "
-                "calibration puts images without one; the pose shown is its best guess")
+    if appearance_threshold is not None and p.appearance is not None:
+        if p.appearance < appearance_threshold:
+            text = (f"**{item.name}**: **no {category} found** — what the model found looks like the training {category} frames "
+                    f"{p.appearance:.2f} (cosine similarity), below {appearance_threshold:.2f}, where this model's own calibration "
+                    f"puts frames with the {category} removed; the pose shown is its best guess, score {p.score:.3f}")
+        else:
+            text += f", looks like the training {category} frames {p.appearance:.2f} (at least {appearance_threshold:.2f})"
     if p.match_score is not None:
         text += f" (render-and-compare {p.match_score:.3f})"
     if item.error_deg is not None:

@@ -104,6 +104,7 @@ def test_object_free_removes_the_object():
     clean = object_free(frames.images[0], frames.masks[0])
     inside = clean[frames.masks[0] > 0]
     assert (inside[:, 0].astype(int) - inside[:, 1] > 150).mean() < 0.05  # the red disc is gone
+    assert (inside.astype(int).sum(1) < 30).mean() < 0.01  # and no black disc is left in its place
     np.testing.assert_array_equal(clean[frames.masks[0] == 0], frames.images[0][frames.masks[0] == 0])
     assert frames.background(0) is frames.background(0)  # computed once
     np.testing.assert_array_equal(frames.background(0), clean)

@@ -61,10 +61,15 @@ def test_the_learned_network_trains_saves_and_predicts(tiny_sample, tmp_path, ca
     assert cli_main(["predict", str(image), "--category", "car", "--out", str(tmp_path), "--predictions", str(tmp_path / "pred")]) == 0
     record = json.loads((tmp_path / "pred" / f"{image.stem}.json").read_text())
     assert -1.0 <= record["score"] <= 1.0 and np.asarray(record["R"]).shape == (3, 3)
-    # "no object" from the model's own calibration, label-free, carried in the checkpoint
-    absence = ckpt.train_config["absence"]
-    assert len(absence["present"]) == len(absence["absent"]) > 0 and 0 <= absence["auroc"] <= 1
-    assert record["object_found"] == (record["score"] >= absence["threshold"]) and record["absent_below"] == absence["threshold"]
+    # "no object" from the training frames' appearance, calibrated label-free, carried in the checkpoint
+    bank = ckpt.presence
+    assert bank.embeddings.shape == (len(bank.sequences), 1280) and len(bank.present) == len(bank.absent) == len(bank.sequences)
+    np.testing.assert_allclose(np.linalg.norm(bank.embeddings, axis=1), 1, atol=1e-2)  # unit, as stored in float16
+    assert 0 <= bank.auroc <= 1 and record["appearance_threshold"] == bank.threshold
+    if record["score"] > -1:
+        assert record["object_found"] == (record["appearance"] >= bank.threshold)
+    else:
+        assert record["object_found"] is False and record["appearance"] is None
     if record["score"] > -1:  # an object was found: the pose's viewpoint beside the head's
         v = record["viewpoint"]
         assert set(v) == {"azimuth", "elevation", "head_azimuth", "head_azimuth_p", "head_elevation"}

@@ -45,9 +45,10 @@ def test_split_and_errors_against_the_alignment_cameras():
 
 def test_the_absence_threshold_sits_where_the_two_errors_sum_least():
     present, absent = np.array([0.8, 0.9, 0.85]), np.array([0.5, 0.6])
-    assert absence_threshold(present, absent) == pytest.approx(0.7)  # between the two kinds: no error either way
+    t = absence_threshold(present, absent)  # no error either way: just above the highest empty image
+    assert 0.6 < t < 0.6 + 1e-12 and (present >= t).all() and (absent < t).all()
     # Overlap: one object scores below an empty image; missing it (1/3) costs less than calling that image an object (1/2).
     t = absence_threshold(np.array([0.55, 0.8, 0.9]), np.array([0.5, 0.6]))
-    assert t == pytest.approx(0.7)
+    assert t == pytest.approx(0.6) and t > 0.6
     # Nothing separates them: every threshold costs the same, the lowest (call everything an object) wins.
     assert absence_threshold(np.array([0.5]), np.array([0.5])) < 0.5

@@ -19,10 +19,11 @@ def test_test_images_predict_with_error_from_labels(states):
     assert "score" in describe(item) or "no object found" in describe(item)
     if item.prediction.viewpoint is not None:  # a learned model with its head: the two viewpoints side by side
         assert "viewpoint head puts it at azimuth" in describe(item)
-    # Below the model's calibrated threshold the page says there is no object, above it it does not.
-    score = item.prediction.score
-    if score > -1:
-        assert "no car found" in describe(item, score + 0.01, "car") and "no car found" not in describe(item, score - 0.01, "car")
+    # Below the model's calibrated appearance threshold the page says there is no object, above it it does not.
+    appearance = item.prediction.appearance
+    if item.prediction.score > -1:
+        assert appearance is not None  # the viewer's model carries its appearance bank
+        assert "no car found" in describe(item, appearance + 0.01, "car") and "no car found" not in describe(item, appearance - 0.01, "car")
     # The true overlay is drawn from the label alone; the predicted one only when an object was found.
     truth = true_camera_from_learned(pose_state, item)
     assert truth is not None and not np.array_equal(overlay(pose_state, item), item.image)

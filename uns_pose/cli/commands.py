@@ -17,7 +17,7 @@ from uns_pose.devices import DeviceName
 from uns_pose.errors import UnsPoseError
 from uns_pose.io import atomic_write_json
 from uns_pose.layout import CategoryLayout, DataLayout
-from uns_pose.pose.stage import TrainStageConfig, run_train
+from uns_pose.pose.stage import TrainStageConfig, absence_reason, run_train
 from uns_pose.reconstruct.prepare import PrepareConfig, format_table, prepare_category
 from uns_pose.reconstruct.sfm import SfmConfig, extract_video_frames, run_sfm, write_sfm_video
 from uns_pose.synthetic.generate import SampleConfig, make_sample
@@ -247,7 +247,7 @@ class Predict:
             if "error" in r:
                 print(f"error: {r['error']}", file=sys.stderr)
             else:
-                found = "" if r.get("object_found", True) else f", no {self.category} found (score below {r['absent_below']:.3f})"
+                found = "" if r.get("object_found", True) else f", no {self.category} found ({absence_reason(r)})"
                 print(f"{r['image']}: score {r['score']:.3f}{found} -> {Path(self.predictions) / (Path(r['image']).stem + '.json')}")
         failed = sum("error" in r for r in results)
         if failed == len(results):

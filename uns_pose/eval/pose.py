@@ -119,7 +119,7 @@ def evaluate_annotated(predict, objects: list[AnnotatedObject], learned_from_dat
     return AccuracyReport.from_errors(errors), errors
 
 
-STEPS = ("detect", "features", "template_matching", "refine")
+STEPS = ("detect", "features", "presence", "template_matching", "refine")
 
 
 def timing_split(estimator: "PoseEstimator", images: list[np.ndarray], Ks: list[np.ndarray], batch: int) -> dict:

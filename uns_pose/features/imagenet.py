@@ -199,13 +199,16 @@ class EfficientNetLite0(nn.Module):
         x = F.relu6(self._bn0(self._conv_stem(self.normalise(x))))
         return _run_to_taps(self._blocks, x, {s: self.taps[s] for s in strides})
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """(B, 1000) ImageNet logits of images (B, 3, 224, 224) in [0, 1]."""
+    def embedding(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, 1280) average-pooled head features (the classifier's input) of images (B, 3, H, W) in [0, 1]."""
         x = F.relu6(self._bn0(self._conv_stem(self.normalise(x))))
         for block in self._blocks:
             x = block(x)
-        x = F.relu6(self._bn1(self._conv_head(x)))
-        return self._fc(x.mean((2, 3)))
+        return F.relu6(self._bn1(self._conv_head(x))).mean((2, 3))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, 1000) ImageNet logits of images (B, 3, 224, 224) in [0, 1]."""
+        return self._fc(self.embedding(x))
 
 
 def _run_to_taps(layers, x: torch.Tensor, taps: dict[int, int]) -> dict[int, torch.Tensor]:

@@ -120,13 +120,27 @@ def _other(frames: ContextFrames, index: int, rng: np.random.Generator) -> int:
 
 def object_free(image: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """(H, W, 3) uint8 ``image`` with its object (``mask`` (H, W) 0/255) blurred into the surrounding
-    background, so a background made from it holds no second instance of the category."""
+    background, so a background made from it holds no second instance of the category.
+
+    Each object pixel takes the mean of the background pixels in a box about it, the box doubling
+    until it holds some: one box size leaves the middle of an object wider than it black, a dark
+    silhouette of the object in every background made from the frame."""
     keep = (mask < 128).astype(np.float32)
+    if not keep.any():
+        return np.full_like(image, 127)
+    pixels = image.astype(np.float32)
+    out, todo = pixels.copy(), keep == 0
     k = max(3, (image.shape[0] // 8) | 1)
-    num = cv2.blur(image.astype(np.float32) * keep[..., None], (k, k))
-    den = cv2.blur(keep, (k, k))[..., None]
-    fill = num / np.maximum(den, 1e-3)
-    return np.where(keep[..., None] > 0, image, np.clip(fill, 0, 255)).astype(np.uint8)
+    while todo.any():
+        weight = cv2.blur(keep, (k, k))
+        ready = todo & (weight > 0.05)
+        out[ready] = cv2.blur(pixels * keep[..., None], (k, k))[ready] / weight[ready][:, None]
+        todo &= ~ready
+        k = 2 * k + 1
+        if k > 4 * max(image.shape[:2]):  # a box wider than the image holds every background pixel
+            out[todo] = pixels[keep > 0].mean(0)
+            break
+    return np.clip(out, 0, 255).astype(np.uint8)
 
 
 def random_texture(size: int, rng: np.random.Generator) -> np.ndarray:

@@ -13,6 +13,7 @@ from uns_pose.features.backbone import FeatureConfig
 from uns_pose.io import load_tensors, save_tensors
 from uns_pose.pose.config import PoseTrainConfig
 from uns_pose.pose.model import NeuralMeshPoseModel
+from uns_pose.pose.presence import AppearanceBank
 from uns_pose.pose.template import Template
 
 FORMAT = "uns_pose.pose/4"
@@ -30,6 +31,9 @@ class PoseCheckpoint:
     image_size: int
     category: str
     train_config: dict
+    presence: AppearanceBank | None = None
+    """The training frames' appearance, which says whether an image holds the category at all
+    (:mod:`uns_pose.pose.presence`); None for a model trained without it."""
 
     @property
     def crop_margin(self) -> float:
@@ -40,13 +44,6 @@ class PoseCheckpoint:
     def temperature(self) -> float:
         """The vMF temperature it was trained with, which inference scores with."""
         return float(self.train_config.get("temperature", PoseTrainConfig.temperature))
-
-    @property
-    def absent_below(self) -> float | None:
-        """The score below which this model reports "no object" (its label-free calibration,
-        :func:`uns_pose.pose.validate.calibrate_absence`); None for a model trained without one."""
-        absence = self.train_config.get("absence")
-        return None if not absence else float(absence["threshold"])
 
 
 def learned_backbone(encoder: str) -> str:
@@ -70,6 +67,7 @@ def save_checkpoint(path: Path, ckpt: PoseCheckpoint) -> None:
                      "center": torch.tensor(t.center), "diameter": float(t.diameter), "reference": t.reference},
         "backbone": ckpt.backbone, "backbone_dim": int(ckpt.backbone_dim), "use_stem": bool(ckpt.use_stem),
         "image_size": int(ckpt.image_size), "category": ckpt.category, "train_config": ckpt.train_config,
+        "presence": None if ckpt.presence is None else ckpt.presence.to_payload(),
     }
     save_tensors(Path(path), payload)
 
@@ -106,4 +104,5 @@ def load_checkpoint(path: Path) -> PoseCheckpoint:
         raise UnsPoseError(f"{path}: checkpoint does not match the model ({str(exc).splitlines()[0]})") from None
     return PoseCheckpoint(model=model.eval(), template=template, backbone=payload["backbone"], backbone_dim=payload["backbone_dim"],
                           use_stem=payload["use_stem"], image_size=payload["image_size"], category=payload["category"],
-                          train_config=payload["train_config"])
+                          train_config=payload["train_config"],
+                          presence=None if payload.get("presence") is None else AppearanceBank.from_payload(payload["presence"]))

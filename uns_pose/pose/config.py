@@ -61,6 +61,20 @@ class FrozenHeadConfig:
 
 
 @dataclass(frozen=True)
+class PresenceConfig:
+    """The check that an image holds an object of the category (:mod:`uns_pose.pose.presence`)."""
+
+    enabled: bool = True
+    frames_per_video: int = 10
+    """Frames of each training video in the appearance bank (evenly spaced)."""
+    image_size: int = 224
+    """Side of the crops the ImageNet CNN sees (its training size; at 128 px the object-removed
+    frames separated less, docs/decisions.md)."""
+    neighbours: int = 10
+    """Bank frames a crop's similarity is averaged over (docs/decisions.md)."""
+
+
+@dataclass(frozen=True)
 class PoseTrainConfig:
     """Training the neural-mesh pose model from aligned videos."""
 
@@ -93,6 +107,7 @@ class PoseTrainConfig:
     learned with the offline descriptors)."""
     learned: LearnedNetworkConfig = field(default_factory=LearnedNetworkConfig)
     frozen: FrozenHeadConfig = field(default_factory=FrozenHeadConfig)
+    presence: PresenceConfig = field(default_factory=PresenceConfig)
 
     def crop_size(self, network: str, backbone_family: str = "") -> int:
         """``image_size``, or its default for ``network`` (``learned``/``frozen``) on a backbone of

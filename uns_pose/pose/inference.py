@@ -14,7 +14,7 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -28,6 +28,7 @@ from uns_pose.geometry.transforms import grid_intrinsics, look_at, rotation_angl
 from uns_pose.pose.config import PoseInferenceConfig, PoseTrainConfig
 from uns_pose.pose.model import NeuralMeshPoseModel
 from uns_pose.pose.network import AZIMUTH_BINS, ELEVATION_BINS, split_viewpoint
+from uns_pose.pose.presence import PresenceCheck
 from uns_pose.pose.refine import refine_pose
 from uns_pose.pose.render_compare import grid_scores, render_grid
 from uns_pose.pose.template import Template, horizontal_axes, viewpoint_angles
@@ -44,7 +45,7 @@ class PosePrediction:
             ``score_viewpoint_weight`` x the viewpoint head's log-probability of the pose's viewpoint
             (:class:`PoseInferenceConfig`); -1: no object found (then the pose is the identity).
         box: (x0, y0, x1, y1) pixels of the object the detector found (or the one given), None if none.
-        timings: seconds per step (detect, features, template_matching, refine).
+        timings: seconds per step (detect, features, presence, template_matching, refine).
         viewpoint: where the camera stands about the template's up, in degrees — the pose's
             (``azimuth``, ``elevation``) and the viewpoint head's most likely bins (``head_azimuth``,
             ``head_azimuth_p`` its probability, ``head_elevation``); None without a trained head.
@@ -59,6 +60,9 @@ class PosePrediction:
     viewpoint: dict | None = None
     match_score: float | None = None
     """The render-and-compare score alone, in [-1, 1] (None when no object was found)."""
+    appearance: float | None = None
+    """How much the crop about ``box`` looks like the training objects (:mod:`uns_pose.pose.presence`;
+    None without a presence check or a box)."""
 
 
 def grid_rotations(up: np.ndarray, config: PoseInferenceConfig) -> torch.Tensor:
@@ -80,15 +84,16 @@ class PoseEstimator:
     def __init__(self, model: NeuralMeshPoseModel, template: Template, *, extractor: FeatureExtractor | None = None,
                  use_stem: bool = False, config: PoseInferenceConfig = PoseInferenceConfig(), image_size: int | None = None,
                  crop_margin: float = FeatureConfig.crop_margin, device: torch.device | str | None = None,
-                 temperature: float = PoseTrainConfig.temperature):
+                 temperature: float = PoseTrainConfig.temperature, presence: PresenceCheck | None = None):
         """``extractor``: the frozen backbone (``use_stem``: the model also reads the image), None for a
         learned network (then ``image_size`` is its input side). ``crop_margin`` and ``temperature``:
         those the model was trained with (:class:`uns_pose.pose.checkpoint.PoseCheckpoint`'s).
+        ``presence``: fills :attr:`PosePrediction.appearance` (None: left None).
         ``device``: where the model (moved there), the rendered pose grid and the refinement live;
         None: where the model is. Images come in and poses go out on the CPU."""
         self.device = next(model.parameters()).device if device is None else torch.device(device)
         self.model, self.template, self.extractor, self.use_stem, self.config = model.eval(), template, extractor, use_stem, config
-        self.temperature, self.crop_margin = temperature, crop_margin
+        self.temperature, self.crop_margin, self.presence = temperature, crop_margin, presence
         model.to(self.device)
         self.size = image_size if extractor is None else extractor.config.image_size
         self.verts = torch.tensor(template.vertices - template.center, dtype=torch.float32, device=self.device)
@@ -200,9 +205,15 @@ class PoseEstimator:
                  for i in found]
         F_maps, log_probs = self.features_and_viewpoint(np.stack([c[0] for c in crops]))
         timings = {"detect": detect, "features": (time.perf_counter() - t0) / len(found)}
+        appearance: dict[int, float] = {}
+        if self.presence is not None:
+            t0 = time.perf_counter()
+            similarity = self.presence.similarity([images[i] for i in found], [Ks[i] for i in found], [boxes[i] for i in found])
+            appearance = dict(zip(found, map(float, similarity)))
+            timings["presence"] = (time.perf_counter() - t0) / len(found)
         for j, i in enumerate(found):
-            results[i] = self._solve(F_maps[j], None if log_probs is None else log_probs[j], crops[j][2], Ks[i], boxes[i],
-                                     translations[i], dict(timings))
+            results[i] = replace(self._solve(F_maps[j], None if log_probs is None else log_probs[j], crops[j][2], Ks[i], boxes[i],
+                                             translations[i], dict(timings)), appearance=appearance.get(i))
         return results
 
     def _solve(self, F_map: torch.Tensor, log_probs: torch.Tensor | None, K_crop: np.ndarray, K: np.ndarray, box: tuple,

@@ -21,11 +21,12 @@ from uns_pose.pose.checkpoint import FORMAT as CHECKPOINT_FORMAT
 from uns_pose.pose.checkpoint import PoseCheckpoint, learned_backbone, learned_encoder, load_checkpoint, save_checkpoint
 from uns_pose.pose.config import PoseInferenceConfig, PoseTrainConfig
 from uns_pose.pose.data import build_training_frames
-from uns_pose.pose.inference import PoseEstimator
+from uns_pose.pose.inference import PoseEstimator, PosePrediction
 from uns_pose.pose.overlay import draw_overlay
+from uns_pose.pose.presence import AppearanceEmbedder, PresenceCheck, build_appearance_bank
 from uns_pose.pose.template import load_template
 from uns_pose.pose.train import TrainLogger, train_learned_model, train_pose_model
-from uns_pose.pose.validate import calibrate_absence, check_heldout, heldout_sequence, split_frames
+from uns_pose.pose.validate import check_heldout, heldout_sequence, split_frames
 
 
 @dataclass(frozen=True)
@@ -135,13 +136,14 @@ def run_train(config: TrainStageConfig, *, logger: TrainLogger | None = None, on
         model = train_learned_model(frames, template, config.train, **hooks)
     else:
         model = train_pose_model(frames, template, dim, use_stem, config.train, **hooks)
-    absence = None
-    if extractor is None:  # the learned network trains on context frames, whose object can be removed
-        estimator = PoseEstimator(model, template, image_size=size, crop_margin=margin, device=device, temperature=config.train.temperature)
-        absence = calibrate_absence(estimator, held if held is not None else frames, frames).to_json()
+    presence = None
+    if config.train.presence.enabled and AppearanceEmbedder.available():
+        videos = [v for s, v in aligned.videos.items() if s in aligned.alignment.reference_from_source]
+        presence = build_appearance_bank(videos, AppearanceEmbedder(device), config.train.presence, margin, progress=progress)
     ckpt = PoseCheckpoint(model=model, template=template, backbone=backbone, backbone_dim=dim, use_stem=use_stem, image_size=size,
                           category=config.category, train_config={**to_jsonable(config.train), "trained_epochs": epochs,
-                                                                  "training_frames": count, "absence": absence, "crop_margin": margin})
+                                                                  "training_frames": count, "crop_margin": margin},
+                          presence=presence)
     save_checkpoint(layout.pose_model, ckpt)
     atomic_write_json(layout.train_record, {"key": key, "config": config, "heldout": heldout or None, "alignment_key": aligned.key})
     layout.train_state.unlink(missing_ok=True)
@@ -172,7 +174,9 @@ def make_estimator(
     """The checkpoint's model with the backbone it was trained on (none for the learned network), on
     ``features.device``."""
     # What it was trained with: the crops' margin and the vMF temperature.
-    trained = dict(config=config, crop_margin=ckpt.crop_margin, device=resolve_device(features.device), temperature=ckpt.temperature)
+    device = resolve_device(features.device)
+    presence = None if ckpt.presence is None else PresenceCheck(ckpt.presence, AppearanceEmbedder(device), ckpt.crop_margin)
+    trained = dict(config=config, crop_margin=ckpt.crop_margin, device=device, temperature=ckpt.temperature, presence=presence)
     if learned_encoder(ckpt.backbone) is not None:
         return PoseEstimator(ckpt.model, ckpt.template, image_size=ckpt.image_size, **trained)
     extractor = make_extractor(replace(features, features=ckpt.backbone, image_size=ckpt.image_size, crop_margin=ckpt.crop_margin),
@@ -224,7 +228,7 @@ def predict_images(
                 "object_frame": f"canonical frame of {ckpt.category} (reference video {ckpt.template.reference})",
                 "timings": prediction.timings,
                 "viewpoint": prediction.viewpoint,
-                **object_found(prediction.score, ckpt),
+                **object_found(prediction, ckpt),
             }
             atomic_write_json(Path(out) / f"{path.stem}.json", record)
             write_png(Path(out) / f"{path.stem}_overlay.png", draw_overlay(image, prediction, ckpt.template))
@@ -232,11 +236,22 @@ def predict_images(
     return [results[Path(path)] for path in images]
 
 
-def object_found(score: float, ckpt: PoseCheckpoint) -> dict:
-    """``{"object_found": bool, "absent_below": threshold}`` by the checkpoint's label-free
-    calibration (:attr:`PoseCheckpoint.absent_below`); ``{}`` for a model without one."""
-    threshold = ckpt.absent_below
-    return {} if threshold is None else {"object_found": bool(score >= threshold), "absent_below": threshold}
+def object_found(prediction: PosePrediction, ckpt: PoseCheckpoint) -> dict:
+    """``{"object_found": bool, "appearance": similarity, "appearance_threshold": threshold}`` by the
+    checkpoint's appearance bank (:mod:`uns_pose.pose.presence`): no object where the detector found
+    none or the crop looks less like the training objects than the threshold; ``{}`` for a model
+    without a bank."""
+    if ckpt.presence is None:
+        return {}
+    found = prediction.appearance is not None and prediction.appearance >= ckpt.presence.threshold
+    return {"object_found": bool(found), "appearance": prediction.appearance, "appearance_threshold": ckpt.presence.threshold}
+
+
+def absence_reason(record: dict) -> str:
+    """Why a :func:`predict_images` record says "no object": a phrase for the CLI."""
+    if record.get("appearance") is None:
+        return "the model's features found no object"
+    return f"it looks like the training frames {record['appearance']:.2f}, below {record['appearance_threshold']:.2f}"
 
 
 def _read_test_image(path: Path) -> np.ndarray:

@@ -1,7 +1,7 @@
 """Label-free checks of a pose model: one aligned video is held out of training, and the model's
-image-only estimates on its frames are compared with the cameras the *alignment* gives them; its
-scores on those frames and on training frames with the object removed set where it says "no
-object" (:func:`calibrate_absence`). No label is involved, so this runs on any category."""
+image-only estimates on its frames are compared with the cameras the *alignment* gives them; and
+the threshold rule of the check that says "no object" (:mod:`uns_pose.pose.presence`). No label
+is involved, so this runs on any category."""
 
 from __future__ import annotations
 
@@ -56,43 +56,6 @@ def check_heldout(estimator, frames: ContextFrames, count: int = 6) -> HeldOutCh
     return HeldOutCheck(index, predictions, errors)
 
 
-
-@dataclass(frozen=True)
-class AbsenceCalibration:
-    """Where the pose score says "no object": below ``threshold``, chosen label-free from the
-    model's own scores on frames with the object (``present``) and without it (``absent``).
-
-    Attributes:
-        threshold: the score below which a prediction is reported as "no object found".
-        present, absent: the calibration scores (object in view; the same frames with it removed).
-        auroc: how well the score separates them (1: perfectly; 0.5: chance).
-    """
-
-    threshold: float
-    present: tuple[float, ...]
-    absent: tuple[float, ...]
-    auroc: float
-
-    def to_json(self) -> dict:
-        return {"threshold": self.threshold, "auroc": self.auroc, "present": list(self.present), "absent": list(self.absent)}
-
-
-def calibrate_absence(estimator, with_object: ContextFrames, without_object: ContextFrames, count: int = 24) -> AbsenceCalibration:
-    """Score ``count`` evenly spaced frames of ``with_object`` (the held-out video's, so the model
-    has not fitted them) as they are, and ``count`` of ``without_object`` (training frames) with
-    their object blurred away (:meth:`ContextFrames.background`), and put the threshold where the
-    two kinds of error, a missed object and an empty image called an object, sum least (the lower
-    of equal ones: an object is missed only on clear evidence)."""
-    present_index = evenly_spaced(len(with_object), count)
-    absent_index = evenly_spaced(len(without_object), count)
-    present = [p.score for p in estimator.estimate_many([with_object.images[i] for i in present_index],
-                                                       [with_object.K[i] for i in present_index])]
-    absent = [p.score for p in estimator.estimate_many([without_object.background(i) for i in absent_index],
-                                                      [without_object.K[i] for i in absent_index])]
-    threshold = absence_threshold(np.asarray(present), np.asarray(absent))
-    return AbsenceCalibration(threshold, tuple(map(float, present)), tuple(map(float, absent)), separation_auroc(present, absent))
-
-
 def separation_auroc(higher: list[float], lower: list[float]) -> float:
     """Probability that a score of ``higher`` exceeds one of ``lower`` (ties count half)."""
     a, b = np.asarray(higher)[:, None], np.asarray(lower)[None, :]
@@ -101,9 +64,12 @@ def separation_auroc(higher: list[float], lower: list[float]) -> float:
 
 def absence_threshold(present: np.ndarray, absent: np.ndarray) -> float:
     """The score threshold t (an object is found at score >= t) minimising the miss rate on
-    ``present`` plus the false-alarm rate on ``absent``; candidates are midpoints between sorted
-    distinct scores and the ends, the lowest of equally good ones."""
+    ``present`` plus the false-alarm rate on ``absent``, the lowest of equally good ones: where the
+    two kinds separate, just above the highest ``absent`` score, so that an object is missed only
+    on clear evidence (a midpoint would call a test image empty for being less typical than the
+    calibration frames, which a new photograph of the category often is)."""
     values = np.unique(np.concatenate([present, absent]))
-    candidates = np.concatenate([[values[0] - 1.0], (values[1:] + values[:-1]) / 2, [values[-1] + 1.0]])
-    cost = np.array([(present < t).mean() + (absent >= t).mean() for t in candidates])
-    return float(candidates[int(np.argmin(cost))])  # argmin: the first, i.e. lowest, of equal costs
+    candidates = np.concatenate([[values[0] - 1.0], values])  # found iff score > candidate
+    cost = np.array([(present <= t).mean() + (absent > t).mean() for t in candidates])
+    best = candidates[int(np.argmin(cost))]  # argmin: the first, i.e. lowest, of equal costs
+    return float(np.nextafter(best, np.inf))  # found iff score >= the returned value
