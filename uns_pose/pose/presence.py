@@ -101,8 +101,9 @@ def build_appearance_bank(videos: list[Video], embedder: AppearanceEmbedder, con
     """:class:`AppearanceBank` of ``config.frames_per_video`` evenly spaced frames of each video,
     cropped about the object's mask box with ``crop_margin`` as the pose model's crops are; None with
     fewer than two videos (no other instance to calibrate against)."""
-    crops, backgrounds, sequences = [], [], []
+    present_parts, absent_parts, sequences = [], [], []
     for video in tqdm(videos, desc="appearance bank", unit="video", disable=not progress):
+        crops, backgrounds = [], []
         for j in video.evenly_spaced_frames(config.frames_per_video):
             mask = video.mask(j)
             if (mask >= 0.5).sum() < 16:
@@ -111,11 +112,13 @@ def build_appearance_bank(videos: list[Video], embedder: AppearanceEmbedder, con
             crops.append(crop_around_mask(image, mask, K, config.image_size, crop_margin)[0])
             free = object_free(image, (mask >= 0.5).astype(np.uint8) * 255)
             backgrounds.append(crop_around_mask(free, mask, K, config.image_size, crop_margin)[0])
-            sequences.append(video.sequence)
+        if crops:
+            present_parts.append(embedder(np.stack(crops)))
+            absent_parts.append(embedder(np.stack(backgrounds)))
+            sequences += [video.sequence] * len(crops)
     if len(set(sequences)) < 2:
         return None
-    embeddings = np.concatenate([embedder(np.stack(crops[s : s + 16])) for s in range(0, len(crops), 16)])
-    absent_embeddings = np.concatenate([embedder(np.stack(backgrounds[s : s + 16])) for s in range(0, len(backgrounds), 16)])
+    embeddings, absent_embeddings = np.concatenate(present_parts), np.concatenate(absent_parts)
     seq = np.array(sequences)
     draft = AppearanceBank(embeddings=embeddings, sequences=tuple(sequences), threshold=0.0, present=(), absent=(), auroc=0.5,
                            config=config)
