@@ -9,7 +9,7 @@ from uns_pose.data.images import read_rgb
 from uns_pose.data.labels import read_sample_labels
 from uns_pose.geometry.crop import crop_around_mask
 from uns_pose.pose.config import PresenceConfig
-from uns_pose.pose.presence import AppearanceBank, AppearanceEmbedder, PresenceCheck, build_appearance_bank
+from uns_pose.pose.presence import AppearanceBank, AppearanceEmbedder, PresenceCheck, build_appearance_bank, grown_mask
 
 CONFIG = PresenceConfig(frames_per_video=6, neighbours=5)
 
@@ -59,21 +59,35 @@ def test_the_bank_is_calibrated_label_free_and_round_trips(car_bank):
     np.testing.assert_allclose(again.embeddings, car_bank.embeddings, atol=1e-3)  # stored as float16
 
 
-def test_a_photographed_car_passes_and_a_chair_does_not(sample_root, car_bank, embedder):
-    """The behaviour the check exists for, on the sample's wild images: the car model's check keeps a
-    car it has never seen and calls a chair empty."""
-    car = read_sample_labels(sample_root / "labels", "car")[1][0]
-    chair = read_sample_labels(sample_root / "labels", "chair")[1][0]
-    similarity = car_bank.similarity(embedder(np.stack([_label_crop(car), _label_crop(chair)])))
-    assert similarity[0] >= car_bank.threshold > similarity[1], similarity
+def test_photographed_cars_pass_and_chairs_and_mugs_do_not(sample_root, embedder):
+    """The behaviour the check exists for, with its defaults, on the sample's wild images cropped
+    about their objects: the car model's bank (all 12 car videos) keeps the cars it has never seen
+    and calls most chairs and mugs empty."""
+    videos = [read_video(sample_root, "car", f"car_{i:03d}") for i in range(12)]
+    bank = build_appearance_bank(videos, embedder, PresenceConfig(), crop_margin=1.2, progress=False)
+    wild = {c: read_sample_labels(sample_root / "labels", c)[1] for c in ("car", "chair", "mug")}
+    similarity = {c: bank.similarity(embedder(np.stack([_label_crop(w) for w in labels]))) for c, labels in wild.items()}
+    assert (similarity["car"] >= bank.threshold).mean() >= 0.95, (bank.threshold, similarity["car"])
+    others = np.concatenate([similarity["chair"], similarity["mug"]])
+    assert (others < bank.threshold).mean() >= 0.8, (bank.threshold, others)
     # PresenceCheck crops about a box as the pose model's crops are.
-    image = read_rgb(car.image_path)
+    car = wild["car"][0]
     mask = cv2.imread(str(car.mask_path), cv2.IMREAD_GRAYSCALE) > 127
     ys, xs = np.nonzero(mask)
     box = (float(xs.min()), float(ys.min()), float(xs.max() + 1), float(ys.max() + 1))
-    checked = PresenceCheck(car_bank, embedder, crop_margin=1.2).similarity([image], [car.K], [box])
-    np.testing.assert_allclose(checked, similarity[:1], atol=0.02)
+    checked = PresenceCheck(bank, embedder, crop_margin=1.2).similarity([read_rgb(car.image_path)], [car.K], [box])
+    np.testing.assert_allclose(checked, similarity["car"][:1], atol=0.02)
 
 
 def test_one_video_gives_no_bank(sample_root, embedder):
     assert build_appearance_bank([read_video(sample_root, "car", "car_000")], embedder, CONFIG, 1.2, progress=False) is None
+
+
+def test_the_removed_mask_grows_by_a_fraction_of_the_object():
+    mask = np.zeros((100, 100), np.float32)
+    mask[40:60, 30:70] = 1.0  # a 40 px wide box
+    grown = grown_mask(mask, 0.1)  # 4 px
+    assert grown.dtype == np.uint8 and set(np.unique(grown)) == {0, 255}
+    rows, cols = np.nonzero(grown)
+    assert (rows.min(), rows.max(), cols.min(), cols.max()) == (36, 63, 26, 73)
+    np.testing.assert_array_equal(grown_mask(mask, 0.0), (mask > 0).astype(np.uint8) * 255)

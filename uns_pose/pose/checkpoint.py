@@ -102,7 +102,13 @@ def load_checkpoint(path: Path) -> PoseCheckpoint:
         model.load_state_dict(payload["state_dict"], strict=True)
     except RuntimeError as exc:
         raise UnsPoseError(f"{path}: checkpoint does not match the model ({str(exc).splitlines()[0]})") from None
+    presence = None
+    if payload.get("presence") is not None:
+        try:
+            presence = AppearanceBank.from_payload(payload["presence"])
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise UnsPoseError(f"{path}: its appearance bank does not load ({type(exc).__name__}: {exc}); "
+                               "train again (python -m uns_pose train --category ...)") from None
     return PoseCheckpoint(model=model.eval(), template=template, backbone=payload["backbone"], backbone_dim=payload["backbone_dim"],
                           use_stem=payload["use_stem"], image_size=payload["image_size"], category=payload["category"],
-                          train_config=payload["train_config"],
-                          presence=None if payload.get("presence") is None else AppearanceBank.from_payload(payload["presence"]))
+                          train_config=payload["train_config"], presence=presence)

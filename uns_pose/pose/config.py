@@ -72,6 +72,10 @@ class PresenceConfig:
     frames separated less, docs/decisions.md)."""
     neighbours: int = 10
     """Bank frames a crop's similarity is averaged over (docs/decisions.md)."""
+    removal_margin: float = 0.1
+    """For the calibration's object-free frames the mask grows by this fraction of its box's larger
+    side before the object is blurred away: a mask's edge misses some of the object, which the
+    blur would spread into the hole (docs/decisions.md)."""
 
 
 @dataclass(frozen=True)

@@ -14,8 +14,9 @@ two kinds of error sum least (:func:`uns_pose.pose.validate.absence_threshold`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
+import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -23,7 +24,7 @@ from tqdm.auto import tqdm
 
 from uns_pose.data.types import Video
 from uns_pose.features.imagenet import EfficientNetLite0, load_shipped_state_dict, shipped_weights_path
-from uns_pose.geometry.crop import box_mask, crop_around_mask
+from uns_pose.geometry.crop import box_mask, crop_around_mask, mask_box
 from uns_pose.pose.augment import object_free
 from uns_pose.pose.config import PresenceConfig
 from uns_pose.pose.validate import absence_threshold, separation_auroc
@@ -84,23 +85,21 @@ class AppearanceBank:
         """Tensors, numbers and strings (a checkpoint's ``presence`` entry)."""
         return {"embeddings": torch.from_numpy(self.embeddings.astype(np.float16)), "sequences": list(self.sequences),
                 "threshold": self.threshold, "present": list(self.present), "absent": list(self.absent), "auroc": self.auroc,
-                "image_size": self.config.image_size, "neighbours": self.config.neighbours,
-                "frames_per_video": self.config.frames_per_video}
+                "config": asdict(self.config)}
 
     @classmethod
     def from_payload(cls, payload: dict) -> AppearanceBank:
-        config = PresenceConfig(image_size=int(payload["image_size"]), neighbours=int(payload["neighbours"]),
-                                frames_per_video=int(payload["frames_per_video"]))
         return cls(embeddings=payload["embeddings"].float().numpy(), sequences=tuple(payload["sequences"]),
                    threshold=float(payload["threshold"]), present=tuple(payload["present"]), absent=tuple(payload["absent"]),
-                   auroc=float(payload["auroc"]), config=config)
+                   auroc=float(payload["auroc"]), config=PresenceConfig(**payload["config"]))
 
 
 def build_appearance_bank(videos: list[Video], embedder: AppearanceEmbedder, config: PresenceConfig, crop_margin: float,
                           progress: bool = True) -> AppearanceBank | None:
     """:class:`AppearanceBank` of ``config.frames_per_video`` evenly spaced frames of each video,
-    cropped about the object's mask box with ``crop_margin`` as the pose model's crops are; None with
-    fewer than two videos (no other instance to calibrate against)."""
+    cropped about the object's mask box with ``crop_margin`` as the pose model's crops are (and the
+    same frames with the object, its mask grown by ``config.removal_margin``, blurred away); None
+    with fewer than two videos (no other instance to calibrate against)."""
     present_parts, absent_parts, sequences = [], [], []
     for video in tqdm(videos, desc="appearance bank", unit="video", disable=not progress):
         crops, backgrounds = [], []
@@ -110,7 +109,7 @@ def build_appearance_bank(videos: list[Video], embedder: AppearanceEmbedder, con
                 continue
             image, K = video.image(j), video.frames[j].K
             crops.append(crop_around_mask(image, mask, K, config.image_size, crop_margin)[0])
-            free = object_free(image, (mask >= 0.5).astype(np.uint8) * 255)
+            free = object_free(image, grown_mask(mask, config.removal_margin))
             backgrounds.append(crop_around_mask(free, mask, K, config.image_size, crop_margin)[0])
         if crops:
             present_parts.append(embedder(np.stack(crops)))
@@ -127,6 +126,16 @@ def build_appearance_bank(videos: list[Video], embedder: AppearanceEmbedder, con
     return AppearanceBank(embeddings=embeddings, sequences=tuple(sequences), threshold=absence_threshold(present, absent),
                           present=tuple(map(float, present)), absent=tuple(map(float, absent)),
                           auroc=separation_auroc(list(present), list(absent)), config=config)
+
+
+def grown_mask(mask: np.ndarray, fraction: float) -> np.ndarray:
+    """(H, W) uint8 0/255: ``mask >= 0.5`` (H, W) dilated by a disc of ``fraction`` x its box's larger side."""
+    binary = (mask >= 0.5).astype(np.uint8) * 255
+    box = mask_box(mask)
+    radius = 0 if box is None else int(round(fraction * max(box[2] - box[0], box[3] - box[1])))
+    if radius <= 0:
+        return binary
+    return cv2.dilate(binary, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1)))
 
 
 class PresenceCheck:
