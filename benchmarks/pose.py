@@ -187,10 +187,17 @@ def main():
                 # As it goes, so a long run stopped half-way still says what it measured.
                 print(f"[{category}] {name}, {label}: Acc30 {report.acc30:.1f}, Acc15 {report.acc15:.1f}, median {report.median:.1f}, "
                       f"train {seconds:.0f} s", file=sys.stderr, flush=True)
+        # The presence check `train` builds label-free (this benchmark trains on every video, so its bank holds all of them).
+        aligned = run_align(learned_config, progress=False)
+        embedder = AppearanceEmbedder()
+        bank = build_appearance_bank([v for sq, v in aligned.videos.items() if sq in aligned.alignment.reference_from_source],
+                                     embedder, train.presence, FeatureConfig.crop_margin, progress=False)
+        checked = PoseEstimator(learned_model, template, image_size=train.crop_size("learned"),
+                                presence=PresenceCheck(bank, embedder, FeatureConfig.crop_margin))
         images = [read_rgb(w.image_path) for w in wild[:8]]
         Ks = [w.K for w in wild[:8]]
-        timed = [("learned", learned)] + other_timed + ([("learned, the alignment's mesh", coarse)] if everything else []) \
-            + ([("frozen + head", estimator)] if with_frozen else [])
+        timed = [("learned, with the presence check (as `predict`)", checked), ("learned", learned)] + other_timed \
+            + ([("learned, the alignment's mesh", coarse)] if everything else []) + ([("frozen + head", estimator)] if with_frozen else [])
         for label, est in timed:
             timings[(category, label)] = {b: timing_split(est, images, Ks, b) for b in (1, 8)}
             print(f"[{category}] {label}: end to end {timings[(category, label)][1]['end to end']:.3f} s per image at batch 1, "
@@ -199,15 +206,8 @@ def main():
             ckpt = Path(tmp) / category / "pose" / "model.pt"
             save_checkpoint(ckpt, PoseCheckpoint(model=learned_model, template=template, backbone=learned_backbone(encoders[0]),
                                                  backbone_dim=0, use_stem=False, image_size=train.crop_size("learned"), category=category,
-                                                 train_config={}))
+                                                 train_config={}, presence=bank))
             shell[category] = shell_predict_seconds(ckpt, wild[0].image_path, Path(tmp) / "predictions")
-        # The presence check `train` builds label-free (this benchmark trains on every video, so its bank holds all of them).
-        aligned = run_align(learned_config, progress=False)
-        embedder = AppearanceEmbedder()
-        bank = build_appearance_bank([v for sq, v in aligned.videos.items() if sq in aligned.alignment.reference_from_source],
-                                     embedder, train.presence, FeatureConfig.crop_margin, progress=False)
-        checked = PoseEstimator(learned_model, template, image_size=train.crop_size("learned"),
-                                presence=PresenceCheck(bank, embedder, FeatureConfig.crop_margin))
         own = checked.estimate_many([read_rgb(w.image_path) for w in wild], [w.K for w in wild])
         strangers = [read_rgb(q) for q in other_category_images(args.data, category)]
         other = checked.estimate_many(strangers, [default_intrinsics(*im.shape[:2]) for im in strangers])
@@ -237,12 +237,14 @@ def main():
                   f"{np.mean([s.median for s in sel]):.1f} | | | |")
     print("\n## Time per image (seconds, CPU, 8 test images), the network on 1 or 8 images at a time\n")
     print("detect: both detection passes of the network; features: the pose crop through the network (frozen: backbone + head); "
+          "presence: the appearance check on the detected box (ImageNet CNN + bank); "
           "end to end: image in, pose out, model loaded.\n")
-    print("| category | model | batch | detect | features | template matching | refinement | end to end |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| category | model | batch | detect | features | presence | template matching | refinement | end to end |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for (c, label), by_batch in timings.items():
         for b, t in by_batch.items():
-            print(f"| {c} | {label} | {b} | {t['detect']:.3f} | {t['features']:.3f} | {t['template_matching']:.3f} | {t['refine']:.3f} | "
+            print(f"| {c} | {label} | {b} | {t['detect']:.3f} | {t['features']:.3f} | {t['presence']:.3f} | {t['template_matching']:.3f} | "
+                  f"{t['refine']:.3f} | "
                   f"{t['end to end']:.3f} |")
     print("\n## Images without the object (the other categories' wild images), learned model\n")
     print("AUROC: the probability that one of the category's images scores above one without its object; below all: the "
