@@ -222,7 +222,8 @@ def test_a_minute_of_random_edits_from_two_tabs_keeps_memory_flat(served, browse
     # edits reached the server: a loaded machine fires the page's timers less often.
     rounds, deadline = 0, time.monotonic() + 900
     while rounds < 6 or len(received) <= 100:
-        assert time.monotonic() < deadline, f"only {len(received)} alpha edits reached the server in 15 minutes"
+        if time.monotonic() > deadline:  # a guard against a page that never answers, not a timing
+            pytest.fail(f"only {len(received)} alpha edits reached the server in 15 minutes")
         for page, seed in ((first, 3 + 2 * rounds), (second, 4 + 2 * rounds)):
             _start_soak(page, 10, seed)
         for page in (first, second):
