@@ -9,7 +9,7 @@ from uns_pose.data.images import read_rgb
 from uns_pose.data.labels import read_sample_labels
 from uns_pose.geometry.crop import crop_around_mask
 from uns_pose.pose.config import PresenceConfig
-from uns_pose.pose.presence import AppearanceBank, AppearanceEmbedder, PresenceCheck, build_appearance_bank, grown_mask
+from uns_pose.pose.presence import AppearanceBank, AppearanceEmbedder, PresenceCheck, build_appearance_bank, grown_mask, nearest_similarity
 
 CONFIG = PresenceConfig(frames_per_video=6, neighbours=5)
 
@@ -46,7 +46,7 @@ def test_similarity_averages_the_nearest_frames_and_honours_exclusions():
     query = np.array([[0.8, 0.6, 0.0, 0.0]], np.float32)
     np.testing.assert_allclose(bank.similarity(query), [0.7])  # (0.8 + 0.6) / 2
     exclude = np.array([[True, False, False, False]])
-    np.testing.assert_allclose(bank.similarity(query, exclude), [0.3])  # (0.6 + 0) / 2
+    np.testing.assert_allclose(nearest_similarity(query, bank.embeddings, 2, exclude), [0.3])  # (0.6 + 0) / 2
 
 
 def test_the_bank_is_calibrated_label_free_and_round_trips(car_bank):
@@ -56,7 +56,7 @@ def test_the_bank_is_calibrated_label_free_and_round_trips(car_bank):
     assert min(car_bank.absent) < car_bank.threshold <= max(max(car_bank.absent), min(car_bank.present)) + 1e-9
     again = AppearanceBank.from_payload(car_bank.to_payload())
     assert again.config == CONFIG and again.sequences == car_bank.sequences and again.threshold == car_bank.threshold
-    np.testing.assert_allclose(again.embeddings, car_bank.embeddings, atol=1e-3)  # stored as float16
+    np.testing.assert_array_equal(again.embeddings, car_bank.embeddings)  # calibrated on the float16 values it stores
 
 
 def test_photographed_cars_pass_and_chairs_and_mugs_do_not(sample_root, embedder):

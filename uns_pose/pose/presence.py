@@ -72,14 +72,9 @@ class AppearanceBank:
     auroc: float
     config: PresenceConfig
 
-    def similarity(self, embeddings: np.ndarray, exclude: np.ndarray | None = None) -> np.ndarray:
-        """(B,) mean cosine similarity of each of ``embeddings`` (B, D) to its nearest bank frames;
-        ``exclude`` (B, N) bool: bank frames that do not count for that row."""
-        sim = embeddings @ self.embeddings.T  # (B, N)
-        if exclude is not None:
-            sim = np.where(exclude, -np.inf, sim)
-        k = min(self.config.neighbours, sim.shape[1])
-        return np.sort(sim, axis=1)[:, -k:].mean(axis=1)
+    def similarity(self, embeddings: np.ndarray) -> np.ndarray:
+        """(B,) :func:`nearest_similarity` of ``embeddings`` (B, D) to the bank."""
+        return nearest_similarity(embeddings, self.embeddings, self.config.neighbours)
 
     def to_payload(self) -> dict:
         """Tensors, numbers and strings (a checkpoint's ``presence`` entry)."""
@@ -92,6 +87,15 @@ class AppearanceBank:
         return cls(embeddings=payload["embeddings"].float().numpy(), sequences=tuple(payload["sequences"]),
                    threshold=float(payload["threshold"]), present=tuple(payload["present"]), absent=tuple(payload["absent"]),
                    auroc=float(payload["auroc"]), config=PresenceConfig(**payload["config"]))
+
+
+def nearest_similarity(queries: np.ndarray, bank: np.ndarray, neighbours: int, exclude: np.ndarray | None = None) -> np.ndarray:
+    """(B,) mean cosine similarity of each of ``queries`` (B, D) to its ``neighbours`` nearest rows
+    of ``bank`` (N, D), both unit; ``exclude`` (B, N) bool: rows that do not count for that query."""
+    sim = queries @ bank.T  # (B, N)
+    if exclude is not None:
+        sim = np.where(exclude, -np.inf, sim)
+    return np.sort(sim, axis=1)[:, -min(neighbours, sim.shape[1]):].mean(axis=1)
 
 
 def build_appearance_bank(videos: list[Video], embedder: AppearanceEmbedder, config: PresenceConfig, crop_margin: float,
@@ -117,12 +121,11 @@ def build_appearance_bank(videos: list[Video], embedder: AppearanceEmbedder, con
             sequences += [video.sequence] * len(crops)
     if len(set(sequences)) < 2:
         return None
-    embeddings, absent_embeddings = np.concatenate(present_parts), np.concatenate(absent_parts)
+    # Rounded as the checkpoint stores them, so that calibration and inference read the same bank.
+    embeddings = np.concatenate(present_parts).astype(np.float16).astype(np.float32)
     seq = np.array(sequences)
-    draft = AppearanceBank(embeddings=embeddings, sequences=tuple(sequences), threshold=0.0, present=(), absent=(), auroc=0.5,
-                           config=config)
-    present = draft.similarity(embeddings, exclude=seq[:, None] == seq[None, :])  # each frame against the other videos
-    absent = draft.similarity(absent_embeddings)
+    present = nearest_similarity(embeddings, embeddings, config.neighbours, exclude=seq[:, None] == seq[None, :])  # other videos
+    absent = nearest_similarity(np.concatenate(absent_parts), embeddings, config.neighbours)
     return AppearanceBank(embeddings=embeddings, sequences=tuple(sequences), threshold=absence_threshold(present, absent),
                           present=tuple(map(float, present)), absent=tuple(map(float, absent)),
                           auroc=separation_auroc(list(present), list(absent)), config=config)
