@@ -294,7 +294,11 @@ def test_at_1280_by_900_the_labels_sit_in_view_and_the_colour_bar_needs_no_scrol
     choose(page, "Vertex colours", "appearance weight")
     set_slider(page, "log10 tau (3 = uniform)", 0)
     assert wait_for(lambda: app.alignment.colour_bar.visible and page.get_by_text("log scale: 1e-3 blue", exact=False).is_visible())
-    bar = page.locator("img").evaluate_all(
-        "els => els.filter(e => e.naturalWidth === 256 && e.naturalHeight === 44).map(e => e.getBoundingClientRect().bottom)")
-    assert len(bar) == 1 and 0 < bar[0] <= 900, bar  # the colour bar with its ticks, visible without scrolling
+    def bar_bottoms() -> list[float]:  # an image's natural size is known once it has loaded: wait for it
+        return page.locator("img").evaluate_all(
+            "els => els.filter(e => e.naturalWidth === 256 && e.naturalHeight === 44).map(e => e.getBoundingClientRect().bottom)")
+
+    assert wait_for(lambda: len(bar_bottoms()) == 1)
+    bar = bar_bottoms()
+    assert 0 < bar[0] <= 900, bar  # the colour bar with its ticks, visible without scrolling
     page.close()
