@@ -190,8 +190,7 @@ def main():
         # The presence check `train` builds label-free (this benchmark trains on every video, so its bank holds all of them).
         aligned = run_align(learned_config, progress=False)
         embedder = AppearanceEmbedder()
-        bank = build_appearance_bank([v for sq, v in aligned.videos.items() if sq in aligned.alignment.reference_from_source],
-                                     embedder, train.presence, FeatureConfig.crop_margin, progress=False)
+        bank = build_appearance_bank(aligned.aligned_videos, embedder, train.presence, FeatureConfig.crop_margin, progress=False)
         checked = PoseEstimator(learned_model, template, image_size=train.crop_size("learned"),
                                 presence=PresenceCheck(bank, embedder, FeatureConfig.crop_margin))
         images = [read_rgb(w.image_path) for w in wild[:8]]

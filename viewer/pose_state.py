@@ -21,6 +21,7 @@ from uns_pose.geometry.cameras import default_intrinsics
 from uns_pose.pose.checkpoint import PoseCheckpoint
 from uns_pose.pose.inference import PoseEstimator, PosePrediction
 from uns_pose.pose.overlay import draw_box, draw_pose, draw_silhouette
+from uns_pose.pose.presence import holds_object
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".webp")
 PREDICTED_COLOR = (40, 230, 40)
@@ -158,7 +159,7 @@ def describe(item: PoseImage, appearance_threshold: float | None = None, categor
         return f"**{item.name}**: no {category} found (the model's features found no object in the image)"
     text = f"**{item.name}**: score {p.score:.3f}"
     if appearance_threshold is not None and p.appearance is not None:
-        if p.appearance < appearance_threshold:
+        if not holds_object(p.appearance, appearance_threshold):
             text = (f"**{item.name}**: **no {category} found** — what the model found looks like the training {category} frames "
                     f"{p.appearance:.2f} (cosine similarity), below {appearance_threshold:.2f}, where this model's own calibration "
                     f"puts frames with the {category} removed; the pose shown is its best guess, score {p.score:.3f}")

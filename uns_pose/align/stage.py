@@ -71,6 +71,11 @@ class AlignStageResult:
     skipped_frames: dict = field(default_factory=dict)
     """{sequence: {frame_number: why}} of the damaged frames ``prepare`` left out."""
 
+    @property
+    def aligned_videos(self) -> list:
+        """The :class:`Video` of every video the alignment placed (what the pose stage trains on)."""
+        return [v for s, v in self.videos.items() if s in self.alignment.reference_from_source]
+
 
 def read_overrides(layout: CategoryLayout) -> dict:
     """``{"reference": seq | None, "failed": [seq, ...]}`` from ``overrides.json`` (empty when absent)."""

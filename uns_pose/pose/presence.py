@@ -89,6 +89,12 @@ class AppearanceBank:
                    auroc=float(payload["auroc"]), config=PresenceConfig(**payload["config"]))
 
 
+def holds_object(appearance: float | None, threshold: float) -> bool:
+    """Whether a crop of similarity ``appearance`` (None: nothing was detected) shows the category
+    by a bank's ``threshold``."""
+    return appearance is not None and appearance >= threshold
+
+
 def nearest_similarity(queries: np.ndarray, bank: np.ndarray, neighbours: int, exclude: np.ndarray | None = None) -> np.ndarray:
     """(B,) mean cosine similarity of each of ``queries`` (B, D) to its ``neighbours`` nearest rows
     of ``bank`` (N, D), both unit; ``exclude`` (B, N) bool: rows that do not count for that query."""

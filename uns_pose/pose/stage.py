@@ -23,7 +23,7 @@ from uns_pose.pose.config import PoseInferenceConfig, PoseTrainConfig
 from uns_pose.pose.data import build_training_frames
 from uns_pose.pose.inference import PoseEstimator, PosePrediction
 from uns_pose.pose.overlay import draw_overlay
-from uns_pose.pose.presence import AppearanceEmbedder, PresenceCheck, build_appearance_bank
+from uns_pose.pose.presence import AppearanceEmbedder, PresenceCheck, build_appearance_bank, holds_object
 from uns_pose.pose.template import load_template
 from uns_pose.pose.train import TrainLogger, train_learned_model, train_pose_model
 from uns_pose.pose.validate import check_heldout, heldout_sequence, split_frames
@@ -53,7 +53,7 @@ def prepare_training(config: TrainStageConfig, *, aligned: AlignStageResult | No
     Returns (frames, template, extractor); extractor is None for the learned network."""
     aligned = aligned or run_align(config, progress=progress)
     alignment = aligned.alignment
-    videos = [v for s, v in aligned.videos.items() if s in alignment.reference_from_source]
+    videos = aligned.aligned_videos
     template = load_template(Path(config.data), config.layout, config.train.template_edge)
     network = pose_network(config.train, aligned.backbone)
     size = config.train.crop_size(network, backbone_family(aligned.backbone))
@@ -138,8 +138,8 @@ def run_train(config: TrainStageConfig, *, logger: TrainLogger | None = None, on
         model = train_pose_model(frames, template, dim, use_stem, config.train, **hooks)
     presence = None
     if config.train.presence.enabled and AppearanceEmbedder.available():
-        videos = [v for s, v in aligned.videos.items() if s in aligned.alignment.reference_from_source]
-        presence = build_appearance_bank(videos, AppearanceEmbedder(device), config.train.presence, margin, progress=progress)
+        presence = build_appearance_bank(aligned.aligned_videos, AppearanceEmbedder(device), config.train.presence, margin,
+                                         progress=progress)
     ckpt = PoseCheckpoint(model=model, template=template, backbone=backbone, backbone_dim=dim, use_stem=use_stem, image_size=size,
                           category=config.category, train_config={**to_jsonable(config.train), "trained_epochs": epochs,
                                                                   "training_frames": count, "crop_margin": margin},
@@ -243,8 +243,9 @@ def object_found(prediction: PosePrediction, ckpt: PoseCheckpoint) -> dict:
     without a bank."""
     if ckpt.presence is None:
         return {}
-    found = prediction.appearance is not None and prediction.appearance >= ckpt.presence.threshold
-    return {"object_found": bool(found), "appearance": prediction.appearance, "appearance_threshold": ckpt.presence.threshold}
+    threshold = ckpt.presence.threshold
+    return {"object_found": holds_object(prediction.appearance, threshold), "appearance": prediction.appearance,
+            "appearance_threshold": threshold}
 
 
 def absence_reason(record: dict) -> str:
