@@ -45,6 +45,7 @@ from uns_pose.layout import DataLayout
 from uns_pose.pose.checkpoint import PoseCheckpoint, learned_backbone, save_checkpoint
 from uns_pose.pose.config import FrozenHeadConfig, LearnedNetworkConfig, PoseInferenceConfig, PoseTrainConfig
 from uns_pose.pose.inference import PoseEstimator
+from uns_pose.pose.model import NeuralMeshPoseModel
 from uns_pose.pose.presence import AppearanceEmbedder, PresenceCheck, build_appearance_bank
 from uns_pose.pose.regression import LearnedRotationRegressor, train_learned_regressor, train_regressor
 from uns_pose.pose.stage import TrainStageConfig, prepare_training
@@ -77,6 +78,22 @@ def regression_predict(regressor, estimator: PoseEstimator):
     return predict
 
 
+def bare_step_seconds(learned: LearnedNetworkConfig, size: int, vertices: int, repeats: int = 8) -> float:
+    """Median seconds of the learned network's forward + backward alone on one random batch (the
+    default encoder, ``learned.batch_size`` crops of ``size`` px): the machine's speed, so a training
+    time can be read as a multiple of the steps it must take whatever the machine."""
+    model = NeuralMeshPoseModel(0, vertices, use_stem=False, learned=True, encoder=learned.encoder).to(memory_format=torch.channels_last)
+    images = torch.rand(learned.batch_size, 3, size, size).contiguous(memory_format=torch.channels_last)
+    seconds = []
+    for i in range(repeats + 2):
+        t0 = time.perf_counter()
+        features, logits = model.features_and_viewpoint(images)
+        (features.sum() + logits.sum()).backward()
+        if i >= 2:  # the first steps allocate
+            seconds.append(time.perf_counter() - t0)
+    return float(np.median(seconds))
+
+
 def shell_predict_seconds(checkpoint: Path, image: Path, out: Path) -> float:
     """Wall time of ``python -m uns_pose predict`` on one image, as a user runs it (imports included)."""
     t0 = time.perf_counter()
@@ -106,7 +123,7 @@ def main():
     args = parser.parse_args()
     torch.set_num_threads(2)
     print(f"CPU kernels: {cpu_kernels()}")
-    rows, timings, shell, absent = [], {}, {}, []
+    rows, timings, shell, absent, training = [], {}, {}, [], []
     everything = args.rows == "all"
     with_frozen = args.rows in ("all", "encoders")
     encoders = args.encoders if args.rows == "encoders" else [LearnedNetworkConfig().encoder]
@@ -137,6 +154,10 @@ def main():
         t0 = time.perf_counter()
         learned_model = train_learned_model(learned_frames, template, learned_config.train, progress=False)
         learned_s = time.perf_counter() - t0
+        n, batch = len(learned_frames), learned_config.train.learned.batch_size
+        steps = learned_config.train.learned.epochs_for(n) * -(-n // batch)
+        bare = bare_step_seconds(learned_config.train.learned, train.crop_size("learned"), len(template.vertices))
+        training.append((category, encoders[0], n, steps, learned_s, bare))
         learned = PoseEstimator(learned_model, template, image_size=train.crop_size("learned"))
         if everything:
             t0 = time.perf_counter()
@@ -234,6 +255,14 @@ def main():
             sel = [r[3] for r in rows if r[1] == name and r[2] == protocol]
             print(f"| mean | {name} | {protocol} | {np.mean([s.acc30 for s in sel]):.1f} | {np.mean([s.acc15 for s in sel]):.1f} | "
                   f"{np.mean([s.median for s in sel]):.1f} | | | |")
+    print("\n## Training time against the network's bare step (the default model)\n")
+    print("bare step: the network's forward + backward alone on one batch of random crops, measured right after the training "
+          "in the same run; the ratio is the training's seconds over steps x bare step (1 = nothing but the network), which "
+          "compares across machines where the seconds do not.\n")
+    print("| category | encoder | frames | steps | train (s) | bare step (s) | steps x bare step (s) | ratio |")
+    print("|---|---|---|---|---|---|---|---|")
+    for c, encoder, n, steps, seconds, bare in training:
+        print(f"| {c} | {encoder} | {n} | {steps} | {seconds:.0f} | {bare:.3f} | {steps * bare:.0f} | {seconds / (steps * bare):.2f} |")
     print("\n## Time per image (seconds, CPU, 8 test images), the network on 1 or 8 images at a time\n")
     print("detect: both detection passes of the network; features: the pose crop through the network (frozen: backbone + head); "
           "presence: the appearance check on the detected box (ImageNet CNN + bank); "

@@ -356,7 +356,7 @@ Made = TypeVar("Made")
 def made_ahead(items: Iterable[Item], make: Callable[[Item], Made]) -> Iterator[Made]:
     """``make(item)`` for each of ``items`` in order, the next one made in a worker thread while the
     caller uses the current one: the augmentation (numpy and OpenCV, mostly outside the GIL) then
-    overlaps the network's step. One worker, so ``make``'s random draws keep their order and the
+    overlaps the network's step on an accelerator. One worker, so ``make``'s random draws keep their order and the
     batches equal those made in line."""
     with ThreadPoolExecutor(1, thread_name_prefix="augment") as pool:
         pending = None
@@ -414,7 +414,10 @@ def train_learned_model(frames, template: Template, config: PoseTrainConfig = Po
     for epoch in range(first, epochs):
         model.train()
         bar = _epoch_batches(rng, n, learned.batch_size, epoch, epochs, progress)
-        for i, (batch, visible) in enumerate(made_ahead(bar, make)):
+        # On the CPU a worker thread would take a core from the network's threads (OpenMP's
+        # threads then wait on each other: a step 0.94 s against 0.65 s in line, 2-core CPU).
+        batches = map(make, bar) if verts.device.type == "cpu" else made_ahead(bar, make)
+        for i, (batch, visible) in enumerate(batches):
             batch = batch.to(verts.device)
             set_lr(optimizer, learned.lr * cosine_schedule(step, total, warmup))
             out, logits = model.features_and_viewpoint(batch.images.contiguous(memory_format=torch.channels_last))
