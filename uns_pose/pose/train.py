@@ -356,8 +356,8 @@ Made = TypeVar("Made")
 def made_ahead(items: Iterable[Item], make: Callable[[Item], Made]) -> Iterator[Made]:
     """``make(item)`` for each of ``items`` in order, the next one made in a worker thread while the
     caller uses the current one: the augmentation (numpy and OpenCV, mostly outside the GIL) then
-    overlaps the network's step on an accelerator. One worker, so ``make``'s random draws keep their order and the
-    batches equal those made in line."""
+    overlaps the network's step on an accelerator. One worker, so ``make``'s random draws keep
+    their order and the batches equal those made in line."""
     with ThreadPoolExecutor(1, thread_name_prefix="augment") as pool:
         pending = None
         for item in items:
