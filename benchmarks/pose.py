@@ -155,9 +155,9 @@ def main():
         t0 = time.perf_counter()
         learned_model = train_learned_model(learned_frames, template, learned_config.train, progress=False)
         learned_s = time.perf_counter() - t0
-        n, batch = len(learned_frames), learned_config.train.learned.batch_size
-        steps = learned_config.train.learned.epochs_for(n) * -(-n // batch)
-        bare = bare_step_seconds(learned_config.train.learned, train.crop_size("learned"), len(template.vertices))
+        budget, n = learned_config.train.learned, len(learned_frames)
+        steps = budget.epochs_for(n) * budget.batches_per_epoch(n)
+        bare = bare_step_seconds(budget, train.crop_size("learned"), len(template.vertices))
         training.append((category, encoders[0], n, steps, learned_s, bare))
         learned = PoseEstimator(learned_model, template, image_size=train.crop_size("learned"))
         if everything:
@@ -273,8 +273,7 @@ def main():
     for (c, label), by_batch in timings.items():
         for b, t in by_batch.items():
             print(f"| {c} | {label} | {b} | {t['detect']:.3f} | {t['features']:.3f} | {t['presence']:.3f} | {t['template_matching']:.3f} | "
-                  f"{t['refine']:.3f} | "
-                  f"{t['end to end']:.3f} |")
+                  f"{t['refine']:.3f} | {t['end to end']:.3f} |")
     print("\n## Images without the object (the other categories' wild images), learned model\n")
     print("AUROC: the probability that one of the category's images scores above one without its object; below all: the "
           "share of object-free images that score below every image of the category; threshold: where `train`'s label-free "

@@ -49,6 +49,10 @@ class LearnedNetworkConfig:
         """Passes over ``frames`` training frames: ``epochs``, or ``images / frames`` rounded (at least 1)."""
         return self.epochs if self.epochs is not None else max(1, round(self.images / max(frames, 1)))
 
+    def batches_per_epoch(self, frames: int) -> int:
+        """Optimiser steps in one pass over ``frames`` training frames (the last batch may be short)."""
+        return -(-frames // self.batch_size)
+
 
 @dataclass(frozen=True)
 class FrozenHeadConfig:

@@ -82,8 +82,7 @@ def train_learned_regressor(frames, config: PoseTrainConfig = PoseTrainConfig(),
     model = LearnedRotationRegressor()
     opt = torch.optim.AdamW(model.parameters(), lr=learned.lr, weight_decay=learned.weight_decay)
     n = len(frames)
-    per_epoch = -(-n // learned.batch_size)
-    epochs = learned.epochs_for(n)
+    per_epoch, epochs = learned.batches_per_epoch(n), learned.epochs_for(n)
     total, warmup = per_epoch * epochs, max(1, int(per_epoch * learned.warmup_epochs))
     step = 0
     for _ in tqdm(range(epochs), desc="regression baseline (learned network)", unit="epoch", disable=not progress):

@@ -400,7 +400,7 @@ def train_learned_model(frames, template: Template, config: PoseTrainConfig = Po
     optimizer = torch.optim.AdamW(model.head.parameters(), lr=learned.lr, weight_decay=learned.weight_decay)
     verts, faces, neighbours, queue = _template_tensors(template, config, model, device)
     size, n = config.crop_size("learned"), len(frames)
-    epochs, per_epoch = learned.epochs_for(n), -(-n // learned.batch_size)
+    epochs, per_epoch = learned.epochs_for(n), learned.batches_per_epoch(n)
     total, warmup = per_epoch * epochs, max(1, int(per_epoch * learned.warmup_epochs))
     first, step, queue = restore_training(resume, model, optimizer, rng, queue)
     cpu_verts, cpu_faces, grid = verts.cpu(), faces.cpu(), output_grid(size)
