@@ -53,3 +53,31 @@ def test_pair_solver_keeps_its_tensors_on_its_device_and_hands_back_cpu_arrays()
     result = solver.solve()
     assert isinstance(result.reference_from_source, np.ndarray) and isinstance(result.losses, np.ndarray)
     assert solver.score(result.reference_from_source[None]).shape == (1,)
+
+
+_STEP_FAULTS = """
+import resource, sys, torch
+from uns_pose.devices import keep_freed_memory
+if sys.argv[1] == "keep":
+    assert keep_freed_memory()
+def step():  # a training step's pattern: blocks of a few to tens of MB, allocated, used, freed
+    held = [torch.ones(n) for n in (6 << 20, 2 << 20, 6 << 20, 1 << 20, 3 << 20)]
+    return sum(float(t[0]) for t in held)
+step()
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(10):
+    step()
+print((resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / 10)
+"""
+
+
+@pytest.mark.skipif(__import__("platform").libc_ver()[0] != "glibc", reason="keep_freed_memory tunes glibc's malloc")
+def test_freed_memory_is_reused_not_faulted_in_again():
+    import subprocess
+    import sys
+
+    def faults_per_step(mode: str) -> float:
+        return float(subprocess.run([sys.executable, "-c", _STEP_FAULTS, mode], capture_output=True, text=True, check=True).stdout)
+
+    # Each process sets its own allocator: the default's pages come back fresh every step.
+    assert faults_per_step("keep") < 0.25 * faults_per_step("default")

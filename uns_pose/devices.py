@@ -63,3 +63,24 @@ def cpu_kernels() -> str:
     disabled = os.environ.get("NPY_DISABLE_CPU_FEATURES")
     return (f"numpy {numpy_paths}" + (f" (NPY_DISABLE_CPU_FEATURES={disabled})" if disabled else "")
             + f", torch {torch.backends.cpu.get_cpu_capability()}")
+
+
+# glibc's mallopt parameters (malloc.h).
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+
+
+def keep_freed_memory(largest_mapped: int = 32 << 20, trim: int = 1 << 30) -> bool:
+    """Have glibc's malloc reuse freed memory rather than hand it back to the kernel: blocks up to
+    ``largest_mapped`` bytes come from the heap (glibc's ceiling, 32 MB) and the heap's free top is
+    returned only past ``trim`` bytes. A training step on the CPU frees and reallocates hundreds of
+    MB of activations; by default each comes back as fresh pages the kernel must zero (about 4,900
+    page faults and 19 ms of kernel time a step of the mug's training, 300 and 3 ms with this;
+    docs/decisions.md). Process-wide and idempotent; the numbers computed are unchanged. Returns
+    False (and changes nothing) where the C library is not glibc."""
+    import ctypes
+    import platform
+
+    if platform.libc_ver()[0] != "glibc":
+        return False
+    libc = ctypes.CDLL(None)
+    return bool(libc.mallopt(_M_MMAP_THRESHOLD, largest_mapped)) and bool(libc.mallopt(_M_TRIM_THRESHOLD, trim))

@@ -13,6 +13,7 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
+from uns_pose.devices import keep_freed_memory
 from uns_pose.features.neural_mesh import sample_grid, visible_vertices
 from uns_pose.geometry.rasterizer import rasterize
 from uns_pose.geometry.transforms import grid_intrinsics, to_screen
@@ -119,6 +120,8 @@ def train_pose_model(frames: TrainingFrames, template: Template, backbone_dim: i
     ``save_state`` gets a :func:`training_state` after every epoch; pass the last one back as
     ``resume`` to go on from there (the result equals an uninterrupted run's)."""
     logger = logger or NullLogger()
+    if torch.device(device).type == "cpu":
+        keep_freed_memory()
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     model = NeuralMeshPoseModel(backbone_dim, len(template.vertices), use_stem=use_stem).to(device)
@@ -305,11 +308,14 @@ def pixel_targets(out: torch.Tensor, camera_from_canonical: torch.Tensor, K: tor
     """
     grid = out.shape[-1]
     pooled = F.adaptive_avg_pool2d(masks[:, None], grid)[:, 0]  # (B, G, G)
+    # unbind, not out[b]: the backward of each out[b] writes a zero (B, C, G, G) tensor and adds it
+    # up (13 ms of the mug's 0.4 s step, 2-core CPU); unbind's stacks the B slices once, same sums.
+    maps = out.unbind(0)
     pix, targets, coords, clutter = [], [], [], []
     for b in range(len(out)):
         if dense:
             cam = verts @ camera_from_canonical[b, :3, :3].T + camera_from_canonical[b, :3, 3]
-            f, ids, uv = dense_targets(out[b], cam, faces, grid_intrinsics(K[b], image_size, grid),
+            f, ids, uv = dense_targets(maps[b], cam, faces, grid_intrinsics(K[b], image_size, grid),
                                        pooled[b] >= 0.5 if on_object_only else None)
             pix.append(f)
             targets.append(ids)
@@ -321,13 +327,13 @@ def pixel_targets(out: torch.Tensor, camera_from_canonical: torch.Tensor, K: tor
             if on_object_only and ids.numel():
                 cells = uv[ids].long().clamp(0, grid - 1)
                 ids = ids[pooled[b, cells[:, 1], cells[:, 0]] >= 0.5]
-            pix.append(sample_grid(out[b], uv[ids]))
+            pix.append(sample_grid(maps[b], uv[ids]))
             targets.append(ids)
             coords.append(uv[ids])
         free = torch.nonzero(pooled[b].reshape(-1) < 0.05).squeeze(1)
         # drawn by the CPU generator whatever the device: the same clutter pixels on every machine
         pick = free[torch.randperm(free.numel())[:background_pixels].to(free.device)] if free.numel() else free
-        clutter.append(out[b].reshape(out.shape[1], -1)[:, pick].T)
+        clutter.append(maps[b].reshape(out.shape[1], -1)[:, pick].T)
     return pix, targets, coords, clutter
 
 
@@ -391,6 +397,8 @@ def train_learned_model(frames, template: Template, config: PoseTrainConfig = Po
     ``resume`` and ``save_state`` as in :func:`train_pose_model`."""
     learned = config.learned
     logger = logger or NullLogger()
+    if torch.device(device).type == "cpu":
+        keep_freed_memory()
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     # Channels-last convolutions: a training step 3-5 % faster at batch 16 on a 2-core CPU (with the one-product loss).
