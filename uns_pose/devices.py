@@ -73,9 +73,9 @@ def keep_freed_memory(largest_mapped: int = 32 << 20, trim: int = 1 << 30) -> bo
     """Have glibc's malloc reuse freed memory rather than hand it back to the kernel: blocks up to
     ``largest_mapped`` bytes come from the heap (glibc's ceiling, 32 MB) and the heap's free top is
     returned only past ``trim`` bytes. A training step on the CPU frees and reallocates hundreds of
-    MB of activations; by default each comes back as fresh pages the kernel must zero (about 4,900
-    page faults and 19 ms of kernel time a step of the mug's training, 300 and 3 ms with this;
-    docs/decisions.md). Process-wide and idempotent; the numbers computed are unchanged. Returns
+    MB of activations; by default many come back as fresh pages the kernel must zero (1,400-4,900
+    page faults and 6-19 ms of kernel time a step of the mug's training, about 300 and 3 ms with
+    this; docs/decisions.md). Process-wide and idempotent; the numbers computed are unchanged. Returns
     False (and changes nothing) where the C library is not glibc."""
     import ctypes
     import platform
