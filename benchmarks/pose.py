@@ -12,13 +12,14 @@ one default often land within that; so every method is also scored, under our pr
 scenes and viewpoints, the same canonical frames; nothing of them is seen in training).
 
     python benchmarks/pose.py [--categories car chair mug] [--epochs 10] [--learned-epochs N] [--fresh-wild 60] [--out outputs]
-        [--rows all|learned|encoders] [--encoders scratch efficientnet_lite0] [--images N]
+        [--rows all|learned|encoders] [--encoders scratch efficientnet_lite0] [--images N] [--seed 0]
 
 ``--rows learned`` trains only the default model (about a third of the time) and skips the frozen
 head, the regression baselines and the coarse-template ablation. ``--rows encoders`` trains the
 learned network once per ``--encoders`` entry (from scratch; from a shipped ImageNet CNN, fine-tuned
 end to end) at the same image budget, beside the frozen backbone + head on the ``--features``
-(the pretrained CNN under ``auto`` without DINOv2 weights).
+(the pretrained CNN under ``auto`` without DINOv2 weights). ``--seed`` trains with another seed:
+the spread over seeds is what one training's figures can be trusted to.
 """
 
 from __future__ import annotations
@@ -121,9 +122,12 @@ def main():
                              "used for the object-free check)")
     parser.add_argument("--images", type=int, default=None,
                         help="the learned network's image budget (default: LearnedNetworkConfig.images)")
+    parser.add_argument("--seed", type=int, default=PoseTrainConfig.seed,
+                        help="the trainings' seed (PoseTrainConfig.seed): another one measures how much one training's "
+                             "figures owe to chance")
     args = parser.parse_args()
     torch.set_num_threads(2)
-    print(f"CPU kernels: {cpu_kernels()}")
+    print(f"CPU kernels: {cpu_kernels()}; training seed {args.seed}")
     rows, timings, shell, absent, training = [], {}, {}, [], []
     everything = args.rows == "all"
     with_frozen = args.rows in ("all", "encoders")
@@ -135,7 +139,7 @@ def main():
                                  failing_videos=False, frames_per_video=2, wild_per_category=args.fresh_wild))
     for category in args.categories:
         budget = {} if args.images is None else {"images": args.images}
-        train = PoseTrainConfig(frozen=FrozenHeadConfig(epochs=args.epochs), network="frozen",
+        train = PoseTrainConfig(frozen=FrozenHeadConfig(epochs=args.epochs), network="frozen", seed=args.seed,
                                 learned=LearnedNetworkConfig(epochs=args.learned_epochs, encoder=encoders[0], **budget))
         config = TrainStageConfig(category=category, data=args.data, out=args.out, features=FeatureConfig(features=args.features),
                                   train=train)
