@@ -56,10 +56,9 @@ def test_pair_solver_keeps_its_tensors_on_its_device_and_hands_back_cpu_arrays()
 
 
 _STEP_FAULTS = """
-import resource, sys, torch
+import resource, torch
 from uns_pose.devices import keep_freed_memory
-if sys.argv[1] == "keep":
-    assert keep_freed_memory()
+assert keep_freed_memory()
 def step():  # a training step's pattern: blocks of a few to tens of MB, allocated, used, freed
     held = [torch.ones(n) for n in (6 << 20, 2 << 20, 6 << 20, 1 << 20, 3 << 20)]  # 72 MB, 18,432 pages
     return sum(float(t[0]) for t in held)
@@ -76,10 +75,8 @@ def test_freed_memory_is_reused_not_faulted_in_again():
     import subprocess
     import sys
 
-    def faults_per_step(mode: str) -> float:
-        return float(subprocess.run([sys.executable, "-c", _STEP_FAULTS, mode], capture_output=True, text=True, check=True).stdout)
-
     # Its own process: the setting is process-wide. Measured on 2-core machines of this project's
-    # kind: 800-1,500 faults a step with it, 3,700-15,600 with glibc's defaults (which vary from
+    # kind: 800-1,500 faults a step with it, 3,000-15,600 with glibc's defaults (which vary from
     # run to run); a step touches 18,432 pages.
-    assert faults_per_step("keep") < 18_432 / 8
+    faults = subprocess.run([sys.executable, "-c", _STEP_FAULTS], capture_output=True, text=True, check=True).stdout
+    assert float(faults) < 18_432 / 8
