@@ -69,18 +69,19 @@ def cpu_kernels() -> str:
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
 
 
-def keep_freed_memory(largest_mapped: int = 32 << 20, trim: int = 1 << 30) -> bool:
-    """Have glibc's malloc reuse freed memory rather than hand it back to the kernel: blocks up to
-    ``largest_mapped`` bytes come from the heap (glibc's ceiling, 32 MB) and the heap's free top is
-    returned only past ``trim`` bytes. A training step on the CPU frees and reallocates hundreds of
-    MB of activations; by default many come back as fresh pages the kernel must zero (1,400-4,900
-    page faults and 6-19 ms of kernel time a step of the mug's training, about 300 and 3 ms with
-    this; docs/decisions.md). Process-wide and idempotent; the numbers computed are unchanged. Returns
-    False (and changes nothing) where the C library is not glibc."""
+def keep_freed_memory(device: torch.device | str = "cpu", largest_mapped: int = 32 << 20, trim: int = 1 << 30) -> bool:
+    """Where ``device`` is the CPU, have glibc's malloc reuse freed memory rather than hand it back
+    to the kernel: blocks up to ``largest_mapped`` bytes come from the heap (glibc's ceiling, 32 MB)
+    and the heap's free top is returned only past ``trim`` bytes. A training step frees and
+    reallocates hundreds of MB of activations, which otherwise come back as fresh pages the kernel
+    must zero (docs/decisions.md). Process-wide and idempotent; the numbers computed are unchanged.
+    Returns False (and changes nothing) on another device or where the C library is not glibc."""
     import ctypes
     import platform
 
-    if platform.libc_ver()[0] != "glibc":
+    if torch.device(device).type != "cpu" or platform.libc_ver()[0] != "glibc":
         return False
     libc = ctypes.CDLL(None)
+    # The mmap threshold first: a trim threshold set alone pins it at 128 KB, and every large
+    # block is then mapped afresh (1.0 s a step).
     return bool(libc.mallopt(_M_MMAP_THRESHOLD, largest_mapped)) and bool(libc.mallopt(_M_TRIM_THRESHOLD, trim))

@@ -120,8 +120,7 @@ def train_pose_model(frames: TrainingFrames, template: Template, backbone_dim: i
     ``save_state`` gets a :func:`training_state` after every epoch; pass the last one back as
     ``resume`` to go on from there (the result equals an uninterrupted run's)."""
     logger = logger or NullLogger()
-    if torch.device(device).type == "cpu":
-        keep_freed_memory()
+    keep_freed_memory(device)
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     model = NeuralMeshPoseModel(backbone_dim, len(template.vertices), use_stem=use_stem).to(device)
@@ -397,8 +396,7 @@ def train_learned_model(frames, template: Template, config: PoseTrainConfig = Po
     ``resume`` and ``save_state`` as in :func:`train_pose_model`."""
     learned = config.learned
     logger = logger or NullLogger()
-    if torch.device(device).type == "cpu":
-        keep_freed_memory()
+    keep_freed_memory(device)
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     # Channels-last convolutions: a training step 3-5 % faster at batch 16 on a 2-core CPU (with the one-product loss).
