@@ -116,8 +116,26 @@ def test_the_cpu_kernel_picks_the_winner_the_torch_ops_pick_at_every_pixel():
         for tile in (4, 8):
             want = _zbuffer_torch(tri, ids, height, width, 1e-4, tile)
             got = torch.from_numpy(_zbuffer_kernel()(tri[..., :2].contiguous().numpy(), tri[..., 2].contiguous().numpy(),
-                                                     ids.numpy(), height, width, 1e-4, tile))
+                                                     ids.numpy(), height, width, 1e-4))
             differ += int((got != want).sum())
             pixels += want.numel()
     assert pixels > 100_000 and differ == 0
     assert (want >= 0).any()  # the spheres were in view
+
+
+def test_the_cpu_kernel_keeps_faces_whose_corners_sit_on_pixel_centres():
+    """The kernel tests each face's own pixel box, the torch ops whole tiles: a pixel centre on a
+    face's edge or corner, just past its box by rounding, must be tested by both."""
+    from uns_pose.geometry.rasterizer import _cull, _zbuffer_kernel, _zbuffer_torch
+
+    # A fan of thin triangles whose corners are pixel centres, nudged by one float32 step either way.
+    rng = np.random.default_rng(1)
+    corners = rng.integers(0, 20, (300, 3, 2)).astype(np.float32) + np.float32(0.5)
+    corners += rng.choice([-1, 0, 1], corners.shape) * np.spacing(corners)
+    tri = torch.from_numpy(np.concatenate([corners, rng.uniform(1, 2, (300, 3, 1)).astype(np.float32)], -1))
+    ids = _cull(tri, 20, 20, 1e-4)
+    want = _zbuffer_torch(tri, ids, 20, 20, 1e-4, 4)
+    xy, z = tri[..., :2].contiguous().numpy(), tri[..., 2].contiguous().numpy()
+    got = torch.from_numpy(_zbuffer_kernel()(xy, z, ids.numpy(), 20, 20, 1e-4))
+    assert len(ids) > 250 and (want >= 0).sum() > 200
+    assert torch.equal(got, want)

@@ -80,9 +80,10 @@ def rasterize(
         faces: (F, 3) long vertex indices.
         image_size: (H, W) in pixels.
         near: faces with any vertex at depth <= near are skipped (no clipping).
-        tile: side of the square tiles used for binning, pixels. Small tiles waste the fewest
-            samples outside a face's bounding box: 4 px was the fastest of 4/8/16 px, and faster than
-            testing every pixel against every face, from 32 to 256 px images with 238 to 15k faces.
+        tile: side of the square tiles the torch path bins faces into, pixels. Small tiles waste the
+            fewest samples outside a face's bounding box: 4 px was the fastest of 4/8/16 px, and faster
+            than testing every pixel against every face, from 32 to 256 px images with 238 to 15k
+            faces. The compiled CPU path tests each face's own pixel box and ignores it.
     Returns:
         :class:`Fragments` of shape (H, W).
     """
@@ -106,21 +107,21 @@ def visible_faces(vertices_screen: torch.Tensor, faces: torch.Tensor, image_size
     cull and z-buffer (:func:`visible_faces_array`), anything else the torch ops."""
     if vertices_screen.device.type == "cpu" and vertices_screen.dtype == torch.float32:
         return torch.from_numpy(visible_faces_array(vertices_screen.detach().contiguous().numpy(), faces.long().contiguous().numpy(),
-                                                    image_size, near=near, tile=tile))
+                                                    image_size, near=near))
     height, width = int(image_size[0]), int(image_size[1])
     tri = vertices_screen.detach()[faces]  # (F, 3, 3)
     return _zbuffer_torch(tri, _cull(tri, height, width, near), height, width, near, tile)
 
 
-def visible_faces_array(vertices_screen: np.ndarray, faces: np.ndarray, image_size: tuple[int, int], *, near: float = 1e-4,
-                        tile: int = 4) -> np.ndarray:
+def visible_faces_array(vertices_screen: np.ndarray, faces: np.ndarray, image_size: tuple[int, int], *,
+                        near: float = 1e-4) -> np.ndarray:
     """:func:`visible_faces` on numpy arrays — vertices_screen (V, 3) float32, faces (F, 3) int64 ->
     (H W,) int64: :func:`_cull` and :func:`_zbuffer_torch` compiled, the same float32 comparisons
     and so the same winners (the ~15 torch or numpy reductions of the cull over (F, 3, 3) took
     longer than the z-buffer itself at refinement sizes)."""
     height, width = int(image_size[0]), int(image_size[1])
     xy, z, keep = _cull_kernel()(vertices_screen, faces, height, width, near, _EPS)
-    return _zbuffer_kernel()(xy, z, keep, height, width, near, tile)
+    return _zbuffer_kernel()(xy, z, keep, height, width, near)
 
 
 _CULL = None
@@ -186,38 +187,43 @@ _ZBUFFER = None
 
 def _zbuffer_kernel():
     """:func:`_zbuffer_torch` for float32 on the CPU as a numba loop over faces and the pixels of
-    their tiles, with the same float32 operations in the same order (the same winner at every pixel,
-    checked on 1.6 M pixels of random spheres): about 30x faster than the ~30 small torch ops, which
-    is most of a render-and-compare step at pose-refinement sizes. Compiled on first use, cached on disk."""
+    their own bounding boxes, with the same float32 per-pixel operations (the same winner at every
+    pixel, checked on 1.6 M pixels of random spheres): about 30x faster than the ~30 small torch ops,
+    which is most of a render-and-compare step at pose-refinement sizes. Compiled on first use,
+    cached on disk.
+
+    The torch path bins faces into tiles so that its chunks vectorise; a loop gains nothing from
+    them, and a face of a pixel or two, which the pose template's are at 32 x 32 cells, tested
+    against every pixel of the 1-4 tiles of 4 x 4 px it touches took 4x longer (0.34 against 0.09 ms
+    a render of the 1,918-face mug template). The box is the pixels whose centres lie in the face's
+    extent plus one column and row past it: a centre further out fails the inside test whatever
+    its rounding, so every pixel a tile could give the face is still tested, in the same order."""
     global _ZBUFFER
     if _ZBUFFER is None:
         import numpy as np
         from numba import njit
 
         @njit(cache=True)
-        def zbuffer(xy, z, face_ids, height, width, near, tile):  # pragma: no cover - compiled
+        def zbuffer(xy, z, face_ids, height, width, near):  # pragma: no cover - compiled
             best_face = np.full(height * width, -1, np.int64)
             best_depth = np.full(height * width, np.inf, np.float32)
-            tiles_x, tiles_y = (width + tile - 1) // tile, (height + tile - 1) // tile
-            half, ftile = np.float32(0.5), np.float32(tile)
+            half = np.float32(0.5)
             tol, fnear, tiny, one = np.float32(-1e-7), np.float32(near), np.float32(1e-12), np.float32(1.0)
             for f in face_ids:
                 a0, a1 = xy[f, 0, 0], xy[f, 0, 1]
                 b0, b1 = xy[f, 1, 0], xy[f, 1, 1]
                 c0, c1 = xy[f, 2, 0], xy[f, 2, 1]
                 za, zb, zc = z[f, 0], z[f, 1], z[f, 2]
-                lo0, hi0 = min(a0, b0, c0), max(a0, b0, c0)
-                lo1, hi1 = min(a1, b1, c1), max(a1, b1, c1)
-                tx0 = min(max(np.floor((lo0 - half) / ftile), 0), tiles_x - 1)
-                tx1 = min(max(np.floor((hi0 - half) / ftile), 0), tiles_x - 1)
-                ty0 = min(max(np.floor((lo1 - half) / ftile), 0), tiles_y - 1)
-                ty1 = min(max(np.floor((hi1 - half) / ftile), 0), tiles_y - 1)
+                x0 = int(min(max(np.floor(min(a0, b0, c0) - half), 0), width - 1))
+                x1 = int(min(max(np.floor(max(a0, b0, c0) - half), 0), width - 1))
+                y0 = int(min(max(np.floor(min(a1, b1, c1) - half), 0), height - 1))
+                y1 = int(min(max(np.floor(max(a1, b1, c1) - half), 0), height - 1))
                 area = (b0 - a0) * (c1 - a1) - (b1 - a1) * (c0 - a0)
                 if abs(area) < tiny:
                     area = tiny
-                for py in range(int(ty0) * tile, min((int(ty1) + 1) * tile, height)):
+                for py in range(y0, min(y1 + 2, height)):
                     p1 = np.float32(py) + half
-                    for px in range(int(tx0) * tile, min((int(tx1) + 1) * tile, width)):
+                    for px in range(x0, min(x1 + 2, width)):
                         p0 = np.float32(px) + half
                         w0 = ((c0 - b0) * (p1 - b1) - (c1 - b1) * (p0 - b0)) / area
                         w1 = ((a0 - c0) * (p1 - c1) - (a1 - c1) * (p0 - c0)) / area
