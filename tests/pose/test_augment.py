@@ -121,3 +121,38 @@ def test_dense_network_shapes_unit_features_and_gradients():
     assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in net.parameters())
     with pytest.raises(ValueError, match="multiples of 16"):
         net(torch.rand(1, 3, 60, 60))
+
+
+def test_a_surface_distractor_is_a_piece_of_another_instance_and_counts_as_clutter(monkeypatch):
+    from uns_pose.pose import augment as augment_module
+
+    frames = _frames()
+    config = AugmentConfig(distractor=1.0, distractor_size=(0.6, 0.6))
+    rng = np.random.default_rng(5)
+    pasted, out = None, None
+    for _ in range(10):  # a piece placed a quarter off the edge may miss the image; ten tries find one
+        out, pasted = augment_module._paste_distractor(frames, 0, np.zeros((64, 64, 3), np.uint8), 40.0, rng, config)
+        if pasted.any():
+            break
+    assert pasted.any()
+    assert (out[~pasted] == 0).all()  # nothing else touched
+    red = (np.abs(out[pasted].astype(int) - (250, 30, 30)) < 60).all(1)
+    assert red.mean() > 0.9  # the other instance's surface...
+    disc_area = np.pi * (20 * 24 / 40 / 0.3) ** 2  # ...a piece of it: the whole disc at the largest scale a piece can have
+    assert pasted.sum() < 0.5 * disc_area
+
+    paste, recorded = augment_module._paste_distractor, []
+
+    def recording(*args):
+        image, area = paste(*args)
+        recorded.append(area)
+        return image, area
+
+    monkeypatch.setattr(augment_module, "_paste_distractor", recording)
+    always = AugmentConfig(distractor=1.0, occluder=0.0, keep_background=1.0, object_size=(0.8, 0.8), off_centre=0.0)
+    covered = 0
+    for seed in range(6):
+        sample = augment(frames, 0, 64, np.random.default_rng(seed), always)
+        assert (sample.visible[recorded[-1]] == 0).all()  # no vertex target where the distractor lies
+        covered += int(recorded[-1].any())
+    assert covered >= 3

@@ -4,7 +4,8 @@ Each aligned frame is kept as a *context crop* (the object with a wide margin, i
 crop's intrinsics and the frame's canonical camera). A sample places the object at a random scale
 and off-centre position (the intrinsics follow the warp, so the canonical camera stays exact),
 composites it onto another frame's background (that frame's own object blurred away) or a random
-texture, pastes an occluder cut from another frame, and jitters colour (any hue), grey level, blur and noise.
+texture, pastes an occluder cut from another frame (optionally a piece of another instance's surface
+elsewhere, as clutter), and jitters colour (any hue), grey level, blur and noise.
 No flips: a mirror image is not a pose. Only masks, frames and the alignment's cameras are used.
 """
 
@@ -39,6 +40,14 @@ class AugmentConfig:
     """Probability of pasting an occluder over part of the object."""
     occluder_size: tuple[float, float] = (0.2, 0.5)
     """Occluder side as a fraction of the object's side."""
+    distractor: float = 0.0
+    """Probability of pasting a *surface distractor* anywhere in the image, as clutter: a random
+    quadrilateral cut from the inside of another instance's silhouette, rescaled — the category's
+    colours and patterns without its outline, which backgrounds and occluders never hold (0: off;
+    at 0.5 the mug's detector boxed clutter as often as without it, docs/decisions.md)."""
+    distractor_size: tuple[float, float] = (0.3, 0.9)
+    """The distractor's side as a fraction of the object's side (its source piece: 30-70 % of the
+    other instance's box side)."""
     hue: float = 180.0
     """Largest hue rotation in degrees (uniform in +-hue; 180: any colour). A category's instances
     differ in colour and pattern, and with a dozen videos a network that may key on colour learns
@@ -222,6 +231,9 @@ def augment(frames: ContextFrames, index: int, size: int, rng: np.random.Generat
         soft = cv2.GaussianBlur(mask, (0, 0), 0.7)[..., None]
         image = (soft * image + (1 - soft) * _background(frames, index, size, rng, config)).astype(np.uint8)
     visible = mask.copy()
+    if config.distractor > 0 and rng.uniform() < config.distractor:  # no draw when off: the stream stays
+        image, pasted = _paste_distractor(frames, index, image, target, rng, config)
+        visible[pasted] = 0
     if rng.uniform() < config.occluder:
         image, occluded = _paste_occluder(frames, index, image, (centre, target), rng, config)
         visible[occluded] = 0
@@ -246,3 +258,31 @@ def _paste_occluder(frames: ContextFrames, index: int, image: np.ndarray, placed
     occluded = np.zeros((size, size), bool)
     occluded[y : y + h, x : x + w] = True
     return out, occluded
+
+
+def _paste_distractor(frames: ContextFrames, index: int, image: np.ndarray, target: float, rng: np.random.Generator,
+                      config: AugmentConfig) -> tuple[np.ndarray, np.ndarray]:
+    """A piece of another frame's object (a random convex quadrilateral inside a square of 30-70 %
+    of its box side, less what lies outside its mask), scaled to ``distractor_size`` x ``target``
+    px and placed anywhere; returns the image and the (S, S) bool pasted area."""
+    size = image.shape[0]
+    j = _other(frames, index, rng)
+    x0, y0, x1, y1 = frames.boxes[j]
+    box_side = max(x1 - x0, y1 - y0, 1.0)
+    piece = rng.uniform(0.3, 0.7) * box_side  # source px
+    sx, sy = x0 + rng.uniform(0, max(x1 - x0 - piece, 0)), y0 + rng.uniform(0, max(y1 - y0 - piece, 0))
+    side = rng.uniform(*config.distractor_size) * target  # output px
+    ox, oy = rng.uniform(-0.25 * side, size - 0.75 * side, 2)  # up to a quarter off the edge
+    scale = side / piece
+    shift = (ox - scale * sx, oy - scale * sy)
+    warped = resample_uint8(frames.images[j], scale, shift, size)
+    inside = resample(frames.masks[j].astype(np.float32) / 255, scale, shift, size) > 0.5
+    # One corner in each quarter of the square, in order: a convex quadrilateral.
+    quarter = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], np.float64)
+    corners = (quarter * 0.5 + rng.uniform(0, 0.5, (4, 2))) * side + (ox, oy)
+    quad = np.zeros((size, size), np.uint8)
+    cv2.fillConvexPoly(quad, np.round(corners).astype(np.int32), 1)
+    pasted = inside & (quad > 0)
+    out = image.copy()
+    out[pasted] = warped[pasted]
+    return out, pasted
