@@ -262,7 +262,7 @@ def _paste_occluder(frames: ContextFrames, index: int, image: np.ndarray, placed
 
 def _paste_distractor(frames: ContextFrames, index: int, image: np.ndarray, target: float, rng: np.random.Generator,
                       config: AugmentConfig) -> tuple[np.ndarray, np.ndarray]:
-    """A piece of another frame's object (a random convex quadrilateral inside a square of 30-70 %
+    """A piece of another frame's object (a random quadrilateral inside a square of 30-70 %
     of its box side, less what lies outside its mask), scaled to ``distractor_size`` x ``target``
     px and placed anywhere; returns the image and the (S, S) bool pasted area."""
     size = image.shape[0]
@@ -277,11 +277,11 @@ def _paste_distractor(frames: ContextFrames, index: int, image: np.ndarray, targ
     shift = (ox - scale * sx, oy - scale * sy)
     warped = resample_uint8(frames.images[j], scale, shift, size)
     inside = resample(frames.masks[j].astype(np.float32) / 255, scale, shift, size) > 0.5
-    # One corner in each quarter of the square, in order: a convex quadrilateral.
+    # One corner in each quarter of the square, in turn: a simple quadrilateral, not always convex.
     quarter = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], np.float64)
     corners = (quarter * 0.5 + rng.uniform(0, 0.5, (4, 2))) * side + (ox, oy)
     quad = np.zeros((size, size), np.uint8)
-    cv2.fillConvexPoly(quad, np.round(corners).astype(np.int32), 1)
+    cv2.fillPoly(quad, [np.round(corners).astype(np.int32)], 1)
     pasted = inside & (quad > 0)
     out = image.copy()
     out[pasted] = warped[pasted]
