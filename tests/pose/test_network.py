@@ -47,7 +47,31 @@ def test_a_pretrained_encoder_trains_saves_and_predicts(shipped, tiny_sample, tm
                      "--train.image-size", "64", "--train.frames-per-video", "4"]) == 0
     ckpt = load_checkpoint(tmp_path / "car" / "pose" / "model.pt")
     assert ckpt.backbone == "learned_efficientnet_lite0" and ckpt.model.head.encoder_name == "efficientnet_lite0"
+    # The default frozen_blocks = 3: the stem and blocks 0-2 come out as shipped, the next ones trained.
+    state, trained = load_shipped_state_dict("efficientnet_lite0"), ckpt.model.head.encoder.state_dict()
+    frozen = [k for k in trained if k.startswith(("_conv_stem", "_bn0", "_blocks.0.", "_blocks.1.", "_blocks.2."))]
+    assert frozen and all(torch.equal(trained[k], state[k]) for k in frozen)
+    assert not torch.equal(trained["_blocks.3._depthwise_conv.weight"], state["_blocks.3._depthwise_conv.weight"])
     image = sorted((tiny_sample / "wild" / "car").glob("*.jpg"))[0]
     assert cli_main(["predict", str(image), "--category", "car", "--out", str(tmp_path), "--predictions", str(tmp_path / "pred")]) == 0
     record = json.loads((tmp_path / "pred" / f"{image.stem}.json").read_text())
     assert np.asarray(record["R"]).shape == (3, 3)
+
+
+def test_frozen_blocks_keep_their_weights_and_batch_statistics_through_a_training_step(shipped):
+    net = DenseFeatureNet(encoder="efficientnet_lite0")
+    net.encoder.freeze(3)
+    net.train()
+    assert not net.encoder._bn0.training and not net.encoder._blocks[2].training and net.encoder._blocks[3].training
+    before = {k: v.clone() for k, v in net.encoder.state_dict().items()}
+    optimizer = torch.optim.SGD([p for p in net.parameters() if p.requires_grad], lr=0.1)
+    features, viewpoint = net.features_and_viewpoint(torch.rand(2, 3, 64, 64))
+    (features[:, 0].sum() + viewpoint.sum()).backward()
+    optimizer.step()
+    after = net.encoder.state_dict()
+    changed = {k.split(".")[0] if k.startswith("_") and not k.startswith("_blocks") else ".".join(k.split(".")[:2])
+               for k in after if not torch.equal(before[k], after[k])}
+    assert changed and not changed & {"_conv_stem", "_bn0", "_blocks.0", "_blocks.1", "_blocks.2"}
+    assert "_blocks.3" in changed  # weights and batch statistics of the first trained block move
+    with pytest.raises(ValueError, match="frozen blocks 12"):
+        net.encoder.freeze(12)

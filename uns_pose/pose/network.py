@@ -94,6 +94,27 @@ class PretrainedEncoder(nn.Module):
             network.load_state_dict(load_shipped_state_dict("efficientnet_lite0"), strict=True)
         self._conv_stem, self._bn0 = network._conv_stem, network._bn0
         self._blocks = network._blocks[: self.taps[-1] + 1]
+        self.frozen_blocks = 0
+
+    def freeze(self, blocks: int) -> None:
+        """Keep the stem and the first ``blocks`` blocks as they are (ImageNet's weights, at the start of
+        a training): no gradients, and batch norm on its stored statistics whatever :meth:`train` says.
+        0: all train. Their backward is a fifth of a step at 128 px (blocks 0-2, stride <= 4)."""
+        if not 0 <= blocks <= len(self._blocks):
+            raise ValueError(f"frozen blocks {blocks}: expected 0 to {len(self._blocks)}")
+        self.frozen_blocks = blocks
+        for module in self._frozen():
+            module.requires_grad_(False)
+        self.train(self.training)
+
+    def _frozen(self) -> list[nn.Module]:
+        return [self._conv_stem, self._bn0, *self._blocks[: self.frozen_blocks]] if self.frozen_blocks else []
+
+    def train(self, mode: bool = True) -> "PretrainedEncoder":
+        super().train(mode)
+        for module in self._frozen():
+            module.eval()
+        return self
 
     def forward(self, images: torch.Tensor) -> list[torch.Tensor]:
         x = F.relu6(self._bn0(self._conv_stem(EfficientNetLite0.normalise(images))))

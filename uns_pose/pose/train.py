@@ -403,7 +403,10 @@ def train_learned_model(frames, template: Template, config: PoseTrainConfig = Po
     model = NeuralMeshPoseModel(0, len(template.vertices), use_stem=False, learned=True, encoder=learned.encoder)
     model = model.to(device, memory_format=torch.channels_last)
     model.viewpoint_trained.fill_(learned.viewpoint_loss_weight > 0)
-    optimizer = torch.optim.AdamW(model.head.parameters(), lr=learned.lr, weight_decay=learned.weight_decay)
+    if learned.encoder != "scratch":
+        model.head.encoder.freeze(learned.frozen_blocks)
+    trainable = [p for p in model.head.parameters() if p.requires_grad]
+    optimizer = torch.optim.AdamW(trainable, lr=learned.lr, weight_decay=learned.weight_decay)
     verts, faces, neighbours, queue = _template_tensors(template, config, model, device)
     size, n = config.crop_size("learned"), len(frames)
     epochs, per_epoch = learned.epochs_for(n), learned.batches_per_epoch(n)
