@@ -75,3 +75,5 @@ def test_frozen_blocks_keep_their_weights_and_batch_statistics_through_a_trainin
     assert "_blocks.3" in changed  # weights and batch statistics of the first trained block move
     with pytest.raises(ValueError, match="frozen blocks 12"):
         net.encoder.freeze(12)
+    net.encoder.freeze(0)  # all train again
+    assert all(p.requires_grad for p in net.encoder.parameters()) and net.encoder._bn0.training

@@ -20,8 +20,8 @@ class LearnedNetworkConfig:
     """With the pretrained encoder, its stem and first blocks that keep ImageNet's weights and batch
     statistics (3: everything at stride 2 and 4, as Detectron2 freezes a ResNet's stem and first
     stage when it fine-tunes; 0: all train). Edges and colour blobs need no relearning from a dozen
-    videos, and their backward was a fifth of a training step (docs/decisions.md). Ignored by the
-    scratch encoder."""
+    videos, and their backward was an eighth of the mug's training step (docs/decisions.md). Ignored
+    by the scratch encoder."""
     epochs: int | None = None
     """Passes over the training frames (each pass a fresh augmentation of every frame); None (the
     default): as many as show the network ``images`` augmented images (:meth:`epochs_for`). The

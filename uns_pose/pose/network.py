@@ -99,9 +99,11 @@ class PretrainedEncoder(nn.Module):
     def freeze(self, blocks: int) -> None:
         """Keep the stem and the first ``blocks`` blocks as they are (ImageNet's weights, at the start of
         a training): no gradients, and batch norm on its stored statistics whatever :meth:`train` says.
-        0: all train. Their backward is a fifth of a step at 128 px (blocks 0-2, stride <= 4)."""
+        0: all train. Blocks 0-2 (strides 2 and 4) are a fifth of the network's forward + backward at
+        128 px, batch 16."""
         if not 0 <= blocks <= len(self._blocks):
             raise ValueError(f"frozen blocks {blocks}: expected 0 to {len(self._blocks)}")
+        self.requires_grad_(True)
         self.frozen_blocks = blocks
         for module in self._frozen():
             module.requires_grad_(False)
