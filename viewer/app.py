@@ -109,7 +109,8 @@ class Inspector:
         if name == "Pose" and self.pose is not None:
             self.pose.frame(clients)
         elif name == "Pose" and self.preview:
-            frame_view(self.server, *self.preview["frame"], [], clients)  # the template being trained, centred
+            labels = [self.preview[key].position for key in ("forward", "up", "label")]
+            frame_view(self.server, *self.preview["frame"], [], clients, labels)  # the template being trained, centred
         elif name == "Alignment":
             point_cameras(self.server, self.alignment.view.position, self.alignment.view.look_at, clients)
 

@@ -101,19 +101,57 @@ def _remove_camera(server: viser.ViserServer, panel: PosePanel, name: str) -> No
     panel.labels.pop(name, None)
 
 
+PANEL_SHARE = 0.3
+"""The share of the view's width the control panel may cover, on its right: framing keeps everything left of it."""
+
+
 def frame_view(server: viser.ViserServer, center: np.ndarray, up: np.ndarray, diameter: float,
-               camera_from_object: list[np.ndarray], clients: list | None = None) -> None:
+               camera_from_object: list[np.ndarray], clients: list | None = None, points: list[np.ndarray] = ()) -> None:
     """Point the 3D view of ``clients`` (None: every client) at the template (centre and up (3,),
-    canonical frame) from far enough back, beside the cameras ((4, 4) each), that the template and
-    all of them are in view."""
+    canonical frame) from beside the cameras ((4, 4) each), just far enough back that the template,
+    the cameras and ``points`` (3,) each (their labels) fall inside each client's view, left of the panel."""
     centres = [rigid_part(np.linalg.inv(T))[:3, 3] for T in camera_from_object]
-    reach = max([diameter] + [float(np.linalg.norm(c - center)) for c in centres])
     side = np.mean(centres, 0) - center if centres else np.array([1.0, -1.0, 0.6])
     side = side / (np.linalg.norm(side) or 1.0)
     up = np.asarray(up, float) / np.linalg.norm(up)
-    # From beside and above the cameras' side, 1.6x the farthest camera's distance: viser's 75-degree view holds them all.
-    direction = side + 0.8 * np.cross(up, side) + 0.6 * up
-    point_cameras(server, center + 1.6 * reach * direction / np.linalg.norm(direction), center, clients)
+    direction = side + 0.8 * np.cross(up, side) + 0.6 * up  # beside and above the cameras' side
+    direction = direction / np.linalg.norm(direction)
+    # The template's bounding sphere as six points about its centre, then what else must be seen.
+    sphere = center + 0.5 * diameter * np.concatenate([np.eye(3), -np.eye(3)])
+    seen = np.concatenate([sphere, np.reshape(np.asarray([*centres, *points], float), (-1, 3))])
+    for client in server.get_clients().values() if clients is None else clients:
+        # The view's roll follows the client's own up, which need not be the template's.
+        distance = framing_distance(center, direction, np.asarray(client.camera.up_direction, float), seen, client.camera.fov,
+                                    client.camera.aspect)
+        point_cameras(server, center + distance * direction, center, [client])
+
+
+def framing_distance(center: np.ndarray, direction: np.ndarray, up: np.ndarray, points: np.ndarray, fov: float, aspect: float,
+                     border: float = 0.05) -> float:
+    """The smallest distance (a 5 % ladder) from ``center`` along the unit ``direction`` at which a
+    camera looking at ``center`` with ``up`` (3,), vertical field of view ``fov`` (radians) and
+    ``aspect`` (width / height) sees every one of ``points`` (N, 3) at least ``border`` of the view
+    inside its edges and left of the panel (:data:`PANEL_SHARE`)."""
+    forward = -direction
+    right = np.cross(forward, up)
+    if np.linalg.norm(right) < 1e-6:  # looking along up: any roll
+        right = np.cross(forward, [1.0, 0.0, 0.0] if abs(forward[0]) < 0.9 else [0.0, 1.0, 0.0])
+    right = right / np.linalg.norm(right)
+    down = np.cross(forward, right)
+    tan_v = math.tan(fov / 2)
+    tan_h = aspect * tan_v
+    reach = max(float(np.max(np.linalg.norm(points - center, axis=1))), 1e-6)
+    distance = 1.2 * reach
+    for _ in range(200):  # 1.05^200: 17,000 reaches, whatever the points
+        rel = points - (center + distance * direction)
+        z = rel @ forward
+        if np.all(z > 0):
+            u = 0.5 + 0.5 * (rel @ right) / (z * tan_h)  # 0 left edge, 1 right edge
+            v = 0.5 + 0.5 * (rel @ down) / (z * tan_v)
+            if np.all((u >= border) & (u <= 1 - PANEL_SHARE - border) & (v >= border) & (v <= 1 - border)):
+                break
+        distance *= 1.05
+    return distance
 
 
 def point_cameras(server: viser.ViserServer, position: np.ndarray, look_at: np.ndarray, clients: list | None = None) -> None:
@@ -137,7 +175,8 @@ def build_pose_panel(server: viser.ViserServer, state: PoseState, submit, on_sel
     cameras: list = []  # those of the image shown, for framing
 
     def frame(clients: list | None = None) -> None:
-        frame_view(server, template.center, template.up, template.diameter, cameras, clients)
+        frame_view(server, template.center, template.up, template.diameter, cameras, clients,
+                   [label.position for label in panel.labels.values()])
 
     panel = PosePanel(image=image, upload=upload, truth=truth, overlay=shown, info=info, frame=frame)
     mesh = trimesh.Trimesh(template.vertices, template.faces, process=False)
