@@ -122,12 +122,14 @@ def main():
                              "used for the object-free check)")
     parser.add_argument("--images", type=int, default=None,
                         help="the learned network's image budget (default: LearnedNetworkConfig.images)")
+    parser.add_argument("--frozen-blocks", type=int, default=LearnedNetworkConfig.frozen_blocks,
+                        help="the pretrained encoder's blocks kept as shipped (LearnedNetworkConfig.frozen_blocks; 0: all train)")
     parser.add_argument("--seed", type=int, default=PoseTrainConfig.seed,
                         help="the trainings' seed (PoseTrainConfig.seed): another one measures how much one training's "
                              "figures owe to chance")
     args = parser.parse_args()
     torch.set_num_threads(2)
-    print(f"CPU kernels: {cpu_kernels()}; training seed {args.seed}")
+    print(f"CPU kernels: {cpu_kernels()}; training seed {args.seed}; frozen encoder blocks {args.frozen_blocks}")
     rows, timings, shell, absent, training = [], {}, {}, [], []
     everything = args.rows == "all"
     with_frozen = args.rows in ("all", "encoders")
@@ -140,7 +142,8 @@ def main():
     for category in args.categories:
         budget = {} if args.images is None else {"images": args.images}
         train = PoseTrainConfig(frozen=FrozenHeadConfig(epochs=args.epochs), network="frozen", seed=args.seed,
-                                learned=LearnedNetworkConfig(epochs=args.learned_epochs, encoder=encoders[0], **budget))
+                                learned=LearnedNetworkConfig(epochs=args.learned_epochs, encoder=encoders[0],
+                                                             frozen_blocks=args.frozen_blocks, **budget))
         config = TrainStageConfig(category=category, data=args.data, out=args.out, features=FeatureConfig(features=args.features),
                                   train=train)
         if with_frozen:
