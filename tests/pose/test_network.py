@@ -44,10 +44,10 @@ def test_a_pretrained_encoder_trains_saves_and_predicts(shipped, tiny_sample, tm
 
     args = ["--category", "car", "--data", str(tiny_sample), "--out", str(tmp_path), "--features", "offline"]
     assert cli_main(["train", *args, "--train.learned.encoder", "efficientnet_lite0", "--train.learned.epochs", "1",
-                     "--train.image-size", "64", "--train.frames-per-video", "4"]) == 0
+                     "--train.image-size", "64", "--train.frames-per-video", "4", "--train.learned.frozen-blocks", "3"]) == 0
     ckpt = load_checkpoint(tmp_path / "car" / "pose" / "model.pt")
     assert ckpt.backbone == "learned_efficientnet_lite0" and ckpt.model.head.encoder_name == "efficientnet_lite0"
-    # The default frozen_blocks = 3: the stem and blocks 0-2 come out as shipped, the next ones trained.
+    # frozen_blocks = 3: the stem and blocks 0-2 come out as shipped, the next ones trained.
     state, trained = load_shipped_state_dict("efficientnet_lite0"), ckpt.model.head.encoder.state_dict()
     frozen = [k for k in trained if k.startswith(("_conv_stem", "_bn0", "_blocks.0.", "_blocks.1.", "_blocks.2."))]
     assert frozen and all(torch.equal(trained[k], state[k]) for k in frozen)

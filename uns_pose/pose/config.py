@@ -16,12 +16,12 @@ class LearnedNetworkConfig:
     """Its encoder: ``efficientnet_lite0`` (EfficientNet-Lite0's first blocks from the ImageNet
     weights its PyPI package ships, fine-tuned end to end) or ``scratch`` (a small ResNet)."""
 
-    frozen_blocks: int = 3
+    frozen_blocks: int = 0
     """With the pretrained encoder, its stem and first blocks that keep ImageNet's weights and batch
-    statistics (3: everything at stride 2 and 4, as Detectron2 freezes a ResNet's stem and first
-    stage when it fine-tunes; 0: all train). Edges and colour blobs need no relearning from a dozen
-    videos, and their backward was an eighth of the mug's training step (docs/decisions.md). Ignored
-    by the scratch encoder."""
+    statistics (0: all train; 3: everything at stride 2 and 4, as Detectron2 freezes a ResNet's stem
+    and first stage when it fine-tunes). 3 saves an eighth of a training step and kept the car's and
+    the mug's accuracy, but cost the thin chair 10 of its 114 poses within 15 degrees (160 images, two
+    seeds), so all train (docs/decisions.md). Ignored by the scratch encoder."""
     epochs: int | None = None
     """Passes over the training frames (each pass a fresh augmentation of every frame); None (the
     default): as many as show the network ``images`` augmented images (:meth:`epochs_for`). The
