@@ -6,7 +6,7 @@ relative to the template in 3D. Scene paths: ``/pose/template``, ``/pose/templat
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -106,7 +106,7 @@ PANEL_SHARE = 0.3
 
 
 def frame_view(server: viser.ViserServer, center: np.ndarray, up: np.ndarray, diameter: float,
-               camera_from_object: list[np.ndarray], clients: list | None = None, points: list[np.ndarray] = ()) -> None:
+               camera_from_object: list[np.ndarray], clients: list | None = None, points: Sequence[np.ndarray] = ()) -> None:
     """Point the 3D view of ``clients`` (None: every client) at the template (centre and up (3,),
     canonical frame) from beside the cameras ((4, 4) each), just far enough back that the template,
     the cameras and ``points`` (3,) each (their labels) fall inside each client's view, left of the panel."""

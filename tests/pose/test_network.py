@@ -69,7 +69,7 @@ def test_frozen_blocks_keep_their_weights_and_batch_statistics_through_a_trainin
     (features[:, 0].sum() + viewpoint.sum()).backward()
     optimizer.step()
     after = net.encoder.state_dict()
-    changed = {k.split(".")[0] if k.startswith("_") and not k.startswith("_blocks") else ".".join(k.split(".")[:2])
+    changed = {".".join(k.split(".")[:2]) if k.startswith("_blocks") else k.split(".")[0]  # "_blocks.3", "_bn0"
                for k in after if not torch.equal(before[k], after[k])}
     assert changed and not changed & {"_conv_stem", "_bn0", "_blocks.0", "_blocks.1", "_blocks.2"}
     assert "_blocks.3" in changed  # weights and batch statistics of the first trained block move
