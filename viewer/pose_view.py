@@ -13,7 +13,7 @@ import numpy as np
 import trimesh
 import viser
 
-from uns_pose.geometry.transforms import rigid_part
+from uns_pose.geometry.transforms import image_axes, rigid_part
 from uns_pose.pose.overlay import AXIS_COLORS
 from viewer.pose_state import PREDICTED_COLOR, TRUE_COLOR, PoseState, add_upload, describe_in, overlay, predict, true_camera_from_learned
 
@@ -132,12 +132,7 @@ def framing_distance(center: np.ndarray, direction: np.ndarray, up: np.ndarray, 
     camera looking at ``center`` with ``up`` (3,), vertical field of view ``fov`` (radians) and
     ``aspect`` (width / height) sees every one of ``points`` (N, 3) at least ``border`` of the view
     inside its edges and left of the panel (:data:`PANEL_SHARE`)."""
-    forward = -direction
-    right = np.cross(forward, up)
-    if np.linalg.norm(right) < 1e-6:  # looking along up: any roll
-        right = np.cross(forward, [1.0, 0.0, 0.0] if abs(forward[0]) < 0.9 else [0.0, 1.0, 0.0])
-    right = right / np.linalg.norm(right)
-    down = np.cross(forward, right)
+    right, down, forward = image_axes(-direction, up)
     tan_v = math.tan(fov / 2)
     tan_h = aspect * tan_v
     reach = max(float(np.max(np.linalg.norm(points - center, axis=1))), 1e-6)
