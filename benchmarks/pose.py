@@ -1,8 +1,8 @@
 """Pose benchmark: accuracy on sample_data's in-the-wild images — the learned dense network (with
-and without its viewpoint prior at inference, and trained on the alignment's coarse mesh instead of
-the subdivided template), the frozen backbone + head (the paper's design) and
-the regression baseline, under our protocol (image + intrinsics only) and the paper's (ground-truth
-box and translation) — training time (also as a multiple of the bare network's steps, timed in the
+and without its viewpoint prior at inference, with its detector's first pass at one scale, and
+trained on the alignment's coarse mesh instead of the subdivided template), the frozen backbone +
+head (the paper's design) and the regression baseline, under our protocol (image + intrinsics only)
+and the paper's (ground-truth box and translation) — training time (also as a multiple of the bare network's steps, timed in the
 same run) and the per-image time split (backbone / head / template
 matching / refinement, and end to end) at batch 1 and 8.
 
@@ -115,7 +115,7 @@ def main():
     parser.add_argument("--features", default="auto")
     parser.add_argument("--fresh-wild", type=int, default=60, help="extra generated wild images per category (0: none)")
     parser.add_argument("--rows", choices=("all", "learned", "encoders"), default="all",
-                        help="learned: the default model and its prior ablation only; encoders: the learned network per --encoders, "
+                        help="learned: the default model and its inference ablations only; encoders: the learned network per --encoders, "
                              "and the frozen head")
     parser.add_argument("--encoders", nargs="+", default=["scratch", "efficientnet_lite0"],
                         help="the learned network's encoders compared under --rows encoders (the first is also the one timed and "
@@ -182,9 +182,12 @@ def main():
 
         without_head = PoseInferenceConfig(viewpoint_rank_weight=0.0, score_viewpoint_weight=0.0)
         no_prior = PoseEstimator(learned_model, template, config=without_head, image_size=train.crop_size("learned"))
+        one_scale = PoseEstimator(learned_model, template, config=PoseInferenceConfig(detect_scales=(1.0,)),
+                                  image_size=train.crop_size("learned"))
         encoder_name = f"the image, {encoders[0]} encoder"
         methods = [("learned dense network (neural mesh, render-and-compare)", as_predict(learned), learned_s, encoder_name, template),
-                   ("learned dense network, viewpoint prior off (ablation)", as_predict(no_prior), learned_s, encoder_name, template)]
+                   ("learned dense network, viewpoint prior off (ablation)", as_predict(no_prior), learned_s, encoder_name, template),
+                   ("learned dense network, detector at one scale (ablation)", as_predict(one_scale), learned_s, encoder_name, template)]
         other_timed = []
         for other_encoder in encoders[1:]:
             other_config = replace(learned_config, train=replace(learned_config.train,
@@ -224,7 +227,8 @@ def main():
                                 presence=PresenceCheck(bank, embedder, FeatureConfig.crop_margin))
         images = [read_rgb(w.image_path) for w in wild[:8]]
         Ks = [w.K for w in wild[:8]]
-        timed = [("learned, with the presence check (as `predict`)", checked), ("learned", learned)] + other_timed \
+        timed = [("learned, with the presence check (as `predict`)", checked), ("learned", learned),
+                 ("learned, detector at one scale", one_scale)] + other_timed \
             + ([("learned, the alignment's mesh", coarse)] if everything else []) + ([("frozen + head", estimator)] if with_frozen else [])
         for label, est in timed:
             timings[(category, label)] = {b: timing_split(est, images, Ks, b) for b in (1, 8)}

@@ -1,5 +1,5 @@
-"""Inference from the image alone: the PnP start from predicted correspondences and the
-class-balanced foreground that finds the object."""
+"""Inference from the image alone: the PnP start from predicted correspondences, the
+class-balanced foreground that finds the object and the detector's agreement across scales."""
 
 import cv2
 import numpy as np
@@ -8,6 +8,7 @@ import torch.nn.functional as F
 import trimesh
 from scipy.spatial.distance import pdist
 
+from uns_pose.features.backbone import FeatureConfig, make_extractor
 from uns_pose.geometry.transforms import look_at, rotation_angle_deg
 from uns_pose.pose.config import PoseInferenceConfig
 from uns_pose.pose.inference import PoseEstimator
@@ -84,3 +85,49 @@ def test_foreground_odds_do_not_grow_with_the_number_of_vertices():
     estimator.vertex_f = torch.cat([estimator.vertex_f, estimator.vertex_f])
     assert torch.allclose(estimator.foreground(F_map), odds, atol=1e-4)
     assert (odds[:4, :4] > 0).all() and (odds[-4:, -4:] < 0).all()
+
+
+def test_detector_sides_follow_the_scales_and_the_network():
+    estimator = _estimator(subdivisions=0)
+    assert estimator.detect_sides == [128, 256]  # the learned network's default: the crop's side and twice it
+    estimator.config = PoseInferenceConfig(detect_scales=(1.0, 1.5))
+    assert estimator.detect_sides == [128, 192]
+    estimator.config = PoseInferenceConfig(detect_scales=(1.0,))
+    assert estimator.detect_sides == [128]
+    # A frozen backbone looks once, at its own input side.
+    extractor = make_extractor(FeatureConfig(features="offline", image_size=224))
+    frozen = NeuralMeshPoseModel(extractor.dim, len(estimator.template.vertices), use_stem=False)
+    assert PoseEstimator(frozen, estimator.template, extractor=extractor).detect_sides == [224]
+
+
+def _blob(shape: tuple, box: tuple) -> np.ndarray:
+    """(H, W) log-odds: +3 inside ``box`` (x0, y0, x1, y1), -3 elsewhere."""
+    out = np.full(shape, -3.0, np.float32)
+    out[box[1]:box[3], box[0]:box[2]] = 3.0
+    return out
+
+
+def test_the_first_pass_keeps_only_what_every_scale_calls_object():
+    estimator = _estimator(subdivisions=0)
+    h, w = 120, 160
+    wall, mug, speck = (0, 0, 90, 60), (110, 70, 140, 110), (10, 90, 20, 100)
+    first = {128: np.maximum(_blob((h, w), wall), _blob((h, w), mug)),  # the wall outgrows the mug here ...
+             256: np.maximum(_blob((h, w), mug), _blob((h, w), speck))}  # ... and is gone at twice the side
+    calls = []
+
+    def maps(images, Ks, regions, margin, side):
+        calls.append((margin, side))
+        if margin == 1.0:
+            return [first[side]] * len(images)
+        return [np.where(r > 0.5, 3.0, -3.0).astype(np.float32) for r in regions]  # the second look keeps the box
+
+    estimator._foreground_maps = maps
+    image, K = np.zeros((h, w, 3), np.uint8), np.array([[100.0, 0, w / 2], [0, 100.0, h / 2], [0, 0, 1]])
+    assert estimator.locate(image, K) == tuple(map(float, mug))
+    assert calls == [(1.0, 128), (1.0, 256), (estimator.crop_margin * 1.25, 128)]
+    # Where the scales agree on nothing, the first scale alone decides (a small object one of them misses).
+    first[256] = _blob((h, w), speck)
+    assert estimator.locate(image, K) == tuple(map(float, wall))
+    estimator.config = PoseInferenceConfig(detect_scales=(1.0,))
+    first[256] = None  # never asked for
+    assert estimator.locate(image, K) == tuple(map(float, wall))

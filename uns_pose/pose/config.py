@@ -162,5 +162,10 @@ class PoseInferenceConfig:
     """Weight of the viewpoint head's log-probability of the chosen pose in the reported score (0: the
     render-and-compare score alone): the head, which sees the whole object, often disagrees with a
     pose in the mirror basin, which render-and-compare scores nearly as high (docs/decisions.md)."""
+    detect_scales: tuple[float, ...] | None = None
+    """Input sides of the detector's first look at the whole image, as multiples of the pose crop's
+    side; a pixel is object only where every one of them calls it object (None: (1, 2) for the
+    learned network, (1,) for a frozen backbone, whose DINOv2 at twice 448 px would cost 4x the
+    tokens). Clutter that looks object-like at one scale seldom does at both (docs/decisions.md)."""
     min_foreground: float = 0.002
     """Below this foreground share of the image the object counts as absent (score -1)."""

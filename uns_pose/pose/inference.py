@@ -1,7 +1,8 @@
 """Render-and-compare pose inference without ground-truth translation, crop or mask.
 
-1. The model runs on the whole image (letterboxed); pixels whose best vertex similarity beats the
-   best background similarity form the foreground, whose bounding box locates the object.
+1. The model runs on the whole image (letterboxed), at the pose crop's side and at twice it; pixels
+   where the object's vMF mixture beats the clutter's at both form the foreground, whose largest
+   component's bounding box, tightened on a second look at a crop around it, locates the object.
 2. The model runs on a crop around that box; the template's vertex features, rendered with the
    shared rasterizer for a 144-pose grid (azimuth x elevation about the canonical up x roll,
    rendered once and reused), are compared with the crop's features: score = mean over pixels of
@@ -264,21 +265,33 @@ class PoseEstimator:
         return self.locate_many([image], [K])[0]
 
     def locate_many(self, images: list[np.ndarray], Ks: list[np.ndarray]) -> list[tuple | None]:
-        """:meth:`locate` for many images, each pass one forward pass for all.
+        """:meth:`locate` for many images, each pass one forward pass for all (one per scale).
 
-        Pass 1 looks at the whole (letterboxed) image, pass 2 at a crop around what pass 1 found:
-        the object is then seen at the scale it was trained at, and the box tightens."""
-        boxes: list = [None] * len(images)
-        regions: list = [np.ones(im.shape[:2], np.float32) for im in images]
-        for margin in (1.0, self.crop_margin * 1.25):
-            active = [i for i in range(len(images)) if regions[i] is not None]
-            if not active:
-                break
-            found = self._detect([images[i] for i in active], [Ks[i] for i in active], [regions[i] for i in active], margin)
-            for i, box in zip(active, found):
-                boxes[i] = box
-                regions[i] = None if box is None else box_mask(box, *images[i].shape[:2])
+        Pass 1 looks at the whole (letterboxed) image at each of :attr:`detect_sides`; a pixel is
+        object where every side's foreground log-odds are positive (where they agree on no region
+        large enough, the first side's alone). Pass 2 looks at a crop around
+        what pass 1 found: the object is then seen at the scale it was trained at, and the box tightens."""
+        whole = [np.ones(im.shape[:2], np.float32) for im in images]
+        maps = [self._foreground_maps(images, Ks, whole, 1.0, side) for side in self.detect_sides]
+        # Where the sides agree nowhere (a small or dark object one of them misses), the first alone decides.
+        boxes = [self._largest_component(np.minimum.reduce([m[i] for m in maps])) or self._largest_component(maps[0][i])
+                 for i in range(len(images))]
+        found = [i for i in range(len(images)) if boxes[i] is not None]
+        if found:
+            regions = [box_mask(boxes[i], *images[i].shape[:2]) for i in found]
+            tight = self._foreground_maps([images[i] for i in found], [Ks[i] for i in found], regions, self.crop_margin * 1.25, self.size)
+            for i, full in zip(found, tight):
+                boxes[i] = self._largest_component(full)
         return boxes
+
+    @property
+    def detect_sides(self) -> list[int]:
+        """Input sides (px) of the detector's first pass: ``detect_scales`` x the pose crop's side, each
+        rounded to a multiple of 16 (None: (1, 2) for the learned network, (1,) for a frozen backbone)."""
+        scales = self.config.detect_scales
+        if scales is None:
+            scales = (1.0, 2.0) if self.model.learned else (1.0,)
+        return [max(16, int(round(self.size * k / 16)) * 16) if k != 1 else self.size for k in scales]
 
     def _refine_candidates(
         self, similarity: torch.Tensor, bg: torch.Tensor, candidates: list[int], K_grid: torch.Tensor, translation: np.ndarray | None,
@@ -325,26 +338,30 @@ class PoseEstimator:
         R = torch.tensor(cv2.Rodrigues(rvec)[0], dtype=torch.float32, device=self.device)
         return R, torch.tensor(tvec[:, 0], dtype=torch.float32, device=self.device)
 
-    def _detect(self, images: list, Ks: list, regions: list, margin: float) -> list[tuple | None]:
-        """Per image, the box of the largest component where the foreground log-odds, mapped back to
-        image pixels, are positive (None if too small), looking at a crop around its ``region`` (H, W)."""
-        crops = [crop_around_mask(im, region, K, self.size, margin) for im, K, region in zip(images, Ks, regions)]
+    def _foreground_maps(self, images: list, Ks: list, regions: list, margin: float, side: int) -> list[np.ndarray]:
+        """Per image (H, W), the foreground log-odds (:meth:`foreground`) of a ``side`` px crop around
+        its ``region`` (H, W) mapped back to image pixels; -1 outside the crop."""
+        crops = [crop_around_mask(im, region, K, side, margin) for im, K, region in zip(images, Ks, regions)]
         F_maps = self.features(np.stack([c[0] for c in crops]))
-        boxes = []
+        grid = self.model.output_grid(side)
+        out = []
         for image, K, (_, _, K_crop), F_map in zip(images, Ks, crops, F_maps):
             h, w = image.shape[:2]
             margin_map = self.foreground(F_map).cpu().numpy().astype(np.float32)
-            A_grid = (grid_intrinsics(K_crop, self.size, self.grid) @ np.linalg.inv(K))[:2]  # image px -> grid cells
+            A_grid = (grid_intrinsics(K_crop, side, grid) @ np.linalg.inv(K))[:2]  # image px -> grid cells
             to_image = cv2.invertAffineTransform(A_grid)  # diagonal: the intrinsics (fx, fy, cx, cy) have no skew
-            full = resample(margin_map, (to_image[0, 0], to_image[1, 1]), to_image[:, 2], (w, h), fill=-1.0)
-            n, _, stats, _ = cv2.connectedComponentsWithStats((full > 0).astype(np.uint8))
-            if n <= 1 or stats[1:, cv2.CC_STAT_AREA].max() < self.config.min_foreground * h * w:
-                boxes.append(None)
-                continue
-            k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-            x, y, bw, bh = stats[k, :4]
-            boxes.append((float(x), float(y), float(x + bw), float(y + bh)))
-        return boxes
+            out.append(resample(margin_map, (to_image[0, 0], to_image[1, 1]), to_image[:, 2], (w, h), fill=-1.0))
+        return out
+
+    def _largest_component(self, log_odds: np.ndarray) -> tuple | None:
+        """Box (x0, y0, x1, y1) of the largest connected region where ``log_odds`` (H, W) > 0, None if
+        it covers less than ``min_foreground`` of the image."""
+        h, w = log_odds.shape
+        n, _, stats, _ = cv2.connectedComponentsWithStats((log_odds > 0).astype(np.uint8))
+        if n <= 1 or stats[1:, cv2.CC_STAT_AREA].max() < self.config.min_foreground * h * w:
+            return None
+        x, y, bw, bh = stats[1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA])), :4]
+        return (float(x), float(y), float(x + bw), float(y + bh))
 
     def _refine(self, similarity, bg, R0, center, K_grid, free_translation: bool, steps: int):
         """:func:`uns_pose.pose.refine.refine_pose` from a pose (R0, center) -> (score, R, t), on every
