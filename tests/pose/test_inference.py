@@ -122,6 +122,7 @@ def test_the_first_pass_keeps_only_what_every_scale_calls_object():
         return [np.where(r > 0.5, 3.0, -3.0).astype(np.float32) for r in regions]  # the second look keeps the box
 
     estimator._foreground_maps = maps
+    assert estimator.locate_many([], []) == [] and calls == []  # every box given: nothing to look at
     image, K = np.zeros((h, w, 3), np.uint8), np.array([[100.0, 0, w / 2], [0, 100.0, h / 2], [0, 0, 1]])
     assert estimator.locate(image, K) == tuple(map(float, mug))
     assert calls == [(1.0, 128), (1.0, 256), (estimator.crop_margin * 1.25, 128)]

@@ -271,6 +271,8 @@ class PoseEstimator:
         object where every side's foreground log-odds are positive (where they agree on no region
         large enough, the first side's alone). Pass 2 looks at a crop around
         what pass 1 found: the object is then seen at the scale it was trained at, and the box tightens."""
+        if not images:
+            return []
         whole = [np.ones(im.shape[:2], np.float32) for im in images]
         maps = [self._foreground_maps(images, Ks, whole, 1.0, side) for side in self.detect_sides]
         # Where the sides agree nowhere (a small or dark object one of them misses), the first alone decides.
