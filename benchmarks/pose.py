@@ -1,5 +1,5 @@
 """Pose benchmark: accuracy on sample_data's in-the-wild images — the learned dense network (with
-and without its viewpoint prior at inference, with its detector's first pass at one scale, and
+and without its viewpoint prior at inference, with its detector's first pass at two scales, and
 trained on the alignment's coarse mesh instead of the subdivided template), the frozen backbone +
 head (the paper's design) and the regression baseline, under our protocol (image + intrinsics only)
 and the paper's (ground-truth box and translation) — training time (also as a multiple of the bare network's steps, timed in the
@@ -182,12 +182,12 @@ def main():
 
         without_head = PoseInferenceConfig(viewpoint_rank_weight=0.0, score_viewpoint_weight=0.0)
         no_prior = PoseEstimator(learned_model, template, config=without_head, image_size=train.crop_size("learned"))
-        one_scale = PoseEstimator(learned_model, template, config=PoseInferenceConfig(detect_scales=(1.0,)),
-                                  image_size=train.crop_size("learned"))
+        two_scales = PoseEstimator(learned_model, template, config=PoseInferenceConfig(detect_scales=(1.0, 2.0)),
+                                   image_size=train.crop_size("learned"))
         encoder_name = f"the image, {encoders[0]} encoder"
         methods = [("learned dense network (neural mesh, render-and-compare)", as_predict(learned), learned_s, encoder_name, template),
                    ("learned dense network, viewpoint prior off (ablation)", as_predict(no_prior), learned_s, encoder_name, template),
-                   ("learned dense network, detector at one scale (ablation)", as_predict(one_scale), learned_s, encoder_name, template)]
+                   ("learned dense network, detector at two scales (option)", as_predict(two_scales), learned_s, encoder_name, template)]
         other_timed = []
         for other_encoder in encoders[1:]:
             other_config = replace(learned_config, train=replace(learned_config.train,
@@ -228,7 +228,7 @@ def main():
         images = [read_rgb(w.image_path) for w in wild[:8]]
         Ks = [w.K for w in wild[:8]]
         timed = [("learned, with the presence check (as `predict`)", checked), ("learned", learned),
-                 ("learned, detector at one scale", one_scale)] + other_timed \
+                 ("learned, detector at two scales", two_scales)] + other_timed \
             + ([("learned, the alignment's mesh", coarse)] if everything else []) + ([("frozen + head", estimator)] if with_frozen else [])
         for label, est in timed:
             timings[(category, label)] = {b: timing_split(est, images, Ks, b) for b in (1, 8)}

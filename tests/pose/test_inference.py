@@ -87,17 +87,18 @@ def test_foreground_odds_do_not_grow_with_the_number_of_vertices():
     assert (odds[:4, :4] > 0).all() and (odds[-4:, -4:] < 0).all()
 
 
-def test_detector_sides_follow_the_scales_and_the_network():
+def test_detector_sides_follow_the_scales():
     estimator = _estimator(subdivisions=0)
-    assert estimator.detect_sides == [128, 256]  # the learned network's default: the crop's side and twice it
-    estimator.config = PoseInferenceConfig(detect_scales=(1.0, 1.5))
-    assert estimator.detect_sides == [128, 192]
-    estimator.config = PoseInferenceConfig(detect_scales=(1.0,))
-    assert estimator.detect_sides == [128]
-    # A frozen backbone looks once, at its own input side.
+    assert estimator.detect_sides == [128]  # the default: the pose crop's side alone
+    estimator.config = PoseInferenceConfig(detect_scales=(1.0, 2.0))
+    assert estimator.detect_sides == [128, 256]
+    estimator.config = PoseInferenceConfig(detect_scales=(1.0, 1.4))
+    assert estimator.detect_sides == [128, 176]  # 179.2 px to the nearest multiple of 16
+    # A frozen backbone's sides are multiples of its own input side.
     extractor = make_extractor(FeatureConfig(features="offline", image_size=224))
     frozen = NeuralMeshPoseModel(extractor.dim, len(estimator.template.vertices), use_stem=False)
-    assert PoseEstimator(frozen, estimator.template, extractor=extractor).detect_sides == [224]
+    config = PoseInferenceConfig(detect_scales=(1.0, 2.0))
+    assert PoseEstimator(frozen, estimator.template, extractor=extractor, config=config).detect_sides == [224, 448]
 
 
 def _blob(shape: tuple, box: tuple) -> np.ndarray:
@@ -109,6 +110,7 @@ def _blob(shape: tuple, box: tuple) -> np.ndarray:
 
 def test_the_first_pass_keeps_only_what_every_scale_calls_object():
     estimator = _estimator(subdivisions=0)
+    estimator.config = PoseInferenceConfig(detect_scales=(1.0, 2.0))
     h, w = 120, 160
     wall, mug, speck = (0, 0, 90, 60), (110, 70, 140, 110), (10, 90, 20, 100)
     first = {128: np.maximum(_blob((h, w), wall), _blob((h, w), mug)),  # the wall outgrows the mug here ...

@@ -162,10 +162,11 @@ class PoseInferenceConfig:
     """Weight of the viewpoint head's log-probability of the chosen pose in the reported score (0: the
     render-and-compare score alone): the head, which sees the whole object, often disagrees with a
     pose in the mirror basin, which render-and-compare scores nearly as high (docs/decisions.md)."""
-    detect_scales: tuple[float, ...] | None = None
+    detect_scales: tuple[float, ...] = (1.0,)
     """Input sides of the detector's first look at the whole image, as multiples of the pose crop's
-    side; a pixel is object only where every one of them calls it object (None: (1, 2) for the
-    learned network, (1,) for a frozen backbone, whose DINOv2 at twice 448 px would cost 4x the
-    tokens). Clutter that looks object-like at one scale seldom does at both (docs/decisions.md)."""
+    side; with more than one, a pixel is object only where every one of them calls it object.
+    (1, 2) rejects clutter that looks object-like at one scale only and gained the mug 5 of its 80
+    images, but cut the thin chair's legs and lost it as many, for 0.02-0.04 s more an image: off
+    (docs/decisions.md). A frozen DINOv2 at twice 448 px would cost four times its tokens."""
     min_foreground: float = 0.002
     """Below this foreground share of the image the object counts as absent (score -1)."""

@@ -1,8 +1,9 @@
 """Render-and-compare pose inference without ground-truth translation, crop or mask.
 
-1. The model runs on the whole image (letterboxed), at the pose crop's side and at twice it; pixels
-   where the object's vMF mixture beats the clutter's at both form the foreground, whose largest
-   component's bounding box, tightened on a second look at a crop around it, locates the object.
+1. The model runs on the whole image (letterboxed; optionally at several sides, keeping what all of
+   them agree on); pixels where the object's vMF mixture beats the clutter's form the foreground,
+   whose largest component's bounding box, tightened on a second look at a crop around it, locates
+   the object.
 2. The model runs on a crop around that box; the template's vertex features, rendered with the
    shared rasterizer for a 144-pose grid (azimuth x elevation about the canonical up x roll,
    rendered once and reused), are compared with the crop's features: score = mean over pixels of
@@ -289,11 +290,8 @@ class PoseEstimator:
     @property
     def detect_sides(self) -> list[int]:
         """Input sides (px) of the detector's first pass: ``detect_scales`` x the pose crop's side, each
-        rounded to a multiple of 16 (None: (1, 2) for the learned network, (1,) for a frozen backbone)."""
-        scales = self.config.detect_scales
-        if scales is None:
-            scales = (1.0, 2.0) if self.model.learned else (1.0,)
-        return [max(16, int(round(self.size * k / 16)) * 16) if k != 1 else self.size for k in scales]
+        but the crop's own rounded to a multiple of 16."""
+        return [self.size if k == 1 else max(16, int(round(self.size * k / 16)) * 16) for k in self.config.detect_scales]
 
     def _refine_candidates(
         self, similarity: torch.Tensor, bg: torch.Tensor, candidates: list[int], K_grid: torch.Tensor, translation: np.ndarray | None,
