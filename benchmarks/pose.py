@@ -9,10 +9,11 @@ matching / refinement, and end to end) at batch 1 and 8.
 Twenty images per category leave one image at 5 points of Acc30, and two trainings that differ in
 one default often land within that; so every method is also scored, under our protocol, on
 ``--fresh-wild`` more wild images made by the sample's generator with another seed (new instances,
-scenes and viewpoints, the same canonical frames; nothing of them is seen in training).
+scenes and viewpoints, the same canonical frames; nothing of them is seen in training), a
+category's the same whichever others run beside it.
 
     python benchmarks/pose.py [--categories car chair mug] [--epochs 10] [--learned-epochs N] [--fresh-wild 60] [--out outputs]
-        [--rows all|learned|encoders] [--encoders scratch efficientnet_lite0] [--images N] [--seed 0]
+        [--rows all|learned|encoders] [--encoders scratch efficientnet_lite0] [--images N] [--seed 0] [--keep-models DIR]
 
 ``--rows learned`` trains only the default model (about a third of the time) and skips the frozen
 head, the regression baselines and the coarse-template ablation. ``--rows encoders`` trains the
@@ -55,6 +56,7 @@ from uns_pose.pose.template import load_template
 from uns_pose.pose.train import train_learned_model, train_pose_model
 from uns_pose.pose.validate import separation_auroc
 from uns_pose.synthetic.generate import SampleConfig, make_sample
+from uns_pose.synthetic.scene import CATEGORIES
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -124,6 +126,9 @@ def main():
                         help="the learned network's image budget (default: LearnedNetworkConfig.images)")
     parser.add_argument("--frozen-blocks", type=int, default=LearnedNetworkConfig.frozen_blocks,
                         help="the pretrained encoder's blocks kept as shipped (LearnedNetworkConfig.frozen_blocks; 0: all train)")
+    parser.add_argument("--keep-models", type=Path, default=None, metavar="DIR",
+                        help="keep each category's default model as DIR/<category>/pose/model.pt (for predict --checkpoint, "
+                             "or to probe inference options on it without training again)")
     parser.add_argument("--seed", type=int, default=PoseTrainConfig.seed,
                         help="the trainings' seed (PoseTrainConfig.seed): another one measures how much one training's "
                              "figures owe to chance")
@@ -136,8 +141,13 @@ def main():
     encoders = args.encoders if args.rows == "encoders" else [LearnedNetworkConfig().encoder]
     fresh_dir = tempfile.TemporaryDirectory() if args.fresh_wild else None
     if fresh_dir is not None:
-        # Seed 1: the sample is seed 0. One video per category only because the generator writes one.
-        make_sample(SampleConfig(out=Path(fresh_dir.name), seed=1, categories=tuple(args.categories), videos_per_category=1,
+        # Seed 1: the sample is seed 0. One video per category only because the generator writes one. The
+        # generator draws a category's images by its place in the list, so the list is always its own
+        # order (car, chair, mug as in the sample, then the others) up to the last one asked for: a
+        # category's fresh images are the same whichever others are benchmarked beside it.
+        order = list(CATEGORIES) + [c for c in args.categories if c not in CATEGORIES]
+        drawn = tuple(order[: 1 + max(order.index(c) for c in args.categories)])
+        make_sample(SampleConfig(out=Path(fresh_dir.name), seed=1, categories=drawn, videos_per_category=1,
                                  failing_videos=False, frames_per_video=2, wild_per_category=args.fresh_wild))
     for category in args.categories:
         budget = {} if args.images is None else {"images": args.images}
@@ -235,7 +245,7 @@ def main():
             print(f"[{category}] {label}: end to end {timings[(category, label)][1]['end to end']:.3f} s per image at batch 1, "
                   f"{timings[(category, label)][8]['end to end']:.3f} at batch 8", file=sys.stderr, flush=True)
         with tempfile.TemporaryDirectory() as tmp:
-            ckpt = Path(tmp) / category / "pose" / "model.pt"
+            ckpt = (args.keep_models or Path(tmp)) / category / "pose" / "model.pt"
             save_checkpoint(ckpt, PoseCheckpoint(model=learned_model, template=template, backbone=learned_backbone(encoders[0]),
                                                  backbone_dim=0, use_stem=False, image_size=train.crop_size("learned"), category=category,
                                                  train_config={}, presence=bank))
