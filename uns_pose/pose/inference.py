@@ -270,15 +270,15 @@ class PoseEstimator:
 
         Pass 1 looks at the whole (letterboxed) image at each of :attr:`detect_sides`; a pixel is
         object where every side's foreground log-odds are positive (where they agree on no region
-        large enough, the first side's alone). Pass 2 looks at a crop around
-        what pass 1 found: the object is then seen at the scale it was trained at, and the box tightens."""
+        large enough, the first side's alone). Pass 2 looks at a crop around what pass 1 found: the
+        object is then seen at the scale it was trained at, and the box tightens."""
         if not images:
             return []
         whole = [np.ones(im.shape[:2], np.float32) for im in images]
         maps = [self._foreground_maps(images, Ks, whole, 1.0, side) for side in self.detect_sides]
-        # Where the sides agree nowhere (a small or dark object one of them misses), the first alone decides.
-        boxes = [self._largest_component(np.minimum.reduce([m[i] for m in maps])) or self._largest_component(maps[0][i])
-                 for i in range(len(images))]
+        boxes = [self._largest_component(np.minimum.reduce([m[i] for m in maps])) for i in range(len(images))]
+        if len(maps) > 1:  # where the sides agree nowhere (a small or dark object one of them misses), the first decides
+            boxes = [box or self._largest_component(maps[0][i]) for i, box in enumerate(boxes)]
         found = [i for i in range(len(images)) if boxes[i] is not None]
         if found:
             regions = [box_mask(boxes[i], *images[i].shape[:2]) for i in found]
