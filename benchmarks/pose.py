@@ -2,8 +2,8 @@
 and without its viewpoint prior at inference, with its detector's first pass at two scales, and
 trained on the alignment's coarse mesh instead of the subdivided template), the frozen backbone +
 head (the paper's design) and the regression baseline, under our protocol (image + intrinsics only)
-and the paper's (ground-truth box and translation) — training time (also as a multiple of the bare network's steps, timed in the
-same run) and the per-image time split (backbone / head / template
+and the paper's (ground-truth box and translation) — training time (also as a multiple of the bare
+network's steps, timed in the same run) and the per-image time split (backbone / head / template
 matching / refinement, and end to end) at batch 1 and 8.
 
 Twenty images per category leave one image at 5 points of Acc30, and two trainings that differ in
