@@ -167,6 +167,7 @@ class PoseInferenceConfig:
     side; with more than one, a pixel is object only where every one of them calls it object.
     (1, 2) rejects clutter that looks object-like at one scale only and gained the mug 9 of 160
     images over two benchmark runs, but lost the car 3 and the thin chair 6 (its legs fall apart at
-    256 px), for 0.02-0.04 s more an image: off (docs/decisions.md). A frozen DINOv2 at twice 448 px would cost four times its tokens."""
+    256 px), for 0.02-0.04 s more an image: off (docs/decisions.md). A frozen DINOv2 at twice 448 px
+    would cost four times its tokens."""
     min_foreground: float = 0.002
     """Below this foreground share of the image the object counts as absent (score -1)."""

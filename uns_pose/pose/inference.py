@@ -276,9 +276,9 @@ class PoseEstimator:
             return []
         whole = [np.ones(im.shape[:2], np.float32) for im in images]
         maps = [self._foreground_maps(images, Ks, whole, 1.0, side) for side in self.detect_sides]
-        boxes = [self._largest_component(np.minimum.reduce([m[i] for m in maps])) for i in range(len(images))]
+        boxes = [self._largest_component(maps[0][i]) for i in range(len(images))]
         if len(maps) > 1:  # where the sides agree nowhere (a small or dark object one of them misses), the first decides
-            boxes = [box or self._largest_component(maps[0][i]) for i, box in enumerate(boxes)]
+            boxes = [self._largest_component(np.minimum.reduce([m[i] for m in maps])) or box for i, box in enumerate(boxes)]
         found = [i for i in range(len(images)) if boxes[i] is not None]
         if found:
             regions = [box_mask(boxes[i], *images[i].shape[:2]) for i in found]
