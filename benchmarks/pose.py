@@ -55,8 +55,7 @@ from uns_pose.pose.stage import TrainStageConfig, prepare_training
 from uns_pose.pose.template import load_template
 from uns_pose.pose.train import train_learned_model, train_pose_model
 from uns_pose.pose.validate import separation_auroc
-from uns_pose.synthetic.generate import SampleConfig, make_sample
-from uns_pose.synthetic.scene import CATEGORIES
+from uns_pose.synthetic.generate import make_fresh_wild
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -140,15 +139,8 @@ def main():
     with_frozen = args.rows in ("all", "encoders")
     encoders = args.encoders if args.rows == "encoders" else [LearnedNetworkConfig().encoder]
     fresh_dir = tempfile.TemporaryDirectory() if args.fresh_wild else None
-    if fresh_dir is not None:
-        # Seed 1: the sample is seed 0. One video per category only because the generator writes one. The
-        # generator draws a category's images by its place in the list, so the list is always its own
-        # order (car, chair, mug as in the sample, then the others) up to the last one asked for: a
-        # category's fresh images are the same whichever others are benchmarked beside it.
-        order = list(CATEGORIES) + [c for c in args.categories if c not in CATEGORIES]
-        drawn = tuple(order[: 1 + max(order.index(c) for c in args.categories)])
-        make_sample(SampleConfig(out=Path(fresh_dir.name), seed=1, categories=drawn, videos_per_category=1,
-                                 failing_videos=False, frames_per_video=2, wild_per_category=args.fresh_wild))
+    if fresh_dir is not None:  # seed 1: the sample is seed 0
+        make_fresh_wild(Path(fresh_dir.name), 1, args.categories, args.fresh_wild)
     for category in args.categories:
         budget = {} if args.images is None else {"images": args.images}
         train = PoseTrainConfig(frozen=FrozenHeadConfig(epochs=args.epochs), network="frozen", seed=args.seed,

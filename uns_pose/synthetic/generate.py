@@ -26,7 +26,7 @@ from uns_pose.geometry.transforms import image_axes, look_at, rotation_of, simil
 from uns_pose.io import atomic_write_json
 from uns_pose.layout import DataLayout
 from uns_pose.synthetic.render import SceneRenderer
-from uns_pose.synthetic.scene import Material, Scene, _box, make_background, make_instance
+from uns_pose.synthetic.scene import CATEGORIES, Material, Scene, _box, make_background, make_instance
 
 VIDEO_KINDS = ("good", "far", "offcenter", "narrow")
 """``good`` passes every filter rule; the others are built to fail rule a, b and c respectively."""
@@ -288,3 +288,18 @@ def make_sample(config: SampleConfig = SampleConfig()) -> None:
             stem = f"{category}_wild_{i:03d}"
             label = make_wild_image(root, category, stem, rng, config)
             atomic_write_json(DataLayout(root).wild_labels(category) / f"{stem}.json", label)
+
+
+def make_fresh_wild(out: Path, seed: int, categories, count: int) -> None:
+    """``count`` wild test images of each of ``categories`` under ``out`` from seed ``seed`` (with the
+    one two-frame video per category that the generator writes with them), for scoring a pose model
+    on images the sample does not hold.
+
+    The generator draws a category's images by its place in its category list, so the list is
+    always the generator's own order (car, chair, mug as in the sample, then the others) up to the
+    last one asked for: a category's images are the same whichever others are asked for beside it
+    (the categories in between are drawn too)."""
+    order = list(CATEGORIES) + [c for c in categories if c not in CATEGORIES]
+    drawn = tuple(order[: 1 + max(order.index(c) for c in categories)])
+    make_sample(SampleConfig(out=Path(out), seed=seed, categories=drawn, videos_per_category=1, failing_videos=False,
+                             frames_per_video=2, wild_per_category=count))
