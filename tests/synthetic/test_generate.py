@@ -9,7 +9,7 @@ from uns_pose.data.labels import read_sample_labels
 from uns_pose.geometry.cameras import project_points
 from uns_pose.geometry.transforms import look_at
 from uns_pose.reconstruct.clean import visibility_ratio
-from uns_pose.synthetic.generate import SampleConfig, camera_from_world, make_sample, random_similarity
+from uns_pose.synthetic.generate import SampleConfig, camera_from_world, make_fresh_wild, make_sample, random_similarity
 
 
 def _digest(root):
@@ -25,6 +25,15 @@ def test_generation_is_deterministic(tmp_path):
     assert a == b and len(a) > 5
     make_sample(SampleConfig(out=tmp_path / "c", seed=1, **config))
     assert _digest(tmp_path / "c") != a
+
+
+def test_fresh_wild_images_do_not_depend_on_the_categories_beside_them(tmp_path):
+    make_fresh_wild(tmp_path / "chair", 1, ["chair"], 1)
+    make_fresh_wild(tmp_path / "both", 1, ["chair", "car"], 1)
+    alone, both = _digest(tmp_path / "chair" / "wild" / "chair"), _digest(tmp_path / "both" / "wild" / "chair")
+    assert alone == both and len(alone) == 1
+    make_fresh_wild(tmp_path / "seed2", 2, ["chair"], 1)
+    assert _digest(tmp_path / "seed2" / "wild" / "chair") != alone
 
 
 def test_camera_in_a_similarity_world_projects_the_same():
