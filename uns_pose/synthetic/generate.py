@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 import shutil
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -290,7 +291,7 @@ def make_sample(config: SampleConfig = SampleConfig()) -> None:
             atomic_write_json(DataLayout(root).wild_labels(category) / f"{stem}.json", label)
 
 
-def make_fresh_wild(out: Path, seed: int, categories, count: int) -> None:
+def make_fresh_wild(out: Path, seed: int, categories: Sequence[str], count: int) -> None:
     """``count`` wild test images of each of ``categories`` under ``out`` from seed ``seed`` (with the
     one two-frame video per category that the generator writes with them), for scoring a pose model
     on images the sample does not hold.
