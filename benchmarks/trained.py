@@ -59,15 +59,16 @@ def inference_option(text: str) -> tuple[str, object]:
         raise argparse.ArgumentTypeError(f"--inference {text!r}: expected a value like {default!r}") from None
 
 
-def compare_options(estimators: dict, image_sets: dict[str, list], reference_label, template_center) -> dict:
+def compare_options(estimators: dict, image_sets: dict[str, list], reference_label, template_center,
+                    known: dict | None = None) -> dict:
     """Rotation errors (degrees) of each of ``estimators`` ({label: PoseEstimator}) on each image set
     ({name: wild labels}), the model's reference video labelled ``reference_label``:
-    {label: {set name: (N,) errors}}."""
-    out = {label: {} for label in estimators}
+    {label: {set name: (N,) errors}}. ``known``: errors already measured, in that shape (not measured again)."""
+    out = {label: dict((known or {}).get(label, {})) for label in estimators}
     for name, wild in image_sets.items():
         for label, estimator in estimators.items():
-            _, errors, _ = evaluate_wild(as_predict(estimator), wild, reference_label, template_center)
-            out[label][name] = np.asarray(errors)
+            if name not in out[label]:
+                out[label][name] = np.asarray(evaluate_wild(as_predict(estimator), wild, reference_label, template_center)[1])
     return out
 
 
@@ -113,7 +114,8 @@ def main() -> None:
         ckpt = load_checkpoint(path)
         estimator = make_estimator(ckpt)
         sequence_labels, wild = read_sample_labels(args.data / "labels", category)
-        report, _, _ = evaluate_wild(as_predict(estimator), wild, sequence_labels[ckpt.template.reference], ckpt.template.center)
+        report, sample_errors, _ = evaluate_wild(as_predict(estimator), wild, sequence_labels[ckpt.template.reference],
+                                                 ckpt.template.center)
         own = [w.image_path for w in wild]
         other = other_category_images(args.data, category)
         with tempfile.TemporaryDirectory() as tmp:
@@ -130,7 +132,8 @@ def main() -> None:
             options = {"defaults": estimator}
             for name, value in args.inference:
                 options[f"{name}={value}"] = make_estimator(ckpt, config=replace(PoseInferenceConfig(), **{name: value}))
-            option_errors[category] = compare_options(options, sets, sequence_labels[ckpt.template.reference], ckpt.template.center)
+            option_errors[category] = compare_options(options, sets, sequence_labels[ckpt.template.reference], ckpt.template.center,
+                                                      known={"defaults": {"sample": np.asarray(sample_errors)}})
         print(f"[{category}] done", file=sys.stderr, flush=True)
     print("\n## Trained models as saved (our protocol; `predict` at the model's own threshold)\n")
     print("| category | Acc30 | Acc15 | median (deg) | own images given a pose | object-free images called empty | threshold | "
