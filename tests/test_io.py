@@ -1,11 +1,12 @@
 import json
 import math
+import os
 
 import numpy as np
 import pytest
 
 from uns_pose.errors import UnsPoseError
-from uns_pose.io import atomic_write_json, config_key, file_stamp, json_float, read_mesh, to_jsonable, write_mesh
+from uns_pose.io import atomic_write_json, config_key, file_digest, json_float, read_mesh, to_jsonable, write_mesh
 from uns_pose.layout import CategoryLayout
 
 
@@ -39,12 +40,16 @@ def test_mesh_round_trip_and_errors(tmp_path):
         read_mesh(tmp_path / "bad.ply")
 
 
-def test_file_stamp_sees_a_rewrite(tmp_path):
-    assert file_stamp(tmp_path / "none") is None
+def test_file_digest_sees_a_rewrite_and_not_a_copy(tmp_path):
+    assert file_digest(tmp_path / "none") is None
     (tmp_path / "f").write_bytes(b"abc")
-    first = file_stamp(tmp_path / "f")
+    first = file_digest(tmp_path / "f")
     (tmp_path / "f").write_bytes(b"abcd")
-    assert file_stamp(tmp_path / "f") != first and file_stamp(tmp_path / "f")[0] == 4
+    assert file_digest(tmp_path / "f") != first
+    (tmp_path / "g").write_bytes(b"abc")  # another file (path, inode, mtime) with the first content
+    assert file_digest(tmp_path / "g") == first
+    os.utime(tmp_path / "g", ns=(1, 1))  # touched: the same content, the same digest
+    assert file_digest(tmp_path / "g") == first
 
 
 def test_layout_names_every_output_under_the_category():

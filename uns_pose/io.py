@@ -80,14 +80,27 @@ def config_key(config: Any, *extra: Any) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
-def file_stamp(path: Path) -> list[int] | None:
-    """``[size, mtime_ns]`` of a file (None if it does not exist): the part of a cache key that
-    says an input file changed."""
+def file_digest(path: Path) -> str | None:
+    """The sha256 of a file's content (None if it does not exist): the part of a cache key that
+    says an input file changed. Content, not size and mtime, so a copied, moved or restored OUT
+    keeps every cache. A file is read once per process while its size, mtime and inode stay the
+    same (those only say when it must be read again, never what it holds)."""
     path = Path(path)
-    if not path.exists():
+    try:
+        st = path.stat()
+    except FileNotFoundError:
         return None
-    st = path.stat()
-    return [st.st_size, st.st_mtime_ns]
+    seen = (str(path.resolve()), st.st_size, st.st_mtime_ns, st.st_ino)
+    if seen not in _DIGESTS:
+        digest = hashlib.sha256()
+        with path.open("rb") as f:
+            for chunk in iter(lambda: f.read(1 << 20), b""):
+                digest.update(chunk)
+        _DIGESTS[seen] = digest.hexdigest()
+    return _DIGESTS[seen]
+
+
+_DIGESTS: dict[tuple, str] = {}
 
 
 def write_mesh(path: Path, vertices: np.ndarray, faces: np.ndarray, vertex_colors: np.ndarray | None = None) -> Path:

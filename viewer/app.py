@@ -8,6 +8,7 @@ from __future__ import annotations
 import threading
 import traceback
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import viser
@@ -21,6 +22,10 @@ from viewer.pose_state import PoseState
 from viewer.pose_view import PosePanel, add_template_axes, build_pose_panel, frame_view, point_cameras
 from viewer.state import AppState, initial_view, video_colors
 from viewer.training import BackgroundTraining, upcoming_images
+
+if TYPE_CHECKING:
+    from uns_pose.progress import StageProgress
+    from viewer.pipeline import BackgroundPipeline
 
 VIEWS = ("Alignment", "Pose")
 """The page's views; each has a control folder and a scene root (``/alignment``, ``/pose``)."""
@@ -159,6 +164,64 @@ def build_app(server: viser.ViserServer, state: AppState, pose_state: PoseState 
         else:
             panels.pose = _pose_panel(server, pose_state, panels)
     return panels
+
+
+@dataclass(kw_only=True)
+class Page:
+    """The page ``python -m viewer`` serves before any computation: each stage's progress while
+    :class:`viewer.pipeline.BackgroundPipeline` runs, then the inspector in their place."""
+
+    server: viser.ViserServer
+    heading: viser.GuiMarkdownHandle
+    bar: viser.GuiProgressBarHandle
+    """All stages' items done / declared, in percent."""
+    stages: viser.GuiMarkdownHandle
+    """One line per stage: items done, elapsed time, an estimate of the time left."""
+    inspector: Inspector | None = None
+    """The inspector, once the alignment is loaded."""
+
+
+def build_page(server: viser.ViserServer, pipeline: "BackgroundPipeline") -> Page:
+    """Serve the stages' progress of ``pipeline`` (not started yet) and, when its alignment is ready,
+    build the inspector (:func:`build_app`) in their place and start the pose training behind it.
+    A stage that fails says so here, and the page stays up."""
+    category = pipeline.args.category
+    heading = server.gui.add_markdown(f"### Preparing the {category} inspector\nThe stages OUT does not hold yet run behind "
+                                      "this page; the alignment view opens when they are done.")
+    page = Page(server=server, heading=heading, bar=server.gui.add_progress_bar(0.0, animated=True),
+                stages=server.gui.add_markdown("starting…"))
+
+    def on_progress(stages: list["StageProgress"]) -> None:
+        done, total = sum(s.done for s in stages), sum(s.total for s in stages)
+        page.bar.value = 100.0 * done / max(total, 1)
+        page.stages.content = stage_lines(stages)
+
+    def on_ready(state: AppState, pose_state) -> None:
+        for handle in (page.heading, page.bar, page.stages):
+            handle.remove()
+        page.inspector = build_app(server, state, pose_state)
+        if isinstance(pose_state, BackgroundTraining):
+            pose_state.start()  # after its panel exists: it shows the progress from the first batch on
+        page.inspector.show("Alignment")  # frame the clients that waited on the stages
+
+    def on_error(message: str) -> None:
+        page.bar.visible = False
+        page.stages.content = stage_lines(pipeline.stages) + f"\n\n**{message}**"
+
+    def ready_or_error(state: AppState, pose_state) -> None:
+        try:
+            on_ready(state, pose_state)
+        except Exception as exc:  # a bug in the page must not leave it saying "starting…" for ever
+            traceback.print_exc()
+            on_error(f"internal error ({type(exc).__name__}): {exc}")
+
+    pipeline.subscribe(on_progress, ready_or_error, on_error)
+    return page
+
+
+def stage_lines(stages: list["StageProgress"]) -> str:
+    """Markdown, a bullet per stage (:meth:`uns_pose.progress.StageProgress.describe`)."""
+    return "\n".join(f"- {stage.describe()}" for stage in stages) or "starting…"
 
 
 def _pose_panel(server: viser.ViserServer, pose_state: PoseState, panels: Inspector) -> PosePanel:

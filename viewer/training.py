@@ -21,6 +21,7 @@ from uns_pose.errors import UnsPoseError
 from uns_pose.pose.overlay import draw_pose
 from uns_pose.pose.stage import TrainStageConfig, make_estimator, run_train
 from uns_pose.pose.train import TeeLogger
+from uns_pose.progress import format_seconds
 from viewer.pose_state import PREDICTED_COLOR, PoseState, image_files, load_pose_state
 
 STRIP_HEIGHT = 128
@@ -52,19 +53,15 @@ class TrainingProgress:
             text += f", loss {self.loss:.3f}"
         if self.heldout_median_deg is not None:
             text += f", held-out video median error {self.heldout_median_deg:.0f}° (against its alignment)"
-        text += f", {_minutes(self.elapsed_s)} so far"
+        text += f", {format_seconds(self.elapsed_s)} so far"
         left = self.remaining_s()
-        return text + ("" if left is None else f", about {_minutes(left)} to go")
+        return text + ("" if left is None else f", about {format_seconds(left)} to go")
 
     def remaining_s(self) -> float | None:
         """Seconds left at the pace so far (None before 2 % of the batches: too early to say)."""
         if self.fraction < 0.02:
             return None
         return self.elapsed_s * (1.0 - self.fraction) / self.fraction
-
-
-def _minutes(seconds: float) -> str:
-    return f"{seconds:.0f} s" if seconds < 90 else f"{seconds / 60:.0f} min"
 
 
 def image_strip(images: list[np.ndarray], height: int = STRIP_HEIGHT) -> np.ndarray:

@@ -60,6 +60,9 @@ DEFAULT_VARIANTS = ((0.2, 0.01), (0.2, 0.1), (0.2, math.inf))
 """(alpha, tau) candidates for the automatic choice: the paper's weighting, a softer one, uniform weights.
 Geometry alone (alpha = 0) is not a candidate: it cannot break a shape's symmetries, so its
 alignments can be wrong yet cycle-consistent (all flipped alike), which fools the criterion."""
+CONSENSUS_STAGE = "consensus and repair"
+"""The progress stage of what follows the pairs: the variant and reference chosen, the transforms
+synchronised, the symmetry estimated and the flagged videos repaired."""
 
 
 @dataclass(kw_only=True, frozen=True)
@@ -161,6 +164,8 @@ def align_category(
     candidates = variant_candidates(config, variants)
     pairs = aligned_pairs(names, anchors)
     by_variant = variant_pairwise(solvers, candidates, config.refine, cache=cache, progress=progress, release=built_here, pairs=pairs)
+    if isinstance(progress, RunProgress):  # the caller's bar (the stage's, the page's) shows this step too
+        progress.stage(CONSENSUS_STAGE, 1)
     chosen_by_variant, variant_scores = {}, {}
     for alpha, tau in candidates:
         pairwise, losses = by_variant[(alpha, tau)]
@@ -201,6 +206,8 @@ def align_category(
             pairwise, names, ref, reference_from_source, failure, up[ref] if isinstance(up, Mapping) else up, meshes[ref].vertices.mean(0),
             pair_loss_of(solvers, repair_alpha, tau, meshes, config, device), symmetry, repair,
             None if tasks is None else oriented_pair_losses(tasks.score, solvers, repair_alpha, tau))
+    if isinstance(progress, RunProgress):
+        progress.tick(CONSENSUS_STAGE)
     return CategoryAlignment(
         reference=ref,
         reference_from_source=reference_from_source,

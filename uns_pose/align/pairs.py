@@ -18,7 +18,7 @@ from uns_pose.devices import resolve_device
 from uns_pose.errors import UnsPoseError
 from uns_pose.execution import Executor
 from uns_pose.features.neural_mesh import NeuralMesh
-from uns_pose.io import atomic_write_json, config_key, file_stamp, read_cache, read_json, to_jsonable
+from uns_pose.io import atomic_write_json, config_key, file_digest, read_cache, read_json, to_jsonable
 from uns_pose.layout import CategoryLayout
 from uns_pose.progress import RunProgress, run_progress
 
@@ -38,7 +38,7 @@ class DiskPairCache:
     def _key(self, source: str, reference: str) -> str:
         """The pair's key, from the neural meshes as they were when first asked (one stat per file and run)."""
         if (source, reference) not in self._keys:
-            stamps = file_stamp(self.layout.neural_mesh(source)), file_stamp(self.layout.neural_mesh(reference))
+            stamps = file_digest(self.layout.neural_mesh(source)), file_digest(self.layout.neural_mesh(reference))
             self._keys[(source, reference)] = config_key(self.settings, *stamps)
         return self._keys[(source, reference)]
 

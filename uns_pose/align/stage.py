@@ -38,7 +38,7 @@ from uns_pose.io import (
     atomic_write_bytes,
     atomic_write_json,
     config_key,
-    file_stamp,
+    file_digest,
     read_cache,
     read_json,
     read_mesh,
@@ -134,7 +134,7 @@ def neural_mesh_of(seq: str, video: Video | None, config: AlignStageConfig) -> N
     # what changes the numbers: not the batch size or the device, and bf16 as it resolved on this machine
     features_key = {k: v for k, v in config.features.__dict__.items() if k not in ("batch_size", "device")} | {"bf16": extractor.bf16}
     cache, key_path = layout.neural_mesh(seq), layout.neural_mesh_key(seq)
-    key = config_key(features_key, config.neural, extractor.name, file_stamp(layout.mesh(seq)))
+    key = config_key(features_key, config.neural, extractor.name, file_digest(layout.mesh(seq)))
     if not config.force and read_cache(key_path, Path.read_text) == key:
         cached = read_cache(cache, NeuralMesh.load)
         if cached is not None:
@@ -195,7 +195,7 @@ def _run_align(config: AlignStageConfig, device: torch.device, progress: RunProg
         raise UnsPoseError(f"anchor_rounds {config.anchor_rounds}: expected 1 or 2")
     # Every option that decides the result is in the key (alignment_settings), with what they resolved to here.
     key = config_key(alignment_settings(config), anchors, reference, sorted(failed), backbone,
-                     [file_stamp(layout.neural_mesh(s)) for s in names])
+                     [file_digest(layout.neural_mesh(s)) for s in names])
     summary_path = layout.alignment_summary
     cached = None if config.force else read_cache(summary_path, read_summary)
     if cached is not None and cached[0] == key:

@@ -46,6 +46,15 @@ def list_categories(root: Path) -> list[str]:
     return sorted(p.name for p in root.iterdir() if (p / "frame_annotations.jgz").is_file())
 
 
+def check_category(root: Path, category: str) -> None:
+    """UnsPoseError naming the known categories unless ``root`` holds ``category`` (a cheap check
+    that reads no annotation: the viewer makes it before it serves its page)."""
+    known = list_categories(root)
+    if category not in known:
+        listing = ", ".join(known) if known else "none (no <category>/frame_annotations.jgz found)"
+        raise UnsPoseError(f"unknown category {category!r} under {root}; known categories: {listing}")
+
+
 def _load_jgz(path: Path, *, required: bool) -> list[dict]:
     if not path.is_file():
         if required:
@@ -107,10 +116,7 @@ def read_category(root: Path, category: str, *, sequences: list[str] | None = No
     annotation file, or an unknown category, raises :class:`UnsPoseError`.
     """
     root = Path(root)
-    known = list_categories(root)
-    if category not in known:
-        listing = ", ".join(known) if known else "none (no <category>/frame_annotations.jgz found)"
-        raise UnsPoseError(f"unknown category {category!r} under {root}; known categories: {listing}")
+    check_category(root, category)
     jgz = root / category / "frame_annotations.jgz"
     frame_records = _load_jgz(jgz, required=True)
     seq_records = {r.get("sequence_name"): r for r in _load_jgz(root / category / "sequence_annotations.jgz", required=False)}

@@ -53,8 +53,9 @@ class FeatureConfig:
     (default: the architecture's measured choice, ``uns_pose.features.imagenet.DENSE_DEFAULTS``)."""
     cnn_grid_stride: int | None = None
     """With an ImageNet CNN: the stride whose map is the S/14 grid (the crop is resized to this x S/14; default: as above)."""
-    batch_size: int = 8
-    """Frames per backbone batch."""
+    batch_size: int | None = None
+    """Frames per backbone batch (None: 1 on the CPU, 16 on CUDA). On the CPU one frame's activations
+    stay in cache: fused MobileNetV2 took 46 ms a 448 px crop at 1, 52 at 2, 79 at 4 (``benchmarks/speed.py``)."""
     bf16: Literal["auto", "on", "off"] = "auto"
     """bfloat16 autocast of the DINOv2 backbone on CPU: ``auto`` where the CPU computes bf16 natively
     (AVX512-BF16 / AMX, as oneDNN reports; benchmarks/RESULTS.md); on CUDA it always runs in bf16."""
@@ -85,6 +86,7 @@ class FeatureExtractor:
         # bf16 on the CPU for the vision transformer only (its matmuls gain; the CNN's depthwise convolutions do not)
         self.bf16 = self.device.type == "cuda" or (isinstance(model, DinoV2) and cpu_bf16(config.bf16))
         self.dim = model.embed_dim if model is not None else OFFLINE_DIM
+        self.batch_size = config.batch_size or (16 if self.device.type == "cuda" else 1)
 
     @torch.no_grad()
     def __call__(self, images: np.ndarray, masks: np.ndarray | None) -> torch.Tensor:

@@ -22,6 +22,7 @@ descriptors): a 448 px crop gives a 32 x 32 map, from 512 px at grid stride 16.
 
 from __future__ import annotations
 
+import copy
 import hashlib
 from dataclasses import dataclass
 from importlib import metadata
@@ -223,14 +224,33 @@ def _run_to_taps(layers, x: torch.Tensor, taps: dict[int, int]) -> dict[int, tor
 ARCHITECTURES = {"efficientnet_lite0": EfficientNetLite0, "mobilenetv2": MobileNetV2Features}
 
 
+def fused_for_inference(network: nn.Module) -> nn.Module:
+    """An inference copy of ``network`` (eval mode) with every batch norm folded into the convolution
+    before it, in channels-last layout: the same function to float rounding (about 2e-6 on the unit
+    features), for about a third of the time on a CPU (the unfused batch norms were 28 % of
+    MobileNetV2's forward at 512 px, and channels-last halves its depthwise convolutions' time;
+    ``benchmarks/speed.py``). A (Conv2d, BatchNorm2d) pair is two consecutive children of one
+    module, which is how both architectures here apply them."""
+    fused = copy.deepcopy(network).eval()
+    for module in fused.modules():
+        children = list(module._modules.items())
+        for (conv_name, conv), (bn_name, bn) in zip(children, children[1:]):
+            if isinstance(conv, nn.Conv2d) and isinstance(bn, nn.BatchNorm2d):
+                module._modules[conv_name] = torch.nn.utils.fusion.fuse_conv_bn_eval(conv, bn)
+                module._modules[bn_name] = nn.Identity()
+    return fused.to(memory_format=torch.channels_last)
+
+
 class ImagenetBackbone(nn.Module):
     """A pretrained CNN as a dense backbone: :meth:`patch_features` gives (B, D, S/14, S/14) for
     crops (B, 3, S, S) in [0, 1], D the widths of the ``strides`` stages summed (MobileNetV2's
-    default 96 + 320, EfficientNet-Lite0's 112 + 320)."""
+    default 96 + 320, EfficientNet-Lite0's 112 + 320). ``network`` keeps the loaded weights as
+    shipped; the features come from its :func:`fused_for_inference` copy."""
 
     def __init__(self, arch: str, network: nn.Module, strides: tuple[int, ...], grid_stride: int):
         super().__init__()
         self.arch, self.network, self.strides, self.grid_stride = arch, network.eval(), strides, grid_stride
+        self.fused = fused_for_inference(self.network)
         with torch.no_grad():
             widths = [v.shape[1] for v in network.stages(torch.zeros(1, 3, 64, 64), strides).values()]
         self.embed_dim = sum(widths)
@@ -241,8 +261,9 @@ class ImagenetBackbone(nn.Module):
         grid = x.shape[-1] // 14
         side = self.grid_stride * grid  # the input side at which the grid stride's map is grid x grid
         x = F.interpolate(x, size=(side, side), mode="bilinear", align_corners=False, antialias=True)
+        x = x.contiguous(memory_format=torch.channels_last)
         maps = [F.interpolate(m, size=(grid, grid), mode="bilinear", align_corners=False, antialias=m.shape[-1] > grid)
-                if m.shape[-1] != grid else m for m in self.network.stages(x, self.strides).values()]
+                if m.shape[-1] != grid else m for m in self.fused.stages(x, self.strides).values()]
         return torch.cat([F.normalize(m, dim=1) for m in maps], 1)
 
 

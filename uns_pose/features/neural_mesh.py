@@ -177,7 +177,7 @@ def gather_views(video: Video, vertices: np.ndarray, faces: np.ndarray, extracto
     faces_t = torch.tensor(faces, dtype=torch.long)
     per_vertex: list[list[tuple[int, torch.Tensor]]] = [[] for _ in range(len(vertices))]
     rgb_sum, seen = torch.zeros(len(vertices), 3, dtype=torch.float64), torch.zeros(len(vertices), dtype=torch.float64)
-    batches = [frames[i : i + extractor.config.batch_size] for i in range(0, len(frames), extractor.config.batch_size)]
+    batches = [frames[i : i + extractor.batch_size] for i in range(0, len(frames), extractor.batch_size)]
     for batch in tqdm(batches, desc=f"features {video.sequence}", unit="batch", disable=not progress, leave=False):
         crops, masks, Ks = zip(*(crop_around_mask(video.image(j), video.mask(j), video.frames[j].K, size, extractor.config.crop_margin)
                                  for j in batch))

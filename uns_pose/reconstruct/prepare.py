@@ -23,7 +23,7 @@ from uns_pose.data.images import write_point_cloud
 from uns_pose.data.types import Video
 from uns_pose.errors import UnsPoseError
 from uns_pose.execution import ExecutorConfig, make_executor
-from uns_pose.io import atomic_write_json, config_key, file_stamp, read_cache, read_json, write_mesh
+from uns_pose.io import atomic_write_json, config_key, file_digest, read_cache, read_json, write_mesh
 from uns_pose.layout import CategoryLayout
 from uns_pose.progress import RunProgress, run_progress
 from uns_pose.reconstruct.config import ReconstructConfig
@@ -134,8 +134,8 @@ def without_frames(video: Video, frame_numbers) -> Video:
 
 
 def _fingerprint(video: Video) -> list:
-    """Inputs that invalidate a cached result: cameras, and the size/mtime of every file."""
-    stamp = lambda p: None if p is None else file_stamp(p)  # noqa: E731
+    """Inputs that invalidate a cached result: cameras, and the content digest of every file."""
+    stamp = lambda p: None if p is None else file_digest(p)  # noqa: E731
     return [
         np.round(video.camera_from_world, 9).tolist(),
         np.round(video.K, 6).tolist(),
