@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 
 from tests.faults.conftest import align, stamps
 
@@ -34,3 +35,16 @@ def test_damaged_summary_prepare_record_and_mesh_key_are_recomputed(damaged, cap
     for path in (summary, record, key):
         assert f"notice: cache {path} does not load" in printed
     assert json.loads(summary.read_text())["reference"].startswith("car_")
+
+
+def test_a_copied_and_moved_out_keeps_every_cache(three_cars, tmp_path, capsys):
+    data, out = three_cars
+    # As `cp -r` copies: every file new, with a new mtime (shutil.copytree's default copy2 would keep them)
+    shutil.copytree(data, tmp_path / "data", copy_function=shutil.copyfile)
+    shutil.copytree(out, tmp_path / "copied", copy_function=shutil.copyfile)
+    moved = (tmp_path / "copied").rename(tmp_path / "moved")
+    caches = {pattern: stamps(moved, pattern) for pattern in ("prepare.json", "neural_mesh.npz", "*__*.json", "summary.json")}
+    assert all(caches.values())
+    assert align(tmp_path / "data", moved) == 0
+    assert "[cached]" in capsys.readouterr().out
+    assert {pattern: stamps(moved, pattern) for pattern in caches} == caches  # nothing recomputed, nothing rewritten

@@ -5,7 +5,9 @@ import os
 import shutil
 import subprocess
 import sys
+import threading
 import time
+import urllib.request
 from dataclasses import replace
 
 from tests.viewer.conftest import wait_for
@@ -223,3 +225,59 @@ def test_a_held_out_check_reaches_the_page_as_frames_with_their_poses():
     assert epoch == 5 and caption.startswith("held-out video held after epoch 5: errors 90°, 90°")
     assert strip.shape == (STRIP_HEIGHT, 2 * STRIP_HEIGHT + 4, 3)
     assert (strip[:, :STRIP_HEIGHT] != 90).any(-1).mean() > 0.01  # the predicted outline and axes are drawn on the frame
+
+
+def _served_page(args):
+    """(server, page, pipeline, gate, seen): the page of ``args`` built and its pipeline started, every
+    stage update held at ``gate`` until the test sets it (so what it checks cannot race the alignment)."""
+    import viser
+
+    from viewer.app import build_page
+    from viewer.pipeline import BackgroundPipeline
+
+    pipeline = BackgroundPipeline(args, terminal=False)
+    gate, seen = threading.Event(), []
+    pipeline.progress.listen(lambda stages: (seen.append(stages), gate.wait(600)))
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    page = build_page(server, pipeline)
+    pipeline.start()
+    return server, page, pipeline, gate, seen
+
+
+def test_the_page_is_served_while_the_alignment_runs_then_becomes_the_inspector(viewer_args, tmp_path):
+    args = replace(viewer_args, out=tmp_path / "out", pose=False)  # an empty OUT: every stage to compute
+    server, page, pipeline, gate, seen = _served_page(args)
+    try:
+        assert wait_for(lambda: seen)  # the first stage has begun, and waits on the gate
+        assert not pipeline.done.is_set() and page.inspector is None
+        with urllib.request.urlopen(f"http://127.0.0.1:{server.get_port()}/", timeout=60) as response:
+            assert response.status == 200  # the page answers while the alignment is under way
+        assert page.stages.content.startswith("- prepare 0/")
+        gate.set()
+        assert pipeline.done.wait(600) and pipeline.error is None
+        assert wait_for(lambda: page.inspector is not None)
+        names = [stage.name for stage in pipeline.stages]
+        assert names == ["prepare", "neural meshes", "pairs", "consensus and repair"] and all(s.finished for s in pipeline.stages)
+        assert page.inspector.alignment is not None and page.inspector.pose is None
+        assert CategoryLayout(args.out, args.category).alignment_summary.is_file()
+    finally:
+        gate.set()
+        pipeline.done.wait(600)
+        if page.inspector is not None:
+            page.inspector.worker.wait_idle(300)
+        server.stop()
+
+
+def test_a_failed_stage_says_so_in_the_page_which_stays_up(viewer_args, tmp_path, capsys):
+    args = replace(viewer_args, out=tmp_path / "out", pose=False, reference="car_999")  # not a video of the category
+    server, page, pipeline, gate, _ = _served_page(args)
+    try:
+        gate.set()
+        assert pipeline.done.wait(600) and pipeline.error is not None
+        assert wait_for(lambda: "car_999" in page.stages.content)
+        assert "**error: reference 'car_999'" in page.stages.content and not page.bar.visible and page.inspector is None
+        assert "error: reference 'car_999'" in capsys.readouterr().err  # the terminal says it too
+        with urllib.request.urlopen(f"http://127.0.0.1:{server.get_port()}/", timeout=60) as response:
+            assert response.status == 200
+    finally:
+        server.stop()
