@@ -19,6 +19,8 @@ each stage its floor, measured in the same run on the same inputs:
 network's forward + backward over the same number of steps, ``benchmarks/pose.py``'s measure).
 ``--viewer CATEGORY``: seconds from ``python -m viewer`` on an empty OUT to its page answering,
 beside the seconds to import the viewer (the floor of any page served by a Python process).
+``--contention``: the pose network's bare training steps alone and with a second job doing the same
+beside it, under OpenMP's spinning waits (as before) and the passive waits ``uns_pose`` sets.
 ``--unseen`` generates categories the sample does not have (``make-sample --seed 7``, 8 videos each),
 as ``benchmarks/alignment.py`` does.
 
@@ -28,6 +30,7 @@ Ratios are of times measured in the same run, so they hold across machines that 
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import sys
 import tempfile
@@ -37,6 +40,8 @@ from itertools import combinations
 from pathlib import Path
 
 import numpy as np
+
+import uns_pose  # noqa: F401  (before torch: OpenMP's wait policy, uns_pose/__init__.py)
 import torch
 
 from uns_pose.align.stage import AlignStageConfig, _extractor, run_align
@@ -211,6 +216,35 @@ def bench_viewer(category: str, data: Path) -> list[str]:
             f"viewer) | {served / imports:.2f} |"]
 
 
+CONTENTION_STEPS = 12
+"""Bare training steps each job times (after 2 that allocate)."""
+
+
+def bare_steps_ms() -> float:
+    """Median milliseconds of the pose network's bare training step (``benchmarks/pose.py``'s measure)."""
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    from pose import bare_step_seconds
+
+    from uns_pose.pose.config import LearnedNetworkConfig
+
+    return 1000 * bare_step_seconds(LearnedNetworkConfig(), 128, 1000, repeats=CONTENTION_STEPS)
+
+
+def bench_contention() -> list[str]:
+    """Rows of a bare training step alone and beside a second job, per OpenMP wait policy."""
+    rows = []
+    for policy, name in (("", "spinning waits (OpenMP's default, before)"), ("PASSIVE", "passive waits (uns_pose's default)")):
+        env = {**os.environ, "OMP_WAIT_POLICY": policy}  # an empty value: libgomp's own default
+        command = [sys.executable, __file__, "--bare-steps"]
+        alone = float(subprocess.run(command, env=env, check=True, capture_output=True, text=True).stdout.split()[-1])
+        jobs = [subprocess.Popen(command, env=env, stdout=subprocess.PIPE, text=True) for _ in range(2)]
+        beside = [float(job.communicate()[0].split()[-1]) for job in jobs]
+        rows += [f"| - | pose training step, {name}: alone (ms) | {alone:.0f} | | |",
+                 f"| - | the same, two jobs at once (ms, each) | {beside[0]:.0f}, {beside[1]:.0f} | {alone:.0f} alone | "
+                 f"{max(beside) / alone:.2f} |"]
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=REPO / "sample_data")
@@ -221,7 +255,12 @@ def main() -> None:
     parser.add_argument("--features", default="auto")
     parser.add_argument("--train", nargs="*", default=[], help="categories to train cold (minutes each)")
     parser.add_argument("--viewer", nargs="*", default=["car"], help="categories to time the viewer's first page on")
+    parser.add_argument("--contention", action="store_true", help="time training steps alone and beside a second job")
+    parser.add_argument("--bare-steps", action="store_true", help=argparse.SUPPRESS)  # a job of --contention
     args = parser.parse_args()
+    if args.bare_steps:
+        print(f"{bare_steps_ms():.1f}")
+        return
     features = FeatureConfig(features=args.features)
     print(f"CPU kernels: {cpu_kernels()}; torch threads {torch.get_num_threads()}")
     header = ["| category | stage | seconds | floor (seconds), same run | ratio |", "|---|---|---|---|---|"]
@@ -240,6 +279,8 @@ def main() -> None:
                 rows += bench_align(category, Path(root), features)[0]
     for category in args.train:
         rows += bench_train(category, args.data, features)
+    if args.contention:
+        rows += bench_contention()
     print("\n".join(header + rows))
 
 

@@ -127,3 +127,40 @@ def test_imagenet_names_resolve_to_their_architectures():
     _require("mobilenetv2")
     assert make_extractor(FeatureConfig(features="imagenet_mobilenetv2")).name == "imagenet_mobilenetv2"
     assert imagenet.ARCHITECTURES.keys() == SHIPPED.keys()
+
+
+@pytest.mark.parametrize("encoder", ["scratch", "efficientnet_lite0"])
+def test_the_fused_inference_copy_computes_what_the_network_does(encoder):
+    from uns_pose.features.imagenet import fused_for_inference
+    from uns_pose.pose.model import NeuralMeshPoseModel
+
+    if encoder != "scratch":
+        _require("efficientnet_lite0")
+    torch.manual_seed(0)
+    model = NeuralMeshPoseModel(0, 30, use_stem=False, learned=True, encoder=encoder)
+    model.train()
+    for _ in range(2):  # batch statistics away from the initial (0, 1), so a BN left unfolded would show
+        model.head(torch.rand(4, 3, 64, 64))
+    model.eval()
+    fused = fused_for_inference(model)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in fused.modules())  # every one folded
+    assert any(isinstance(m, torch.nn.BatchNorm2d) for m in model.modules())  # the original untouched
+    x = torch.rand(2, 3, 64, 64)
+    with torch.no_grad():
+        (a, la), (b, lb) = model.head.features_and_viewpoint(x), fused.head.features_and_viewpoint(x)
+    torch.testing.assert_close(b, a, rtol=0, atol=2e-5)
+    torch.testing.assert_close(lb, la, rtol=0, atol=2e-5)
+
+
+def test_the_dense_map_comes_from_the_fused_copy_and_equals_the_shipped_networks():
+    _require("mobilenetv2")
+    model = load_imagenet("mobilenetv2")
+    x = torch.rand(1, 3, 224, 224)
+    with torch.no_grad():
+        fused = model.patch_features(x)
+        maps = model.network.stages(torch.nn.functional.interpolate(x, size=(256, 256), mode="bilinear", align_corners=False,
+                                                                    antialias=True), model.strides)
+    plain = torch.cat([torch.nn.functional.normalize(torch.nn.functional.interpolate(m, size=(16, 16), mode="bilinear",
+                                                                                      align_corners=False, antialias=m.shape[-1] > 16)
+                                                     if m.shape[-1] != 16 else m, dim=1) for m in maps.values()], 1)
+    torch.testing.assert_close(fused, plain, rtol=0, atol=1e-5)

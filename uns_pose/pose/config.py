@@ -171,3 +171,8 @@ class PoseInferenceConfig:
     would cost four times its tokens."""
     min_foreground: float = 0.002
     """Below this foreground share of the image the object counts as absent (score -1)."""
+    fused: bool = True
+    """Run the network from an inference copy with its batch norms folded into its convolutions
+    (:func:`uns_pose.features.imagenet.fused_for_inference`): the same function to float rounding,
+    for less time an image (``benchmarks/trained.py --inference fused=False`` compares both on the
+    same models)."""

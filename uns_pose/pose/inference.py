@@ -25,6 +25,7 @@ import torch.nn.functional as F
 
 from uns_pose.choice import FLOAT32_RTOL, argmin_stable, order_stable
 from uns_pose.features.backbone import FeatureConfig, FeatureExtractor
+from uns_pose.features.imagenet import fused_for_inference
 from uns_pose.geometry.crop import box_mask, crop_around_mask, resample
 from uns_pose.geometry.transforms import grid_intrinsics, look_at, rotation_angle_deg
 from uns_pose.pose.config import PoseInferenceConfig, PoseTrainConfig
@@ -94,9 +95,10 @@ class PoseEstimator:
         ``device``: where the model (moved there), the rendered pose grid and the refinement live;
         None: where the model is. Images come in and poses go out on the CPU."""
         self.device = next(model.parameters()).device if device is None else torch.device(device)
-        self.model, self.template, self.extractor, self.use_stem, self.config = model.eval(), template, extractor, use_stem, config
+        self.template, self.extractor, self.use_stem, self.config = template, extractor, use_stem, config
         self.temperature, self.crop_margin, self.presence = temperature, crop_margin, presence
-        model.to(self.device)
+        model.eval().to(self.device)
+        self.model = fused_for_inference(model) if config.fused else model
         self.size = image_size if extractor is None else extractor.config.image_size
         self.verts = torch.tensor(template.vertices - template.center, dtype=torch.float32, device=self.device)
         self.faces = torch.tensor(template.faces, dtype=torch.long, device=self.device)

@@ -23,7 +23,7 @@ import torch.nn.functional as F
 from tqdm.auto import tqdm
 
 from uns_pose.data.types import Video
-from uns_pose.features.imagenet import EfficientNetLite0, load_shipped_state_dict, shipped_weights_path
+from uns_pose.features.imagenet import EfficientNetLite0, fused_for_inference, load_shipped_state_dict, shipped_weights_path
 from uns_pose.geometry.crop import box_mask, crop_around_mask, mask_box
 from uns_pose.pose.augment import object_free
 from uns_pose.pose.config import PresenceConfig
@@ -38,7 +38,7 @@ class AppearanceEmbedder:
         self.device = torch.device(device)
         network = EfficientNetLite0()
         network.load_state_dict(load_shipped_state_dict("efficientnet_lite0"), strict=True)
-        self.network = network.eval().to(self.device)
+        self.network = fused_for_inference(network).to(self.device)  # frozen: its batch norms folded once
 
     @staticmethod
     def available() -> bool:
