@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 from uns_pose.layout import CategoryLayout, DataLayout
-from viewer.headless import choose, chromium, free_port, launch_viewer, open_page, set_slider, show_view, wait_for_line
+from viewer.headless import choose, chromium, free_port, launch_viewer, open_page, set_slider, show_view, wait_for_line, wait_until_ready
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -65,7 +65,9 @@ def main() -> None:
         shutil.rmtree(args.out)
 
     t0 = time.perf_counter()
-    proc, first, out = launch(args, free_port())
+    proc, first, _ = launch(args, free_port())
+    out = wait_until_ready(proc)  # the stages behind the served page
+    ready = time.perf_counter() - t0
     trained = None
     if "training the" in out:  # the pose model trains behind the served page: wait for it
         wait_for_line(proc, "trained the")
@@ -74,8 +76,10 @@ def main() -> None:
     proc.wait()
     port = free_port()
     proc, warm, _ = launch(args, port)
+    wait_until_ready(proc)
     print("| launch | seconds to the URL |\n|---|---|")
-    print(f"| first ({'cached' if args.keep_out else 'empty OUT: prepare, align'}) | {first:.1f} |")
+    print(f"| first ({'cached' if args.keep_out else 'empty OUT'}): the page served | {first:.1f} |")
+    print(f"| first: the alignment view in the page ({'cached' if args.keep_out else 'prepare, align behind the page'}) | {ready:.1f} |")
     if trained is not None:
         print(f"| first, until the pose model trained behind the page was saved | {trained:.1f} |")
     print(f"| warm (caches) | {warm:.1f} |\n")

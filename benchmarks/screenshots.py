@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 from uns_pose.layout import DataLayout
-from viewer.headless import choose, chromium, free_port, launch_viewer, open_page, set_slider, show_view, wait_for_line
+from viewer.headless import choose, chromium, free_port, launch_viewer, open_page, set_slider, show_view, wait_for_line, wait_until_ready
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -57,6 +57,8 @@ def main() -> None:
     proc, served, out = launch_viewer(["--category", args.category, "--data", str(args.data), "--out", str(args.out),
                                        "--features", args.features], port := free_port(), cwd=REPO)
     print(f"served after {served:.1f} s")
+    out += wait_until_ready(proc)
+    print(f"the alignment view in the page after {time.perf_counter() - t0:.1f} s")
     written = []
     try:
         with chromium(viewport=VIEWPORT) as context:

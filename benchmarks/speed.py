@@ -40,8 +40,6 @@ from itertools import combinations
 from pathlib import Path
 
 import numpy as np
-
-import uns_pose  # noqa: F401  (before torch: OpenMP's wait policy, uns_pose/__init__.py)
 import torch
 
 from uns_pose.align.stage import AlignStageConfig, _extractor, run_align
@@ -190,17 +188,19 @@ def bench_train(category: str, data: Path, features: FeatureConfig) -> list[str]
 
 
 def bench_viewer(category: str, data: Path) -> list[str]:
-    """Rows of the seconds from ``python -m viewer`` (empty OUT) to its page answering HTTP."""
-    from viewer.headless import free_port
+    """Rows of the seconds from ``python -m viewer`` (empty OUT, ``--no-pose``) to its page answering
+    HTTP, and to the alignment view in it (the stages done behind the page)."""
+    from viewer.headless import free_port, wait_until_ready
 
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-c", "import viewer.__main__, viser, uns_pose.align.stage"], check=True)
+    subprocess.run([sys.executable, "-c", "import viewer.__main__, viser"], check=True)
     imports = time.perf_counter() - t0
     port = free_port()
     with tempfile.TemporaryDirectory(prefix="uns_pose_speed_viewer_") as out:
         t0 = time.perf_counter()
         proc = subprocess.Popen([sys.executable, "-m", "viewer", "--category", category, "--data", str(data), "--out", out,
-                                 "--port", str(port), "--no-pose"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                                 "--port", str(port), "--no-pose"], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                                env={**os.environ, "PYTHONUNBUFFERED": "1"})
         try:
             served = None
             while served is None and proc.poll() is None and time.perf_counter() - t0 < 600:
@@ -209,11 +209,14 @@ def bench_viewer(category: str, data: Path) -> list[str]:
                     served = time.perf_counter() - t0
                 except OSError:
                     time.sleep(0.05)
+            wait_until_ready(proc)
+            ready = time.perf_counter() - t0
         finally:
             proc.kill()
             proc.wait()
-    return [f"| {category} | `python -m viewer`, empty OUT: page answers | {served:.1f} | {imports:.1f} (python imports the "
-            f"viewer) | {served / imports:.2f} |"]
+    return [f"| {category} | `python -m viewer`, empty OUT: the page answers | {served:.1f} | {imports:.1f} (python imports the "
+            f"viewer and viser) | {served / imports:.2f} |",
+            f"| {category} | the same: the alignment view in the page (the stages behind it) | {ready:.1f} | | |"]
 
 
 CONTENTION_STEPS = 12

@@ -16,6 +16,7 @@ import viser
 from uns_pose.errors import UnsPoseError
 from uns_pose.geometry.transforms import camera_up
 from uns_pose.pose.template import frame_axes
+from uns_pose.progress import notice
 from viewer.alignment_view import SIDE_OFFSET, AlignmentPanel, build_alignment_panel, colored_mesh
 from viewer.export import export_alignment_json, export_meshes, export_recording
 from viewer.pose_state import PoseState
@@ -27,6 +28,8 @@ if TYPE_CHECKING:
     from uns_pose.progress import StageProgress
     from viewer.pipeline import BackgroundPipeline
 
+READY_LINE = "inspector ready"
+"""What the terminal prints when the inspector's controls replace the stages' progress in the page."""
 VIEWS = ("Alignment", "Pose")
 """The page's views; each has a control folder and a scene root (``/alignment``, ``/pose``)."""
 VIEW_HEADINGS = {
@@ -203,6 +206,7 @@ def build_page(server: viser.ViserServer, pipeline: "BackgroundPipeline") -> Pag
         if isinstance(pose_state, BackgroundTraining):
             pose_state.start()  # after its panel exists: it shows the progress from the first batch on
         page.inspector.show("Alignment")  # frame the clients that waited on the stages
+        notice(f"{READY_LINE} for {pipeline.args.category}: the alignment view is in the page")
 
     def on_error(message: str) -> None:
         page.bar.visible = False

@@ -89,9 +89,21 @@ def launch_viewer(arguments: list[str], port: int, cwd: Path | None = None) -> t
     raise SystemExit(f"viewer exited without serving:\n{''.join(lines)}")
 
 
-def wait_for_line(proc: subprocess.Popen, text: str) -> None:
-    """Read the viewer's output until a line contains ``text`` (e.g. the background training's end)."""
+def wait_for_line(proc: subprocess.Popen, text: str) -> str:
+    """Read the viewer's output until a line contains ``text`` (e.g. the background training's end);
+    returns what it read, that line included."""
+    lines = []
     for line in proc.stdout:
+        lines.append(line)
         if text in line:
-            return
-    raise SystemExit(f"viewer exited before printing {text!r}")
+            return "".join(lines)
+    raise SystemExit(f"viewer exited before printing {text!r}:\n{''.join(lines)}")
+
+
+def wait_until_ready(proc: subprocess.Popen) -> str:
+    """Read the viewer's output until its inspector is in the page (the stages behind the page are
+    done, :data:`viewer.app.READY_LINE`); returns what it printed meanwhile ("training the ..." when
+    the pose model now trains behind the page)."""
+    from viewer.app import READY_LINE
+
+    return wait_for_line(proc, READY_LINE)

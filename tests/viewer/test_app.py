@@ -244,7 +244,7 @@ def _served_page(args):
     return server, page, pipeline, gate, seen
 
 
-def test_the_page_is_served_while_the_alignment_runs_then_becomes_the_inspector(viewer_args, tmp_path):
+def test_the_page_is_served_while_the_alignment_runs_then_becomes_the_inspector(viewer_args, tmp_path, capsys):
     args = replace(viewer_args, out=tmp_path / "out", pose=False)  # an empty OUT: every stage to compute
     server, page, pipeline, gate, seen = _served_page(args)
     try:
@@ -260,6 +260,8 @@ def test_the_page_is_served_while_the_alignment_runs_then_becomes_the_inspector(
         assert names == ["prepare", "neural meshes", "pairs", "consensus and repair"] and all(s.finished for s in pipeline.stages)
         assert page.inspector.alignment is not None and page.inspector.pose is None
         assert CategoryLayout(args.out, args.category).alignment_summary.is_file()
+        printed = []  # the terminal says when the page is usable
+        assert wait_for(lambda: printed.append(capsys.readouterr().out) or "inspector ready for car" in "".join(printed))
     finally:
         gate.set()
         pipeline.done.wait(600)
