@@ -49,6 +49,7 @@ from uns_pose.eval.alignment import AccuracyReport, alignment_errors
 from uns_pose.features.backbone import FeatureConfig
 from uns_pose.geometry.crop import crop_around_mask
 from uns_pose.layout import DataLayout
+from uns_pose.pose.train import NullLogger
 from uns_pose.progress import RunProgress
 
 REPO = Path(__file__).resolve().parents[1]
@@ -145,19 +146,10 @@ def bench_align(category: str, data: Path, features: FeatureConfig) -> tuple[lis
         return rows, result, config
 
 
-class _StepCounter:
+class _StepCounter(NullLogger):
     """A training logger that keeps the number of batches the training takes (its progress total)."""
 
     steps = 0
-
-    def scalar(self, name, step, value):
-        pass
-
-    def sample(self, step, image, uv, vertex_ids):
-        pass
-
-    def template(self, step, vertices, faces, vertex_features):
-        pass
 
     def progress(self, done, total, epoch, epochs):
         self.steps = total

@@ -13,15 +13,15 @@ their progress (:class:`uns_pose.progress.StageProgress`) reaches the page throu
 from __future__ import annotations
 
 import sys
-import threading
 import time
 import traceback
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING
 
 from uns_pose.errors import UnsPoseError
 from uns_pose.layout import DataLayout
 from uns_pose.progress import RunProgress, StageProgress, notice
+from viewer.background import BackgroundJob
 
 if TYPE_CHECKING:
     from viewer.__main__ import ViewerArgs
@@ -72,49 +72,31 @@ def _notice_as_made(what: str, path: Path, differences: list[str]) -> None:
                "--force recomputes it with this command's settings")
 
 
-class BackgroundPipeline:
+class BackgroundPipeline(BackgroundJob):
     """:func:`load` of ``args`` on a daemon thread (``start()``), with ``background`` training.
-    Listeners get every stage update, then exactly one of (state, pose state or training) or an
-    error line; the terminal keeps its progress bar (``terminal``)."""
+    Listeners get every stage update (a list of :class:`StageProgress`), then exactly one of
+    ``on_ready(state, pose state or training or None)`` or an error line; the terminal keeps its
+    progress bar (``terminal``)."""
+
+    thread_name = "inspector-pipeline"
+    stopped = "the alignment stopped"
 
     def __init__(self, args: "ViewerArgs", *, terminal: bool = True):
+        super().__init__()
         self.args = args
         self.progress = RunProgress(f"align {args.category}", enabled=terminal)
         self.stages: list[StageProgress] = []
         """The latest snapshot of the stages (what the page shows)."""
         self.result: tuple | None = None
         """(AppState, PoseState | BackgroundTraining | None) once the alignment is loaded."""
-        self.error: str | None = None
-        self.done = threading.Event()
-        self._lock = threading.Lock()
-        self._listeners: list[tuple[Callable, Callable, Callable]] = []
         self.progress.listen(self._publish)
-
-    def subscribe(self, on_progress: Callable[[list[StageProgress]], None], on_ready: Callable[[object, object], None],
-                  on_error: Callable[[str], None]) -> None:
-        """Register a listener; one that comes after the end is told the outcome at once."""
-        with self._lock:
-            self._listeners.append((on_progress, on_ready, on_error))
-            finished = self.done.is_set()
-        if finished:
-            self._tell(on_ready, on_error)
-
-    def start(self) -> "BackgroundPipeline":
-        threading.Thread(target=self._run, daemon=True, name="inspector-pipeline").start()
-        return self
 
     def _publish(self, stages: list[StageProgress]) -> None:
         self.stages = stages
-        with self._lock:
-            listeners = list(self._listeners)
-        for on_progress, _, _ in listeners:
-            on_progress(stages)
+        super()._publish(stages)
 
-    def _tell(self, on_ready, on_error) -> None:
-        if self.result is not None:
-            on_ready(*self.result)
-        else:
-            on_error(self.error or "the alignment stopped")
+    def _deliver(self, on_ready) -> None:
+        on_ready(*self.result)
 
     def _run(self) -> None:
         try:
@@ -128,8 +110,4 @@ class BackgroundPipeline:
             self.progress.close()
             if self.error is not None:
                 notice(self.error, file=sys.stderr)  # the terminal says it too, on its own line
-            with self._lock:
-                self.done.set()
-                listeners = list(self._listeners)
-        for _, on_ready, on_error in listeners:
-            self._tell(on_ready, on_error)
+        self._finish()

@@ -5,7 +5,6 @@ served, reports its progress (epoch, loss, held-out error) to whoever listens, a
 
 from __future__ import annotations
 
-import threading
 import time
 import traceback
 from dataclasses import dataclass, replace
@@ -22,6 +21,7 @@ from uns_pose.pose.overlay import draw_pose
 from uns_pose.pose.stage import TrainStageConfig, make_estimator, run_train
 from uns_pose.pose.train import TeeLogger
 from uns_pose.progress import format_seconds
+from viewer.background import BackgroundJob
 from viewer.pose_state import PREDICTED_COLOR, PoseState, image_files, load_pose_state
 
 STRIP_HEIGHT = 128
@@ -126,46 +126,24 @@ class _ProgressLogger:
         self._update(fraction=done / max(total, 1), epoch=epoch, epochs=epochs)
 
 
-class BackgroundTraining:
+class BackgroundTraining(BackgroundJob):
     """Train the pose model of ``config.category`` on a daemon thread (``start()``); listeners get
     every progress update, then exactly one of the finished :class:`PoseState` or an error line."""
 
+    thread_name = "pose-training"
+    stopped = "pose training stopped"
+
     def __init__(self, config: TrainStageConfig, aligned: AlignStageResult, images: Path | None, labels: Path | None,
                  sequence_labels: dict):
+        super().__init__()
         self.config, self.aligned = config, aligned
         self.images, self.labels, self.sequence_labels = images, labels, sequence_labels
         self.progress = TrainingProgress()
         self.result: PoseState | None = None
-        self.error: str | None = None
-        self.done = threading.Event()
-        self._lock = threading.Lock()
-        self._listeners: list = []
-
-    def subscribe(self, on_progress: Callable[[TrainingProgress], None], on_done: Callable[[PoseState], None],
-                  on_error: Callable[[str], None]) -> None:
-        """Register a listener; one that comes after the end is told the outcome at once."""
-        with self._lock:
-            self._listeners.append((on_progress, on_done, on_error))
-            finished = self.done.is_set()
-        if finished:
-            self._tell(on_done, on_error)
-
-    def start(self) -> "BackgroundTraining":
-        threading.Thread(target=self._run, daemon=True, name="pose-training").start()
-        return self
 
     def _publish(self, progress: TrainingProgress) -> None:
         self.progress = progress
-        with self._lock:
-            listeners = list(self._listeners)
-        for on_progress, _, _ in listeners:
-            on_progress(progress)
-
-    def _tell(self, on_done, on_error) -> None:
-        if self.result is not None:
-            on_done(self.result)
-        else:
-            on_error(self.error or "pose training stopped")
+        super()._publish(progress)
 
     def _run(self) -> None:
         from uns_pose.pose.recording import RerunTrainLogger
@@ -186,8 +164,4 @@ class BackgroundTraining:
             self.error = f"pose training failed ({type(exc).__name__}): {exc}"
         finally:
             recording.close()
-            with self._lock:
-                self.done.set()
-                listeners = list(self._listeners)
-        for _, on_done, on_error in listeners:
-            self._tell(on_done, on_error)
+        self._finish()
