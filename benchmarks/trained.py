@@ -72,20 +72,22 @@ def compare_options(estimators: dict, image_sets: dict[str, list], reference_lab
     return out
 
 
-def print_options(category: str, errors: dict) -> None:
-    """One row per option: Acc30 / Acc15 per image set, the images within 30 degrees in all, and how
-    many of them the option gains and loses against the defaults (the first row)."""
+def print_options(category: str, errors: dict, seconds: dict) -> None:
+    """One row per option: Acc30 / Acc15 per image set, the images within 30 degrees in all, how
+    many of them the option gains and loses against the defaults (the first row), and its seconds
+    an image at batch 1 (``seconds``: {label: s}, measured one after the other in this run)."""
     labels = list(errors)
     sets = list(errors[labels[0]])
     base = np.concatenate([errors[labels[0]][s] for s in sets])
     print(f"\n## {category}: inference options on the saved model (Acc30 / Acc15)\n")
-    print("| option | " + " | ".join(f"{s} ({len(errors[labels[0]][s])})" for s in sets) + " | within 30 deg | gained / lost |")
-    print("|---|" + "---|" * (len(sets) + 2))
+    print("| option | " + " | ".join(f"{s} ({len(errors[labels[0]][s])})" for s in sets) + " | within 30 deg | gained / lost | "
+          "s / image, batch 1 |")
+    print("|---|" + "---|" * (len(sets) + 3))
     for label in labels:
         cells = [f"{100 * np.mean(errors[label][s] <= 30):.1f} / {100 * np.mean(errors[label][s] <= 15):.1f}" for s in sets]
         every = np.concatenate([errors[label][s] for s in sets])
         change = "-" if label == labels[0] else f"{int(((base > 30) & (every <= 30)).sum())} / {int(((base <= 30) & (every > 30)).sum())}"
-        print(f"| {label} | " + " | ".join(cells) + f" | {int((every <= 30).sum())} of {len(every)} | {change} |")
+        print(f"| {label} | " + " | ".join(cells) + f" | {int((every <= 30).sum())} of {len(every)} | {change} | {seconds[label]:.3f} |")
 
 
 def main() -> None:
@@ -101,7 +103,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(2)
     print(f"CPU kernels: {cpu_kernels()}")
-    rows, option_errors = [], {}
+    rows, option_errors, option_seconds = [], {}, {}
     fresh = tempfile.TemporaryDirectory() if args.inference else None
     if fresh is not None:
         for seed in args.fresh_seeds:
@@ -134,6 +136,7 @@ def main() -> None:
                 options[f"{name}={value}"] = make_estimator(ckpt, config=replace(PoseInferenceConfig(), **{name: value}))
             option_errors[category] = compare_options(options, sets, sequence_labels[ckpt.template.reference], ckpt.template.center,
                                                       known={"defaults": {"sample": np.asarray(sample_errors)}})
+            option_seconds[category] = {label: timing_split(option, images, Ks, 1)["end to end"] for label, option in options.items()}
         print(f"[{category}] done", file=sys.stderr, flush=True)
     print("\n## Trained models as saved (our protocol; `predict` at the model's own threshold)\n")
     print("| category | Acc30 | Acc15 | median (deg) | own images given a pose | object-free images called empty | threshold | "
@@ -144,7 +147,7 @@ def main() -> None:
         print(f"| {category} | {r.acc30:.1f} | {r.acc15:.1f} | {r.median:.1f} | {kept}/{n_own} ({100 * kept / n_own:.0f} %) | "
               f"{empty}/{n_other} ({100 * empty / n_other:.0f} %) | {limit} | {seconds[1]:.3f} | {seconds[8]:.3f} |")
     for category, errors in option_errors.items():
-        print_options(category, errors)
+        print_options(category, errors, option_seconds[category])
 
 
 if __name__ == "__main__":

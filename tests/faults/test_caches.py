@@ -48,3 +48,16 @@ def test_a_copied_and_moved_out_keeps_every_cache(three_cars, tmp_path, capsys):
     assert align(tmp_path / "data", moved) == 0
     assert "[cached]" in capsys.readouterr().out
     assert {pattern: stamps(moved, pattern) for pattern in caches} == caches  # nothing recomputed, nothing rewritten
+
+
+def test_a_frame_whose_content_changed_rebuilds_that_videos_neural_mesh_only(damaged):
+    from PIL import Image, ImageOps
+
+    data, out = damaged
+    frame = sorted((data / "car" / "car_000" / "images").iterdir())[0]
+    ImageOps.invert(Image.open(frame).convert("RGB")).save(frame)  # the same size, other content
+    meshes = stamps(out, "neural_mesh.npz")
+    assert align(data, out) == 0
+    after = stamps(out, "neural_mesh.npz")
+    changed = {k for k in meshes if after[k] != meshes[k]}
+    assert changed == {"car/car_000/neural_mesh.npz"}  # the features are sampled from the frames: a new frame, new features

@@ -47,7 +47,7 @@ from uns_pose.io import (
 )
 from uns_pose.layout import CategoryLayout
 from uns_pose.progress import RunProgress, notice, run_progress
-from uns_pose.reconstruct.prepare import kept_videos, prepare_category, skipped_frame_lines
+from uns_pose.reconstruct.prepare import kept_videos, prepare_category, skipped_frame_lines, video_fingerprint
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -125,8 +125,9 @@ def cached_neural_mesh(seq: str, video: Video | None, config: AlignStageConfig) 
 
 
 def neural_mesh_of(seq: str, video: Video | None, config: AlignStageConfig) -> NeuralMesh:
-    """One video's neural mesh: the cache when its key (features, neural-mesh settings, backbone,
-    mesh file) matches, else built from ``video`` and written (atomically) to the cache."""
+    """One video's neural mesh: the cache when its key (features, neural-mesh settings, backbone, the
+    mesh file's and the frames' content) matches, else built from ``video`` and written (atomically)
+    to the cache."""
     layout = config.layout
     if video is None:
         raise UnsPoseError(f"sequence {seq}: no longer readable in {config.data}")
@@ -134,7 +135,8 @@ def neural_mesh_of(seq: str, video: Video | None, config: AlignStageConfig) -> N
     # what changes the numbers: not the batch size or the device, and bf16 as it resolved on this machine
     features_key = {k: v for k, v in config.features.__dict__.items() if k not in ("batch_size", "device")} | {"bf16": extractor.bf16}
     cache, key_path = layout.neural_mesh(seq), layout.neural_mesh_key(seq)
-    key = config_key(features_key, config.neural, extractor.name, file_digest(layout.mesh(seq)))
+    # The mesh file and every frame's content (what the features are sampled from), never their mtimes.
+    key = config_key(features_key, config.neural, extractor.name, file_digest(layout.mesh(seq)), video_fingerprint(video))
     if not config.force and read_cache(key_path, Path.read_text) == key:
         cached = read_cache(cache, NeuralMesh.load)
         if cached is not None:

@@ -133,7 +133,7 @@ def without_frames(video: Video, frame_numbers) -> Video:
     return replace(video, frames=tuple(f for f in video.frames if f.frame_number not in drop)) if drop else video
 
 
-def _fingerprint(video: Video) -> list:
+def video_fingerprint(video: Video) -> list:
     """Inputs that invalidate a cached result: cameras, and the content digest of every file."""
     stamp = lambda p: None if p is None else file_digest(p)  # noqa: E731
     return [
@@ -156,7 +156,7 @@ def prepare_video(video: Video, config: PrepareConfig) -> VideoReport:
     """Filter and, if kept, reconstruct one video; reuses ``OUT/<category>/<seq>/`` when its key matches."""
     layout = config.layout
     settings = {"version": CACHE_VERSION, "filter": config.filter, "reconstruct": config.reconstruct, "min_frames": config.min_frames}
-    key = config_key(settings, _fingerprint(video))
+    key = config_key(settings, video_fingerprint(video))
     meta_path = layout.prepare_record(video.sequence)
     cached = None if config.force else read_cache(meta_path, _read_record)
     if cached is not None and cached[0] == key and (not cached[1].kept or layout.mesh(video.sequence).is_file()):
