@@ -111,6 +111,7 @@ def test_an_untrained_viewpoint_head_is_no_prior():
     crops = (np.random.default_rng(0).random((2, 64, 64, 3)) * 255).astype(np.uint8)
     assert estimator.features_and_viewpoint(crops)[1] is None  # a model built but not trained with the head
     model.viewpoint_trained.fill_(True)
+    estimator = PoseEstimator(model, template, config=PoseInferenceConfig(refine_steps=2), image_size=64)  # its copy of the model now
     features, log_probs = estimator.features_and_viewpoint(crops)
     assert log_probs.shape == (2, 25)
     torch.testing.assert_close(log_probs[:, :12].exp().sum(1), torch.ones(2))

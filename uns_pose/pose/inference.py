@@ -93,7 +93,9 @@ class PoseEstimator:
         those the model was trained with (:class:`uns_pose.pose.checkpoint.PoseCheckpoint`'s).
         ``presence``: fills :attr:`PosePrediction.appearance` (None: left None).
         ``device``: where the model (moved there), the rendered pose grid and the refinement live;
-        None: where the model is. Images come in and poses go out on the CPU."""
+        None: where the model is. Images come in and poses go out on the CPU. With ``config.fused``
+        the estimator runs an inference copy of ``model`` as it is now: later changes to ``model``
+        (training on) need a new estimator."""
         self.device = next(model.parameters()).device if device is None else torch.device(device)
         self.template, self.extractor, self.use_stem, self.config = template, extractor, use_stem, config
         self.temperature, self.crop_margin, self.presence = temperature, crop_margin, presence
