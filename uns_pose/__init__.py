@@ -8,9 +8,10 @@ runs the stages."""
 
 import os as _os
 
-# OpenMP's threads sleep when they wait instead of spinning, before torch loads libgomp. With the
-# default spin, two jobs on a 2-core machine (the viewer's page and its training, a benchmark beside
-# a test run) collapsed: a pose training step took 5.9 s beside another against 0.27 s alone; with
-# passive waits 0.46-0.50 s (each job about half the machine), and alone the same 0.26-0.28 s
-# (benchmarks/speed.py --contention). Results do not depend on it: only how threads wait.
+# OpenMP's threads sleep when they wait instead of spinning, set before torch loads libgomp. With
+# spinning waits two jobs on a 2-core machine (the viewer's page beside its training, a benchmark
+# beside a test run) collapsed: a pose training step took 1-6 s beside another against 0.24 s
+# alone; with passive waits 0.52 s (each job about half the machine), for about 7 % more alone
+# (benchmarks/speed.py --contention, docs/decisions.md). Results do not depend on it: only how
+# threads wait.
 _os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")

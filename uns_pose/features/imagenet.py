@@ -227,7 +227,7 @@ ARCHITECTURES = {"efficientnet_lite0": EfficientNetLite0, "mobilenetv2": MobileN
 def fused_for_inference(network: nn.Module) -> nn.Module:
     """An inference copy of ``network`` (eval mode) with every batch norm folded into the convolution
     before it, in channels-last layout: the same function to float rounding (about 2e-6 on the unit
-    features), for about a third of the time on a CPU (the unfused batch norms were 28 % of
+    features), for a third to a half of the time on a CPU (the unfused batch norms were 28 % of
     MobileNetV2's forward at 512 px, and channels-last halves its depthwise convolutions' time;
     ``benchmarks/speed.py``). A (Conv2d, BatchNorm2d) pair is two consecutive children of one
     module, which is how both architectures here apply them."""
