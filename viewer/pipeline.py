@@ -24,7 +24,7 @@ from uns_pose.progress import RunProgress, StageProgress, notice
 from viewer.background import BackgroundJob
 
 if TYPE_CHECKING:
-    from viewer.__main__ import ViewerArgs
+    from viewer.args import ViewerArgs
 
 
 def load(args: "ViewerArgs", *, progress: bool | RunProgress = True, background: bool = False):
