@@ -22,7 +22,7 @@ import re
 import time
 from pathlib import Path
 
-from uns_pose.layout import DataLayout
+from uns_pose.layout import CategoryLayout, DataLayout
 from viewer.headless import choose, chromium, free_port, launch_viewer, open_page, set_slider, show_view, wait_for_line, wait_until_ready
 
 REPO = Path(__file__).resolve().parents[1]
@@ -57,10 +57,17 @@ def main() -> None:
     proc, served, out = launch_viewer(["--category", args.category, "--data", str(args.data), "--out", str(args.out),
                                        "--features", args.features], port := free_port(), cwd=REPO)
     print(f"served after {served:.1f} s")
-    out += wait_until_ready(proc)
-    print(f"the alignment view in the page after {time.perf_counter() - t0:.1f} s")
     written = []
     try:
+        if not CategoryLayout(args.out, args.category).alignment_summary.is_file():  # a cold OUT: the page shows the stages first
+            with chromium(viewport=VIEWPORT) as context:
+                page = context.new_page()
+                page.goto(f"http://127.0.0.1:{port}")
+                page.get_by_text("neural meshes 3/", exact=False).first.wait_for(timeout=600_000)
+                _close_toast(page)
+                written.append(_shoot(page, args.to / "preparing.png", t0))
+        out += wait_until_ready(proc)
+        print(f"the alignment view in the page after {time.perf_counter() - t0:.1f} s")
         with chromium(viewport=VIEWPORT) as context:
             page = _open(context, port)
             if "training the" in out:
@@ -100,10 +107,16 @@ def main() -> None:
 def _open(context, port: int):
     """The inspector in a new tab, without headless Chromium's "software WebGL" toast."""
     page = open_page(context, f"http://127.0.0.1:{port}")
+    _close_toast(page)
+    return page
+
+
+def _close_toast(page) -> None:
+    """Close headless Chromium's "software WebGL" notification, and let it fade out."""
     close = page.locator(".mantine-Notification-root button")
     if close.count():
         close.first.click()
-    return page
+        page.wait_for_timeout(1500)
 
 
 def _shoot(page, path: Path, t0: float) -> Path:
