@@ -24,7 +24,6 @@ def main(argv: list[str] | None = None) -> int:
     from viewer.app import build_page
     from viewer.pipeline import BackgroundPipeline
 
-    t0 = time.perf_counter()
     try:
         check_category(args.data, args.category)  # the one mistake worth refusing before a page exists
     except UnsPoseError as exc:
@@ -41,8 +40,8 @@ def main(argv: list[str] | None = None) -> int:
     pipeline = BackgroundPipeline(args)
     build_page(server, pipeline)
     pipeline.start()  # after the page exists: it shows every stage from its first item on
-    print(f"uns-pose inspector for {args.category} (served in {time.perf_counter() - t0:.1f} s; what OUT lacks is computed "
-          f"behind it, progress in the page): http://{args.host}:{port}", flush=True)
+    print(f"uns-pose inspector for {args.category} (what OUT lacks runs behind the page, its progress in it): "
+          f"http://{args.host}:{port}", flush=True)
     try:
         while True:
             time.sleep(3600)
