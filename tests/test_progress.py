@@ -1,4 +1,4 @@
-from uns_pose.progress import RunProgress, run_progress
+from uns_pose.progress import RunProgress, StageProgress, run_progress
 
 
 def test_one_bar_sums_its_stages():
@@ -28,23 +28,38 @@ def test_nothing_is_drawn_before_the_first_stage(capsys):
     assert capsys.readouterr().err == ""
 
 
-def test_each_stage_is_timed_and_estimated_and_every_change_told():
-    now = [0.0]
-    bar = RunProgress("align car", enabled=False, clock=lambda: now[0])
+def test_a_stage_estimates_its_time_left_from_its_pace():
+    started = StageProgress("neural meshes", done=1, total=4, elapsed_s=10.0)  # plain numbers, no clock
+    assert started.remaining_s == 3 * started.elapsed_s and started.describe() == "neural meshes 1/4, 10 s, about 30 s to go"
+    assert StageProgress("pairs", 0, 6, 60.0).remaining_s is None  # no item done: too early to say
+    finished = StageProgress("neural meshes", 4, 4, 40.0)
+    assert finished.finished and finished.remaining_s == 0.0 and finished.describe() == "neural meshes 4/4, done in 40 s"
+
+
+class FakeClock:
+    """A clock the test moves by hand: what RunProgress reads instead of time (no wall clock)."""
+
+    def __init__(self):
+        self.now = 0
+
+    def __call__(self) -> int:
+        return self.now
+
+
+def test_each_stage_is_timed_by_the_given_clock_and_every_change_told():
+    clock = FakeClock()
+    bar = RunProgress("align car", enabled=False, clock=clock)
     told = []
     bar.listen(told.append)
     bar.stage("neural meshes", 4)
-    now[0] = 10.0
-    bar.tick("neural meshes")  # 1 of 4 in 10 s: 30 s to go at that pace
-    stage = bar.snapshot()[0]
-    assert (stage.done, stage.total, stage.elapsed_s, stage.remaining_s) == (1, 4, 10.0, 30.0)
-    assert stage.describe() == "neural meshes 1/4, 10 s, about 30 s to go"
-    now[0] = 40.0
+    clock.now = 10
+    bar.tick("neural meshes")
+    assert bar.snapshot()[0] == StageProgress("neural meshes", 1, 4, clock.now - 0)
+    clock.now = 40
     bar.tick("neural meshes", 3)
     bar.stage("pairs", 6)
-    now[0] = 100.0  # the finished stage keeps its time; the new one has no estimate before its first item
+    clock.now = 100  # the finished stage keeps the clock reading of its last item; the new one runs on
     first, second = bar.snapshot()
-    assert first.finished and first.elapsed_s == 40.0 and first.describe() == "neural meshes 4/4, done in 40 s"
-    assert second.remaining_s is None and second.describe() == "pairs 0/6, 60 s"
+    assert first == StageProgress("neural meshes", 4, 4, 40 - 0) and second == StageProgress("pairs", 0, 6, 100 - 40)
     assert [len(s) for s in told] == [1, 1, 1, 2] and told[-1][1].name == "pairs"
     bar.close()
