@@ -36,13 +36,13 @@ import sys
 import tempfile
 import time
 import urllib.request
-from itertools import combinations
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from uns_pose.align.stage import AlignStageConfig, _extractor, run_align
+from uns_pose.align.stage import AlignStageConfig, cached_extractor, run_align
+from uns_pose.align.symmetry import fold_name
 from uns_pose.data.labels import read_zsp_labels
 from uns_pose.devices import cpu_kernels
 from uns_pose.eval.alignment import AccuracyReport, alignment_errors
@@ -58,7 +58,7 @@ REPO = Path(__file__).resolve().parents[1]
 def backbone_floor(config: AlignStageConfig, aligned) -> tuple[float, int]:
     """(seconds, frames) of the backbone's forward passes alone over the crops the neural meshes
     used (the same frames, sizes and batches; the crops made beforehand, outside the clock)."""
-    extractor = _extractor(config.features)
+    extractor = cached_extractor(config.features)
     size, margin = extractor.config.image_size, extractor.config.crop_margin
     seconds, frames = 0.0, 0
     for video in aligned.videos.values():
@@ -107,7 +107,7 @@ def accuracy(result, labels) -> str:
     if a.symmetry is None or a.symmetry.order == 1:
         return f"{plain.acc30:.1f}"
     aware = AccuracyReport.from_errors(alignment_errors(a.reference_from_source, a.reference, labels, a.symmetry).values())
-    return f"{plain.acc30:.1f} / {aware.acc30:.1f} ({a.symmetry.describe().split(':')[0]})"
+    return f"{plain.acc30:.1f} / {aware.acc30:.1f} (modulo its symmetry {fold_name(a.symmetry.order)})"
 
 
 def bench_align(category: str, data: Path, features: FeatureConfig) -> tuple[list[str], object, AlignStageConfig]:
@@ -121,8 +121,7 @@ def bench_align(category: str, data: Path, features: FeatureConfig) -> tuple[lis
         stages = {s.name: s for s in bar.snapshot()}
         names = list(result.meshes)
         meshes = {s: result.meshes[s] for s in names}
-        pairs = list(combinations(names, 2)) if len(result.alignment.pairwise) // 2 == len(names) * (len(names) - 1) // 2 \
-            else sorted({tuple(sorted(p)) for p in result.alignment.pairwise})
+        pairs = sorted({tuple(sorted(p)) for p in result.alignment.pairwise})  # each aligned pair once
         forward, frames = backbone_floor(config, result)
         product = product_floor(meshes, pairs)
         peer = open3d_seconds(meshes, pairs)

@@ -85,15 +85,14 @@ class BackgroundPipeline(BackgroundJob):
         super().__init__()
         self.args = args
         self.progress = RunProgress(f"align {args.category}", enabled=terminal)
-        self.stages: list[StageProgress] = []
-        """The latest snapshot of the stages (what the page shows)."""
         self.result: tuple | None = None
         """(AppState, PoseState | BackgroundTraining | None) once the alignment is loaded."""
         self.progress.listen(self._publish)
 
-    def _publish(self, stages: list[StageProgress]) -> None:
-        self.stages = stages
-        super()._publish(stages)
+    @property
+    def stages(self) -> list[StageProgress]:
+        """The stages so far (what the page shows)."""
+        return self.progress.snapshot()
 
     def _deliver(self, on_ready) -> None:
         on_ready(*self.result)

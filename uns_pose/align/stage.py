@@ -131,7 +131,7 @@ def neural_mesh_of(seq: str, video: Video | None, config: AlignStageConfig) -> N
     layout = config.layout
     if video is None:
         raise UnsPoseError(f"sequence {seq}: no longer readable in {config.data}")
-    extractor = _extractor(config.features)
+    extractor = cached_extractor(config.features)
     # what changes the numbers: not the batch size or the device, and bf16 as it resolved on this machine
     features_key = {k: v for k, v in config.features.__dict__.items() if k not in ("batch_size", "device")} | {"bf16": extractor.bf16}
     cache, key_path = layout.neural_mesh(seq), layout.neural_mesh_key(seq)
@@ -151,7 +151,7 @@ def neural_mesh_of(seq: str, video: Video | None, config: AlignStageConfig) -> N
 _EXTRACTORS: dict = {}
 
 
-def _extractor(features: FeatureConfig):
+def cached_extractor(features: FeatureConfig):
     """One backbone per process and feature config (a Ray worker loads its weights once, not per video)."""
     if features not in _EXTRACTORS:
         _EXTRACTORS[features] = make_extractor(features)
